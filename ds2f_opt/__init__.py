@@ -1,0 +1,36 @@
+"""ds2f_opt: where, how hard and in which direction the world pushes on a wire, from its shape.
+
+The public API (DESIGN.md section 6)::
+
+    import ds2f_opt as ds
+    mat = ds.Material(bend_stiffness=EI, twist_stiffness=GJ, mass_per_length=mu)
+    rod = ds.Rod(nodes, frames=None)
+    c = ds.elastic_torques(rod, mat, model="cable")
+    est = ds.estimate(rod, mat, method="svd", gravity=(0, 0, -9.81))
+
+``import ds2f_opt`` is light: MuJoCo is imported only by :mod:`ds2f_opt.sim`, CVXPY only when
+the convex method runs.
+"""
+
+from .estimate import METHODS, estimate
+from .mechanics import elastic_torques, folded_rhs, piece_weights
+from .results import Contact, Estimate, Status
+from .rod import Material, Rod, frames_from_quaternions, zero_twist_frames
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "METHODS",
+    "Contact",
+    "Estimate",
+    "Material",
+    "Rod",
+    "Status",
+    "__version__",
+    "elastic_torques",
+    "estimate",
+    "folded_rhs",
+    "frames_from_quaternions",
+    "piece_weights",
+    "zero_twist_frames",
+]

@@ -1,0 +1,235 @@
+"""``estimate()``: validation, the method registry and dispatch to the solvers."""
+
+from __future__ import annotations
+
+import dataclasses
+import importlib
+import time
+from collections.abc import Iterable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from .mechanics import (
+    ElasticModel,
+    elastic_torques,
+    folded_rhs,
+    piece_weights,
+)
+from .results import Estimate
+from .rod import FloatArray, Material, Rod, zero_twist_frames
+
+__all__ = ["METHODS", "Problem", "estimate", "make_problem"]
+
+#: Estimation methods and the solver module implementing each (``solve(problem, **options)``).
+METHODS: dict[str, str] = {
+    "svd": "ds2f_opt.solvers.svd",
+    "convex": "ds2f_opt.solvers.convex",
+    "fit": "ds2f_opt.solvers.fit",
+}
+_TWIST_MODES = ("solve", "zero")
+
+
+@dataclass(frozen=True, eq=False)
+class Problem:
+    """A validated estimation problem, as every solver receives it.
+
+    Attributes
+    ----------
+    rod : Rod
+    material : Material
+    model : {"cable", "der"}
+    gravity : ndarray, shape (3,)
+        m/s².
+    weights : ndarray, shape (n, 3)
+        Piece weights ``w_i`` (N).
+    couples : ndarray, shape (n, 3)
+        Elastic couples ``c^i`` (N·m): the caller's ``torques=``, else the model's from the
+        given frames, else from zero-twist frames (the start of a twist solve).
+    twist : {"given", "solve", "zero"}
+        ``"given"`` when frames or torques were passed; otherwise the caller's choice for
+        positions-only input.
+    clamps : tuple of int
+        Pieces held by clamps or grippers with known poses.
+    noise : float or None
+        Node position noise σ (m), where known.
+    torques_given : bool
+    """
+
+    rod: Rod
+    material: Material
+    model: ElasticModel
+    gravity: FloatArray
+    weights: FloatArray
+    couples: FloatArray
+    twist: str
+    clamps: tuple[int, ...]
+    noise: float | None
+    torques_given: bool = False
+
+    @property
+    def n(self) -> int:
+        return self.rod.n
+
+    @property
+    def rhs(self) -> FloatArray:
+        """Folded right-hand sides ``g^i`` for :attr:`couples`, shape (n, 3), N·m."""
+        return folded_rhs(self.rod, self.couples, self.weights)
+
+    def rhs_for(self, couples: FloatArray) -> FloatArray:
+        """Folded right-hand sides for other couples (e.g. after a twist solve)."""
+        return folded_rhs(self.rod, couples, self.weights)
+
+    def couples_with_twist(self, twist_angles: ArrayLike) -> FloatArray:
+        """Model couples of the rod's nodes with the given joint twist angles (rad, (n-1,))."""
+        frames = zero_twist_frames(self.rod.nodes, twist=twist_angles)
+        return elastic_torques(Rod(self.rod.nodes, frames), self.material, self.model)
+
+    @property
+    def torque_scale(self) -> float:
+        """A scale of the balance equations (N·m): the largest ``|g^i|``, never zero."""
+        g = np.linalg.norm(self.rhs, axis=1)
+        scale = float(g.max()) if g.size else 0.0
+        if scale > 0:
+            return scale
+        return float(self.material.bend_stiffness / self.rod.lengths.mean() * 1e-12)
+
+
+def _validate_clamps(clamps: Iterable[int] | None, n: int) -> tuple[int, ...]:
+    if clamps is None:
+        return ()
+    try:
+        idx = tuple(sorted({int(c) for c in np.atleast_1d(np.asarray(clamps))}))
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"clamps must be piece indices (integers), got {clamps!r}") from exc
+    for c in idx:
+        if not 0 <= c < n:
+            raise ValueError(f"clamps must be piece indices in [0, {n - 1}], got {c}")
+    return idx
+
+
+def make_problem(
+    rod: Rod,
+    material: Material,
+    *,
+    gravity: ArrayLike = (0.0, 0.0, -9.81),
+    torques: ArrayLike | None = None,
+    model: ElasticModel = "cable",
+    twist: str | None = None,
+    noise: float | None = None,
+    clamps: Iterable[int] | None = None,
+) -> Problem:
+    """Validate the inputs of :func:`estimate` and assemble a :class:`Problem`."""
+    if not isinstance(rod, Rod):
+        raise ValueError(f"rod must be a ds2f_opt.Rod, got {type(rod).__name__}")
+    if not isinstance(material, Material):
+        raise ValueError(f"material must be a ds2f_opt.Material, got {type(material).__name__}")
+    if model not in ("cable", "der"):
+        raise ValueError(f"model must be 'cable' or 'der', got {model!r}")
+    weights = piece_weights(rod, material, gravity)
+    g = np.asarray(gravity, dtype=np.float64)
+    if twist is not None and twist not in _TWIST_MODES:
+        raise ValueError(f"twist must be one of {_TWIST_MODES} or None, got {twist!r}")
+    if noise is not None:
+        try:
+            noise = float(noise)
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"noise must be a non-negative number (m), got {noise!r}") from exc
+        if not np.isfinite(noise) or noise < 0:
+            raise ValueError(f"noise must be a finite non-negative number (m), got {noise}")
+    if torques is not None:
+        c = np.array(torques, dtype=np.float64, copy=True)
+        if c.shape != (rod.n, 3):
+            raise ValueError(f"torques must have shape ({rod.n}, 3), got {c.shape}")
+        if not np.all(np.isfinite(c)):
+            raise ValueError("torques must be finite (no NaN or inf)")
+        mode = "given"
+    else:
+        c = elastic_torques(rod, material, model)
+        mode = "given" if rod.frames_given else (twist or "solve")
+    c.setflags(write=False)
+    weights.setflags(write=False)
+    g = g.copy()
+    g.setflags(write=False)
+    return Problem(
+        rod=rod,
+        material=material,
+        model=model,
+        gravity=g,
+        weights=weights,
+        couples=c,
+        twist=mode,
+        clamps=_validate_clamps(clamps, rod.n),
+        noise=noise,
+        torques_given=torques is not None,
+    )
+
+
+def _solver(method: str) -> Any:
+    if method not in METHODS:
+        raise ValueError(f"method must be one of {sorted(METHODS)}, got {method!r}")
+    return importlib.import_module(METHODS[method])
+
+
+def estimate(
+    rod: Rod,
+    material: Material,
+    method: str = "svd",
+    gravity: ArrayLike = (0.0, 0.0, -9.81),
+    torques: ArrayLike | None = None,
+    model: ElasticModel = "cable",
+    *,
+    twist: str | None = None,
+    noise: float | None = None,
+    clamps: Iterable[int] | None = None,
+    **options: Any,
+) -> Estimate:
+    """Estimate the external forces along a rod in static equilibrium from its shape.
+
+    Parameters
+    ----------
+    rod : Rod
+        The observed shape: nodes ``(n+1, 3)`` in m, frames if the twist is known.
+    material : Material
+    method : {"svd", "convex", "fit"}
+        ``"svd"``: the paper's consistency conditions and least squares; ``"convex"``: the
+        balance as a group-sparse convex program (CVXPY); ``"fit"``: fit of the static
+        equilibrium shape to the (noisy) nodes.
+    gravity : array_like, shape (3,)
+        Gravitational acceleration in m/s².
+    torques : array_like, shape (n, 3), optional
+        Elastic couples ``c^i`` (N·m) overriding the model, e.g. a simulator's own.
+    model : {"cable", "der"}
+        Elastic model for the couples.
+    twist : {"solve", "zero"}, optional
+        Positions-only input (no frames, no torques): solve the twist (default) or assume
+        zero twist (the paper's literal mode).  Ignored when frames or torques are given.
+    noise : float, optional
+        Node position noise σ in m, where the method uses it.
+    clamps : iterable of int, optional
+        Pieces held by clamps or grippers with known poses.
+    **options
+        Method options, documented in each solver module (``ds2f_opt.solvers.svd`` ...).
+
+    Returns
+    -------
+    Estimate
+
+    Raises
+    ------
+    ValueError
+        On malformed input or unknown method or options.
+    """
+    solver = _solver(method)
+    problem = make_problem(
+        rod, material, gravity=gravity, torques=torques, model=model, twist=twist, noise=noise,
+        clamps=clamps,
+    )
+    t0 = time.perf_counter()
+    result: Estimate = solver.solve(problem, **options)
+    elapsed = time.perf_counter() - t0
+    diagnostics = dict(result.diagnostics)
+    diagnostics.setdefault("time_s", elapsed)
+    return dataclasses.replace(result, diagnostics=diagnostics)

@@ -1,0 +1,212 @@
+"""Result types shared by ``estimate()`` and every solver (frozen dataclasses)."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field, fields
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+__all__ = ["Contact", "Estimate", "Status"]
+
+
+def _jsonable(value: Any) -> Any:
+    """Convert numpy values and containers to plain JSON types (non-finite floats to None)."""
+    if isinstance(value, np.ndarray):
+        return _jsonable(value.tolist())
+    if isinstance(value, np.generic):
+        return _jsonable(value.item())
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, Mapping):
+        return {str(k): _jsonable(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_jsonable(v) for v in value]
+    if hasattr(value, "to_dict"):
+        return value.to_dict()
+    return value
+
+
+def _frozen_array(value: Any, shape: tuple[int, ...] | None = None) -> NDArray[np.float64]:
+    arr = np.array(value, dtype=np.float64, copy=True)
+    if shape is not None and arr.shape != shape:
+        raise ValueError(f"expected shape {shape}, got {arr.shape}")
+    arr.setflags(write=False)
+    return arr
+
+
+@dataclass(frozen=True)
+class Status:
+    """Outcome of an estimation.
+
+    Attributes
+    ----------
+    success : bool
+        Whether the estimate can be used.
+    code : str
+        Machine-readable outcome: ``"ok"``, ``"unobservable"`` (the shape does not determine
+        the forces, e.g. a straight taut wire), ``"solver_failed"``, ``"inaccurate"``,
+        ``"not_converged"`` or ``"no_undisturbed_section"``.
+    message : str
+        Human-readable detail.
+    """
+
+    success: bool
+    code: str = "ok"
+    message: str = ""
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"success": self.success, "code": self.code, "message": self.message}
+
+
+@dataclass(frozen=True, eq=False)
+class Contact:
+    """One disturbed section and the load the world applies to it.
+
+    Attributes
+    ----------
+    first_piece, last_piece : int
+        Inclusive piece range of the disturbed section.
+    point : ndarray, shape (3,)
+        Point of application of ``force`` (m), per the position mode.
+    force : ndarray, shape (3,)
+        Resultant external force on the section (N), world frame; for a clamp, its reaction.
+    torque : ndarray, shape (3,)
+        External couple on the section about ``point`` (N·m).
+    at_end : bool
+        The section touches a rod end (piece 0 or piece n-1).
+    clamp : bool
+        The section contains a piece named in ``clamps=``.
+    at_node : bool
+        The force was found as a jump between two adjacent undisturbed runs with no disturbed
+        piece between them: it acts at node ``x_{last_piece}`` (``first_piece = last_piece - 1``).
+    residual : float
+        Relative balance residual of the undisturbed sections bounding this one.
+    conditioning : float
+        Smallest singular value of the bounding sections' stacked ``[e^i]_×`` over the
+        largest (1 = well conditioned, 0 = a straight run that hides forces along it).
+    tangential_weak : bool
+        The force component along the local tangent is poorly determined (nearly straight
+        neighbouring runs or a large standard error along the tangent).
+    tangent : ndarray, shape (3,)
+        Unit tangent of the rod at the section (mean of its pieces' tangents).
+    force_std : ndarray, shape (3,) or None
+        Standard error of each force component (N) where the method provides one.
+    """
+
+    first_piece: int
+    last_piece: int
+    point: NDArray[np.float64]
+    force: NDArray[np.float64]
+    torque: NDArray[np.float64]
+    at_end: bool = False
+    clamp: bool = False
+    at_node: bool = False
+    residual: float = 0.0
+    conditioning: float = 1.0
+    tangential_weak: bool = False
+    tangent: NDArray[np.float64] = field(default_factory=lambda: np.zeros(3))
+    force_std: NDArray[np.float64] | None = None
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "first_piece", int(self.first_piece))
+        object.__setattr__(self, "last_piece", int(self.last_piece))
+        for name in ("point", "force", "torque", "tangent"):
+            object.__setattr__(self, name, _frozen_array(getattr(self, name), (3,)))
+        if self.force_std is not None:
+            object.__setattr__(self, "force_std", _frozen_array(self.force_std, (3,)))
+        for name in ("at_end", "clamp", "at_node", "tangential_weak"):
+            object.__setattr__(self, name, bool(getattr(self, name)))
+        object.__setattr__(self, "residual", float(self.residual))
+        object.__setattr__(self, "conditioning", float(self.conditioning))
+
+    @property
+    def pieces(self) -> range:
+        """The pieces of the section."""
+        return range(self.first_piece, self.last_piece + 1)
+
+    @property
+    def magnitude(self) -> float:
+        """``|force|`` in N."""
+        return float(np.linalg.norm(self.force))
+
+    @property
+    def tangential_force(self) -> float:
+        """Component of the force along the local tangent (N)."""
+        return float(self.force @ self.tangent)
+
+    def to_dict(self) -> dict[str, Any]:
+        out = {f.name: _jsonable(getattr(self, f.name)) for f in fields(self)}
+        out["magnitude"] = self.magnitude
+        return out
+
+
+@dataclass(frozen=True, eq=False)
+class Estimate:
+    """Forces along a rod estimated from its shape.
+
+    Attributes
+    ----------
+    contacts : tuple of Contact
+        Every disturbed section, clamps included, in order along the rod.
+    disturbed : ndarray of bool, shape (n,)
+        Pieces classified disturbed.
+    internal_forces : ndarray, shape (n, 3)
+        Folded internal force ``G^i`` beyond each piece (N); on disturbed pieces, the value of
+        the undisturbed run that follows (the force beyond the section).
+    status : Status
+    method : str
+        The estimation method.
+    twist : str
+        How twist was handled: ``"given"`` (frames or torques given), ``"solve"`` or ``"zero"``.
+    twist_angles : ndarray, shape (n-1,) or None
+        Solved twist angle at each joint (rad), positions-only ``twist="solve"``.
+    diagnostics : Mapping
+        Method-specific scalars (residuals, solver status, solve time, iterations, ...).
+    """
+
+    contacts: tuple[Contact, ...]
+    disturbed: NDArray[np.bool_]
+    internal_forces: NDArray[np.float64]
+    status: Status
+    method: str
+    twist: str = "given"
+    twist_angles: NDArray[np.float64] | None = None
+    diagnostics: Mapping[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "contacts", tuple(self.contacts))
+        d = np.array(self.disturbed, dtype=bool, copy=True)
+        d.setflags(write=False)
+        object.__setattr__(self, "disturbed", d)
+        object.__setattr__(self, "internal_forces", _frozen_array(self.internal_forces))
+        if self.twist_angles is not None:
+            object.__setattr__(self, "twist_angles", _frozen_array(self.twist_angles))
+        object.__setattr__(self, "diagnostics", dict(self.diagnostics))
+
+    @property
+    def success(self) -> bool:
+        """Whether the estimate can be used (``status.success``)."""
+        return self.status.success
+
+    @property
+    def external_contacts(self) -> tuple[Contact, ...]:
+        """Contacts that are not clamps."""
+        return tuple(c for c in self.contacts if not c.clamp)
+
+    def to_dict(self) -> dict[str, Any]:
+        """A JSON-serialisable dictionary of the whole estimate."""
+        return {
+            "method": self.method,
+            "success": self.success,
+            "status": self.status.to_dict(),
+            "twist": self.twist,
+            "contacts": [c.to_dict() for c in self.contacts],
+            "disturbed": self.disturbed.tolist(),
+            "internal_forces": _jsonable(self.internal_forces),
+            "twist_angles": _jsonable(self.twist_angles),
+            "diagnostics": _jsonable(self.diagnostics),
+        }

@@ -1,0 +1,405 @@
+"""The discretised rod: nodes, pieces, material frames and material constants.
+
+Conventions (DESIGN.md section 2): nodes ``x_0 .. x_n`` have shape ``(n+1, 3)``; piece ``i``
+(``i = 0 .. n-1``) is the edge ``e^i = x_{i+1} - x_i`` with length ``l_i`` and unit tangent
+``t^i``; joint ``j = 1 .. n-1`` sits at node ``x_j`` between pieces ``j-1`` and ``j``.
+Frames are world-from-piece rotation matrices of shape ``(n, 3, 3)`` whose column 0 is the
+piece tangent (MuJoCo's cable body frame).  All quantities are SI.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+__all__ = [
+    "Material",
+    "Rod",
+    "frames_from_quaternions",
+    "minimal_rotations",
+    "zero_twist_frames",
+]
+
+FloatArray = NDArray[np.float64]
+
+#: Frames whose columns are orthonormal to this tolerance are accepted (and re-orthonormalised).
+_ORTHO_TOL = 1e-5
+#: A frame whose column 0 is within this angle (rad) of the tangent is corrected by the minimal
+#: rotation (a shearable simulator such as a Cosserat rod gives small misalignments); beyond it
+#: the frames are rejected.
+_MAX_FRAME_MISALIGNMENT = 0.2
+
+
+def _as_float_array(value: ArrayLike, name: str) -> FloatArray:
+    try:
+        arr = np.array(value, dtype=np.float64, copy=True)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{name} must be a numeric array, got {type(value).__name__}") from exc
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"{name} must be finite (no NaN or inf)")
+    return arr
+
+
+def _check_scalar(value: Any, name: str, *, positive: bool, allow_zero: bool = False) -> float:
+    try:
+        v = float(value)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{name} must be a real number, got {value!r}") from exc
+    if not math.isfinite(v):
+        raise ValueError(f"{name} must be finite, got {v}")
+    if positive and (v < 0 or (v == 0 and not allow_zero)):
+        expected = ">= 0" if allow_zero else "> 0"
+        raise ValueError(f"{name} must be {expected}, got {v}")
+    return v
+
+
+@dataclass(frozen=True)
+class Material:
+    """Elastic and inertial constants of a rod with a straight rest shape.
+
+    Parameters
+    ----------
+    bend_stiffness : float
+        Bending stiffness ``EI`` in N·m² (> 0).
+    twist_stiffness : float
+        Torsional stiffness ``GJ`` in N·m² (> 0).
+    mass_per_length : float
+        Linear density in kg/m (>= 0); the weight of piece ``i`` is
+        ``mass_per_length * l_i * g``.
+    """
+
+    bend_stiffness: float
+    twist_stiffness: float
+    mass_per_length: float = 0.0
+
+    def __post_init__(self) -> None:
+        object.__setattr__(
+            self, "bend_stiffness", _check_scalar(self.bend_stiffness, "bend_stiffness", positive=True)
+        )
+        object.__setattr__(
+            self,
+            "twist_stiffness",
+            _check_scalar(self.twist_stiffness, "twist_stiffness", positive=True),
+        )
+        object.__setattr__(
+            self,
+            "mass_per_length",
+            _check_scalar(self.mass_per_length, "mass_per_length", positive=True, allow_zero=True),
+        )
+
+    @classmethod
+    def round(
+        cls, radius: float, youngs_modulus: float, shear_modulus: float, density: float = 0.0
+    ) -> Material:
+        """Material of a solid round section.
+
+        ``I = π r⁴ / 4`` and ``J = π r⁴ / 2``, so ``EI = E π r⁴ / 4``, ``GJ = G π r⁴ / 2`` and
+        ``mass_per_length = ρ π r²`` (MuJoCo's cable plugin: config ``bend`` is ``E`` and
+        ``twist`` is ``G``).
+
+        Parameters
+        ----------
+        radius : float
+            Section radius in m (> 0).
+        youngs_modulus : float
+            ``E`` in Pa (> 0).
+        shear_modulus : float
+            ``G`` in Pa (> 0).
+        density : float
+            ``ρ`` in kg/m³ (>= 0).
+        """
+        r = _check_scalar(radius, "radius", positive=True)
+        e_mod = _check_scalar(youngs_modulus, "youngs_modulus", positive=True)
+        g_mod = _check_scalar(shear_modulus, "shear_modulus", positive=True)
+        rho = _check_scalar(density, "density", positive=True, allow_zero=True)
+        second_moment = math.pi * r**4 / 4.0
+        return cls(
+            bend_stiffness=e_mod * second_moment,
+            twist_stiffness=g_mod * 2.0 * second_moment,
+            mass_per_length=rho * math.pi * r**2,
+        )
+
+    def scaled(self, k: float) -> Material:
+        """The same material with both stiffnesses multiplied by ``k`` (mass unchanged)."""
+        k = _check_scalar(k, "k", positive=True)
+        return Material(self.bend_stiffness * k, self.twist_stiffness * k, self.mass_per_length)
+
+
+def minimal_rotations(a: FloatArray, b: FloatArray) -> FloatArray:
+    """Minimal rotations taking unit vectors ``a`` onto unit vectors ``b``.
+
+    Parameters
+    ----------
+    a, b : ndarray, shape (m, 3)
+        Unit vectors; ``a[k]`` and ``b[k]`` must not be antiparallel.
+
+    Returns
+    -------
+    ndarray, shape (m, 3, 3)
+        ``R[k] @ a[k] == b[k]``, rotation about ``a × b`` (parallel transport).
+    """
+    v = np.cross(a, b)
+    c = np.einsum("ij,ij->i", a, b)
+    if np.any(c <= -1.0 + 1e-12):
+        k = int(np.argmin(c))
+        raise ValueError(f"cannot transport a frame between antiparallel directions (index {k})")
+    vx = np.zeros((a.shape[0], 3, 3))
+    vx[:, 0, 1], vx[:, 0, 2] = -v[:, 2], v[:, 1]
+    vx[:, 1, 0], vx[:, 1, 2] = v[:, 2], -v[:, 0]
+    vx[:, 2, 0], vx[:, 2, 1] = -v[:, 1], v[:, 0]
+    return np.eye(3)[None] + vx + (vx @ vx) / (1.0 + c)[:, None, None]
+
+
+def _default_first_frame(t0: FloatArray) -> FloatArray:
+    """A frame with column 0 = ``t0``: the minimal rotation of the world axes taking x to ``t0``."""
+    if t0[0] > -1.0 + 1e-9:
+        return minimal_rotations(np.array([[1.0, 0.0, 0.0]]), t0[None])[0]
+    # t0 points along -x: rotate by pi about z.
+    return np.diag([-1.0, -1.0, 1.0])
+
+
+def zero_twist_frames(
+    nodes: ArrayLike, first_frame: ArrayLike | None = None, twist: ArrayLike | None = None
+) -> FloatArray:
+    """Frames parallel-transported along the rod from piece 0 (zero twist), optionally twisted.
+
+    Parameters
+    ----------
+    nodes : array_like, shape (n+1, 3)
+        Node positions in m.
+    first_frame : array_like, shape (3, 3), optional
+        Frame of piece 0 (column 0 must be its tangent).  By default, the minimal rotation of
+        the world axes that takes world x to the first tangent.  The elastic couples of a zero
+        twist rod do not depend on this choice.
+    twist : array_like, shape (n-1,), optional
+        Twist angle (rad) at each joint ``j = 1 .. n-1``: frame ``j`` is the parallel transport
+        of frame ``j-1`` turned by ``twist[j-1]`` about the tangent ``t^j``.
+
+    Returns
+    -------
+    ndarray, shape (n, 3, 3)
+        World-from-piece rotations with column 0 = ``t^i``.
+    """
+    x = np.asarray(nodes, dtype=np.float64)
+    e = np.diff(x, axis=0)
+    t = e / np.linalg.norm(e, axis=1, keepdims=True)
+    n = t.shape[0]
+    frames = np.empty((n, 3, 3))
+    if first_frame is None:
+        frames[0] = _default_first_frame(t[0])
+    else:
+        frames[0] = np.asarray(first_frame, dtype=np.float64)
+    if n > 1:
+        transport = minimal_rotations(t[:-1], t[1:])
+        if twist is not None:
+            psi = np.asarray(twist, dtype=np.float64)
+            if psi.shape != (n - 1,):
+                raise ValueError(f"twist must have shape ({n - 1},), got {psi.shape}")
+            c, s_ = np.cos(psi), np.sin(psi)
+            rx = np.zeros((n - 1, 3, 3))
+            rx[:, 0, 0] = 1.0
+            rx[:, 1, 1], rx[:, 1, 2] = c, -s_
+            rx[:, 2, 1], rx[:, 2, 2] = s_, c
+        for i in range(1, n):
+            frames[i] = transport[i - 1] @ frames[i - 1]
+            if twist is not None:
+                frames[i] = frames[i] @ rx[i - 1]
+    return frames
+
+
+def frames_from_quaternions(quats: ArrayLike) -> FloatArray:
+    """World-from-body rotation matrices from MuJoCo quaternions ``(w, x, y, z)``.
+
+    Parameters
+    ----------
+    quats : array_like, shape (n, 4)
+        Body orientations (``data.xquat`` rows), any non-zero norm.
+
+    Returns
+    -------
+    ndarray, shape (n, 3, 3)
+    """
+    q = _as_float_array(quats, "quats")
+    if q.ndim != 2 or q.shape[1] != 4:
+        raise ValueError(f"quats must have shape (n, 4), got {q.shape}")
+    norm = np.linalg.norm(q, axis=1)
+    if np.any(norm < 1e-12):
+        raise ValueError("quats must be non-zero")
+    w, x, y, z = (q / norm[:, None]).T
+    r = np.empty((q.shape[0], 3, 3))
+    r[:, 0, 0] = 1 - 2 * (y * y + z * z)
+    r[:, 0, 1] = 2 * (x * y - w * z)
+    r[:, 0, 2] = 2 * (x * z + w * y)
+    r[:, 1, 0] = 2 * (x * y + w * z)
+    r[:, 1, 1] = 1 - 2 * (x * x + z * z)
+    r[:, 1, 2] = 2 * (y * z - w * x)
+    r[:, 2, 0] = 2 * (x * z - w * y)
+    r[:, 2, 1] = 2 * (y * z + w * x)
+    r[:, 2, 2] = 1 - 2 * (x * x + y * y)
+    return r
+
+
+def _validated_frames(frames: ArrayLike, tangents: FloatArray) -> FloatArray:
+    n = tangents.shape[0]
+    f = _as_float_array(frames, "frames")
+    if f.shape != (n, 3, 3):
+        raise ValueError(f"frames must have shape ({n}, 3, 3) for {n} pieces, got {f.shape}")
+    gram = np.einsum("nki,nkj->nij", f, f)
+    err = np.abs(gram - np.eye(3)).max(axis=(1, 2))
+    if np.any(err > _ORTHO_TOL):
+        k = int(np.argmax(err))
+        raise ValueError(
+            f"frames must be rotation matrices (orthonormal columns); frame {k} deviates by {err[k]:.3g}"
+        )
+    if np.any(np.linalg.det(f) < 0):
+        k = int(np.argmin(np.linalg.det(f)))
+        raise ValueError(f"frames must be proper rotations (det = +1); frame {k} has det = -1")
+    # Re-orthonormalise (polar factor) so downstream logs are exact.
+    u, _, vt = np.linalg.svd(f)
+    f = u @ vt
+    cos = np.clip(np.einsum("ni,ni->n", f[:, :, 0], tangents), -1.0, 1.0)
+    angle = np.arccos(cos)
+    if np.any(angle > _MAX_FRAME_MISALIGNMENT):
+        k = int(np.argmax(angle))
+        raise ValueError(
+            f"frame column 0 must be the piece tangent; frame {k} is {angle[k]:.3g} rad from it "
+            f"(at most {_MAX_FRAME_MISALIGNMENT} rad is corrected)"
+        )
+    # Correct small misalignments (shearable simulators) by the minimal rotation.
+    fix = minimal_rotations(f[:, :, 0], tangents)
+    return fix @ f
+
+
+@dataclass(frozen=True, eq=False)
+class Rod:
+    """A discretised rod: ``n + 1`` nodes, ``n`` pieces and their material frames.
+
+    Parameters
+    ----------
+    nodes : array_like, shape (n+1, 3)
+        Node positions in m, ``n >= 3``; no zero-length piece.
+    frames : array_like, shape (n, 3, 3), optional
+        World-from-piece rotations, column 0 along the piece.  ``None`` means zero twist:
+        frames parallel-transported from piece 0 (all a camera can assume).  Frames whose first
+        column is slightly off the tangent are corrected by the minimal rotation.
+
+    Attributes
+    ----------
+    nodes : ndarray, shape (n+1, 3)
+    frames : ndarray, shape (n, 3, 3)
+    frames_given : bool
+        Whether the frames came from the caller (twist known) or were built with zero twist.
+    """
+
+    nodes: FloatArray
+    frames: FloatArray = field(repr=False)
+    frames_given: bool = False
+
+    def __init__(self, nodes: ArrayLike, frames: ArrayLike | None = None) -> None:
+        x = _as_float_array(nodes, "nodes")
+        if x.ndim != 2 or x.shape[1] != 3:
+            raise ValueError(f"nodes must have shape (n+1, 3), got {x.shape}")
+        if x.shape[0] < 4:
+            raise ValueError(
+                f"a rod needs at least 3 pieces (4 nodes), got {max(x.shape[0] - 1, 0)} pieces"
+            )
+        e = np.diff(x, axis=0)
+        lengths = np.linalg.norm(e, axis=1)
+        scale = float(lengths.max())
+        if scale <= 0 or np.any(lengths <= 1e-9 * scale):
+            k = int(np.argmin(lengths))
+            raise ValueError(f"pieces must have non-zero length; piece {k} has length {lengths[k]:.3g} m")
+        t = e / lengths[:, None]
+        cos = np.einsum("ij,ij->i", t[:-1], t[1:])
+        if np.any(cos <= -1.0 + 1e-9):
+            k = int(np.argmin(cos))
+            raise ValueError(f"the rod folds back on itself at node {k + 1} (turning angle π)")
+        if frames is None:
+            f = zero_twist_frames(x)
+            given = False
+        else:
+            f = _validated_frames(frames, t)
+            given = True
+        x.setflags(write=False)
+        f.setflags(write=False)
+        object.__setattr__(self, "nodes", x)
+        object.__setattr__(self, "frames", f)
+        object.__setattr__(self, "frames_given", given)
+
+    # --- geometry -----------------------------------------------------------------------
+    @property
+    def n(self) -> int:
+        """Number of pieces."""
+        return self.nodes.shape[0] - 1
+
+    @property
+    def edges(self) -> FloatArray:
+        """Edge vectors ``e^i``, shape (n, 3), m."""
+        return np.diff(self.nodes, axis=0)
+
+    @property
+    def lengths(self) -> FloatArray:
+        """Piece lengths ``l_i``, shape (n,), m."""
+        return np.linalg.norm(self.edges, axis=1)
+
+    @property
+    def tangents(self) -> FloatArray:
+        """Unit tangents ``t^i``, shape (n, 3)."""
+        e = self.edges
+        return e / np.linalg.norm(e, axis=1, keepdims=True)
+
+    @property
+    def centres(self) -> FloatArray:
+        """Piece midpoints ``(x_i + x_{i+1}) / 2``, shape (n, 3), m."""
+        return 0.5 * (self.nodes[:-1] + self.nodes[1:])
+
+    @property
+    def arc_length(self) -> FloatArray:
+        """Arc length at each node, shape (n+1,), m (0 at ``x_0``)."""
+        return np.concatenate([[0.0], np.cumsum(self.lengths)])
+
+    def turning_angles(self) -> FloatArray:
+        """Turning angle at each joint ``j = 1 .. n-1``, shape (n-1,), rad."""
+        t = self.tangents
+        cos = np.clip(np.einsum("ij,ij->i", t[:-1], t[1:]), -1.0, 1.0)
+        return np.arccos(cos)
+
+    # --- derived rods ------------------------------------------------------------------
+    def with_frames(self, frames: ArrayLike | None) -> Rod:
+        """The same nodes with other frames (``None``: zero twist)."""
+        return Rod(self.nodes, frames)
+
+    def reversed(self) -> Rod:
+        """The same rod with its node order reversed.
+
+        Piece ``i`` becomes piece ``n-1-i``; given frames are turned by π about their normal
+        axis 2 so that column 0 follows the new direction (``[-d0, -d1, d2]``).
+        """
+        nodes = self.nodes[::-1]
+        if not self.frames_given:
+            return Rod(nodes)
+        f = self.frames[::-1].copy()
+        f[:, :, 0] *= -1.0
+        f[:, :, 1] *= -1.0
+        return Rod(nodes, f)
+
+    def transformed(self, rotation: ArrayLike, translation: ArrayLike = (0.0, 0.0, 0.0)) -> Rod:
+        """The rod moved rigidly: ``x -> R x + p`` (frames rotate with it)."""
+        r = _as_float_array(rotation, "rotation")
+        p = _as_float_array(translation, "translation")
+        if r.shape != (3, 3) or p.shape != (3,):
+            raise ValueError(f"rotation must be (3, 3) and translation (3,), got {r.shape}, {p.shape}")
+        nodes = self.nodes @ r.T + p
+        if not self.frames_given:
+            return Rod(nodes)
+        return Rod(nodes, r[None] @ self.frames)
+
+    def __repr__(self) -> str:
+        return (
+            f"Rod(n={self.n}, length={float(self.lengths.sum()):.4g} m, "
+            f"frames={'given' if self.frames_given else 'zero-twist'})"
+        )
