@@ -224,7 +224,13 @@ def estimate(
     """
     solver = _solver(method)
     problem = make_problem(
-        rod, material, gravity=gravity, torques=torques, model=model, twist=twist, noise=noise,
+        rod,
+        material,
+        gravity=gravity,
+        torques=torques,
+        model=model,
+        twist=twist,
+        noise=noise,
         clamps=clamps,
     )
     t0 = time.perf_counter()

@@ -145,7 +145,9 @@ def _der_twist_couples(rod: Rod, material: Material, kb: FloatArray) -> FloatArr
     ref = np.einsum("nij,njk->nik", transport, frames[:-1])  # parallel transport of frame j-1
     # Angle from ref column 1 to frame column 1 about t^j.
     d1_ref, d1 = ref[:, :, 1], frames[1:, :, 1]
-    m = np.arctan2(np.einsum("ij,ij->i", np.cross(d1_ref, d1), t[1:]), np.einsum("ij,ij->i", d1_ref, d1))
+    m = np.arctan2(
+        np.einsum("ij,ij->i", np.cross(d1_ref, d1), t[1:]), np.einsum("ij,ij->i", d1_ref, d1)
+    )
     ell = rod.lengths
     dE_dm = 2.0 * material.twist_stiffness * m / (ell[:-1] + ell[1:])
     c = np.zeros((rod.n, 3))
@@ -191,7 +193,9 @@ def _gravity_vector(gravity: ArrayLike) -> FloatArray:
     return g
 
 
-def piece_weights(rod: Rod, material: Material, gravity: ArrayLike = (0.0, 0.0, -9.81)) -> FloatArray:
+def piece_weights(
+    rod: Rod, material: Material, gravity: ArrayLike = (0.0, 0.0, -9.81)
+) -> FloatArray:
     """Weight of each piece, ``w_i = μ l_i g``, shape (n, 3), N (acting at the piece centre)."""
     g = _gravity_vector(gravity)
     return material.mass_per_length * rod.lengths[:, None] * g[None, :]

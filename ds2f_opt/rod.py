@@ -78,7 +78,9 @@ class Material:
 
     def __post_init__(self) -> None:
         object.__setattr__(
-            self, "bend_stiffness", _check_scalar(self.bend_stiffness, "bend_stiffness", positive=True)
+            self,
+            "bend_stiffness",
+            _check_scalar(self.bend_stiffness, "bend_stiffness", positive=True),
         )
         object.__setattr__(
             self,
@@ -253,7 +255,8 @@ def _validated_frames(frames: ArrayLike, tangents: FloatArray) -> FloatArray:
     if np.any(err > _ORTHO_TOL):
         k = int(np.argmax(err))
         raise ValueError(
-            f"frames must be rotation matrices (orthonormal columns); frame {k} deviates by {err[k]:.3g}"
+            "frames must be rotation matrices (orthonormal columns); "
+            f"frame {k} deviates by {err[k]:.3g}"
         )
     if np.any(np.linalg.det(f) < 0):
         k = int(np.argmin(np.linalg.det(f)))
@@ -312,7 +315,9 @@ class Rod:
         scale = float(lengths.max())
         if scale <= 0 or np.any(lengths <= 1e-9 * scale):
             k = int(np.argmin(lengths))
-            raise ValueError(f"pieces must have non-zero length; piece {k} has length {lengths[k]:.3g} m")
+            raise ValueError(
+                f"pieces must have non-zero length; piece {k} has length {lengths[k]:.3g} m"
+            )
         t = e / lengths[:, None]
         cos = np.einsum("ij,ij->i", t[:-1], t[1:])
         if np.any(cos <= -1.0 + 1e-9):
@@ -392,7 +397,9 @@ class Rod:
         r = _as_float_array(rotation, "rotation")
         p = _as_float_array(translation, "translation")
         if r.shape != (3, 3) or p.shape != (3,):
-            raise ValueError(f"rotation must be (3, 3) and translation (3,), got {r.shape}, {p.shape}")
+            raise ValueError(
+                f"rotation must be (3, 3) and translation (3,), got {r.shape}, {p.shape}"
+            )
         nodes = self.nodes @ r.T + p
         if not self.frames_given:
             return Rod(nodes)

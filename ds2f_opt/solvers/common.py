@@ -11,6 +11,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from itertools import pairwise
 from typing import Any
 
 import numpy as np
@@ -66,7 +67,9 @@ def runs_from_mask(undisturbed: ArrayLike) -> list[tuple[int, int]]:
     return [(int(s), int(e)) for s, e in zip(starts, ends, strict=True)]
 
 
-def run_conditioning(edges: FloatArray, first: int, last: int, direction: FloatArray | None = None) -> float:
+def run_conditioning(
+    edges: FloatArray, first: int, last: int, direction: FloatArray | None = None
+) -> float:
     """Conditioning of ``[e^i]_× G = g^i`` stacked over a run (row-normalised).
 
     Returns ``σ_min / σ_max`` of the stacked unit skew matrices, or, with ``direction``, the
@@ -102,7 +105,9 @@ def position_mode(position: Any) -> str | FloatArray:
     if pts.ndim == 1:
         pts = pts[None]
     if pts.ndim != 2 or pts.shape[1] != 3 or not np.all(np.isfinite(pts)):
-        raise ValueError(f"position points must be finite with shape (3,) or (m, 3), got {pts.shape}")
+        raise ValueError(
+            f"position points must be finite with shape (3,) or (m, 3), got {pts.shape}"
+        )
     return pts
 
 
@@ -118,7 +123,7 @@ def _polyline_midpoint(nodes: FloatArray) -> FloatArray:
 def _nearest_on_polyline_to_line(nodes: FloatArray, a: FloatArray, u: FloatArray) -> FloatArray:
     """Point of the polyline ``nodes`` nearest to the line ``a + t u`` (``u`` unit)."""
     best, best_d = nodes[0], np.inf
-    for p, q in zip(nodes[:-1], nodes[1:], strict=True):
+    for p, q in pairwise(nodes):
         d = q - p
         # minimise |p + s d - a - t u|, s in [0, 1]
         w0 = p - a
@@ -183,9 +188,11 @@ def build_estimate(
     tangents = rod.tangents
     diag = dict(diagnostics or {})
     runs = sorted(runs, key=lambda r: r.first)
-    for a, b in zip(runs[:-1], runs[1:], strict=True):
+    for a, b in pairwise(runs):
         if b.first <= a.last:
-            raise RuntimeError(f"overlapping undisturbed runs {a.first}-{a.last} and {b.first}-{b.last}")
+            raise RuntimeError(
+                f"overlapping undisturbed runs {a.first}-{a.last} and {b.first}-{b.last}"
+            )
 
     if not runs:
         return Estimate(
@@ -229,7 +236,11 @@ def build_estimate(
     clamps = set(problem.clamps)
     given_points = None if isinstance(position, str) else np.asarray(position)
     assigned: dict[int, FloatArray] = {}
-    real = [i for i, (s, e, *_rest) in enumerate(sections) if e >= s and not clamps & set(range(s, e + 1))]
+    real = [
+        i
+        for i, (s, e, *_rest) in enumerate(sections)
+        if e >= s and not clamps & set(range(s, e + 1))
+    ]
     if given_points is not None and real:
         for p in given_points:
             dists = []
@@ -258,7 +269,11 @@ def build_estimate(
             fn2 = float(f @ f)
             if i in assigned:
                 point = assigned[i]
-            elif is_clamp or position == "midpoint" or fn2 <= (1e-12 * scale / rod.lengths.mean()) ** 2:
+            elif (
+                is_clamp
+                or position == "midpoint"
+                or fn2 <= (1e-12 * scale / rod.lengths.mean()) ** 2
+            ):
                 point = _polyline_midpoint(nodes)
             else:
                 a = np.cross(f, h) / fn2
@@ -269,11 +284,15 @@ def build_estimate(
         tangent = tangent / tn if tn > 0 else tangents[min(max(first, 0), n - 1)]
         res = max(run_res[b] for b in bounds)
         cond = min(run_cond[b] for b in bounds)
-        tang_ratio = min(run_conditioning(edges, runs[b].first, runs[b].last, tangent) for b in bounds)
+        tang_ratio = min(
+            run_conditioning(edges, runs[b].first, runs[b].last, tangent) for b in bounds
+        )
         std = None if force_std is None else force_std.get(first)
         weak = tang_ratio < TANGENTIAL_WEAK_RATIO
         if std is not None:
-            weak = weak or float(np.abs(std @ tangent)) > 0.25 * max(float(np.linalg.norm(f)), 1e-300)
+            weak = weak or float(np.abs(std @ tangent)) > 0.25 * max(
+                float(np.linalg.norm(f)), 1e-300
+            )
         contacts.append(
             Contact(
                 first_piece=first,
