@@ -152,7 +152,7 @@ def simulate(scene: ElasticaScene, *, tol_v: float = 1e-7, tol_w: float = 1e-5) 
             self.idx = np.asarray(idx, dtype=np.int64)
             self.forces = np.asarray(forces, dtype=np.float64).reshape(-1, 3)
 
-        def apply_forces(self, system, time=0.0) -> None:  # noqa: ANN001
+        def apply_forces(self, system, time=0.0) -> None:
             for k, f in zip(self.idx, self.forces, strict=True):
                 system.external_forces[:, k] += f
 
