@@ -1,0 +1,419 @@
+"""MuJoCo cable simulation: build a scene, apply loads, settle, read the statics.
+
+The only module of ds2f_opt that imports :mod:`mujoco` (DESIGN.md section 1).  Facts it relies
+on (DESIGN.md section 7, checked in ``tests/test_sim.py``):
+
+- the composite cable's bodies ``B_first, B_1, .., B_last`` form one parent→child chain; body
+  origin = node ``x_i`` (``data.xpos``, not the centre of mass ``xipos``), local x along the
+  piece;
+- the cable plugin adds pure couples to ``qfrc_passive``; its share is ``qfrc_passive -
+  qfrc_spring - qfrc_damper - qfrc_gravcomp - qfrc_fluid``;
+- after ``mj_rnePostConstraint`` the force on piece ``i`` from piece ``i+1`` is
+  ``-cfrc_int[i+1]`` (force rows); ``cfrc_ext`` holds the clamp (weld) and applied wrenches;
+- ``xfrc_applied`` acts at the body's centre of mass ``xipos``.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Iterable, Sequence
+from typing import Literal
+
+import mujoco
+import numpy as np
+
+from ..mechanics import folded_rhs, piece_weights, weight_beyond
+from ..rod import FloatArray, Rod, frames_from_quaternions
+from .groundtruth import GroundTruth
+from .scene import Load, SceneSpec, SettleAids, piece_body_name, scene_xml
+
+__all__ = ["CableSim", "SettleError", "simulate", "simulator_couples"]
+
+
+class SettleError(RuntimeError):
+    """The scene did not reach static equilibrium within ``max_steps``."""
+
+
+def _chain(model: mujoco.MjModel) -> tuple[np.ndarray, FloatArray]:
+    """Body ids of the cable pieces (in order) and the piece lengths (m)."""
+    first = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, "B_first")
+    if first < 0:
+        raise ValueError("model has no cable composite body 'B_first'")
+    ids = [first]
+    children = {int(p): b for b, p in enumerate(model.body_parentid) if b > 0}
+    while ids[-1] in children:
+        ids.append(children[ids[-1]])
+    ids_arr = np.array(ids, dtype=np.int64)
+    lengths = np.empty(len(ids))
+    lengths[:-1] = model.body_pos[ids_arr[1:], 0]
+    tip = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, "S_last")
+    lengths[-1] = model.site_pos[tip, 0]
+    return ids_arr, lengths
+
+
+def simulator_couples(
+    model: mujoco.MjModel, data: mujoco.MjData, bodies: np.ndarray | None = None
+) -> FloatArray:
+    """The cable plugin's elastic couple ON each piece, world frame, shape (n, 3), N·m.
+
+    The plugin applies pure couples ``c^i`` to the bodies, so its share of
+    ``qfrc_passive`` at the 3 rotational dofs of body ``j`` (ball joint, or the rotational
+    part of the first body's free joint; both in the body frame) is ``R_j^T Σ_{k>=j} c^k``.
+    Requires ``mj_forward`` (or at least the passive stage) on ``data``.
+
+    Parameters
+    ----------
+    model, data : mujoco.MjModel, mujoco.MjData
+    bodies : ndarray of int, shape (n,), optional
+        Body ids of the pieces in order (default: the ``B_first`` chain).
+    """
+    if bodies is None:
+        bodies, _ = _chain(model)
+    plugin = (
+        data.qfrc_passive
+        - data.qfrc_spring
+        - data.qfrc_damper
+        - data.qfrc_gravcomp
+        - data.qfrc_fluid
+    )
+    n = len(bodies)
+    suffix = np.empty((n, 3))
+    for k, b in enumerate(bodies):
+        jnt = model.body_jntadr[b]
+        if model.body_jntnum[b] != 1:
+            raise ValueError(f"body {b} must have exactly one joint, has {model.body_jntnum[b]}")
+        adr = model.jnt_dofadr[jnt]
+        jtype = model.jnt_type[jnt]
+        if jtype == mujoco.mjtJoint.mjJNT_FREE:
+            adr += 3
+        elif jtype != mujoco.mjtJoint.mjJNT_BALL:
+            raise ValueError(f"body {b} must have a ball or free joint, has type {jtype}")
+        rot = data.xmat[b].reshape(3, 3)
+        suffix[k] = rot @ plugin[adr : adr + 3]
+    c = suffix.copy()
+    c[:-1] -= suffix[1:]
+    return c
+
+
+class CableSim:
+    """A MuJoCo cable scene with loads, stepped towards static equilibrium.
+
+    Parameters
+    ----------
+    spec : SceneSpec
+    aids : SettleAids, optional
+    loads : sequence of Load, optional
+    vertices : array_like, shape (n+1, 3), optional
+        Start shape (default: the spec's, :func:`ds2f_opt.sim.scene.initial_nodes`).
+
+    Attributes
+    ----------
+    spec : SceneSpec
+    aids : SettleAids
+    xml : str
+        The MJCF string.
+    model : mujoco.MjModel
+    data : mujoco.MjData
+    bodies : ndarray of int, shape (n,)
+        MuJoCo body id of each piece.
+    lengths : ndarray, shape (n,)
+        Piece lengths, m.
+    steps_taken : int
+        Steps since construction.
+    """
+
+    def __init__(
+        self,
+        spec: SceneSpec,
+        aids: SettleAids | None = None,
+        loads: Sequence[Load] = (),
+        vertices: FloatArray | None = None,
+    ) -> None:
+        if not isinstance(spec, SceneSpec):
+            raise ValueError(f"spec must be a SceneSpec, got {type(spec).__name__}")
+        self.spec = spec
+        self.aids = SettleAids() if aids is None else aids
+        if not isinstance(self.aids, SettleAids):
+            raise ValueError(f"aids must be a SettleAids, got {type(self.aids).__name__}")
+        self.xml = scene_xml(spec, self.aids, vertices)
+        self.model = mujoco.MjModel.from_xml_string(self.xml)
+        self.data = mujoco.MjData(self.model)
+        self.bodies, self.lengths = _chain(self.model)
+        if len(self.bodies) != spec.n_pieces:
+            raise RuntimeError(f"composite has {len(self.bodies)} pieces, expected {spec.n_pieces}")
+        self._piece_of_body = {int(b): i for i, b in enumerate(self.bodies)}
+        self._tip_site = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_SITE, "S_last")
+        self._clamp_eq = np.array(
+            [
+                mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_EQUALITY, f"clamp{k}")
+                for k in range(len(spec.clamp_pieces))
+            ],
+            dtype=np.int64,
+        )
+        self.steps_taken = 0
+        self._loads: tuple[Load, ...] = ()
+        self.set_loads(loads)
+        mujoco.mj_forward(self.model, self.data)
+
+    # --- bookkeeping ----------------------------------------------------------------
+    @property
+    def n(self) -> int:
+        """Number of pieces."""
+        return int(self.spec.n_pieces)
+
+    @property
+    def loads(self) -> tuple[Load, ...]:
+        """The loads currently applied."""
+        return self._loads
+
+    def piece_of_body(self, body_id: int) -> int | None:
+        """Piece index of a MuJoCo body id, or ``None`` if the body is not a cable piece."""
+        return self._piece_of_body.get(int(body_id))
+
+    def body_of_piece(self, piece: int) -> int:
+        """MuJoCo body id of piece ``piece``."""
+        if not 0 <= int(piece) < self.n:
+            raise ValueError(f"piece must be in [0, {self.n}), got {piece}")
+        return int(self.bodies[int(piece)])
+
+    def body_name(self, piece: int) -> str:
+        """MuJoCo body name of piece ``piece``."""
+        self.body_of_piece(piece)
+        return piece_body_name(int(piece), self.n)
+
+    def set_loads(self, loads: Iterable[Load]) -> None:
+        """Replace the applied loads (validated against the scene)."""
+        loads = tuple(loads)
+        for load in loads:
+            if not isinstance(load, Load):
+                raise ValueError(f"loads must be Load instances, got {type(load).__name__}")
+            if not 0 <= load.piece < self.n:
+                raise ValueError(
+                    f"load piece must be in [0, {self.n}) for a {self.n}-piece wire, "
+                    f"got {load.piece}"
+                )
+        self._loads = loads
+        self._apply_loads()
+
+    # --- loads and stepping ---------------------------------------------------------
+    def load_points(self) -> FloatArray:
+        """Current application points ``x_i + r e^i`` of the loads, shape (K, 3), m."""
+        pts = np.empty((len(self._loads), 3))
+        for k, load in enumerate(self._loads):
+            b = self.bodies[load.piece]
+            axis = self.data.xmat[b].reshape(3, 3)[:, 0]
+            pts[k] = self.data.xpos[b] + load.fraction * self.lengths[load.piece] * axis
+        return pts
+
+    def _apply_loads(self) -> None:
+        """Write ``xfrc_applied`` from the loads and the current kinematics.
+
+        ``xfrc_applied`` acts at the body's centre of mass, so a force ``f`` at ``p`` comes
+        with the couple ``(p - xipos) × f``, plus the load's own couple.
+        """
+        xfrc = self.data.xfrc_applied
+        xfrc[:] = 0.0
+        if not self._loads:
+            return
+        pts = self.load_points()
+        for load, p in zip(self._loads, pts, strict=True):
+            b = self.bodies[load.piece]
+            f = np.asarray(load.force)
+            xfrc[b, :3] += f
+            xfrc[b, 3:] += np.cross(p - self.data.xipos[b], f) + np.asarray(load.couple)
+
+    def step(self, k: int = 1) -> None:
+        """Advance ``k`` steps, re-applying the loads at the moved points before each."""
+        if k < 0:
+            raise ValueError(f"k must be >= 0, got {k}")
+        m, d = self.model, self.data
+        if not self._loads:
+            mujoco.mj_step(m, d, nstep=int(k)) if k else None
+            self.steps_taken += int(k)
+            return
+        for _ in range(int(k)):
+            self._apply_loads()
+            mujoco.mj_step(m, d)
+        self.steps_taken += int(k)
+
+    def max_qvel(self) -> float:
+        """``max |qvel|`` (rad/s for the ball joints, m/s and rad/s for the free joint)."""
+        return float(np.abs(self.data.qvel).max())
+
+    def settle(
+        self, tol: float = 1e-6, max_steps: int = 20000, check_every: int = 10
+    ) -> tuple[int, bool]:
+        """Step until ``max |qvel| < tol`` or ``max_steps``; returns (steps, converged)."""
+        if not tol > 0:
+            raise ValueError(f"tol must be > 0, got {tol}")
+        if max_steps < 0:
+            raise ValueError(f"max_steps must be >= 0, got {max_steps}")
+        taken = 0
+        while taken < max_steps:
+            k = min(check_every, max_steps - taken)
+            self.step(k)
+            taken += k
+            if self.max_qvel() < tol:
+                return taken, True
+        return taken, self.max_qvel() < tol
+
+    def forward(self) -> None:
+        """Recompute all derived quantities (kinematics, forces, constraint and body wrenches)
+        at the current state, with the loads re-applied at the current points."""
+        m, d = self.model, self.data
+        mujoco.mj_forward(m, d)
+        if self._loads:
+            self._apply_loads()
+            mujoco.mj_forward(m, d)
+        mujoco.mj_rnePostConstraint(m, d)
+
+    # --- readings (call forward() first for consistent values) ---------------------
+    def nodes(self) -> FloatArray:
+        """Node positions, shape (n+1, 3), m: body origins plus the last piece's tip."""
+        x = np.empty((self.n + 1, 3))
+        x[:-1] = self.data.xpos[self.bodies]
+        x[-1] = self.data.site_xpos[self._tip_site]
+        return x
+
+    def frames(self) -> FloatArray:
+        """World-from-piece rotations, shape (n, 3, 3), from ``xquat``."""
+        return frames_from_quaternions(self.data.xquat[self.bodies])
+
+    def couples(self) -> FloatArray:
+        """The plugin's elastic couple ON each piece, shape (n, 3), N·m.
+
+        See :func:`simulator_couples`.
+        """
+        return simulator_couples(self.model, self.data, self.bodies)
+
+    def internal_forces(self) -> FloatArray:
+        """``F^i``, force ON piece ``i`` from piece ``i+1``, shape (n, 3), N; ``F^{n-1} = 0``.
+
+        Needs ``mj_rnePostConstraint`` (done by :meth:`forward`).
+        """
+        f = np.zeros((self.n, 3))
+        f[:-1] = -self.data.cfrc_int[self.bodies[1:], 3:]
+        return f
+
+    def clamp_reactions(self) -> tuple[FloatArray, FloatArray]:
+        """Force and couple of each clamp ON its piece, shapes (C, 3) and (C, 3).
+
+        The couple is about the piece's first node ``x_i``.  Taken from ``cfrc_ext`` (after
+        ``mj_rnePostConstraint``) minus the applied ``xfrc_applied`` of loads on that piece.
+        """
+        d = self.data
+        forces = np.empty((len(self.spec.clamp_pieces), 3))
+        couples = np.empty_like(forces)
+        for k, piece in enumerate(self.spec.clamp_pieces):
+            b = self.bodies[piece]
+            root = self.model.body_rootid[b]
+            com = d.subtree_com[root]
+            ext = d.cfrc_ext[b]
+            f = ext[3:] - d.xfrc_applied[b, :3]
+            # cfrc_ext is a spatial force about the subtree centre of mass of the root body;
+            # xfrc_applied is about the body's centre of mass xipos.
+            tau_com = ext[:3] - (
+                d.xfrc_applied[b, 3:] + np.cross(d.xipos[b] - com, d.xfrc_applied[b, :3])
+            )
+            forces[k] = f
+            couples[k] = tau_com + np.cross(com - d.xpos[b], f)
+        return forces, couples
+
+    def balance_residual(self) -> float:
+        """``max |e^i × G^i - g^i| / max |c|`` over unloaded, unclamped pieces (DESIGN.md §4)."""
+        rod = Rod(self.nodes(), self.frames())
+        mat = self.spec.material
+        c = self.couples()
+        w = piece_weights(rod, mat, self.spec.gravity)
+        g = folded_rhs(rod, c, w)
+        big_g = self.internal_forces() - weight_beyond(w)
+        res = np.cross(rod.edges, big_g) - g
+        mask = np.ones(self.n, dtype=bool)
+        mask[[ld.piece for ld in self._loads]] = False
+        mask[list(self.spec.clamp_pieces)] = False
+        if not mask.any():
+            return 0.0
+        scale = float(np.abs(c).max())
+        return float(np.abs(res[mask]).max() / scale) if scale > 0 else float("inf")
+
+    def snapshot(
+        self, steps: int | None = None, wall_time_s: float = 0.0, tol: float = float("nan")
+    ) -> GroundTruth:
+        """The current state as a :class:`GroundTruth` (calls :meth:`forward` first)."""
+        self.forward()
+        mat = self.spec.material
+        cf, cc = self.clamp_reactions()
+        k = len(self._loads)
+        max_qvel = self.max_qvel()
+        return GroundTruth(
+            nodes=self.nodes(),
+            frames=self.frames(),
+            couples=self.couples(),
+            internal_forces=self.internal_forces(),
+            load_pieces=np.array([ld.piece for ld in self._loads], dtype=np.int64),
+            load_fractions=np.array([ld.fraction for ld in self._loads], dtype=np.float64),
+            load_points=self.load_points().reshape(k, 3),
+            load_forces=np.array([ld.force for ld in self._loads], dtype=np.float64).reshape(k, 3),
+            load_couples=np.array([ld.couple for ld in self._loads], dtype=np.float64).reshape(
+                k, 3
+            ),
+            clamp_pieces=np.array(self.spec.clamp_pieces, dtype=np.int64),
+            clamp_forces=cf,
+            clamp_couples=cc,
+            bend_stiffness=mat.bend_stiffness,
+            twist_stiffness=mat.twist_stiffness,
+            mass_per_length=mat.mass_per_length,
+            gravity=np.array(self.spec.gravity),
+            kind=self.spec.kind,
+            n=self.n,
+            steps=self.steps_taken if steps is None else steps,
+            wall_time_s=wall_time_s,
+            max_qvel=max_qvel,
+            converged=bool(max_qvel < tol),
+            balance_residual=self.balance_residual(),
+            tol=tol,
+            spec_json=self.spec.to_json(),
+            aids_json=self.aids.to_json(),
+        )
+
+
+def simulate(
+    spec: SceneSpec,
+    loads: Sequence[Load] = (),
+    tol: float = 1e-6,
+    max_steps: int = 20000,
+    aids: SettleAids | None = None,
+    *,
+    on_failure: Literal["record", "raise"] = "record",
+) -> GroundTruth:
+    """Build a scene, apply the loads and settle it to static equilibrium.
+
+    Parameters
+    ----------
+    spec : SceneSpec
+    loads : sequence of Load
+    tol : float
+        Settled when ``max |qvel| < tol`` (rad/s).
+    max_steps : int
+        Step budget.
+    aids : SettleAids, optional
+    on_failure : {"record", "raise"}
+        When ``max_steps`` is reached unsettled: return the state with
+        ``converged=False`` ("record") or raise :class:`SettleError`.
+
+    Returns
+    -------
+    GroundTruth
+    """
+    if on_failure not in ("record", "raise"):
+        raise ValueError(f"on_failure must be 'record' or 'raise', got {on_failure!r}")
+    sim = CableSim(spec, aids, loads)
+    t0 = time.perf_counter()
+    steps, ok = sim.settle(tol=tol, max_steps=max_steps)
+    wall = time.perf_counter() - t0
+    if not ok and on_failure == "raise":
+        raise SettleError(
+            f"{spec.kind} scene ({spec.n_pieces} pieces) did not settle to max|qvel| < {tol} "
+            f"in {max_steps} steps (max|qvel| = {sim.max_qvel():.3g})"
+        )
+    return sim.snapshot(steps=steps, wall_time_s=wall, tol=tol)
