@@ -1,0 +1,833 @@
+"""``ds2f-opt``: a thin command line over the ds2f_opt API.
+
+Subcommands::
+
+    ds2f-opt estimate FILE [material] [--method svd|convex|fit] [--pieces N] [--smooth M] ...
+    ds2f-opt simulate [--scene clamped|dangling] --force PIECE FX FY FZ ... --out gt.npz
+    ds2f-opt demo [--out demo.png]
+    ds2f-opt experiment NAME [--quick] [--workers N] [--out DIR]
+    ds2f-opt live [--headless --steps N --frames DIR]
+
+Exit codes: 0 success; 1 an estimation did not succeed; 2 bad usage or input (one line on
+stderr, no traceback).  Heavy modules (MuJoCo, matplotlib, tqdm, cvxpy) are imported only by
+the subcommands that need them.  See ``docs/cli.md``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any, NoReturn, TextIO
+
+import numpy as np
+
+from . import io as dio
+from .estimate import METHODS, estimate
+from .results import Estimate
+from .rod import Material, Rod
+
+__all__ = ["EXIT_BAD_INPUT", "EXIT_NOT_SUCCESSFUL", "EXIT_OK", "build_parser", "main"]
+
+EXIT_OK = 0
+EXIT_NOT_SUCCESSFUL = 1
+EXIT_BAD_INPUT = 2
+
+PROG = "ds2f-opt"
+
+
+class UsageError(ValueError):
+    """Bad command-line usage (exit 2)."""
+
+
+class _Parser(argparse.ArgumentParser):
+    """An ArgumentParser whose errors are one line on stderr and exit code 2."""
+
+    def error(self, message: str) -> NoReturn:
+        sys.stderr.write(f"{PROG}: error: {message} (see '{self.prog} --help')\n")
+        raise SystemExit(EXIT_BAD_INPUT)
+
+
+# --------------------------------------------------------------------------------------------
+# Argument parsing
+# --------------------------------------------------------------------------------------------
+def _positive_int(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from exc
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {v}")
+    return v
+
+
+def _finite(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from exc
+    if not math.isfinite(v):
+        raise argparse.ArgumentTypeError(f"expected a finite number, got {text!r}")
+    return v
+
+
+def _option_value(text: str) -> tuple[str, Any]:
+    if "=" not in text:
+        raise argparse.ArgumentTypeError(f"expected KEY=VALUE, got {text!r}")
+    key, raw = text.split("=", 1)
+    try:
+        value: Any = json.loads(raw)
+    except json.JSONDecodeError:
+        value = raw
+    return key.strip().replace("-", "_"), value
+
+
+def _add_material(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group(
+        "material (either stiffnesses or a round section; default: from --truth)"
+    )
+    g.add_argument("--bend-stiffness", type=_finite, metavar="EI", help="EI in N·m²")
+    g.add_argument("--twist-stiffness", type=_finite, metavar="GJ", help="GJ in N·m²")
+    g.add_argument("--mass-per-length", type=_finite, metavar="MU", help="kg/m (default 0)")
+    g.add_argument("--radius", type=_finite, metavar="R", help="section radius in m")
+    g.add_argument("--youngs-modulus", type=_finite, metavar="E", help="E in Pa")
+    g.add_argument("--shear-modulus", type=_finite, metavar="G", help="G in Pa")
+    g.add_argument("--density", type=_finite, metavar="RHO", help="kg/m³ (default 0)")
+
+
+def _add_estimator(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("estimator")
+    g.add_argument("--method", choices=sorted(METHODS), default="svd")
+    g.add_argument(
+        "--model",
+        choices=("cable", "der"),
+        default="cable",
+        help="elastic model of the couples (default cable)",
+    )
+    g.add_argument(
+        "--twist",
+        choices=("solve", "zero"),
+        default=None,
+        help="positions only: solve the twist (default) or assume none (the paper)",
+    )
+    g.add_argument(
+        "--position",
+        choices=("zero_torque", "midpoint"),
+        default=None,
+        help="point/torque mode of the contacts (default: the method's)",
+    )
+    g.add_argument(
+        "--noise",
+        type=_finite,
+        default=None,
+        metavar="SIGMA",
+        help="node noise σ in m (always metres), for smoothing and the method",
+    )
+    g.add_argument(
+        "--clamps",
+        nargs="+",
+        default=None,
+        metavar="PIECE",
+        help="pieces held by clamps (indices of the estimated rod, or 'ends')",
+    )
+    g.add_argument(
+        "--gravity",
+        nargs=3,
+        type=_finite,
+        default=None,
+        metavar=("GX", "GY", "GZ"),
+        help="m/s² (default 0 0 -9.81, or from --truth)",
+    )
+    g.add_argument(
+        "--option",
+        action="append",
+        type=_option_value,
+        default=[],
+        metavar="KEY=VALUE",
+        help="a method option, e.g. tol_c2=1e-4 (repeatable)",
+    )
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The ``ds2f-opt`` argument parser."""
+    from . import __version__
+
+    parser = _Parser(prog=PROG, description="Forces along a wire from its 3D shape.")
+    parser.add_argument("--version", action="version", version=f"{PROG} {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+    sub.required = True
+
+    # estimate
+    p = sub.add_parser(
+        "estimate",
+        help="estimate the forces from a point file",
+        description="Estimate the external forces on a wire from an ordered "
+        "list of 3D points (or a sequence of them, frame by frame).",
+    )
+    p.add_argument("file", type=Path, help=".npy, .npz, .csv, .txt or .json points")
+    p.add_argument(
+        "--units",
+        choices=sorted(dio.UNITS),
+        default="m",
+        help="length unit of the file (default m)",
+    )
+    p.add_argument("--key", default=None, help="array name in an .npz / key in a JSON object")
+    p.add_argument(
+        "--truth",
+        type=Path,
+        default=None,
+        metavar="GT.npz",
+        help="ground truth written by 'ds2f-opt simulate': material, gravity and "
+        "clamps default to it; true loads are compared and drawn",
+    )
+    p.add_argument(
+        "--pieces",
+        type=_positive_int,
+        default=None,
+        metavar="N",
+        help="resample to N equal pieces (end points kept)",
+    )
+    p.add_argument(
+        "--smooth",
+        choices=dio.SMOOTHERS,
+        default="none",
+        help="smoothing of the shape (default none; 'bending' is the best measured)",
+    )
+    p.add_argument(
+        "--smooth-weight",
+        type=_finite,
+        default=None,
+        metavar="W",
+        help="bending: λ (skips the discrepancy rule); energy: m_p in N",
+    )
+    _add_material(p)
+    _add_estimator(p)
+    g = p.add_argument_group("output")
+    g.add_argument("--json", action="store_true", help="print Estimate.to_dict() as JSON")
+    g.add_argument(
+        "--output",
+        "-o",
+        type=Path,
+        default=None,
+        help="write the JSON (lines, for a sequence) to this file",
+    )
+    g.add_argument(
+        "--plot",
+        type=Path,
+        default=None,
+        metavar="OUT.png",
+        help="draw the wire and the forces (a sequence: its last frame)",
+    )
+    g.add_argument("--quiet", "-q", action="store_true", help="no progress bar")
+    p.set_defaults(func=cmd_estimate)
+
+    # simulate
+    p = sub.add_parser(
+        "simulate",
+        help="simulate a loaded wire in MuJoCo and save it",
+        description="Build a MuJoCo scene, apply forces, settle to static "
+        "equilibrium and save the ground truth (.npz) and the points.",
+    )
+    p.add_argument("--scene", choices=("clamped", "dangling"), default="clamped")
+    p.add_argument("--pieces", type=_positive_int, default=32, metavar="N")
+    p.add_argument(
+        "--force",
+        nargs=4,
+        action="append",
+        default=[],
+        type=_finite,
+        metavar=("PIECE", "FX", "FY", "FZ"),
+        help="a force in N on a piece (repeatable)",
+    )
+    p.add_argument(
+        "--fraction",
+        type=_finite,
+        default=0.5,
+        help="point of application along the piece, 0..1 (default 0.5)",
+    )
+    p.add_argument(
+        "--out",
+        type=Path,
+        default=Path("ground_truth.npz"),
+        help="ground-truth file (.npz, default ground_truth.npz)",
+    )
+    p.add_argument(
+        "--points",
+        type=Path,
+        default=None,
+        help="also write the node positions (.csv, .npy, .npz, .json)",
+    )
+    p.add_argument(
+        "--units",
+        choices=sorted(dio.UNITS),
+        default="m",
+        help="unit of the points file (default m)",
+    )
+    p.add_argument(
+        "--noise",
+        type=_finite,
+        default=0.0,
+        metavar="SIGMA",
+        help="Gaussian noise σ in m added to the written points (default 0)",
+    )
+    p.add_argument("--seed", type=int, default=0, help="noise seed")
+    p.set_defaults(func=cmd_simulate)
+
+    # demo
+    p = sub.add_parser(
+        "demo",
+        help="simulate a pushed wire and estimate the push",
+        description="Clamped 32-piece wire pushed near its middle: simulate, "
+        "settle, estimate the force from the shape and draw it.",
+    )
+    p.add_argument("--out", type=Path, default=Path("out/demo.png"), help="PNG to write")
+    p.add_argument("--piece", type=int, default=15, help="loaded piece (default 15)")
+    p.add_argument(
+        "--force",
+        nargs=3,
+        type=_finite,
+        default=(0.0, 0.5, -0.3),
+        metavar=("FX", "FY", "FZ"),
+        help="force in N (default 0 0.5 -0.3)",
+    )
+    p.set_defaults(func=cmd_demo)
+
+    # experiment
+    p = sub.add_parser(
+        "experiment",
+        help="run a study from experiments/",
+        description="Run a named study (ds2f_opt.study.run_experiment).",
+    )
+    p.add_argument("name")
+    p.add_argument("--quick", action="store_true", help="a small, fast version")
+    p.add_argument("--workers", type=_positive_int, default=None)
+    p.add_argument("--scheduler", default=None, help="e.g. 'processes', 'dask' or an address")
+    p.add_argument("--out", type=Path, default=None, help="output directory")
+    p.set_defaults(func=cmd_experiment)
+
+    # live
+    p = sub.add_parser(
+        "live",
+        help="interactive simulation with live force arrows",
+        description="MuJoCo viewer: pull the wire with the mouse (double-click "
+        "a piece, Ctrl + right drag); estimated external (green) and clamp "
+        "(red) forces are drawn as it moves.  --headless renders a scripted "
+        "push offscreen instead.",
+    )
+    p.add_argument("--scene", choices=("clamped", "dangling"), default="clamped")
+    p.add_argument("--pieces", type=_positive_int, default=32, metavar="N")
+    p.add_argument("--method", choices=sorted(METHODS), default="svd")
+    p.add_argument(
+        "--frames-given",
+        action="store_true",
+        help="estimate with the simulator's frames (twist known)",
+    )
+    p.add_argument(
+        "--every",
+        type=_positive_int,
+        default=10,
+        help="estimate every K simulation steps (default 10)",
+    )
+    p.add_argument("--headless", action="store_true", help="offscreen scripted push")
+    p.add_argument("--steps", type=_positive_int, default=600, help="headless: steps to run")
+    p.add_argument(
+        "--frames", type=Path, default=None, metavar="DIR", help="headless: write PNG frames here"
+    )
+    p.add_argument(
+        "--frame-every",
+        type=_positive_int,
+        default=100,
+        metavar="K",
+        help="headless: a frame every K steps (default 100)",
+    )
+    p.add_argument("--size", nargs=2, type=_positive_int, default=(640, 480), metavar=("W", "H"))
+    p.set_defaults(func=cmd_live)
+    return parser
+
+
+# --------------------------------------------------------------------------------------------
+# Shared helpers
+# --------------------------------------------------------------------------------------------
+def _fmt_vec(v: Any, fmt: str = "{:+.4f}") -> str:
+    return "(" + ", ".join(fmt.format(float(x)) for x in np.asarray(v)) + ")"
+
+
+def _material(args: argparse.Namespace, truth: Any | None) -> Material:
+    stiff = (args.bend_stiffness, args.twist_stiffness)
+    section = (args.radius, args.youngs_modulus, args.shear_modulus)
+    if any(v is not None for v in stiff) and any(v is not None for v in section):
+        raise UsageError(
+            "give either --bend-stiffness/--twist-stiffness or "
+            "--radius/--youngs-modulus/--shear-modulus, not both"
+        )
+    if any(v is not None for v in stiff):
+        if args.bend_stiffness is None:
+            raise UsageError("--bend-stiffness EI is required with --twist-stiffness")
+        gj = args.twist_stiffness if args.twist_stiffness is not None else args.bend_stiffness
+        return Material(args.bend_stiffness, gj, args.mass_per_length or 0.0)
+    if any(v is not None for v in section):
+        if args.radius is None or args.youngs_modulus is None:
+            raise UsageError("--radius and --youngs-modulus are required for a round section")
+        g_mod = args.shear_modulus
+        if g_mod is None:
+            raise UsageError("--shear-modulus G is required for a round section")
+        return Material.round(args.radius, args.youngs_modulus, g_mod, args.density or 0.0)
+    if truth is not None:
+        return truth.material
+    raise UsageError(
+        "no material: give --bend-stiffness EI [--twist-stiffness GJ "
+        "--mass-per-length MU], or --radius/--youngs-modulus/--shear-modulus, "
+        "or --truth GT.npz"
+    )
+
+
+def _clamps(spec: Sequence[str] | None, n: int, truth: Any | None) -> tuple[int, ...] | None:
+    if spec is None:
+        if truth is None:
+            return None
+        n_gt = int(np.asarray(truth.nodes).shape[0] - 1)
+        pieces = [int(c) for c in np.atleast_1d(truth.clamp_pieces)]
+        if n_gt == n:
+            return tuple(pieces)
+        # Resampled: map each clamp to the piece at the same place along the rod.
+        return tuple(sorted({min(n - 1, int((c + 0.5) * n / n_gt)) for c in pieces}))
+    out: set[int] = set()
+    for item in spec:
+        if item == "ends":
+            out.update((0, n - 1))
+            continue
+        try:
+            c = int(item)
+        except ValueError as exc:
+            raise UsageError(f"--clamps takes piece indices or 'ends', got {item!r}") from exc
+        if not -n <= c < n:
+            raise UsageError(f"--clamps: piece {c} is outside the rod's {n} pieces")
+        out.add(c % n)
+    return tuple(sorted(out))
+
+
+def _load_truth(path: Path | None) -> Any | None:
+    if path is None:
+        return None
+    if not path.exists():
+        raise FileNotFoundError(f"no such file: {path}")
+    from .sim import GroundTruth
+
+    return GroundTruth.load(path)
+
+
+def _prepare_nodes(
+    points: np.ndarray, args: argparse.Namespace, clamps_spec: Any, truth: Any | None
+) -> tuple[np.ndarray, tuple[int, ...] | None]:
+    nodes = points
+    if args.pieces is not None:
+        nodes = dio.resample(nodes, args.pieces)
+    n = nodes.shape[0] - 1
+    clamps = _clamps(clamps_spec, n, truth)
+    if args.smooth != "none":
+        opts: dict[str, Any] = {}
+        if args.smooth_weight is not None:
+            opts["weight"] = args.smooth_weight
+        nodes = dio.smooth(nodes, args.smooth, noise=args.noise, clamps=clamps, **opts)
+    return nodes, clamps
+
+
+def _true_loads(truth: Any | None) -> tuple[np.ndarray, np.ndarray]:
+    if truth is None:
+        return np.zeros((0, 3)), np.zeros((0, 3))
+    return (
+        np.asarray(truth.load_points, dtype=float).reshape(-1, 3),
+        np.asarray(truth.load_forces, dtype=float).reshape(-1, 3),
+    )
+
+
+def format_estimate(
+    est: Estimate, *, true_points: np.ndarray | None = None, true_forces: np.ndarray | None = None
+) -> str:
+    """A readable table of an estimate (and of the true loads, when given)."""
+    n = est.disturbed.shape[0]
+    status = "yes" if est.success else f"NO ({est.status.code}: {est.status.message})"
+    t_ms = est.diagnostics.get("time_s")
+    head = f"method {est.method}   pieces {n}   twist {est.twist}   success {status}"
+    if isinstance(t_ms, float):
+        head += f"   time {t_ms * 1e3:.2f} ms"
+    lines = [head]
+    if est.contacts:
+        lines.append(
+            f"  {'section':>9}  {'kind':<8}  {'point (m)':<30}  {'force (N)':<30}"
+            f"  {'|f| (N)':>8}  torque (N·m)"
+        )
+    for c in est.contacts:
+        kind = "clamp" if c.clamp else ("node" if c.at_node else ("end" if c.at_end else "contact"))
+        sec = f"{c.first_piece}-{c.last_piece}"
+        flag = "  (weak along tangent)" if c.tangential_weak and not c.clamp else ""
+        lines.append(
+            f"  {sec:>9}  {kind:<8}  {_fmt_vec(c.point):<30}  {_fmt_vec(c.force):<30}"
+            f"  {c.magnitude:8.4f}  {_fmt_vec(c.torque, '{:+.2e}')}{flag}"
+        )
+    if true_points is not None and true_forces is not None and len(true_forces):
+        lines.append("true loads:")
+        ext = est.external_contacts
+        for p, f in zip(true_points, true_forces, strict=True):
+            line = f"  point {_fmt_vec(p)}  force {_fmt_vec(f)}  |f| {np.linalg.norm(f):.4f} N"
+            if ext and est.success:
+                near = min(ext, key=lambda c: float(np.linalg.norm(c.point - p)))
+                err = float(np.linalg.norm(near.force - f) / max(np.linalg.norm(f), 1e-12))
+                line += (
+                    f"  -> estimated {_fmt_vec(near.force)}  error {100 * err:.2f}%  "
+                    f"point off {1e3 * float(np.linalg.norm(near.point - p)):.1f} mm"
+                )
+            lines.append(line)
+    return "\n".join(lines)
+
+
+def _estimate_kwargs(
+    args: argparse.Namespace, clamps: tuple[int, ...] | None, truth: Any | None
+) -> dict[str, Any]:
+    gravity = args.gravity
+    if gravity is None:
+        gravity = (
+            tuple(np.asarray(truth.gravity, dtype=float))
+            if truth is not None
+            else (0.0, 0.0, -9.81)
+        )
+    kw: dict[str, Any] = {
+        "method": args.method,
+        "gravity": gravity,
+        "model": args.model,
+        "noise": args.noise,
+        "clamps": clamps,
+    }
+    if args.twist is not None:
+        kw["twist"] = args.twist
+    if args.position is not None:
+        kw["position"] = args.position
+    for key, value in args.option:
+        if key in kw or key in ("torques", "rod", "material"):
+            raise UsageError(f"--option {key}=... clashes with a dedicated flag")
+        kw[key] = value
+    return kw
+
+
+# --------------------------------------------------------------------------------------------
+# estimate
+# --------------------------------------------------------------------------------------------
+def cmd_estimate(args: argparse.Namespace, out: TextIO) -> int:
+    """``ds2f-opt estimate``."""
+    truth = _load_truth(args.truth)
+    points = dio.load_points(args.file, units=args.units, key=args.key)
+    material = _material(args, truth)
+    if args.noise is not None and args.noise < 0:
+        raise UsageError(f"--noise must be >= 0 (m), got {args.noise}")
+    if args.plot is not None and args.plot.suffix.lower() not in (".png", ".pdf", ".svg"):
+        raise UsageError(f"--plot must end in .png, .pdf or .svg, got {args.plot.name!r}")
+    frames = points[None] if points.ndim == 2 else points
+    sequence = points.ndim == 3
+    results: list[tuple[np.ndarray, Estimate]] = []
+    sink: TextIO = out
+    fh = None
+    if args.output is not None:
+        args.output.parent.mkdir(parents=True, exist_ok=True)
+        fh = args.output.open("w")
+        sink = fh
+    try:
+        iterator: Any = range(frames.shape[0])
+        if sequence:
+            from tqdm import tqdm
+
+            iterator = tqdm(
+                iterator,
+                desc="estimating",
+                unit="frame",
+                file=sys.stderr,
+                disable=args.quiet or None,
+            )
+        for t in iterator:
+            nodes, clamps = _prepare_nodes(frames[t], args, args.clamps, truth)
+            kw = _estimate_kwargs(args, clamps, truth)
+            est = estimate(Rod(nodes), material, **kw)
+            results.append((nodes, est))
+            if sequence:
+                sink.write(json.dumps({"frame": t, **est.to_dict()}) + "\n")
+        if not sequence:
+            nodes, est = results[0]
+            if args.json or fh is not None:
+                sink.write(json.dumps(est.to_dict(), indent=None if fh else 2) + "\n")
+            if not args.json:
+                tp, tf = _true_loads(truth)
+                out.write(format_estimate(est, true_points=tp, true_forces=tf) + "\n")
+    finally:
+        if fh is not None:
+            fh.close()
+    if sequence and not args.json:
+        ok = sum(e.success for _, e in results)
+        where = args.output if args.output is not None else "stdout"
+        sys.stderr.write(
+            f"{ok}/{len(results)} frames estimated successfully (JSON lines on {where})\n"
+        )
+    if args.plot is not None:
+        from .plot import save_forces
+
+        nodes, est = results[-1]
+        tp, tf = _true_loads(truth)
+        path = save_forces(
+            args.plot,
+            nodes,
+            est,
+            actual_points=tp if len(tp) else None,
+            actual_forces=tf if len(tf) else None,
+        )
+        sys.stderr.write(f"plot written to {path}\n")
+    return EXIT_OK if all(e.success for _, e in results) else EXIT_NOT_SUCCESSFUL
+
+
+# --------------------------------------------------------------------------------------------
+# simulate
+# --------------------------------------------------------------------------------------------
+def _settle_summary(gt: Any) -> str:
+    """Settling statistics of a :class:`ds2f_opt.sim.GroundTruth`, one line."""
+    parts = []
+    if hasattr(gt, "converged"):
+        parts.append("converged" if gt.converged else "NOT converged")
+    if hasattr(gt, "steps"):
+        parts.append(f"{int(gt.steps)} steps")
+    if hasattr(gt, "max_qvel"):
+        parts.append(f"max|qvel| {float(gt.max_qvel):.2g} (tol {float(gt.tol):.2g})")
+    if hasattr(gt, "balance_residual"):
+        parts.append(f"balance residual {float(gt.balance_residual):.2g}")
+    if hasattr(gt, "wall_time_s"):
+        parts.append(f"{float(gt.wall_time_s):.2f} s stepping")
+    return ", ".join(parts) if parts else "(no settle statistics)"
+
+
+def _scene_summary(spec: Any, gt: Any) -> list[str]:
+    mat = gt.material
+    nodes = np.asarray(gt.nodes)
+    length = float(np.linalg.norm(np.diff(nodes, axis=0), axis=1).sum())
+    return [
+        f"scene     {spec.kind}, {nodes.shape[0] - 1} pieces, length {length:.3f} m, "
+        f"clamped pieces {list(np.atleast_1d(gt.clamp_pieces).tolist())}",
+        f"material  EI {mat.bend_stiffness:.4g} N·m², GJ {mat.twist_stiffness:.4g} N·m², "
+        f"{mat.mass_per_length:.4g} kg/m;  gravity {_fmt_vec(gt.gravity, '{:+.2f}')} m/s²",
+    ]
+
+
+def cmd_simulate(args: argparse.Namespace, out: TextIO) -> int:
+    """``ds2f-opt simulate``."""
+    if args.noise < 0:
+        raise UsageError(f"--noise must be >= 0 (m), got {args.noise}")
+    if not 0.0 <= args.fraction <= 1.0:
+        raise UsageError(f"--fraction must be in [0, 1], got {args.fraction}")
+    if args.out.suffix.lower() != ".npz":
+        raise UsageError(f"--out must be a .npz file, got {args.out.name!r}")
+    loads_spec = []
+    for piece, fx, fy, fz in args.force:
+        if piece != int(piece) or not 0 <= piece < args.pieces:
+            raise UsageError(
+                f"--force: PIECE must be an integer in [0, {args.pieces - 1}], got {piece:g}"
+            )
+        loads_spec.append((int(piece), (fx, fy, fz)))
+    from .sim import Load, SceneSpec, simulate
+
+    spec = SceneSpec(kind=args.scene, n_pieces=args.pieces)
+    loads = [Load(piece=p, force=f, fraction=args.fraction) for p, f in loads_spec]
+    t0 = time.perf_counter()
+    gt = simulate(spec, loads)
+    elapsed = time.perf_counter() - t0
+    for line in _scene_summary(spec, gt):
+        out.write(line + "\n")
+    for p, f in loads_spec:
+        out.write(f"force     {_fmt_vec(f, '{:+.3f}')} N on piece {p}\n")
+    out.write(f"settled   {_settle_summary(gt)}; {elapsed:.1f} s in all\n")
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    gt.save(args.out)
+    out.write(f"ground truth written to {args.out}\n")
+    if args.points is not None:
+        pts = np.asarray(gt.nodes, dtype=float).copy()
+        if args.noise > 0:
+            # Clamp poses are known (DESIGN.md section 6): their nodes stay exact.
+            free = np.ones(pts.shape[0], dtype=bool)
+            for c in np.atleast_1d(gt.clamp_pieces):
+                free[[int(c), int(c) + 1]] = False
+            noise = np.random.default_rng(args.seed).normal(0.0, args.noise, pts.shape)
+            pts[free] += noise[free]
+        dio.save_points(args.points, pts, units=args.units)
+        out.write(
+            f"points written to {args.points} ({args.units}"
+            f"{f', noise σ = {args.noise:g} m' if args.noise else ''})\n"
+        )
+        sm = " --smooth bending" if args.noise > 0 else ""
+        out.write(
+            f"estimate with: {PROG} estimate {args.points} --units {args.units} "
+            f"--truth {args.out}{sm}{f' --noise {args.noise:g}' if args.noise else ''}\n"
+        )
+    return EXIT_OK
+
+
+# --------------------------------------------------------------------------------------------
+# demo
+# --------------------------------------------------------------------------------------------
+def cmd_demo(args: argparse.Namespace, out: TextIO) -> int:
+    """``ds2f-opt demo``: simulate, settle, estimate (positions only and with frames), draw."""
+    if args.out.suffix.lower() != ".png":
+        raise UsageError(f"--out must be a .png file, got {args.out.name!r}")
+    t_start = time.perf_counter()
+    from .metrics import TrueContact, score_estimate
+    from .sim import Load, SceneSpec, simulate
+
+    n = 32
+    if not 0 <= args.piece < n:
+        raise UsageError(f"--piece must be in [0, {n - 1}], got {args.piece}")
+    spec = SceneSpec(kind="clamped", n_pieces=n)
+    load = Load(piece=args.piece, force=tuple(args.force), fraction=0.5)
+    t0 = time.perf_counter()
+    gt = simulate(spec, [load])
+    t_sim = time.perf_counter() - t0
+    for line in _scene_summary(spec, gt):
+        out.write(line + "\n")
+    out.write(
+        f"force     {_fmt_vec(args.force, '{:+.3f}')} N at the middle of piece {args.piece}\n"
+    )
+    out.write(f"settled   {_settle_summary(gt)}; {t_sim:.1f} s in all\n\n")
+
+    clamps = tuple(int(c) for c in np.atleast_1d(gt.clamp_pieces))
+    kw = {"gravity": np.asarray(gt.gravity, dtype=float), "clamps": clamps}
+    runs = {
+        "positions only (svd, twist solved)": estimate(
+            gt.rod(frames=False), gt.material, "svd", **kw
+        ),
+        "with frames (svd)": estimate(gt.rod(frames=True), gt.material, "svd", **kw),
+    }
+    nodes = np.asarray(gt.nodes, dtype=float)
+    tp = np.asarray(gt.load_points, dtype=float).reshape(-1, 3)
+    tf = np.asarray(gt.load_forces, dtype=float).reshape(-1, 3)
+    tpieces = np.atleast_1d(gt.load_pieces).astype(int)
+    tangents = Rod(nodes).tangents
+    truth = [
+        TrueContact(int(k), p, f, tangents[int(k)]) for k, p, f in zip(tpieces, tp, tf, strict=True)
+    ]
+    out.write(f"{'':36}  {'force (N)':<30}  {'error':>7}  {'angle':>7}  {'point off':>9}\n")
+    out.write(f"{'true':36}  {_fmt_vec(tf[0]):<30}\n")
+    ok = True
+    for label, est in runs.items():
+        score = score_estimate(est, truth, nodes)
+        err = score.errors[0]
+        if err is None or not est.success:
+            ok = False
+            out.write(f"{label:36}  not found ({est.status.code}; {len(est.contacts)} sections)\n")
+            continue
+        c = est.contacts[next(i for i, ti in score.matches if ti == 0)]
+        out.write(
+            f"{label:36}  {_fmt_vec(c.force):<30}  {100 * err.relative:6.2f}%  "
+            f"{err.angle_deg:6.2f}°  {1e3 * err.position_m:6.1f} mm\n"
+        )
+    cf = np.asarray(gt.clamp_forces, dtype=float).reshape(-1, 3)
+    est_pos = runs["positions only (svd, twist solved)"]
+    est_clamps = [c for c in est_pos.contacts if c.clamp]
+    for k, (piece, f) in enumerate(zip(clamps, cf, strict=False)):
+        line = f"clamp on piece {piece}: true {_fmt_vec(f)}"
+        if k < len(est_clamps):
+            line += f", estimated {_fmt_vec(est_clamps[k].force)}"
+        out.write(line + "\n")
+
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    from .plot import plot_forces
+
+    fig = Figure(figsize=(11, 4.8), dpi=100)
+    FigureCanvasAgg(fig)
+    for k, (label, est) in enumerate(runs.items()):
+        ax = fig.add_subplot(1, 2, k + 1, projection="3d")
+        plot_forces(nodes, est, actual_points=tp, actual_forces=tf, ax=ax, title=label)
+    fig.suptitle(
+        "ds2f-opt demo: clamped wire, one push (black actual, green estimated, red clamps)",
+        fontsize=10,
+    )
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(args.out, dpi=120, bbox_inches="tight")
+    out.write(f"\npicture written to {args.out.resolve()}\n")
+    out.write(f"done in {time.perf_counter() - t_start:.1f} s\n")
+    return EXIT_OK if ok else EXIT_NOT_SUCCESSFUL
+
+
+# --------------------------------------------------------------------------------------------
+# experiment, live
+# --------------------------------------------------------------------------------------------
+def cmd_experiment(args: argparse.Namespace, out: TextIO) -> int:
+    """``ds2f-opt experiment NAME``."""
+    from . import study
+
+    path = study.run_experiment(
+        args.name, quick=args.quick, scheduler=args.scheduler, workers=args.workers, out=args.out
+    )
+    out.write(f"results written to {path}\n")
+    return EXIT_OK
+
+
+def cmd_live(args: argparse.Namespace, out: TextIO) -> int:
+    """``ds2f-opt live``."""
+    from . import live
+
+    if args.headless:
+        if args.frames is None:
+            raise UsageError("--headless needs --frames DIR")
+        paths = live.run_headless(
+            scene=args.scene,
+            n_pieces=args.pieces,
+            method=args.method,
+            frames_given=args.frames_given,
+            steps=args.steps,
+            every=args.every,
+            frame_every=args.frame_every,
+            frames_dir=args.frames,
+            size=tuple(args.size),
+        )
+        out.write(f"{len(paths)} frames written to {args.frames}\n")
+        return EXIT_OK
+    live.run_viewer(
+        scene=args.scene,
+        n_pieces=args.pieces,
+        method=args.method,
+        frames_given=args.frames_given,
+        every=args.every,
+    )
+    return EXIT_OK
+
+
+# --------------------------------------------------------------------------------------------
+# main
+# --------------------------------------------------------------------------------------------
+def main(argv: Sequence[str] | None = None, *, stdout: TextIO | None = None) -> int:
+    """Run ``ds2f-opt`` with ``argv`` (default ``sys.argv[1:]``); return the exit code.
+
+    Bad usage or input (``ValueError``, ``FileNotFoundError``, other ``OSError``) prints one
+    line ``ds2f-opt: error: ...`` on stderr and returns 2, without a traceback.
+    """
+    out = stdout if stdout is not None else sys.stdout
+    parser = build_parser()
+    try:
+        args = parser.parse_args(None if argv is None else list(argv))
+    except SystemExit as exc:  # --help, --version, usage errors
+        return int(exc.code) if isinstance(exc.code, int) else EXIT_BAD_INPUT
+    try:
+        return int(args.func(args, out))
+    except FileNotFoundError as exc:
+        msg = str(exc) if exc.filename is None else f"no such file: {exc.filename}"
+        sys.stderr.write(f"{PROG}: error: {msg}\n")
+    except (ValueError, OSError) as exc:
+        sys.stderr.write(f"{PROG}: error: {' '.join(str(exc).split())}\n")
+    except ImportError as exc:
+        sys.stderr.write(f"{PROG}: error: a required module is missing ({exc})\n")
+    except KeyboardInterrupt:
+        sys.stderr.write(f"{PROG}: interrupted\n")
+        return 130
+    return EXIT_BAD_INPUT
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())
