@@ -1,0 +1,509 @@
+"""The paper's method (``method="svd"``): consistency conditions on windows, then least squares.
+
+Pipeline (``ds2f_paper.tex``, sections "Identifying Positions of Disturbances" and "Estimating
+External Disturbances"; DESIGN.md sections 4-5), vectorised over all windows at once:
+
+1. Right-hand sides ``g^i = -c^i - e^i × (Σ_{j>i} w_j + w_i/2)`` (gravity folded, any
+   direction, per-piece weights).
+2. Every window of three pieces ``i, i+1, i+2``: condition B, ``G* = A⁺ C`` for
+   ``A = [[e^i]_×; [e^{i+1}]_×; [e^{i+2}]_×]``, ``C = [g^i; g^{i+1}; g^{i+2}]``, by closed-form
+   3×3 normal equations of the row-normalised system (``[t^i]_× G = g^i / ℓ_i``; the same as the
+   paper's for equal pieces), and its residual ``|A G* - C|`` (N·m).  Condition A,
+   ``(e^i·g^{i+1} + e^{i+1}·g^i) / ℓ̄`` (N·m), for both pairs of the window.  The parallel test
+   ``|t^i·t^{i+1}| > parallel_cos`` (authors: 0.9999) flags windows whose pieces are all
+   parallel: their force along the tangent is not determined.
+3. A window passes when its residual is at most ``tol_c3`` and condition A at most
+   ``tol_c2``.  Chains of consecutive passing windows are the undisturbed runs; the pieces no
+   passing window covers are disturbed.  A piece covered by two chains that a failing window
+   separates (consistent with both forces: a load along its tangent) is disturbed.
+4. The force ``G`` of each run by least squares over all its pieces (``pooling="pooled"``,
+   measured better than the paper's average of window solutions, ``pooling="average"``).  A
+   run containing the last piece has ``G = 0`` and one containing the first ``G = -W`` exactly
+   (nothing acts on those pieces); ``pin_ends=True`` uses these values.  A run whose pieces are
+   all parallel (``parallel_cos``) is solved rank-2: its tangential component is unobservable.
+5. Contacts, forces from jumps, positions or couples (``position=``) and diagnostics:
+   :func:`ds2f_opt.solvers.common.build_estimate`.
+
+Positions only (``problem.twist == "solve"``): the twist angle at each joint is solved
+(:mod:`ds2f_opt.solvers.twist`): on every window (exact: 4 angles + ``G`` by batched
+Levenberg-Marquardt, started from the linear model's one twist moment per window), then on the
+runs jointly.  ``twist_method="linear"`` keeps the linear model throughout.  With
+``twist="zero"`` the paper's literal zero-twist couples are used.
+
+Detection threshold (the default rule)
+--------------------------------------
+``tol_c3`` defaults to an adaptive, scale-aware rule::
+
+    tol = max(tol_floor · S,  tol_multiple · P_p(r),  z · σ_r)
+
+- ``S`` is the torque scale of the data, ``max_i |g^i|`` (N·m), so the rule does not depend
+  on units, piece length or stiffness (it scales exactly with them);
+- ``P_p(r)`` is the ``tol_percentile`` percentile of all window residuals: a low percentile
+  lands on undisturbed windows as long as fewer than ``1 - p`` of the windows are disturbed,
+  and measures how well the model fits *this* shape;
+- ``σ_r`` is the residual expected from node noise when ``problem.noise`` is given:
+  ``σ_c ≈ √12 EI σ / ℓ̄²`` per couple, ``σ_r = sqrt(dof) σ_c`` with 6 residual degrees of
+  freedom per window (2 when the twist is solved), ``z = 3``.
+
+Why: an exact-model simulator leaves undisturbed window residuals ~1e-9 of ``S``, while a
+model mismatch (couples from another rod model) leaves up to ~2e-2 of ``S``, uneven along the
+rod (DESIGN.md section 7).  An absolute threshold (the authors' 3e-4 N·m) misses forces below
+~0.3 N on 15.6 mm pieces and depends on units; a purely scale-relative 1e-5 merges nearby
+contacts under mismatch (every window fails).  A multiple of a low percentile follows the
+actual fit quality: with an exact model the floor ``1e-5 S`` applies (a 0.05 N force on a
+15.6 mm piece is detected), with a mismatched one the threshold rises above the mismatch.
+Passing ``tol_c3`` (and ``tol_c2``) in N·m gives the paper's absolute rule instead.  Condition A
+is implied by condition B (``|A| ≤ √2 |r|`` for the normalised form), so by default it is not
+applied separately (``tol_c2=None``).
+
+Options
+-------
+tol_c3 : float, optional
+    Absolute threshold on the window residual ``|A G* - C|`` (N·m); default: the rule above.
+tol_c2 : float, optional
+    Absolute threshold on condition A (N·m); default: not applied.
+parallel_cos : float
+    Parallel-pieces test, ``|cos|`` above which consecutive pieces count as parallel (0.9999).
+tol_floor, tol_multiple, tol_percentile : float
+    The default rule's constants (1e-5, 30, 20).
+pooling : {"pooled", "average"}
+    Run forces by least squares over all pieces or the paper's mean of window solutions.
+position : {"zero_torque", "midpoint"} or array_like, shape (3,) or (m, 3)
+    The paper's three modes for the point / couple of each disturbed section.
+pin_ends : bool
+    Use ``G = 0`` / ``G = -W`` for runs containing the last / first piece (default True).
+twist_method : {"exact", "linear"}
+    Positions-only twist solve (default ``"exact"``).
+max_iter : int
+    Iteration limit of the exact twist solves (30).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from ..estimate import Problem
+from ..mechanics import weight_beyond
+from ..results import Estimate, Status
+from ..rod import FloatArray
+from . import twist as tw
+from .common import Run, build_estimate, check_options, position_mode
+
+__all__ = ["OPTIONS", "classify_windows", "solve", "window_fit"]
+
+OPTIONS = (
+    "tol_c2",
+    "tol_c3",
+    "parallel_cos",
+    "tol_floor",
+    "tol_multiple",
+    "tol_percentile",
+    "pooling",
+    "position",
+    "pin_ends",
+    "twist_method",
+    "max_iter",
+)
+_DEFAULTS: dict[str, Any] = {
+    "tol_c2": None,
+    "tol_c3": None,
+    "parallel_cos": 0.9999,
+    "tol_floor": 1e-5,
+    "tol_multiple": 30.0,
+    "tol_percentile": 20.0,
+    "pooling": "pooled",
+    "position": "zero_torque",
+    "pin_ends": True,
+    "twist_method": "exact",
+    "max_iter": 30,
+}
+#: Window size of condition B (three pieces, the paper).
+WINDOW = 3
+#: z-score of the noise-derived threshold.
+NOISE_Z = 3.0
+
+
+def _positive(name: str, value: Any, *, upper: float | None = None) -> float:
+    try:
+        v = float(value)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{name} must be a positive number, got {value!r}") from exc
+    if not np.isfinite(v) or v <= 0 or (upper is not None and v >= upper):
+        bound = f" and < {upper}" if upper is not None else ""
+        raise ValueError(f"{name} must be > 0{bound}, got {value!r}")
+    return v
+
+
+def _options(options: dict[str, Any]) -> dict[str, Any]:
+    check_options("svd", options, OPTIONS)
+    o = {**_DEFAULTS, **options}
+    for name in ("tol_c2", "tol_c3"):
+        if o[name] is not None:
+            o[name] = _positive(name, o[name])
+    o["parallel_cos"] = _positive("parallel_cos", o["parallel_cos"], upper=1.0)
+    o["tol_floor"] = _positive("tol_floor", o["tol_floor"])
+    o["tol_multiple"] = _positive("tol_multiple", o["tol_multiple"])
+    o["tol_percentile"] = _positive("tol_percentile", o["tol_percentile"], upper=100.0)
+    if o["pooling"] not in ("pooled", "average"):
+        raise ValueError(f"pooling must be 'pooled' or 'average', got {o['pooling']!r}")
+    if o["twist_method"] not in ("exact", "linear"):
+        raise ValueError(f"twist_method must be 'exact' or 'linear', got {o['twist_method']!r}")
+    o["position"] = position_mode(o["position"])
+    mi = o["max_iter"]
+    if isinstance(mi, bool) or not isinstance(mi, int | np.integer) or mi < 1:
+        raise ValueError(f"max_iter must be a positive integer, got {mi!r}")
+    o["pin_ends"] = bool(o["pin_ends"])
+    return o
+
+
+class _Geometry:
+    """Per-call geometry and right-hand sides (computed once)."""
+
+    __slots__ = ("cos", "edges", "gravity_term", "lengths", "rhs", "tangents")
+
+    def __init__(self, problem: Problem, couples: FloatArray) -> None:
+        x = problem.rod.nodes
+        e = x[1:] - x[:-1]
+        ell = np.sqrt(np.einsum("ij,ij->i", e, e))
+        t = e / ell[:, None]
+        w = problem.weights
+        self.edges, self.lengths, self.tangents = e, ell, t
+        self.gravity_term = np.cross(e, weight_beyond(w) + 0.5 * w)
+        self.rhs = -couples - self.gravity_term
+        self.cos = np.einsum("ij,ij->i", t[:-1], t[1:])
+
+
+def window_fit(
+    edges: FloatArray, rhs: FloatArray, size: int = WINDOW
+) -> tuple[FloatArray, FloatArray]:
+    """Condition B on every window of ``size`` pieces, all at once (closed form).
+
+    Parameters
+    ----------
+    edges : ndarray, shape (n, 3)
+        ``e^i`` (m).
+    rhs : ndarray, shape (n, 3)
+        ``g^i`` (N·m).
+    size : int
+
+    Returns
+    -------
+    forces : ndarray, shape (W, 3)
+        ``G*`` of each window (N), ``W = n - size + 1``.
+    residuals : ndarray, shape (W, size, 3)
+        ``e^i × G* - g^i`` of each window's pieces (N·m).
+    """
+    n = edges.shape[0]
+    ell = np.sqrt(np.einsum("ij,ij->i", edges, edges))
+    t = edges / ell[:, None]
+    q = rhs / ell[:, None]
+    # Σ [t]_×^T [t]_× = Σ (I - t tᵀ) and Σ [t]_×^T q = Σ q × t over each window.
+    outer = t[:, :, None] * t[:, None, :]
+    bvec = np.cross(q, t)
+    nw = n - size + 1
+    s_outer = outer[:nw].copy()
+    s_b = bvec[:nw].copy()
+    for k in range(1, size):
+        s_outer += outer[k : k + nw]
+        s_b += bvec[k : k + nw]
+    h = -s_outer
+    h[:, [0, 1, 2], [0, 1, 2]] += size
+    # Tiny ridge: exactly parallel windows are rank 2 (minimum-norm solution along t).
+    h[:, [0, 1, 2], [0, 1, 2]] += 1e-13 * size
+    forces = np.linalg.solve(h, s_b[..., None])[..., 0]
+    idx = np.arange(nw)[:, None] + np.arange(size)[None]
+    res = np.cross(edges[idx], forces[:, None, :]) - rhs[idx]
+    return forces, res
+
+
+def _condition_a(
+    edges: FloatArray, lengths: FloatArray, res: FloatArray, start: int = 0
+) -> FloatArray:
+    """Condition A of the window's consecutive pairs from its residual rows, max |.| (N·m).
+
+    ``e^i·g^{i+1} + e^{i+1}·g^i = -(e^i·r^{i+1} + e^{i+1}·r^i)`` for any ``G``.
+    """
+    nw, size, _ = res.shape
+    idx = start + np.arange(nw)[:, None] + np.arange(size)[None]
+    e = edges[idx]
+    ell = lengths[idx]
+    pair = np.einsum("wkc,wkc->wk", e[:, :-1], res[:, 1:]) + np.einsum(
+        "wkc,wkc->wk", e[:, 1:], res[:, :-1]
+    )
+    mean_len = 0.5 * (ell[:, :-1] + ell[:, 1:])
+    return np.abs(pair / mean_len).max(axis=1)
+
+
+def _threshold(
+    residuals: FloatArray, scale: float, problem: Problem, o: dict[str, Any], dof: int
+) -> tuple[float, str]:
+    """The detection threshold on window residuals (N·m) and a description of its source."""
+    if o["tol_c3"] is not None:
+        return float(o["tol_c3"]), "absolute"
+    floor = o["tol_floor"] * scale
+    k = int(
+        np.clip(np.floor(o["tol_percentile"] / 100.0 * (residuals.size - 1)), 0, residuals.size - 1)
+    )
+    low = float(np.partition(residuals, k)[k])
+    adaptive = o["tol_multiple"] * low
+    candidates = {"floor": floor, "percentile": adaptive}
+    if problem.noise:
+        ell = float(np.mean(problem.rod.lengths))
+        sigma_c = np.sqrt(12.0) * problem.material.bend_stiffness * problem.noise / ell**2
+        candidates["noise"] = NOISE_Z * np.sqrt(dof) * sigma_c
+    source = max(candidates, key=lambda key: candidates[key])
+    return float(candidates[source]), source
+
+
+def classify_windows(passing: np.ndarray, n: int, size: int = WINDOW) -> list[tuple[int, int]]:
+    """Undisturbed runs from the windows that pass.
+
+    Chains of consecutive passing windows ``a .. b`` cover pieces ``a .. b + size - 1``.  A
+    piece covered by two chains (a failing window between them) is consistent with both
+    forces — a load along its tangent — and is left out of both runs.
+
+    Parameters
+    ----------
+    passing : ndarray of bool, shape (n - size + 1,)
+    n : int
+        Number of pieces.
+    size : int
+
+    Returns
+    -------
+    list of (first, last)
+        Inclusive, increasing, non-overlapping piece ranges.
+    """
+    idx = np.flatnonzero(passing)
+    if idx.size == 0:
+        return []
+    breaks = np.flatnonzero(np.diff(idx) > 1)
+    starts = np.concatenate([[idx[0]], idx[breaks + 1]])
+    ends = np.concatenate([idx[breaks], [idx[-1]]])
+    runs = [[int(a), int(b) + size - 1] for a, b in zip(starts, ends, strict=True)]
+    for k in range(len(runs) - 1):
+        left, right = runs[k], runs[k + 1]
+        if right[0] <= left[1]:
+            overlap_first, overlap_last = right[0], left[1]
+            left[1] = overlap_first - 1
+            right[0] = overlap_last + 1
+    return [(a, b) for a, b in runs if b >= a]
+
+
+def _parallel_runs(cos: FloatArray, runs: list[tuple[int, int]], pc: float) -> np.ndarray:
+    par = np.abs(cos) > pc
+    out = np.zeros(len(runs), dtype=bool)
+    for k, (a, b) in enumerate(runs):
+        out[k] = bool(par[a:b].all()) if b > a else True
+    return out
+
+
+def _pooled_forces(
+    geo: _Geometry,
+    runs: list[tuple[int, int]],
+    parallel: np.ndarray,
+    pc: float,
+) -> FloatArray:
+    """Least squares ``G`` over all pieces of each run (row-normalised normal equations)."""
+    t = geo.tangents
+    q = geo.rhs / geo.lengths[:, None]
+    outer = t[:, :, None] * t[:, None, :]
+    bvec = np.cross(q, t)
+    bounds = np.array([[a, b + 1] for a, b in runs]).ravel()
+    n = t.shape[0]
+    # reduceat needs indices < len: append a zero row for runs ending at the last piece.
+    outer = np.concatenate([outer, np.zeros((1, 3, 3))])
+    bvec = np.concatenate([bvec, np.zeros((1, 3))])
+    s_outer = np.add.reduceat(outer, bounds, axis=0)[::2]
+    s_b = np.add.reduceat(bvec, bounds, axis=0)[::2]
+    counts = np.array([b - a + 1 for a, b in runs], dtype=np.float64)
+    h = -s_outer
+    h[:, [0, 1, 2], [0, 1, 2]] += counts[:, None]
+    forces = np.empty((len(runs), 3))
+    ok = ~parallel
+    if ok.any():
+        hh = h[ok].copy()
+        hh[:, [0, 1, 2], [0, 1, 2]] += 1e-13 * counts[ok, None]
+        forces[ok] = np.linalg.solve(hh, s_b[ok][..., None])[..., 0]
+    for k in np.flatnonzero(parallel):
+        # Rank-2: drop directions whose curvature spread is below the parallel test.
+        w, v = np.linalg.eigh(h[k])
+        keep = w > (1.0 - pc**2) * max(float(w[-1]), 1e-300)
+        forces[k] = v[:, keep] @ ((v[:, keep].T @ s_b[k]) / w[keep])
+    del n
+    return forces
+
+
+def _pin(problem: Problem, runs: list[tuple[int, int]], forces: FloatArray) -> FloatArray:
+    n = problem.n
+    out = forces.copy()
+    for k, (a, b) in enumerate(runs):
+        if a == 0 and b == n - 1:
+            continue
+        if b == n - 1:
+            out[k] = 0.0
+        elif a == 0:
+            out[k] = -problem.weights.sum(axis=0)
+    return out
+
+
+def _average_forces(window_forces: FloatArray, runs: list[tuple[int, int]]) -> FloatArray | None:
+    out = np.empty((len(runs), 3))
+    for k, (a, b) in enumerate(runs):
+        if b - a + 1 < WINDOW:
+            return None
+        out[k] = window_forces[a : b - WINDOW + 2].mean(axis=0)
+    return out
+
+
+def _joint_average(angles: FloatArray, passing: np.ndarray, n: int) -> FloatArray:
+    """Mean over passing windows of each joint's angle (windows hold joints w .. w+3)."""
+    nw, nj = angles.shape
+    joints = np.arange(nw)[:, None] + np.arange(nj)[None]
+    valid = (joints >= 1) & (joints <= n - 1) & passing[:, None]
+    total = np.bincount(joints[valid] - 1, weights=angles[valid], minlength=n - 1)
+    count = np.bincount(joints[valid] - 1, minlength=n - 1)
+    return np.where(count > 0, total / np.maximum(count, 1), 0.0)
+
+
+def solve(problem: Problem, **options: Any) -> Estimate:
+    """The paper's pipeline; see the module docstring for the steps, options and threshold.
+
+    Parameters
+    ----------
+    problem : Problem
+        From :func:`ds2f_opt.estimate.make_problem`.
+    **options
+        ``tol_c2``, ``tol_c3``, ``parallel_cos``, ``tol_floor``, ``tol_multiple``,
+        ``tol_percentile``, ``pooling``, ``position``, ``pin_ends``, ``twist_method``,
+        ``max_iter``.
+
+    Returns
+    -------
+    Estimate
+    """
+    o = _options(options)
+    n = problem.n
+    solve_twist = problem.twist == "solve"
+    geo = _Geometry(problem, problem.couples)
+    scale = max(float(np.sqrt(np.einsum("ij,ij->i", geo.rhs, geo.rhs)).max()), 1e-300)
+    diag: dict[str, Any] = {}
+
+    jm = None
+    if solve_twist:
+        jm = tw.joint_model(problem)
+        lin = tw.linear_window_fit(problem, WINDOW, jm)
+        if o["twist_method"] == "exact":
+            # Residuals far below any threshold the rule can give need not converge further.
+            atol = 1e-3 * (o["tol_floor"] * scale if o["tol_c3"] is None else o["tol_c3"])
+            fit = tw.exact_window_fit(
+                problem, WINDOW, start=lin, max_iter=o["max_iter"], atol=atol, jm=jm
+            )
+        else:
+            fit = lin
+        wforces, wres = fit.forces, fit.residuals
+        rows = _window_rows_twist(problem, jm, fit) if o["tol_c2"] is not None else None
+        dof = 3 * WINDOW - (3 + WINDOW + 1) if o["twist_method"] == "exact" else 3 * WINDOW - 4
+        diag["window_iterations"] = fit.iterations
+    else:
+        wforces, rows = window_fit(geo.edges, geo.rhs, WINDOW)
+        wres = np.sqrt(np.einsum("wkc,wkc->w", rows, rows))
+        dof = 3 * WINDOW - 3
+
+    tol, source = _threshold(wres, scale, problem, o, dof)
+    passing = wres <= tol
+    if o["tol_c2"] is not None:
+        assert rows is not None
+        passing &= _condition_a(geo.edges, geo.lengths, rows) <= o["tol_c2"]
+    pc = o["parallel_cos"]
+    par_pairs = np.abs(geo.cos) > pc
+    par_windows = par_pairs[:-1] & par_pairs[1:]
+    runs = classify_windows(passing, n, WINDOW)
+
+    diag.update(
+        threshold=tol,
+        threshold_rule=source,
+        windows=int(wres.size),
+        windows_passing=int(passing.sum()),
+        parallel_windows=int(par_windows.sum()),
+        max_passing_residual=float(wres[passing].max()) if passing.any() else float("nan"),
+        min_failing_residual=float(wres[~passing].min()) if (~passing).any() else float("nan"),
+    )
+    if not runs:
+        return build_estimate(
+            problem,
+            [],
+            method="svd",
+            position=o["position"],
+            diagnostics=diag,
+            status=Status(False, "no_undisturbed_section", "no window of three pieces passed"),
+        )
+
+    couples = None
+    angles = None
+    status = Status(True, "ok", "")
+    parallel = _parallel_runs(geo.cos, runs, pc)
+    if solve_twist:
+        assert jm is not None
+        if o["twist_method"] == "linear":
+            sol = tw.linear_twist(problem, runs, pin_ends=o["pin_ends"], jm=jm)
+        else:
+            start_psi = _joint_average(fit.angles, passing, n)
+            start_g = _average_forces(wforces, runs)
+            if start_g is None:
+                start_g = _pooled_forces(geo, runs, parallel, pc)
+            sol = tw.solve_twist(
+                problem,
+                runs,
+                start_angles=start_psi,
+                start_forces=start_g,
+                pin_ends=o["pin_ends"],
+                max_iter=o["max_iter"],
+                jm=jm,
+            )
+            if not sol.converged:
+                status = Status(False, "not_converged", "the exact twist solve did not converge")
+        couples, angles, forces = sol.couples, sol.angles, sol.forces
+        if o["pooling"] == "average":
+            avg = _average_forces(wforces, runs)
+            forces = forces if avg is None else avg
+        diag.update(
+            twist_method=o["twist_method"],
+            twist_iterations=sol.iterations,
+            twist_converged=sol.converged,
+            twist_residual=sol.residual,
+        )
+    else:
+        forces = None
+        if o["pooling"] == "average":
+            forces = _average_forces(wforces, runs)
+        if forces is None:
+            forces = _pooled_forces(geo, runs, parallel, pc)
+    if o["pin_ends"]:
+        forces = _pin(problem, runs, forces)
+    if parallel.all():
+        status = Status(
+            False, "unobservable", "every undisturbed run is straight (parallel pieces)"
+        )
+    diag["parallel_runs"] = int(parallel.sum())
+    run_objs = [Run(a, b, forces[k]) for k, (a, b) in enumerate(runs)]
+    return build_estimate(
+        problem,
+        run_objs,
+        method="svd",
+        couples=couples,
+        position=o["position"],
+        status=status,
+        twist_angles=angles,
+        diagnostics=diag,
+    )
+
+
+def _window_rows_twist(problem: Problem, jm: tw.JointModel, fit: tw.WindowFit) -> FloatArray:
+    """Residual rows ``e^i × G - g^i(ψ)`` (W, 3, 3) of the twist window fits (N·m)."""
+    n = problem.n
+    pieces, joints, valid = tw._window_index(n, WINDOW)
+    r, _, _ = tw._window_residuals(jm, pieces, joints, valid, fit.forces, fit.angles)
+    return r * jm.lengths[pieces][..., None]
