@@ -156,12 +156,26 @@ def minimal_rotations(a: FloatArray, b: FloatArray) -> FloatArray:
     return np.eye(3)[None] + vx + (vx @ vx) / (1.0 + c)[:, None, None]
 
 
-def _default_first_frame(t0: FloatArray) -> FloatArray:
-    """A frame with column 0 = ``t0``: the minimal rotation of the world axes taking x to ``t0``."""
-    if t0[0] > -1.0 + 1e-9:
-        return minimal_rotations(np.array([[1.0, 0.0, 0.0]]), t0[None])[0]
-    # t0 points along -x: rotate by pi about z.
-    return np.diag([-1.0, -1.0, 1.0])
+def _default_first_frame(t0: FloatArray, t1: FloatArray | None = None) -> FloatArray:
+    """MuJoCo's first cable-composite frame: column 0 = ``t0``, column 2 = unit(``t0 × t1``).
+
+    This is the frame MuJoCo (3.x ``<composite type="cable">``) gives the first piece of a
+    vertex list (checked in ``tests/test_sim.py``), so ``Rod(nodes)`` frames equal MuJoCo's
+    initial frames.  For a straight start (``t0 ∥ t1``, or no ``t1``) MuJoCo's choice, also
+    matched: the minimal rotation taking world x to ``t0`` when ``t0_x > 0``, else that of
+    ``-x`` composed with a half turn about z (``R_z(π) · minrot(x → R_z(π)ᵀ t0)``).
+    """
+    if t1 is not None:
+        b = np.cross(t0, t1)
+        nb = float(np.linalg.norm(b))
+        if nb > 1e-10:
+            b = b / nb
+            return np.column_stack([t0, np.cross(b, t0), b])
+    x_axis = np.array([[1.0, 0.0, 0.0]])
+    if t0[0] > 0.0:
+        return minimal_rotations(x_axis, t0[None])[0]
+    half_turn = np.diag([-1.0, -1.0, 1.0])
+    return half_turn @ minimal_rotations(x_axis, (half_turn @ t0)[None])[0]
 
 
 def zero_twist_frames(
@@ -174,9 +188,9 @@ def zero_twist_frames(
     nodes : array_like, shape (n+1, 3)
         Node positions in m.
     first_frame : array_like, shape (3, 3), optional
-        Frame of piece 0 (column 0 must be its tangent).  By default, the minimal rotation of
-        the world axes that takes world x to the first tangent.  The elastic couples of a zero
-        twist rod do not depend on this choice.
+        Frame of piece 0 (column 0 must be its tangent).  By default MuJoCo's choice for a
+        cable composite: column 2 along ``t^0 × t^1`` (see ``_default_first_frame``).  The
+        elastic couples of a zero twist rod do not depend on this choice.
     twist : array_like, shape (n-1,), optional
         Twist angle (rad) at each joint ``j = 1 .. n-1``: frame ``j`` is the parallel transport
         of frame ``j-1`` turned by ``twist[j-1]`` about the tangent ``t^j``.
@@ -192,7 +206,7 @@ def zero_twist_frames(
     n = t.shape[0]
     frames = np.empty((n, 3, 3))
     if first_frame is None:
-        frames[0] = _default_first_frame(t[0])
+        frames[0] = _default_first_frame(t[0], t[1] if n > 1 else None)
     else:
         frames[0] = np.asarray(first_frame, dtype=np.float64)
     if n > 1:
