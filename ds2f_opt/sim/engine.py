@@ -380,7 +380,7 @@ class CableSim:
 def simulate(
     spec: SceneSpec,
     loads: Sequence[Load] = (),
-    tol: float = 1e-6,
+    tol: float = 1e-8,
     max_steps: int = 20000,
     aids: SettleAids | None = None,
     *,
@@ -393,7 +393,9 @@ def simulate(
     spec : SceneSpec
     loads : sequence of Load
     tol : float
-        Settled when ``max |qvel| < tol`` (rad/s).
+        Settled when ``max |qvel| < tol`` (rad/s).  The unloaded-piece balance then holds to
+        about ``0.1 * tol`` relative to ``max |c|`` (measured: 9e-8 at 1e-6, 1e-9 at 1e-8);
+        each factor 10 costs ~230 more steps.
     max_steps : int
         Step budget.
     aids : SettleAids, optional

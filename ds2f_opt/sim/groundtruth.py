@@ -230,6 +230,9 @@ class GroundTruth:
             if isinstance(a, np.ndarray):
                 if a.shape != b.shape or a.dtype != b.dtype or not np.array_equal(a, b):
                     return False
+            elif isinstance(a, float):
+                if not (a == b or (np.isnan(a) and np.isnan(b))):
+                    return False
             elif a != b:
                 return False
         return True

@@ -53,10 +53,15 @@ SceneKind = Literal["clamped", "dangling"]
 KINDS: tuple[str, ...] = ("clamped", "dangling")
 INTEGRATORS: tuple[str, ...] = ("Euler", "RK4", "implicit", "implicitfast")
 
-#: Weld parameters of the clamps (DESIGN.md section 7: the default solimp is soft, the clamp
-#: piece then turns by 0.03 rad; these hold it to 1e-3 rad and make equilibria repeatable).
-CLAMP_SOLIMP = "0.99 0.999 0.001"
-CLAMP_SOLREF = "0.002 1"
+#: Weld parameters of the clamps.  MuJoCo's default solimp is soft (the clamp piece turns by
+#: 0.03 rad); DESIGN.md section 7's "0.99 0.999 0.001" / "0.002 1" holds it to ~1.5e-3 rad, but
+#: the timeconst 0.002 is raised by MuJoCo to 2 * timestep, so the clamp compliance and the
+#: equilibrium then depend on the timestep (1.3e-4 m between dt = 2e-3 and 1e-3, measured).
+#: The maximal impedance 0.9999 and an explicit timeconst of 0.004 s (= 2 * the default
+#: timestep) hold the clamp pieces to ~1e-4 rad / 2e-5 m under 0.5 N loads and make the
+#: equilibrium independent of the timestep (<= 2e-3 s) to 1e-12 m and of the armature to 1e-5 m.
+CLAMP_SOLIMP = "0.9999 0.9999 0.001"
+CLAMP_SOLREF = "0.004 1"
 #: Default total length of the dangling scene's wire: the 0.5 m span plus 13 pieces of
 #: 15.625 mm (0.203 m) beyond each clamp, 58 pieces in all.
 DANGLING_LENGTH = 0.5 + 2 * 13 * 0.015625
@@ -315,12 +320,12 @@ class SettleAids:
 def _span_tangent_angles(n_span: int, chord: float, length: float, angle: float) -> FloatArray:
     """Tangent angles (rad, in the xz plane, positive up) of ``n_span`` equal pieces.
 
-    ``ψ(u) = -(θ - β) cos(πu) - β cos(3πu)`` at the piece midpoints ``u = (k + ½)/n``: it
-    starts at ``-θ`` (the clamp angle below horizontal), is antisymmetric about the middle (so
-    both ends are at the same height and mirror each other) and ``β`` is solved so that the
-    span's chord is ``chord``.
+    ``ψ(u) = -(θ - β) cos(πu) - β cos(3πu)`` at ``u = k/(n-1)``: the first (clamp) piece is at
+    exactly ``-θ`` (the clamp angle below horizontal), the last at ``+θ``; ψ is antisymmetric
+    about the middle (both ends at the same height, mirror images) and ``β`` is solved so
+    that the span's chord is ``chord``.
     """
-    u = (np.arange(n_span) + 0.5) / n_span
+    u = np.arange(n_span) / (n_span - 1.0)
     ell = length / n_span
 
     def psi(beta: float) -> FloatArray:
