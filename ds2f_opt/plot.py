@@ -89,6 +89,7 @@ def plot_forces(
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
     from matplotlib.lines import Line2D
+    from matplotlib.ticker import MaxNLocator
 
     nodes = rod.nodes if isinstance(rod, Rod) else np.asarray(rod, dtype=np.float64)
     if nodes.ndim != 2 or nodes.shape[1] != 3 or nodes.shape[0] < 2:
@@ -118,12 +119,25 @@ def plot_forces(
     if scale is None:
         scale = 0.3 * extent / fmax if fmax > 0 else 0.0
 
-    ax.plot(nodes[:, 0], nodes[:, 1], nodes[:, 2], "-", color=WIRE_COLOUR, lw=2.5)
-    ax.plot(nodes[:, 0], nodes[:, 1], nodes[:, 2], ".", color=WIRE_COLOUR, ms=3)
+    # Draw order = stacking order (no depth sorting): wire, estimates, then the actual forces
+    # thinner on top, so an exact estimate shows as a green rim around the black arrow.
+    ax.computed_zorder = False
+    ax.plot(nodes[:, 0], nodes[:, 1], nodes[:, 2], "-", color=WIRE_COLOUR, lw=2.5, zorder=1)
+    ax.plot(nodes[:, 0], nodes[:, 1], nodes[:, 2], ".", color=WIRE_COLOUR, ms=3, zorder=1)
     tips = [nodes]
-    for p, f, colour in arrows:
+    order = {CLAMP_COLOUR: 0, EXTERNAL_COLOUR: 1, ACTUAL_COLOUR: 2}
+    for p, f, colour in sorted(arrows, key=lambda a: order[a[2]]):
         v = f * scale
-        ax.quiver(*p, *v, color=colour, lw=2.0, arrow_length_ratio=0.2, normalize=False)
+        actual = colour == ACTUAL_COLOUR
+        ax.quiver(
+            *p,
+            *v,
+            color=colour,
+            lw=1.6 if actual else 4.0,
+            arrow_length_ratio=0.2,
+            normalize=False,
+            zorder=2 + order[colour],
+        )
         tips.append(np.stack([p, p + v]))
     pts = np.concatenate(tips)
     lo, hi = pts.min(axis=0), pts.max(axis=0)
@@ -132,9 +146,10 @@ def plot_forces(
     ax.set_ylim(centre[1] - half, centre[1] + half)
     ax.set_zlim(centre[2] - half, centre[2] + half)
     ax.set_box_aspect((1.0, 1.0, 1.0))
-    ax.set_xlabel("x (m)")
-    ax.set_ylabel("y (m)")
-    ax.set_zlabel("z (m)")
+    for axis, label in ((ax.xaxis, "x (m)"), (ax.yaxis, "y (m)"), (ax.zaxis, "z (m)")):
+        axis.set_major_locator(MaxNLocator(4))
+        axis.set_label_text(label, fontsize=8)
+    ax.tick_params(labelsize=7)
     ax.view_init(elev=elev, azim=azim)
     handles = [Line2D([], [], color=WIRE_COLOUR, lw=2.5, label="wire")]
     colours = {c for _, _, c in arrows}
@@ -144,11 +159,12 @@ def plot_forces(
         (CLAMP_COLOUR, "estimated clamp force"),
     ):
         if colour in colours:
-            handles.append(Line2D([], [], color=colour, lw=2.0, label=label))
-    ax.legend(handles=handles, loc="upper left", fontsize=8, frameon=False)
+            lw = 1.6 if colour == ACTUAL_COLOUR else 4.0
+            handles.append(Line2D([], [], color=colour, lw=lw, label=label))
+    ax.legend(handles=handles, loc="upper left", fontsize=7, frameon=False)
     if scale:
         ax.text2D(
-            0.99, 0.01, f"arrows: {scale:.3g} m/N", transform=ax.transAxes, ha="right", fontsize=7
+            0.99, 0.97, f"arrows: {scale:.3g} m/N", transform=ax.transAxes, ha="right", fontsize=7
         )
     if title:
         ax.set_title(title, fontsize=10)
