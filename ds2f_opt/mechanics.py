@@ -25,7 +25,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.spatial.transform import Rotation
 
-from .rod import FloatArray, Material, Rod
+from .rod import FloatArray, Material, Rod, _as_float_array
 
 __all__ = [
     "ElasticModel",
@@ -187,9 +187,12 @@ def elastic_torques(rod: Rod, material: Material, model: ElasticModel = "cable")
 
 
 def _gravity_vector(gravity: ArrayLike) -> FloatArray:
-    g = np.asarray(gravity, dtype=np.float64)
-    if g.shape != (3,) or not np.all(np.isfinite(g)):
-        raise ValueError(f"gravity must be a finite 3-vector in m/s², got {np.asarray(gravity)!r}")
+    try:
+        g = _as_float_array(gravity, "gravity")
+    except ValueError as exc:
+        raise ValueError(f"gravity must be a finite 3-vector in m/s²: {exc}") from exc
+    if g.shape != (3,):
+        raise ValueError(f"gravity must be a finite 3-vector in m/s², got shape {g.shape}")
     return g
 
 

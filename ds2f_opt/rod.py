@@ -32,13 +32,23 @@ _ORTHO_TOL = 1e-5
 #: rotation (a shearable simulator such as a Cosserat rod gives small misalignments); beyond it
 #: the frames are rejected.
 _MAX_FRAME_MISALIGNMENT = 0.2
+#: Node coordinates beyond this (m) are rejected: far outside any physical wire, and where the
+#: products of lengths in the couples (up to l^4) would overflow double precision.
+MAX_COORDINATE = 1e9
+#: Pieces shorter than this (m) are rejected (besides pieces shorter than 1e-9 of the longest):
+#: powers of the length (down to l^4) must stay representable.
+MIN_PIECE_LENGTH = 1e-12
 
 
 def _as_float_array(value: ArrayLike, name: str) -> FloatArray:
     try:
-        arr = np.array(value, dtype=np.float64, copy=True)
-    except (TypeError, ValueError) as exc:
+        raw = np.asarray(value)
+        complex_input = raw.dtype.kind == "c"
+        arr = None if complex_input else np.array(raw, dtype=np.float64, copy=True)
+    except (TypeError, ValueError, OverflowError) as exc:
         raise ValueError(f"{name} must be a numeric array, got {type(value).__name__}") from exc
+    if arr is None:
+        raise ValueError(f"{name} must be real, got complex values")
     if not np.all(np.isfinite(arr)):
         raise ValueError(f"{name} must be finite (no NaN or inf)")
     return arr
@@ -47,7 +57,7 @@ def _as_float_array(value: ArrayLike, name: str) -> FloatArray:
 def _check_scalar(value: Any, name: str, *, positive: bool, allow_zero: bool = False) -> float:
     try:
         v = float(value)
-    except (TypeError, ValueError) as exc:
+    except (TypeError, ValueError, OverflowError) as exc:
         raise ValueError(f"{name} must be a real number, got {value!r}") from exc
     if not math.isfinite(v):
         raise ValueError(f"{name} must be finite, got {v}")
@@ -149,11 +159,18 @@ def minimal_rotations(a: FloatArray, b: FloatArray) -> FloatArray:
     if np.any(c <= -1.0 + 1e-12):
         k = int(np.argmin(c))
         raise ValueError(f"cannot transport a frame between antiparallel directions (index {k})")
-    vx = np.zeros((a.shape[0], 3, 3))
-    vx[:, 0, 1], vx[:, 0, 2] = -v[:, 2], v[:, 1]
-    vx[:, 1, 0], vx[:, 1, 2] = v[:, 2], -v[:, 0]
-    vx[:, 2, 0], vx[:, 2, 1] = -v[:, 1], v[:, 0]
-    return np.eye(3)[None] + vx + (vx @ vx) / (1.0 + c)[:, None, None]
+    # Rodrigues' formula with a unit axis and a consistent angle: orthonormal to rounding even
+    # near a half turn, where I + [v]_x + [v]_x^2 / (1 + c) loses ~eps / (1 + c).
+    s = np.linalg.norm(v, axis=1)
+    k = np.divide(v, s[:, None], out=np.zeros_like(v), where=s[:, None] > 0)
+    angle = np.arctan2(s, c)
+    kx = np.zeros((a.shape[0], 3, 3))
+    kx[:, 0, 1], kx[:, 0, 2] = -k[:, 2], k[:, 1]
+    kx[:, 1, 0], kx[:, 1, 2] = k[:, 2], -k[:, 0]
+    kx[:, 2, 0], kx[:, 2, 1] = -k[:, 1], k[:, 0]
+    sin = np.sin(angle)[:, None, None]
+    one_minus_cos = (2.0 * np.sin(0.5 * angle) ** 2)[:, None, None]
+    return np.eye(3)[None] + sin * kx + one_minus_cos * (kx @ kx)
 
 
 def _default_first_frame(t0: FloatArray, t1: FloatArray | None = None) -> FloatArray:
@@ -324,13 +341,20 @@ class Rod:
             raise ValueError(
                 f"a rod needs at least 3 pieces (4 nodes), got {max(x.shape[0] - 1, 0)} pieces"
             )
+        extent = float(np.abs(x).max())
+        if extent > MAX_COORDINATE:
+            raise ValueError(
+                f"node coordinates must be within ±{MAX_COORDINATE:g} m (SI units), "
+                f"got {extent:.3g} m"
+            )
         e = np.diff(x, axis=0)
         lengths = np.linalg.norm(e, axis=1)
         scale = float(lengths.max())
-        if scale <= 0 or np.any(lengths <= 1e-9 * scale):
+        if scale <= 0 or np.any(lengths <= np.maximum(1e-9 * scale, MIN_PIECE_LENGTH)):
             k = int(np.argmin(lengths))
             raise ValueError(
-                f"pieces must have non-zero length; piece {k} has length {lengths[k]:.3g} m"
+                f"pieces must have non-zero length (at least {MIN_PIECE_LENGTH:g} m and 1e-9 of "
+                f"the longest); piece {k} has length {lengths[k]:.3g} m"
             )
         t = e / lengths[:, None]
         cos = np.einsum("ij,ij->i", t[:-1], t[1:])
