@@ -23,7 +23,6 @@ from typing import Literal
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy.spatial.transform import Rotation
 
 from .rod import FloatArray, Material, Rod, _as_float_array
 
@@ -64,6 +63,68 @@ def skew(v: ArrayLike) -> NDArray[np.float64]:
     return out
 
 
+def cross(a: ArrayLike, b: ArrayLike) -> NDArray[np.float64]:
+    """``a × b`` over the last axis (size 3), broadcasting; ``np.cross`` without its overhead.
+
+    Parameters
+    ----------
+    a, b : array_like, shape (..., 3)
+
+    Returns
+    -------
+    ndarray, shape (broadcast of ..., 3)
+    """
+    a = np.asarray(a, dtype=np.float64)
+    b = np.asarray(b, dtype=np.float64)
+    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
+    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
+    out = np.empty(a.shape if a.shape == b.shape else np.broadcast_shapes(a.shape, b.shape))
+    np.subtract(a1 * b2, a2 * b1, out=out[..., 0])
+    np.subtract(a2 * b0, a0 * b2, out=out[..., 1])
+    np.subtract(a0 * b1, a1 * b0, out=out[..., 2])
+    return out
+
+
+def _rotvec_from_matrix(r: FloatArray) -> FloatArray:
+    """Rotation vectors of rotation matrices (m, 3, 3), angle in [0, π] (as scipy's as_rotvec).
+
+    Unit quaternion by Shepperd's method (the largest of ``1 + tr`` and ``1 + 2 r_kk - tr``
+    as pivot), ``w >= 0``, then ``θ = 2 atan2(|v|, w)`` and ``ω = θ v / |v|`` (series for small
+    ``|v|``).
+    """
+    r00, r11, r22 = r[:, 0, 0], r[:, 1, 1], r[:, 2, 2]
+    tr = r00 + r11 + r22
+    q = np.empty((r.shape[0], 4))  # x, y, z, w (unnormalised, pivot w)
+    q[:, 0] = r[:, 2, 1] - r[:, 1, 2]
+    q[:, 1] = r[:, 0, 2] - r[:, 2, 0]
+    q[:, 2] = r[:, 1, 0] - r[:, 0, 1]
+    q[:, 3] = 1.0 + tr
+    diag = np.stack([r00, r11, r22], axis=1)
+    other = diag.max(axis=1) > tr  # a diagonal pivot is better conditioned (angle > ~π/2)
+    if np.any(other):
+        ro, d, t_o = r[other], diag[other], tr[other]
+        k = np.argmax(d, axis=1)
+        i, j, l = k, (k + 1) % 3, (k + 2) % 3
+        rows = np.arange(ro.shape[0])
+        qo = np.empty((ro.shape[0], 4))
+        qo[rows, i] = 1.0 + 2.0 * d[rows, k] - t_o
+        qo[rows, j] = ro[rows, j, i] + ro[rows, i, j]
+        qo[rows, l] = ro[rows, l, i] + ro[rows, i, l]
+        qo[:, 3] = ro[rows, l, j] - ro[rows, j, l]
+        q[other] = qo
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    q *= np.where(q[:, 3] < 0, -1.0, 1.0)[:, None]
+    v, w = q[:, :3], q[:, 3]
+    s = np.sqrt(np.einsum("ij,ij->i", v, v))
+    small = s < 1e-3
+    ratio = np.where(
+        small,
+        2.0 / w * (1.0 - (s / w) ** 2 / 3.0 + (s / w) ** 4 / 5.0),
+        2.0 * np.arctan2(s, w) / np.where(small, 1.0, s),
+    )
+    return v * ratio[:, None]
+
+
 def joint_rotation_vectors(frames: FloatArray) -> FloatArray:
     """Rotation vectors ``ω_j = Log(R_{j-1}^T R_j)`` of the joints, in the frame of piece ``j-1``.
 
@@ -77,7 +138,7 @@ def joint_rotation_vectors(frames: FloatArray) -> FloatArray:
         Component 0 is twist, components 1 and 2 bending (rad), angle wrapped to ``(-π, π]``.
     """
     rel = np.einsum("nki,nkj->nij", frames[:-1], frames[1:])
-    return Rotation.from_matrix(rel).as_rotvec()
+    return _rotvec_from_matrix(rel)
 
 
 def _cable_couples(rod: Rod, material: Material) -> FloatArray:
@@ -229,7 +290,7 @@ def folded_rhs(rod: Rod, couples: FloatArray, weights: FloatArray) -> FloatArray
     ndarray, shape (n, 3)
         N·m.
     """
-    return -couples - np.cross(rod.edges, weight_beyond(weights) + 0.5 * weights)
+    return -couples - cross(rod.edges, weight_beyond(weights) + 0.5 * weights)
 
 
 def balance_residual(rod: Rod, internal_forces: FloatArray, rhs: FloatArray) -> FloatArray:
@@ -238,7 +299,7 @@ def balance_residual(rod: Rod, internal_forces: FloatArray, rhs: FloatArray) -> 
     Zero on undisturbed pieces at equilibrium; on a disturbed piece it equals
     ``(p_i - x_i) × f_i + τ_i`` with ``G^i`` the force beyond the piece.
     """
-    return np.cross(rod.edges, internal_forces) - rhs
+    return cross(rod.edges, internal_forces) - rhs
 
 
 def boundary_forces(weights: FloatArray) -> tuple[FloatArray, FloatArray]:
@@ -293,7 +354,9 @@ def section_moment(
     w_after = weights[last + 1 :].sum(axis=0)
     f_beyond = np.asarray(force_beyond, dtype=np.float64) + w_after
     arm_end = rod.nodes[last + 1] - xs
-    h = -np.cross(arm_end, f_beyond)
-    h -= np.cross(rod.centres[sl] - xs, weights[sl]).sum(axis=0)
+    h = -cross(arm_end, f_beyond)
+    nodes = rod.nodes[first : last + 2]
+    centres = 0.5 * (nodes[:-1] + nodes[1:])
+    h -= cross(centres - xs, weights[sl]).sum(axis=0)
     h -= couples[sl].sum(axis=0)
     return h

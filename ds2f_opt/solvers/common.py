@@ -18,7 +18,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from ..estimate import Problem
-from ..mechanics import balance_residual, boundary_forces, section_moment
+from ..mechanics import balance_residual, boundary_forces, cross, section_moment
 from ..results import Contact, Estimate, Status
 from ..rod import FloatArray
 
@@ -80,6 +80,11 @@ def run_conditioning(
     t = t / np.linalg.norm(t, axis=1, keepdims=True)
     info = t.shape[0] * np.eye(3) - t.T @ t  # Σ [t]_×^T [t]_×
     w, v = np.linalg.eigh(info)
+    return _conditioning_from_eig(w, v, direction)
+
+
+def _conditioning_from_eig(w: FloatArray, v: FloatArray, direction: FloatArray | None) -> float:
+    """:func:`run_conditioning` from the eigen-decomposition of a run's ``Σ [t]_×^T [t]_×``."""
     wmax = max(float(w[-1]), 1e-300)
     if direction is None:
         return float(np.sqrt(max(w[0], 0.0) / wmax))
@@ -184,7 +189,6 @@ def build_estimate(
     c = problem.couples if couples is None else couples
     rhs = problem.rhs_for(c)
     scale = max(float(np.linalg.norm(rhs, axis=1).max()), 1e-300)
-    edges = rod.edges
     tangents = rod.tangents
     diag = dict(diagnostics or {})
     runs = sorted(runs, key=lambda r: r.first)
@@ -210,14 +214,19 @@ def build_estimate(
     before, beyond = boundary_forces(problem.weights)
     disturbed = np.ones(n, dtype=bool)
     internal = np.zeros((n, 3))
-    run_res, run_cond = [], []
     for r in runs:
         disturbed[r.first : r.last + 1] = False
-        sl = slice(r.first, r.last + 1)
-        internal[sl] = r.force
-        res = balance_residual(rod, internal, rhs)[sl]
-        run_res.append(float(np.linalg.norm(res, axis=1).max() / scale))
-        run_cond.append(run_conditioning(edges, r.first, r.last))
+        internal[r.first : r.last + 1] = r.force
+    # Per-run residuals and conditioning for all runs at once (one residual evaluation, one
+    # batched eigen-decomposition of the runs' Σ [t]_×^T [t]_×).
+    res_norm = np.append(np.linalg.norm(balance_residual(rod, internal, rhs), axis=1), 0.0)
+    bounds = np.array([[r.first, r.last + 1] for r in runs]).ravel()  # reduceat: < len
+    run_res = (np.maximum.reduceat(res_norm, bounds)[::2] / scale).tolist()
+    outer = np.concatenate([tangents[:, :, None] * tangents[:, None, :], np.zeros((1, 3, 3))])
+    counts = np.array([r.last - r.first + 1 for r in runs], dtype=np.float64)
+    info = counts[:, None, None] * np.eye(3) - np.add.reduceat(outer, bounds, axis=0)[::2]
+    run_w, run_v = np.linalg.eigh(info)
+    run_cond = [_conditioning_from_eig(run_w[k], run_v[k], None) for k in range(len(runs))]
 
     # Sections: (first, last, G_before, G_after, bounding run indices)
     sections: list[tuple[int, int, FloatArray, FloatArray, list[int]]] = []
@@ -276,17 +285,15 @@ def build_estimate(
             ):
                 point = _polyline_midpoint(nodes)
             else:
-                a = np.cross(f, h) / fn2
+                a = cross(f, h) / fn2
                 point = _nearest_on_polyline_to_line(nodes, rod.nodes[s] + a, f / np.sqrt(fn2))
-            torque = h - np.cross(point - rod.nodes[s], f)
+            torque = h - cross(point - rod.nodes[s], f)
             tangent = tangents[s : e + 1].sum(axis=0)
         tn = np.linalg.norm(tangent)
         tangent = tangent / tn if tn > 0 else tangents[min(max(first, 0), n - 1)]
         res = max(run_res[b] for b in bounds)
         cond = min(run_cond[b] for b in bounds)
-        tang_ratio = min(
-            run_conditioning(edges, runs[b].first, runs[b].last, tangent) for b in bounds
-        )
+        tang_ratio = min(_conditioning_from_eig(run_w[b], run_v[b], tangent) for b in bounds)
         std = None if force_std is None else force_std.get(first)
         weak = tang_ratio < TANGENTIAL_WEAK_RATIO
         if std is not None:

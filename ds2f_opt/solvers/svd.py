@@ -85,7 +85,7 @@ from typing import Any
 import numpy as np
 
 from ..estimate import Problem
-from ..mechanics import weight_beyond
+from ..mechanics import cross, weight_beyond
 from ..results import Estimate, Status
 from ..rod import FloatArray
 from . import twist as tw
@@ -170,7 +170,7 @@ class _Geometry:
         t = e / ell[:, None]
         w = problem.weights
         self.edges, self.lengths, self.tangents = e, ell, t
-        self.gravity_term = np.cross(e, weight_beyond(w) + 0.5 * w)
+        self.gravity_term = cross(e, weight_beyond(w) + 0.5 * w)
         self.rhs = -couples - self.gravity_term
         self.cos = np.einsum("ij,ij->i", t[:-1], t[1:])
 
@@ -201,7 +201,7 @@ def window_fit(
     q = rhs / ell[:, None]
     # Σ [t]_×^T [t]_× = Σ (I - t tᵀ) and Σ [t]_×^T q = Σ q × t over each window.
     outer = t[:, :, None] * t[:, None, :]
-    bvec = np.cross(q, t)
+    bvec = cross(q, t)
     nw = n - size + 1
     s_outer = outer[:nw].copy()
     s_b = bvec[:nw].copy()
@@ -214,7 +214,7 @@ def window_fit(
     h[:, [0, 1, 2], [0, 1, 2]] += 1e-13 * size
     forces = np.linalg.solve(h, s_b[..., None])[..., 0]
     idx = np.arange(nw)[:, None] + np.arange(size)[None]
-    res = np.cross(edges[idx], forces[:, None, :]) - rhs[idx]
+    res = cross(edges[idx], forces[:, None, :]) - rhs[idx]
     return forces, res
 
 
@@ -310,7 +310,7 @@ def _pooled_forces(
     t = geo.tangents
     q = geo.rhs / geo.lengths[:, None]
     outer = t[:, :, None] * t[:, None, :]
-    bvec = np.cross(q, t)
+    bvec = cross(q, t)
     bounds = np.array([[a, b + 1] for a, b in runs]).ravel()
     n = t.shape[0]
     # reduceat needs indices < len: append a zero row for runs ending at the last piece.

@@ -48,7 +48,7 @@ import numpy as np
 from scipy.linalg import solveh_banded
 
 from ..estimate import Problem
-from ..mechanics import weight_beyond
+from ..mechanics import cross, weight_beyond
 from ..rod import FloatArray
 
 __all__ = [
@@ -137,20 +137,20 @@ def joint_model(problem: Problem) -> JointModel:
     ell = np.sqrt(np.einsum("ij,ij->i", e, e))
     t = e / ell[:, None]
     t0, t1 = t[:-1], t[1:]
-    cross = np.cross(t0, t1)
-    sn = np.sqrt(np.einsum("ij,ij->i", cross, cross))
+    bn = cross(t0, t1)
+    sn = np.sqrt(np.einsum("ij,ij->i", bn, bn))
     cs = np.einsum("ij,ij->i", t0, t1)
     # Any unit normal for (nearly) straight joints; b only matters through sin(φ/2).
-    alt = np.cross(t0, np.where(np.abs(t0[:, :1]) < 0.9, [[1.0, 0.0, 0.0]], [[0.0, 1.0, 0.0]]))
+    alt = cross(t0, np.where(np.abs(t0[:, :1]) < 0.9, [[1.0, 0.0, 0.0]], [[0.0, 1.0, 0.0]]))
     alt /= np.linalg.norm(alt, axis=1, keepdims=True)
     straight = sn < 1e-14
-    b = np.where(straight[:, None], alt, cross / np.where(straight, 1.0, sn)[:, None])
-    c = np.cross(b, t0)
+    b = np.where(straight[:, None], alt, bn / np.where(straight, 1.0, sn)[:, None])
+    c = cross(b, t0)
     phi = np.arctan2(sn, cs)
     ch, sh = np.cos(0.5 * phi), np.sin(0.5 * phi)
     ei, gj = problem.material.bend_stiffness, problem.material.twist_stiffness
     w = problem.weights
-    grav = np.cross(e, weight_beyond(w) + 0.5 * w)
+    grav = cross(e, weight_beyond(w) + 0.5 * w)
     n = rod.n
     if problem.model == "cable":
         inv_len = 1.0 / ell[:-1]
@@ -177,14 +177,14 @@ def joint_model(problem: Problem) -> JointModel:
     if problem.model == "der":
         kb = (
             2.0
-            * np.cross(e[:-1], e[1:])
+            * cross(e[:-1], e[1:])
             / (ell[:-1] * ell[1:] + np.einsum("ij,ij->i", e[:-1], e[1:]))[:, None]
         )
         k = 2.0 * gj / (ell[:-1] + ell[1:])
         # mechanics._der_twist_couples: dE/dm = k m; piece j gets -dE/dm (t^j + t^j × κb / 2),
         # piece j-1 gets -dE/dm (-t^{j-1} + t^{j-1} × κb / 2).
-        d_prev = -k[:, None] * (-t0 + 0.5 * np.cross(t0, kb))
-        d_next = -k[:, None] * (t1 + 0.5 * np.cross(t1, kb))
+        d_prev = -k[:, None] * (-t0 + 0.5 * cross(t0, kb))
+        d_next = -k[:, None] * (t1 + 0.5 * cross(t1, kb))
         base = np.array(problem.couples, dtype=np.float64)
         return JointModel(
             "der", t0, b, c, ch, sh, 1.0 / ell[:-1], k, d_prev, d_next, ei, gj, base, e, ell, grav
@@ -399,7 +399,7 @@ def _window_residuals(
     e = jm.edges[pieces]
     il = (1.0 / jm.lengths[pieces])[..., None]
     c = jm.base[pieces] + p[:, 1:] + q[:, :-1]
-    r = (np.cross(e, g[:, None, :]) + c + jm.gravity_term[pieces]) * il
+    r = (cross(e, g[:, None, :]) + c + jm.gravity_term[pieces]) * il
     return r, dq[:, :-1] * il, dp[:, 1:] * il
 
 
@@ -639,7 +639,7 @@ def linear_twist(
     couples = c0.copy()
     couples[:-1] += dp0 * psi[:, None]
     couples[1:] += dq0 * psi[:, None]
-    rr = np.cross(jm.edges[pieces], forces[rid]) + couples[pieces] + jm.gravity_term[pieces]
+    rr = cross(jm.edges[pieces], forces[rid]) + couples[pieces] + jm.gravity_term[pieces]
     resid = float(np.sqrt(np.einsum("ij,ij->i", rr, rr)).max()) if len(pieces) else 0.0
     return TwistSolution(psi, couples, forces, jm.stiffness * psi, resid, 1, True, "linear")
 
@@ -721,7 +721,7 @@ def solve_twist(
         c = jm.base.copy()
         c[:-1] += p
         c[1:] += q
-        r = (np.cross(e, g_[rid]) + c[pieces] + jm.gravity_term[pieces]) * il[:, None]
+        r = (cross(e, g_[rid]) + c[pieces] + jm.gravity_term[pieces]) * il[:, None]
         da = np.where(has_a[:, None], dq[ja], 0.0) * il[:, None]
         db = np.where(has_b[:, None], dp[jb], 0.0) * il[:, None]
         return r, da, db
