@@ -125,7 +125,8 @@ def _add_estimator(p: argparse.ArgumentParser) -> None:
         type=_finite,
         default=None,
         metavar="SIGMA",
-        help="node noise σ in m (always metres), for smoothing and the method",
+        help="node noise σ in m (always metres, whatever --units): sets the smoothing; "
+        "passed to the method without smoothing, or for --method fit",
     )
     g.add_argument(
         "--clamps",
@@ -272,9 +273,16 @@ def build_parser() -> argparse.ArgumentParser:
         type=_finite,
         default=0.0,
         metavar="SIGMA",
-        help="Gaussian noise σ in m added to the written points (default 0)",
+        help="Gaussian noise σ in m added to the written points, except the clamp pieces' "
+        "nodes (their poses are known; default 0)",
     )
     p.add_argument("--seed", type=int, default=0, help="noise seed")
+    p.add_argument(
+        "--tol",
+        type=_finite,
+        default=None,
+        help="settled when max|qvel| < TOL (rad/s; default: ds2f_opt.sim.simulate's)",
+    )
     p.set_defaults(func=cmd_simulate)
 
     # demo
@@ -495,11 +503,14 @@ def _estimate_kwargs(
             if truth is not None
             else (0.0, 0.0, -9.81)
         )
+    # After smoothing, the nodes no longer carry the raw noise σ: the window methods would set
+    # their thresholds from it and find nothing.  The fit method models the raw noise itself.
+    noise = args.noise if (args.smooth == "none" or args.method == "fit") else None
     kw: dict[str, Any] = {
         "method": args.method,
         "gravity": gravity,
         "model": args.model,
-        "noise": args.noise,
+        "noise": noise,
         "clamps": clamps,
     }
     if args.twist is not None:
@@ -622,6 +633,8 @@ def cmd_simulate(args: argparse.Namespace, out: TextIO) -> int:
         raise UsageError(f"--noise must be >= 0 (m), got {args.noise}")
     if not 0.0 <= args.fraction <= 1.0:
         raise UsageError(f"--fraction must be in [0, 1], got {args.fraction}")
+    if args.tol is not None and not args.tol > 0:
+        raise UsageError(f"--tol must be > 0, got {args.tol}")
     if args.out.suffix.lower() != ".npz":
         raise UsageError(f"--out must be a .npz file, got {args.out.name!r}")
     loads_spec = []
@@ -636,7 +649,7 @@ def cmd_simulate(args: argparse.Namespace, out: TextIO) -> int:
     spec = SceneSpec(kind=args.scene, n_pieces=args.pieces)
     loads = [Load(piece=p, force=f, fraction=args.fraction) for p, f in loads_spec]
     t0 = time.perf_counter()
-    gt = simulate(spec, loads)
+    gt = simulate(spec, loads) if args.tol is None else simulate(spec, loads, tol=args.tol)
     elapsed = time.perf_counter() - t0
     for line in _scene_summary(spec, gt):
         out.write(line + "\n")
@@ -722,8 +735,8 @@ def cmd_demo(args: argparse.Namespace, out: TextIO) -> int:
             continue
         c = est.contacts[next(i for i, ti in score.matches if ti == 0)]
         out.write(
-            f"{label:36}  {_fmt_vec(c.force):<30}  {100 * err.relative:6.2f}%  "
-            f"{err.angle_deg:6.2f}°  {1e3 * err.position_m:6.1f} mm\n"
+            f"{label:36}  {_fmt_vec(c.force):<30}  {100 * err.relative:6.2g}%  "
+            f"{err.angle_deg:6.2g}°  {1e3 * err.position_m:6.2g} mm\n"
         )
     cf = np.asarray(gt.clamp_forces, dtype=float).reshape(-1, 3)
     est_pos = runs["positions only (svd, twist solved)"]

@@ -29,7 +29,8 @@ RUNS = ((2, 13), (17, 29))
 def truth():  # type: ignore[no-untyped-def]
     from ds2f_opt.sim import Load, SceneSpec, simulate
 
-    return simulate(SceneSpec(kind="clamped", n_pieces=32), [Load(15, (0.0, 0.5, -0.3))])
+    spec = SceneSpec(kind="clamped", n_pieces=32)
+    return simulate(spec, [Load(15, (0.0, 0.5, -0.3))], tol=1e-6)
 
 
 def _run_force(problem, first: int, last: int) -> np.ndarray:  # type: ignore[no-untyped-def]

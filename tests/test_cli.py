@@ -1,0 +1,170 @@
+"""The command line end to end: simulate -> points in mm -> estimate, JSON, sequences, plots."""
+
+from __future__ import annotations
+
+import io as pyio
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from ds2f_opt import cli
+from ds2f_opt import io as dio
+
+pytest.importorskip("mujoco")
+
+FORCE = (0.0, 0.5, -0.3)
+
+
+def _run(argv: list[str]) -> tuple[int, str]:
+    buf = pyio.StringIO()
+    code = cli.main(argv, stdout=buf)
+    return code, buf.getvalue()
+
+
+def _command() -> list[str]:
+    exe = Path(sys.executable).with_name("ds2f-opt")
+    return [str(exe)] if exe.exists() else [sys.executable, "-m", "ds2f_opt.cli"]
+
+
+@pytest.fixture(scope="module")
+def simulated(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path, Path]:
+    """``ds2f-opt simulate`` once, as a subprocess: ground truth, exact points in mm, and the
+    same points with 1 mm noise (clamp nodes exact)."""
+    d = tmp_path_factory.mktemp("sim")
+    gt, pts, noisy = d / "gt.npz", d / "pts.csv", d / "noisy.csv"
+    r = subprocess.run(
+        [*_command(), "simulate", "--force", "15", *map(str, FORCE), "--out", str(gt),
+         "--points", str(pts), "--units", "mm", "--tol", "1e-6"],
+        capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    assert "converged" in r.stdout and "estimate with:" in r.stdout
+    from ds2f_opt.sim import GroundTruth
+
+    nodes = GroundTruth.load(gt).nodes
+    y = nodes.copy()
+    y[2:31] += np.random.default_rng(0).normal(0.0, 1e-3, y[2:31].shape)  # clamp nodes exact
+    dio.save_points(noisy, y, units="mm")
+    return gt, pts, noisy
+
+
+def _contact_near(est: dict, piece: int) -> dict:
+    ext = [c for c in est["contacts"] if not c["clamp"]]
+    near = [c for c in ext if c["first_piece"] - 1 <= piece <= c["last_piece"] + 1]
+    assert near, est["contacts"]
+    return max(near, key=lambda c: c["magnitude"])
+
+
+def test_simulate_writes_truth_and_points_in_mm(simulated: tuple[Path, Path, Path]) -> None:
+    gt, pts, _ = simulated
+    from ds2f_opt.sim import GroundTruth
+
+    truth = GroundTruth.load(gt)
+    np.testing.assert_allclose(truth.load_forces[0], FORCE)
+    # The points file is in mm: reading it as mm gives the nodes back exactly (repr round trip).
+    np.testing.assert_allclose(dio.load_points(pts, units="mm"), truth.nodes, atol=1e-15)
+
+
+def test_estimate_recovers_the_simulated_force(simulated: tuple[Path, Path, Path]) -> None:
+    gt, pts, _ = simulated
+    code, out = _run(["estimate", str(pts), "--units", "mm", "--truth", str(gt), "--json"])
+    assert code == 0, out
+    est = json.loads(out)
+    assert est["success"]
+    c = _contact_near(est, 15)
+    # Exact shape, positions only with the twist solved: the force to 1e-6 N.
+    np.testing.assert_allclose(c["force"], FORCE, atol=1e-6)
+    clamps = [c for c in est["contacts"] if c["clamp"]]
+    assert [c["first_piece"] for c in clamps] == [0, 31]
+
+
+def test_explicit_material_flags_match_truth(simulated: tuple[Path, Path, Path]) -> None:
+    gt, pts, _ = simulated
+    from ds2f_opt.sim import GroundTruth
+
+    m = GroundTruth.load(gt).material
+    code, out = _run(
+        ["estimate", str(pts), "--units", "mm", "--json", "--clamps", "ends",
+         "--bend-stiffness", repr(m.bend_stiffness), "--twist-stiffness", repr(m.twist_stiffness),
+         "--mass-per-length", repr(m.mass_per_length)]
+    )  # fmt: skip
+    assert code == 0
+    np.testing.assert_allclose(_contact_near(json.loads(out), 15)["force"], FORCE, atol=1e-6)
+
+
+def test_table_output_compares_with_truth(simulated: tuple[Path, Path, Path]) -> None:
+    gt, pts, _ = simulated
+    code, out = _run(["estimate", str(pts), "--units", "mm", "--truth", str(gt)])
+    assert code == 0
+    assert "success yes" in out
+    assert "true loads:" in out and "error 0.00%" in out
+
+
+def test_resample_and_smooth_pipeline_runs(simulated: tuple[Path, Path, Path]) -> None:
+    gt, _, noisy = simulated
+    code, out = _run(
+        ["estimate", str(noisy), "--units", "mm", "--truth", str(gt), "--pieces", "32",
+         "--smooth", "bending", "--noise", "0.001", "--json"]
+    )  # fmt: skip
+    assert code in (0, 1)
+    est = json.loads(out)
+    assert len(est["disturbed"]) == 32
+    assert est["method"] == "svd"
+
+
+def test_sequence_json_lines_and_plot(tmp_path: Path, simulated: tuple[Path, Path, Path]) -> None:
+    gt, pts, _ = simulated
+    nodes = dio.load_points(pts, units="mm")
+    shift = np.array([0.0, 0.0, 0.01])
+    seq = dio.save_points(tmp_path / "seq.npy", np.stack([nodes, nodes + shift, nodes]))
+    out_file, png = tmp_path / "est.jsonl", tmp_path / "last.png"
+    code, _ = _run(
+        ["estimate", str(seq), "--truth", str(gt), "--output", str(out_file), "--plot", str(png),
+         "--quiet"]
+    )  # fmt: skip
+    assert code == 0
+    lines = out_file.read_text().splitlines()
+    assert len(lines) == 3
+    frames = [json.loads(line) for line in lines]
+    assert [f["frame"] for f in frames] == [0, 1, 2]
+    # A rigid translation changes nothing: the same force in every frame.
+    for f in frames:
+        np.testing.assert_allclose(_contact_near(f, 15)["force"], FORCE, atol=1e-6)
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_unobservable_straight_wire_exits_1(tmp_path: Path) -> None:
+    line = np.c_[np.linspace(0.0, 0.5, 33), np.zeros(33), np.zeros(33)]
+    path = dio.save_points(tmp_path / "line.csv", line)
+    code, out = _run(
+        ["estimate", str(path), "--bend-stiffness", "2e-3", "--twist-stiffness", "1e-3",
+         "--mass-per-length", "0.05", "--twist", "zero"]
+    )  # fmt: skip
+    assert code == cli.EXIT_NOT_SUCCESSFUL
+    assert "unobservable" in out
+
+
+def test_subprocess_estimate(simulated: tuple[Path, Path, Path]) -> None:
+    """A new user's second command, through the installed entry point."""
+    gt, pts, _ = simulated
+    r = subprocess.run(
+        [*_command(), "estimate", str(pts), "--units", "mm", "--truth", str(gt), "--json"],
+        capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    np.testing.assert_allclose(_contact_near(json.loads(r.stdout), 15)["force"], FORCE, atol=1e-6)
+
+
+def test_simulate_in_process_unloaded_wire(tmp_path: Path) -> None:
+    """``main(["simulate", ...])`` in-process: an unloaded wire settles and is written."""
+    gt = tmp_path / "free.npz"
+    code, out = _run(["simulate", "--pieces", "8", "--out", str(gt), "--tol", "1e-5"])
+    assert code == 0, out
+    from ds2f_opt.sim import GroundTruth
+
+    truth = GroundTruth.load(gt)
+    assert truth.nodes.shape == (9, 3) and truth.load_forces.shape == (0, 3)
