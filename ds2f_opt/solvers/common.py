@@ -23,17 +23,24 @@ from ..results import Contact, Estimate, Status
 from ..rod import FloatArray
 
 __all__ = [
+    "UNOBSERVABLE_CONDITIONING",
     "Run",
     "build_estimate",
     "check_options",
+    "observability_status",
     "position_mode",
     "run_conditioning",
     "runs_from_mask",
+    "unobservable_runs",
 ]
 
 #: A run whose tangential singular value ratio is below this has a weakly observable
 #: force component along the local tangent (the paper's "parallel pieces" condition).
 TANGENTIAL_WEAK_RATIO = 0.1
+#: A run whose conditioning (:func:`run_conditioning`) is below this is straight to rounding
+#: (rounding of a straight rod alone gives ~1e-8; a run with a tangent spread δ gives ~δ):
+#: the force along it is not determined by the shape.
+UNOBSERVABLE_CONDITIONING = 1e-6
 
 
 @dataclass(frozen=True)
@@ -95,6 +102,51 @@ def _conditioning_from_eig(w: FloatArray, v: FloatArray, direction: FloatArray |
         return 0.0
     inv = float(np.sum(proj / np.maximum(w, 1e-300)))
     return float(1.0 / np.sqrt(inv * wmax))
+
+
+def unobservable_runs(
+    runs: Sequence[tuple[int, int]], conditioning: Sequence[float], n: int
+) -> list[tuple[int, int]]:
+    """Undisturbed runs whose force along the rod the shape does not determine.
+
+    ``e × G`` hides the component of ``G`` along ``e``, so a straight run (conditioning below
+    :data:`UNOBSERVABLE_CONDITIONING`) between two disturbed sections hides the force along it:
+    the tension of a taut wire (the paper's "parallel pieces" condition; DESIGN.md section 4).
+    A straight run at a free end is pinned by the end (``G = 0`` beyond the last node, ``-W``
+    before the first), unless it is the whole rod: a rod straight everywhere shows no force at
+    all, and only the free-end assumption would say that its tension is zero.
+
+    Parameters
+    ----------
+    runs : sequence of (first, last)
+        Inclusive piece ranges of the undisturbed runs.
+    conditioning : sequence of float
+        :func:`run_conditioning` of each run.
+    n : int
+        Number of pieces.
+
+    Returns
+    -------
+    list of (first, last)
+    """
+    out = []
+    for (a, b), cond in zip(runs, conditioning, strict=True):
+        if cond < UNOBSERVABLE_CONDITIONING and ((a > 0 and b < n - 1) or (a == 0 and b == n - 1)):
+            out.append((int(a), int(b)))
+    return out
+
+
+def observability_status(status: Status, unobservable: Sequence[tuple[int, int]]) -> Status:
+    """``status``, or ``"unobservable"`` (not a success) when some run is unobservable."""
+    if not unobservable or not status.success:
+        return status
+    ranges = ", ".join(f"{a}-{b}" for a, b in unobservable)
+    return Status(
+        False,
+        "unobservable",
+        f"straight undisturbed run(s) {ranges}: the shape does not determine the force along "
+        "them (the tension of a taut wire)",
+    )
 
 
 def position_mode(position: Any) -> str | FloatArray:
@@ -317,14 +369,16 @@ def build_estimate(
                 force_std=std,
             )
         )
+    straight = unobservable_runs([(r.first, r.last) for r in runs], run_cond, n)
     diag.setdefault("max_run_residual", max(run_res))
     diag.setdefault("min_run_conditioning", min(run_cond))
+    diag.setdefault("unobservable_runs", straight)
     diag.setdefault("torque_scale", scale)
     return Estimate(
         contacts=tuple(contacts),
         disturbed=disturbed,
         internal_forces=internal,
-        status=status or Status(True, "ok", ""),
+        status=observability_status(status or Status(True, "ok", ""), straight),
         method=method,
         twist=problem.twist,
         twist_angles=twist_angles,

@@ -762,6 +762,8 @@ def solve_twist(
         dmax = max(float(diag.max(initial=0.0)), float(np.trace(cfull)) / max(ng, 1), 1e-300)
         tdiag = np.where(known, diag * (1.0 + lam) + 1e-14 * dmax, 1.0)
         cfull[np.diag_indices(ng)] *= 1.0 + lam
+        # Ridge like the ψ block's: a straight run leaves G along its tangent undetermined.
+        cfull[np.diag_indices(ng)] += 1e-14 * dmax
         ab = np.zeros((2, n - 1))
         ab[1] = tdiag
         ab[0, 1:] = np.where(known[1:] & known[:-1], off[1:], 0.0)
