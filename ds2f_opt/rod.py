@@ -186,7 +186,10 @@ def _default_first_frame(t0: FloatArray, t1: FloatArray | None = None) -> FloatA
         b = np.cross(t0, t1)
         nb = float(np.linalg.norm(b))
         if nb > 1e-10:
-            b = b / nb
+            # Orthogonalise against t0 first: for a nearly straight joint the rounding of the
+            # small cross product would otherwise leave the frame non-orthonormal.
+            b = b - np.dot(b, t0) * t0
+            b = b / np.linalg.norm(b)
             return np.column_stack([t0, np.cross(b, t0), b])
     x_axis = np.array([[1.0, 0.0, 0.0]])
     if t0[0] > 0.0:
