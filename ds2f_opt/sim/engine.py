@@ -193,20 +193,30 @@ class CableSim:
                     f"got {load.piece}"
                 )
         self._loads = loads
-        self._apply_loads()
+        self._pack_loads()
+        self.apply_loads()
 
     # --- loads and stepping ---------------------------------------------------------
     def load_points(self) -> FloatArray:
         """Current application points ``x_i + r e^i`` of the loads, shape (K, 3), m."""
-        pts = np.empty((len(self._loads), 3))
-        for k, load in enumerate(self._loads):
-            b = self.bodies[load.piece]
-            axis = self.data.xmat[b].reshape(3, 3)[:, 0]
-            pts[k] = self.data.xpos[b] + load.fraction * self.lengths[load.piece] * axis
-        return pts
+        b = self._load_bodies
+        axis = self.data.xmat[b][:, [0, 3, 6]]  # column 0 of each body's rotation
+        return self.data.xpos[b] + self._load_offsets[:, None] * axis
 
-    def _apply_loads(self) -> None:
-        """Write ``xfrc_applied`` from the loads and the current kinematics.
+    def _pack_loads(self) -> None:
+        loads = self._loads
+        self._load_bodies = np.array([self.bodies[ld.piece] for ld in loads], dtype=np.int64)
+        self._load_offsets = np.array(
+            [ld.fraction * self.lengths[ld.piece] for ld in loads], dtype=np.float64
+        )
+        self._load_forces = np.array([ld.force for ld in loads], dtype=np.float64).reshape(-1, 3)
+        self._load_couples = np.array([ld.couple for ld in loads], dtype=np.float64).reshape(-1, 3)
+
+    def apply_loads(self) -> None:
+        """Write ``xfrc_applied`` from the loads and the current kinematics (``xpos``, ``xmat``).
+
+        :meth:`step` calls it every step; call it yourself before ``mj_step2`` (or
+        ``mj_step``) when stepping the model directly, e.g. from an interactive viewer loop.
 
         ``xfrc_applied`` acts at the body's centre of mass, so a force ``f`` at ``p`` comes
         with the couple ``(p - xipos) × f``, plus the load's own couple.
@@ -215,25 +225,38 @@ class CableSim:
         xfrc[:] = 0.0
         if not self._loads:
             return
-        pts = self.load_points()
-        for load, p in zip(self._loads, pts, strict=True):
-            b = self.bodies[load.piece]
-            f = np.asarray(load.force)
-            xfrc[b, :3] += f
-            xfrc[b, 3:] += np.cross(p - self.data.xipos[b], f) + np.asarray(load.couple)
+        b = self._load_bodies
+        arm = self.load_points() - self.data.xipos[b]
+        wrench = np.concatenate(
+            [self._load_forces, np.cross(arm, self._load_forces) + self._load_couples], axis=1
+        )
+        np.add.at(xfrc, b, wrench)
 
     def step(self, k: int = 1) -> None:
-        """Advance ``k`` steps, re-applying the loads at the moved points before each."""
+        """Advance ``k`` steps, re-applying the loads at the moved points in every step.
+
+        Each step runs ``mj_step1`` (kinematics and passive forces at the current state), then
+        writes the loads from those kinematics, then ``mj_step2`` (constraints and
+        integration), so the loads act at the points where the pieces are (``mj_step`` for
+        RK4, with the loads of the previous step's kinematics).
+        """
         if k < 0:
             raise ValueError(f"k must be >= 0, got {k}")
         m, d = self.model, self.data
         if not self._loads:
-            mujoco.mj_step(m, d, nstep=int(k)) if k else None
+            if k:
+                mujoco.mj_step(m, d, nstep=int(k))
             self.steps_taken += int(k)
             return
-        for _ in range(int(k)):
-            self._apply_loads()
-            mujoco.mj_step(m, d)
+        if self.aids.integrator == "RK4":
+            for _ in range(int(k)):
+                self.apply_loads()
+                mujoco.mj_step(m, d)
+        else:
+            for _ in range(int(k)):
+                mujoco.mj_step1(m, d)
+                self.apply_loads()
+                mujoco.mj_step2(m, d)
         self.steps_taken += int(k)
 
     def max_qvel(self) -> float:
@@ -263,7 +286,7 @@ class CableSim:
         m, d = self.model, self.data
         mujoco.mj_forward(m, d)
         if self._loads:
-            self._apply_loads()
+            self.apply_loads()
             mujoco.mj_forward(m, d)
         mujoco.mj_rnePostConstraint(m, d)
 
