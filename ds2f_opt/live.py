@@ -53,11 +53,15 @@ ARROW_WIDTH = 0.004
 
 @dataclass(frozen=True)
 class Arrow:
-    """A force arrow: from ``start`` along ``force * scale`` (m), coloured ``rgba``."""
+    """A force arrow at ``start`` along ``force * scale`` (m), coloured ``rgba``.
+
+    Outgoing arrows start at the point, incoming ones (``incoming=True``) end there.
+    """
 
     start: FloatArray
     force: FloatArray
     rgba: tuple[float, float, float, float]
+    incoming: bool = False
 
 
 def arrows_from_estimate(est: Estimate | None, *, min_force: float = 1e-3) -> list[Arrow]:
@@ -102,7 +106,12 @@ def add_arrows(
             np.asarray(a.rgba, dtype=np.float32),
         )
         start = np.asarray(a.start, dtype=np.float64)
-        mujoco.mjv_connector(geom, mujoco.mjtGeom.mjGEOM_ARROW, width, start, start + v)
+        # Incoming arrows (the actual loads) end at the point, outgoing ones (estimates) start
+        # there: an exact estimate continues the black arrow in green, same length.
+        a0 = start - v if a.incoming else start
+        # MuJoCo draws an arrow geom over half its size[2] (shaft to size[2]/3, head to
+        # size[2]/2), and mjv_connector sets size[2] = |to - from|: ask for twice the length.
+        mujoco.mjv_connector(geom, mujoco.mjtGeom.mjGEOM_ARROW, width, a0, a0 + 2.0 * v)
         geom.emission = 0.3
         scene.ngeom += 1
         added += 1
@@ -161,7 +170,7 @@ def _applied_arrows(sim: Any) -> list[Arrow]:
     for b in sim.bodies:
         f = np.array(d.xfrc_applied[b, :3])
         if float(np.linalg.norm(f)) > 1e-6:
-            out.append(Arrow(np.array(d.xipos[b]), f, ACTUAL_RGBA))
+            out.append(Arrow(np.array(d.xipos[b]), f, ACTUAL_RGBA, incoming=True))
     return out
 
 
@@ -209,10 +218,10 @@ def run_headless(
     frames_dir: str | Path = "frames",
     size: tuple[int, int] = (640, 480),
     piece: int | None = None,
-    force: Sequence[float] = (0.0, 0.5, -0.3),
+    force: Sequence[float] = (0.4, 0.2, -0.3),
     scale: float = ARROW_SCALE,
-    azimuth: float = 150.0,
-    elevation: float = -20.0,
+    azimuth: float = 250.0,
+    elevation: float = -25.0,
 ) -> list[Path]:
     """Scripted push rendered offscreen: write PNG frames with the force arrows.
 

@@ -1,0 +1,91 @@
+"""``ds2f-opt live --headless``: offscreen frames with the paper's arrow colours."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from ds2f_opt import live
+from ds2f_opt.results import Contact, Estimate, Status
+
+pytest.importorskip("mujoco")
+
+
+def _colour_masks(path: Path) -> dict[str, np.ndarray]:
+    """Pixels of the arrow colours.  Shading scales a colour, so test channel ratios: the
+    wire is orange (0.8, 0.3, 0.1) — green/red 0.375 — and must not count as red."""
+    from matplotlib.image import imread
+
+    im = imread(path)[..., :3].astype(np.float64)
+    if im.max() > 1.0:
+        im /= 255.0
+    r, g, b = im[..., 0], im[..., 1], im[..., 2]
+    return {
+        "green": (g > 0.35) & (r < 0.25 * g) & (b < 0.25 * g),
+        "red": (r > 0.35) & (g < 0.15 * r) & (b < 0.15 * r),
+        "black": im.sum(axis=-1) < 0.15,
+        "white": im.min(axis=-1) > 0.98,
+    }
+
+
+def test_arrows_from_estimate_colours() -> None:
+    z = np.zeros(3)
+    contacts = (
+        Contact(0, 0, z, np.array([0.0, 0.0, 1.0]), z, at_end=True, clamp=True),
+        Contact(10, 11, z, np.array([0.5, 0.0, 0.0]), z),
+        Contact(20, 20, z, np.array([1e-6, 0.0, 0.0]), z),  # below min_force
+    )
+    est = Estimate(contacts, np.zeros(30, bool), np.zeros((30, 3)), Status(True), "svd")
+    arrows = live.arrows_from_estimate(est)
+    assert [a.rgba for a in arrows] == [live.CLAMP_RGBA, live.EXTERNAL_RGBA]
+    failed = Estimate(contacts, np.zeros(30, bool), np.zeros((30, 3)), Status(False), "svd")
+    assert live.arrows_from_estimate(failed) == []
+
+
+def test_headless_run_writes_frames_with_arrow_colours(tmp_path: Path) -> None:
+    exe = Path(sys.executable).with_name("ds2f-opt")
+    cmd = [str(exe)] if exe.exists() else [sys.executable, "-m", "ds2f_opt.cli"]
+    frames = tmp_path / "frames"
+    env = {**os.environ, "MUJOCO_GL": "egl"}
+    r = subprocess.run(
+        [*cmd, "live", "--headless", "--steps", "300", "--frame-every", "150", "--frames",
+         str(frames), "--size", "320", "240"],
+        capture_output=True, text=True, timeout=300, env=env,
+    )  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    pngs = sorted(frames.glob("frame_*.png"))
+    assert [p.name for p in pngs] == ["frame_00150.png", "frame_00300.png"]
+    masks = _colour_masks(pngs[-1])
+    # 320x240 frame: each arrow (8 cm on a 0.3 m wide scene) covers 100+ pixels; the wire
+    # alone gives no green and no red pixels (its orange fails the ratio tests).
+    assert masks["green"].sum() > 40, "no estimated external force (green) drawn"
+    assert masks["red"].sum() > 40, "no clamp force (red) drawn"
+    assert masks["black"].sum() > 20, "no actual force (black) drawn"
+    assert masks["white"].mean() > 0.5  # background painted white
+
+
+@pytest.mark.skipif(os.environ.get("MUJOCO_GL") != "egl", reason="needs MUJOCO_GL=egl")
+def test_frame_without_arrows_has_no_arrow_colours(tmp_path: Path) -> None:
+    """Control for the colour test: the bare wire renders neither green nor red."""
+    import mujoco
+    from matplotlib.image import imsave
+
+    from ds2f_opt.sim import CableSim, SceneSpec
+
+    sim = CableSim(SceneSpec(kind="clamped", n_pieces=16))
+    sim.step(10)
+    cam = mujoco.MjvCamera()
+    mujoco.mjv_defaultFreeCamera(sim.model, cam)
+    cam.azimuth, cam.elevation = 250.0, -25.0
+    with mujoco.Renderer(sim.model, height=240, width=320) as renderer:
+        img = live._render(renderer, sim, cam, None, live.ARROW_SCALE)
+    imsave(tmp_path / "bare.png", img)
+    masks = _colour_masks(tmp_path / "bare.png")
+    assert masks["green"].sum() == 0
+    assert masks["red"].sum() == 0
+    assert (~masks["white"]).sum() > 200  # the wire is there
