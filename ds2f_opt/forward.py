@@ -37,7 +37,6 @@ from dataclasses import dataclass, field
 import numpy as np
 import scipy.linalg as sla
 from numpy.typing import ArrayLike
-from scipy.spatial.transform import Rotation
 
 from .mechanics import skew
 from .rod import FloatArray, Material, Rod
@@ -72,22 +71,132 @@ def exp_so3(v: FloatArray) -> FloatArray:
 
 
 def log_so3(r: FloatArray) -> FloatArray:
-    """Rotation vectors ``Log(R)`` (angle in ``[0, π]``), shape (m, 3, 3) -> (m, 3)."""
-    return Rotation.from_matrix(np.asarray(r).reshape(-1, 3, 3)).as_rotvec()
+    """Rotation vectors ``Log(R)`` (angle in ``[0, π]``), shape (m, 3, 3) -> (m, 3).
+
+    ``θ = atan2(|v|, (tr R - 1)/2)`` with ``v`` the axial vector of ``(R - Rᵀ)/2`` (accurate
+    for small angles); within 1e-6 rad of π the axis comes from ``(R + I)/2``.
+    """
+    r = np.asarray(r, dtype=np.float64).reshape(-1, 3, 3)
+    v = 0.5 * np.stack(
+        [r[:, 2, 1] - r[:, 1, 2], r[:, 0, 2] - r[:, 2, 0], r[:, 1, 0] - r[:, 0, 1]], axis=1
+    )
+    s = np.linalg.norm(v, axis=1)
+    c = 0.5 * (r[:, 0, 0] + r[:, 1, 1] + r[:, 2, 2] - 1.0)
+    th = np.arctan2(s, c)
+    small = s < 1e-12
+    coef = np.where(small, 1.0 + th**2 / 6.0, th / np.where(small, 1.0, s))
+    out = coef[:, None] * v
+    near_pi = (c < 0) & (s < 1e-6)
+    if np.any(near_pi):
+        for k in np.flatnonzero(near_pi):
+            b = 0.5 * (r[k] + np.eye(3))
+            col = b[:, int(np.argmax(np.diag(b)))]
+            axis = col / np.linalg.norm(col)
+            if axis @ v[k] < 0:
+                axis = -axis
+            out[k] = th[k] * axis
+    return out
 
 
 def _jr_inv(w: FloatArray) -> FloatArray:
-    """Inverse right Jacobians of SO(3): ``Log(Exp(w) Exp(d)) ≈ w + J_r^{-1}(w) d``, (m, 3, 3)."""
-    th = np.linalg.norm(w, axis=1)
+    """Inverse right Jacobians of SO(3): ``Log(Exp(w) Exp(d)) ≈ w + J_r^{-1}(w) d``, (m, 3, 3).
+
+    ``J_r^{-1} = I + [w]×/2 + a(θ) [w]×²`` with ``a = 1/θ² - (1 + cos θ)/(2 θ sin θ)`` and
+    ``[w]×² = w wᵀ - θ² I``.
+    """
+    th2 = np.einsum("ij,ij->i", w, w)
+    th = np.sqrt(th2)
     small = th < 1e-4
     ths = np.where(small, 1.0, th)
     coef = np.where(
         small,
-        1.0 / 12.0 + th**2 / 720.0,
-        1.0 / ths**2 - (1.0 + np.cos(ths)) / (2.0 * ths * np.sin(np.where(small, 1.0, ths))),
+        1.0 / 12.0 + th2 / 720.0,
+        1.0 / ths**2 - (1.0 + np.cos(ths)) / (2.0 * ths * np.sin(ths)),
     )
-    k = skew(w)
-    return np.eye(3)[None] + 0.5 * k + coef[:, None, None] * (k @ k)
+    out = 0.5 * skew(w)
+    out += coef[:, None, None] * (w[:, :, None] * w[:, None, :])
+    diag = 1.0 - coef * th2
+    out[:, 0, 0] += diag
+    out[:, 1, 1] += diag
+    out[:, 2, 2] += diag
+    return out
+
+
+def _cross(a: FloatArray, b: FloatArray) -> FloatArray:
+    """Row-wise cross product of (m, 3) arrays (cheaper than :func:`numpy.cross`)."""
+    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
+    out[..., 0] = a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1]
+    out[..., 1] = a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2]
+    out[..., 2] = a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
+    return out
+
+
+def _band_indices(size: int, bw: int) -> tuple[np.ndarray, np.ndarray]:
+    """Row and column indices of the entries of a (size, size) matrix within bandwidth bw."""
+    i, j = np.nonzero(np.abs(np.subtract.outer(np.arange(size), np.arange(size))) <= bw)
+    return i, j
+
+
+class _LinearSolver:
+    """Solves with the forward Jacobian by its structure, without dense LAPACK solves.
+
+    The Jacobian is ``[[A, B], [C, 0]]``: ``A`` the moment rows against the free pieces'
+    rotations (block tridiagonal, scalar bandwidth 5), ``B`` the run-force columns, ``C`` the
+    closure rows.  ``A`` is solved banded (LAPACK ``gbsv``) and the borders by the Schur
+    complement ``C A^{-1} B`` (3 × inner runs).  Dense multithreaded BLAS solves of these small
+    systems are slow on a loaded machine; banded solves are not.
+    """
+
+    def __init__(
+        self, jac: FloatArray, n_rot: int, band: tuple[np.ndarray, np.ndarray] | None = None
+    ) -> None:
+        self.n_rot = n_rot
+        a = jac[:n_rot, :n_rot]
+        bw = 5
+        ab = np.zeros((2 * bw + 1, n_rot))
+        i, j = band if band is not None else _band_indices(n_rot, bw)
+        ab[bw + i - j, j] = a[i, j]
+        self.ab = ab
+        self.bw = bw
+        self.b = jac[:n_rot, n_rot:]
+        self.c = jac[n_rot:, :n_rot]
+        self.dense = jac
+        self.ok = True
+        self.schur: FloatArray | None = None
+        self.ainv_b: FloatArray | None = None
+        if self.b.shape[1]:
+            try:
+                self.ainv_b = self._banded(self.b)
+                self.schur = self.c @ self.ainv_b
+            except (np.linalg.LinAlgError, ValueError):
+                self.ok = False
+
+    def _banded(self, rhs: FloatArray) -> FloatArray:
+        return sla.solve_banded((self.bw, self.bw), self.ab, rhs, check_finite=False)
+
+    def solve(self, rhs: FloatArray) -> FloatArray:
+        """``J^{-1} rhs`` for rhs of shape (size,) or (size, k)."""
+        one = rhs.ndim == 1
+        r = rhs[:, None] if one else rhs
+        try:
+            if not self.ok:
+                raise np.linalg.LinAlgError("structured solve unavailable")
+            u0 = self._banded(r[: self.n_rot])
+            if self.schur is None:
+                out = u0
+            else:
+                v = np.linalg.solve(self.schur, self.c @ u0 - r[self.n_rot :])
+                out = np.vstack([u0 - self.ainv_b @ v, v])
+            if not np.all(np.isfinite(out)):
+                raise np.linalg.LinAlgError("non-finite solution")
+        except (np.linalg.LinAlgError, ValueError):
+            try:
+                if not np.all(np.isfinite(self.dense)) or not np.all(np.isfinite(r)):
+                    raise np.linalg.LinAlgError("non-finite system")
+                out = np.linalg.lstsq(self.dense, r, rcond=None)[0]
+            except (np.linalg.LinAlgError, ValueError):
+                out = np.full((self.dense.shape[1], r.shape[1]), np.nan)
+        return out[:, 0] if one else out
 
 
 # --------------------------------------------------------------------------------------------
@@ -212,8 +321,8 @@ class _Joints:
     omega: FloatArray  # (n-1, 3)
     mloc: FloatArray  # (n-1, 3) local moments
     m: FloatArray  # (n-1, 3) world moments of joints 1..n-1
-    left: FloatArray  # (n-1, 3, 3) ∂m_j/∂δ_{j-1}
-    right: FloatArray  # (n-1, 3, 3) ∂m_j/∂δ_j
+    left: FloatArray | None  # (n-1, 3, 3) ∂m_j/∂δ_{j-1}
+    right: FloatArray | None  # (n-1, 3, 3) ∂m_j/∂δ_j
 
 
 @dataclass
@@ -279,12 +388,15 @@ class StaticRod:
         self.length_scale = float(ell.mean())
         self.moment_scale = material.bend_stiffness / self.length_scale
         self.force_scale = material.bend_stiffness / self.length_scale**2
+        self.weights = material.mass_per_length * ell[:, None] * g[None]
+        self._kl = self.stiffness[None, :] / ell[:-1, None]
         is_clamp = np.zeros(n, dtype=bool)
         is_clamp[pieces] = True
         self.is_clamp = is_clamp
         self.free = np.flatnonzero(~is_clamp)
         self.free_index = np.full(n, -1)
         self.free_index[self.free] = np.arange(self.free.size)
+        self.n_free = int(self.free.size)
         # Clamp runs (maximal consecutive clamp pieces) and free segments.
         runs: list[tuple[int, int]] = []
         for p in pieces:
@@ -303,20 +415,74 @@ class StaticRod:
             segs.append(_Segment("end", runs[-1][1] + 1, n - 1))
         self.segments = tuple(segs)
         self.inner = tuple(s for s in segs if s.kind == "inner")
+        self.n_inner = len(self.inner)
+        self.size = 3 * (self.n_free + self.n_inner)
         self.segment_of = np.full(n, -1)
         for k, s in enumerate(segs):
             self.segment_of[s.first : s.last + 1] = k
-        self.inner_index = {id(s): k for k, s in enumerate(self.inner)}
-        self.n_free = int(self.free.size)
-        self.n_inner = len(self.inner)
-        self.size = 3 * (self.n_free + self.n_inner)
-        # Fixed nodes: both nodes of every clamp piece.
+        self._structure()
+        self.clamp_frames = np.stack([c.frame for c in clamps])
+        self.clamp_origins = np.stack([c.origin for c in clamps])
+        # Fixed nodes and their positions (a clamp's origin wins over its neighbour's end).
         fixed = np.zeros(n + 1, dtype=bool)
         fixed[pieces] = True
         fixed[np.array(pieces) + 1] = True
         self.fixed_nodes = fixed
-        self.clamp_frames = np.stack([c.frame for c in clamps])
-        self.clamp_origins = np.stack([c.origin for c in clamps])
+        fx = np.zeros((n + 1, 3))
+        for c in clamps:
+            fx[c.piece + 1] = c.origin + ell[c.piece] * c.frame[:, 0]
+        for c in clamps:
+            fx[c.piece] = c.origin
+        self._fixed_x = fx
+
+    def _structure(self) -> None:
+        """Index matrices of the chain (depend on n and the clamp pieces only)."""
+        n = self.n
+        # Piece forces: F^i = Σ_j fcoef[i, j] (f_j + w_j) + run force of i's inner run.
+        fcoef = np.zeros((n, n))
+        run_map = np.zeros((n, self.n_inner))
+        # Nodes: x_k = x_anchor[k] + Σ_i sign[k, i] e^i for free nodes.
+        sign = np.zeros((n + 1, n))
+        anchor = np.arange(n + 1)
+        closure = np.zeros((self.n_inner, n))
+        closure_anchor = np.zeros(self.n_inner, dtype=int)
+        closure_target = np.zeros(self.n_inner, dtype=int)
+        kk = 0
+        for seg in self.segments:
+            a, b = seg.first, seg.last
+            idx = np.arange(a, b + 1)
+            if seg.kind == "start":
+                fcoef[a : b + 1, a : b + 1] = -(idx[None, :] <= idx[:, None]).astype(np.float64)
+                for k in range(a, b + 1):
+                    sign[k, k : b + 1] = -1.0
+                    anchor[k] = b + 1
+            else:
+                fcoef[a : b + 1, a : b + 1] = idx[None, :] > idx[:, None]
+                top = b + 1 if seg.kind == "end" else b
+                for k in range(a + 1, top + 1):
+                    sign[k, a:k] = 1.0
+                    anchor[k] = a
+                if seg.kind == "inner":
+                    run_map[a : b + 1, kk] = 1.0
+                    closure[kk, a : b + 1] = 1.0
+                    closure_anchor[kk] = a
+                    closure_target[kk] = b + 1
+                    kk += 1
+        self._fcoef = fcoef
+        self._run_map = run_map
+        self._sign = sign
+        self._anchor = anchor
+        self._closure = closure
+        self._closure_anchor = closure_anchor
+        self._closure_target = closure_target
+        free = self.free
+        self._prev_free = free[(free > 0)]
+        self._prev_free = self._prev_free[~self.is_clamp[self._prev_free - 1]]
+        self._next_free = free[(free < n - 1)]
+        self._next_free = self._next_free[~self.is_clamp[self._next_free + 1]]
+        self._has_next = free < n - 1
+        self._has_prev = free > 0
+        self._band = _band_indices(3 * self.n_free, 5)
 
     # ---------------------------------------------------------------- construction helpers
     def with_lengths(self, lengths: ArrayLike) -> StaticRod:
@@ -341,11 +507,6 @@ class StaticRod:
             rf[ld.piece] += ld.fraction * ld.force
             tau[ld.piece] += ld.torque
         return _Loads(f, rf, tau)
-
-    @property
-    def weights(self) -> FloatArray:
-        """Piece weights ``μ l_i g`` (n, 3), N."""
-        return self.material.mass_per_length * self.lengths[:, None] * self.gravity[None]
 
     def initial_frames(self, nodes: ArrayLike | None = None) -> FloatArray:
         """Frames to start Newton from: clamp frames, free pieces from ``nodes``.
@@ -418,59 +579,65 @@ class StaticRod:
                     x[seg.last + 1],
                     tan[seg.last + 1],
                     ell[seg.first : seg.last + 1],
+                    self.gravity if np.any(self.gravity) else np.array([0.0, 0.0, -1.0]),
                 )
         return x
 
     # ---------------------------------------------------------------- kinematics
     def nodes(self, frames: FloatArray) -> FloatArray:
         """Node positions of a state, (n+1, 3), m: chained from the clamps, clamp nodes exact."""
-        x = self.nodes_chained(frames)
         e = self.lengths[:, None] * frames[:, :, 0]
-        for c in self.clamps:
-            x[c.piece] = c.origin
-            x[c.piece + 1] = c.origin + e[c.piece]
+        x = self._fixed_x[self._anchor] + self._sign @ e
+        x[self.fixed_nodes] = self._fixed_x[self.fixed_nodes]
         return x
 
-    def _joints(self, frames: FloatArray) -> _Joints:
-        rel = np.einsum("nki,nkj->nij", frames[:-1], frames[1:])
+    def _closure_residual(self, frames: FloatArray) -> FloatArray:
+        e = self.lengths[:, None] * frames[:, :, 0]
+        end = self._fixed_x[self._closure_anchor] + self._closure @ e
+        return end - self._fixed_x[self._closure_target]
+
+    def _joints(self, frames: FloatArray, derivatives: bool = False) -> _Joints:
+        r0 = frames[:-1]
+        rel = np.matmul(np.transpose(r0, (0, 2, 1)), frames[1:])
         omega = log_so3(rel)
-        kl = self.stiffness[None, :] / self.lengths[:-1, None]  # (n-1, 3)
-        mloc = kl * omega
-        m = np.einsum("nij,nj->ni", frames[:-1], mloc)
+        mloc = self._kl * omega
+        m = np.einsum("nij,nj->ni", r0, mloc)
+        jt = _Joints(omega, mloc, m, None, None)
+        return self._joint_derivatives(frames, jt) if derivatives else jt
+
+    def _joint_derivatives(self, frames: FloatArray, jt: _Joints) -> _Joints:
+        r0 = frames[:-1]
+        omega, mloc, m = jt.omega, jt.mloc, jt.m
         jr = _jr_inv(omega)
-        jl = np.transpose(jr, (0, 2, 1))
-        rk_jr = frames[:-1] @ (kl[:, :, None] * jr)
-        rk_jl = frames[:-1] @ (kl[:, :, None] * jl)
-        left = -frames[:-1] @ skew(mloc) - rk_jl
-        return _Joints(omega, mloc, m, left, rk_jr)
+        kjr = self._kl[:, :, None] * jr  # diag(K/l) J_r^{-1}
+        kjl = self._kl[:, :, None] * np.transpose(jr, (0, 2, 1))  # diag(K/l) J_l^{-1}
+        right = np.matmul(r0, kjr)
+        left = -np.matmul(r0, skew(mloc) + kjl)
+        return _Joints(omega, mloc, m, left, right)
 
     def piece_forces(self, run_forces: FloatArray, loads: _Loads) -> FloatArray:
-        """Unfolded ``F^i`` of every piece (n, 3), N (clamp pieces: the following run's)."""
-        n = self.n
+        """Unfolded ``F^i`` of every piece (n, 3), N (clamp pieces: see below).
+
+        The force from beyond the last piece of a clamp run is that of the next (free) piece
+        plus its loads; inside a run it is indeterminate (the same value is reported).
+        """
         q = loads.f + self.weights
-        beyond = np.cumsum(q[::-1], axis=0)[::-1] - q  # Σ_{j>i} q_j
-        upto = np.cumsum(q, axis=0)  # Σ_{j<=i} q_j
-        forces = np.zeros((n, 3))
-        for seg in self.segments:
-            sl = slice(seg.first, seg.last + 1)
-            if seg.kind == "start":
-                forces[sl] = -upto[sl]
-            elif seg.kind == "end":
-                forces[sl] = beyond[sl]
-            else:
-                kk = self.inner_index[id(seg)]
-                forces[sl] = run_forces[kk] + beyond[sl] - beyond[seg.last]
-        # Clamp pieces: the force from beyond the last piece of a clamp run is that of the next
-        # (free) piece plus its loads; inside a run it is indeterminate (same value).
+        forces = self._fcoef @ q
+        if self.n_inner:
+            forces += self._run_map @ run_forces
+        n = self.n
         for s, e in self.clamp_runs:
             forces[s : e + 1] = forces[e + 1] + q[e + 1] if e + 1 < n else 0.0
         return forces
 
-    # ---------------------------------------------------------------- residual and Jacobian
-    def _moment_vectors(self, forces: FloatArray, loads: _Loads) -> FloatArray:
-        """``V_i = F^i + w_i / 2 + r_i f_i`` so that the load moments are ``e^i × V_i``."""
-        return forces + 0.5 * self.weights + loads.rf
+    def _free_forces(self, run_forces: FloatArray, loads: _Loads) -> FloatArray:
+        q = loads.f + self.weights
+        forces = self._fcoef @ q
+        if self.n_inner:
+            forces += self._run_map @ run_forces
+        return forces
 
+    # ---------------------------------------------------------------- residual and Jacobian
     def residual(self, frames: FloatArray, run_forces: FloatArray, loads: _Loads) -> FloatArray:
         """Scaled residual vector, shape (size,)."""
         return self._residual(frames, run_forces, loads, self._joints(frames))
@@ -478,83 +645,54 @@ class StaticRod:
     def _residual(
         self, frames: FloatArray, run_forces: FloatArray, loads: _Loads, jt: _Joints
     ) -> FloatArray:
-        n = self.n
         e = self.lengths[:, None] * frames[:, :, 0]
-        forces = self.piece_forces(run_forces, loads)
-        v = self._moment_vectors(forces, loads)
-        c = np.zeros((n, 3))
-        c[:-1] += jt.m
-        c[1:] -= jt.m
-        r = np.cross(e, v) + loads.tau + c
-        out = [r[self.free].ravel() / self.moment_scale]
-        if self.inner:
-            x = self.nodes_chained(frames)
-            for seg in self.inner:
-                nxt = self.clamps[self.clamp_pieces.index(seg.last + 1)].origin
-                out.append((x[seg.last + 1] - nxt) / self.length_scale)
-        return np.concatenate(out)
-
-    def nodes_chained(self, frames: FloatArray) -> FloatArray:
-        """Nodes chained forward through inner runs (no closure snapping), (n+1, 3)."""
-        n = self.n
-        e = self.lengths[:, None] * frames[:, :, 0]
-        x = np.empty((n + 1, 3))
-        for c in self.clamps:
-            x[c.piece] = c.origin
-            x[c.piece + 1] = c.origin + e[c.piece]
-        for seg in self.segments:
-            if seg.kind == "start":
-                a = seg.last + 1
-                x[seg.first : a] = x[a] - np.cumsum(e[seg.first : a][::-1], axis=0)[::-1]
-            else:
-                a = seg.first
-                x[a + 1 : seg.last + 2] = x[a] + np.cumsum(e[a : seg.last + 1], axis=0)
-        return x
+        v = self._free_forces(run_forces, loads) + 0.5 * self.weights + loads.rf
+        r = _cross(e, v) + loads.tau
+        r[:-1] += jt.m
+        r[1:] -= jt.m
+        out = r[self.free].ravel() / self.moment_scale
+        if self.n_inner:
+            clo = self._closure_residual(frames).ravel() / self.length_scale
+            out = np.concatenate([out, clo])
+        return out
 
     def jacobian(
         self, frames: FloatArray, run_forces: FloatArray, loads: _Loads, jt: _Joints | None = None
     ) -> FloatArray:
         """Jacobian of :meth:`residual` w.r.t. the scaled unknowns, shape (size, size)."""
-        n, nf = self.n, self.n_free
-        jt = self._joints(frames) if jt is None else jt
+        nf = self.n_free
+        if jt is None:
+            jt = self._joints(frames, derivatives=True)
+        elif jt.left is None:
+            jt = self._joint_derivatives(frames, jt)
         nb = nf + self.n_inner
         blocks = np.zeros((nb, nb, 3, 3))
         ell = self.lengths
-        forces = self.piece_forces(run_forces, loads)
-        v = self._moment_vectors(forces, loads)
         free = self.free
         fi = self.free_index
-        rs = frames[free] @ _SKEW_EX  # R_i [e_x]×
+        v = self._free_forces(run_forces, loads) + 0.5 * self.weights + loads.rf
+        rs = np.matmul(frames[free], _SKEW_EX)  # R_i [e_x]×
         # ∂(e^i × V_i)/∂δ_i = l_i [V_i]× R_i [e_x]×
-        diag = ell[free, None, None] * (skew(v[free]) @ rs)
-        # couples: c^i = m_{i+1} - m_i
-        has_next = free < n - 1
-        has_prev = free > 0
-        diag[has_next] += jt.left[free[has_next]]  # joint i+1, left piece i
-        diag[has_prev] -= jt.right[free[has_prev] - 1]  # joint i, right piece i
-        blocks[np.arange(nf), np.arange(nf)] = diag
-        # off-diagonal: (i, i+1) = ∂m_{i+1}/∂δ_{i+1} = right[i];  (i, i-1) = -∂m_i/∂δ_{i-1}
-        ip = free[has_next]
-        ok = ~self.is_clamp[ip + 1]
-        ip = ip[ok]
+        diag = ell[free, None, None] * np.matmul(skew(v[free]), rs)
+        # couples c^i = m_{i+1} - m_i: joint i+1 (left piece i), joint i (right piece i)
+        diag[self._has_next] += jt.left[free[self._has_next]]
+        diag[self._has_prev] -= jt.right[free[self._has_prev] - 1]
+        ar = np.arange(nf)
+        blocks[ar, ar] = diag
+        ip = self._next_free
         blocks[fi[ip], fi[ip + 1]] = jt.right[ip]
-        im = free[has_prev]
-        ok = ~self.is_clamp[im - 1]
-        im = im[ok]
+        im = self._prev_free
         blocks[fi[im], fi[im - 1]] = -jt.left[im - 1]
-        fs = self.force_scale
-        e = ell[:, None] * frames[:, :, 0]
-        for kk, seg in enumerate(self.inner):
-            idx = np.arange(seg.first, seg.last + 1)
-            col = nf + kk
-            blocks[fi[idx], col] = skew(e[idx]) * fs
-            # closure row: ∂x_{b+1}/∂δ_i = -l_i R_i [e_x]×
-            blocks[col, fi[idx]] = -(ell[idx, None, None] * (frames[idx] @ _SKEW_EX))
+        if self.n_inner:
+            e = ell[:, None] * frames[:, :, 0]
+            se = skew(e) * (self.force_scale / self.moment_scale)
+            de = -(ell[:, None, None] * np.matmul(frames, _SKEW_EX)) / self.length_scale
+            for kk, seg in enumerate(self.inner):
+                idx = np.arange(seg.first, seg.last + 1)
+                blocks[fi[idx], nf + kk] = se[idx]
+                blocks[nf + kk, fi[idx]] = de[idx]
         jac = blocks.transpose(0, 2, 1, 3).reshape(3 * nb, 3 * nb)
-        # Row scaling (moment rows / M, closure rows / l); the column scaling of run forces
-        # (units EI/l²) is already in the blocks above.
-        jac[: 3 * nf] /= self.moment_scale
-        jac[3 * nf :] /= self.length_scale
+        jac[: 3 * nf, : 3 * nf] /= self.moment_scale
         return jac
 
     # ---------------------------------------------------------------- state updates
@@ -563,7 +701,7 @@ class StaticRod:
     ) -> tuple[FloatArray, FloatArray]:
         nf = self.n_free
         out = frames.copy()
-        out[self.free] = frames[self.free] @ exp_so3(step[: 3 * nf].reshape(nf, 3))
+        out[self.free] = np.matmul(frames[self.free], exp_so3(step[: 3 * nf].reshape(nf, 3)))
         rf = run_forces + step[3 * nf :].reshape(self.n_inner, 3) * self.force_scale
         return out, rf
 
@@ -572,9 +710,8 @@ class StaticRod:
         if not self.inner:
             return np.zeros((0, 3))
         zero = np.zeros((self.n_inner, 3))
-        jt = self._joints(frames)
-        r0 = self._residual(frames, zero, loads, jt)[: 3 * self.n_free]
-        jac = self.jacobian(frames, zero, loads, jt)[: 3 * self.n_free, 3 * self.n_free :]
+        r0 = self.residual(frames, zero, loads)[: 3 * self.n_free]
+        jac = self.jacobian(frames, zero, loads)[: 3 * self.n_free, 3 * self.n_free :]
         sol, *_ = np.linalg.lstsq(jac, -r0, rcond=None)
         return sol.reshape(self.n_inner, 3) * self.force_scale
 
@@ -601,20 +738,23 @@ class StaticRod:
         jt = self._joints(frames)
         r = self._residual(frames, run_forces, loads, jt)
         phi = float(r @ r)
+        history = [float(np.abs(r).max())]
         it = 0
         for it in range(1, max_iter + 1):
-            if np.abs(r).max() < tol:
-                return frames, run_forces, True, it - 1, float(np.abs(r).max())
+            if history[-1] < tol:
+                return frames, run_forces, True, it - 1, history[-1]
+            # Fail fast when Newton stalls (far from the solution: continuation does better).
+            if len(history) > 4 and history[-1] > 0.5 * history[-4]:
+                break
             jac = self.jacobian(frames, run_forces, loads, jt)
-            try:
-                step = -sla.solve(jac, r, check_finite=False)
-            except (sla.LinAlgError, ValueError):
-                step = -np.linalg.lstsq(jac, r, rcond=None)[0]
+            step = -_LinearSolver(jac, 3 * self.n_free, self._band).solve(r)
+            if not np.all(np.isfinite(step)):
+                break
             # Limit rotation steps to keep Log maps well inside (-π, π).
             big = np.abs(step[: 3 * self.n_free]).max() if self.n_free else 0.0
             alpha = min(1.0, 0.5 / big) if big > 0 else 1.0
             accepted = False
-            for _ in range(30):
+            for _ in range(12):
                 f_new, rf_new = self._apply(frames, run_forces, alpha * step)
                 jt_new = self._joints(f_new)
                 r_new = self._residual(f_new, rf_new, loads, jt_new)
@@ -626,6 +766,7 @@ class StaticRod:
             if not accepted:
                 break
             frames, run_forces, jt, r, phi = f_new, rf_new, jt_new, r_new, phi_new
+            history.append(float(np.abs(r).max()))
             if np.abs(alpha * step).max() < 1e-15:
                 break
         res = float(np.abs(r).max())
@@ -701,49 +842,44 @@ class StaticRod:
         w = self.weights
         beyond_w = np.cumsum(w[::-1], axis=0)[::-1] - w
         folded = forces - beyond_w
-        q = loads.f + w
-        clamp_forces = []
-        for s, e in self.clamp_runs:
-            f_before = forces[s - 1] if s > 0 else np.zeros(3)
-            f_after = forces[e]
-            # Force balance of the clamp run: F^{s-1} = F^e + Σ (f + w) + f_clamp.
-            clamp_forces.append(f_before - f_after - q[s : e + 1].sum(axis=0))
         return Equilibrium(
             nodes=self.nodes(frames),
             frames=frames.copy(),
             forces=forces,
             internal_forces=folded,
-            clamp_forces=np.array(clamp_forces),
+            clamp_forces=self.clamp_forces(run_forces, loads),
             converged=bool(converged),
             iterations=int(iterations),
             residual=float(residual),
         )
 
+    def clamp_forces(self, run_forces: FloatArray, loads: _Loads) -> FloatArray:
+        """Force each clamp run applies to the rod, (k, 3), N (affine in forces and loads).
+
+        Force balance of the run ``s..e``: ``F^{s-1} = F^e + Σ (f + w) + f_clamp``.
+        """
+        forces = self._free_forces(run_forces, loads)
+        q = loads.f + self.weights
+        n = self.n
+        out = []
+        for s, e in self.clamp_runs:
+            f_before = forces[s - 1] if s > 0 else np.zeros(3)
+            f_after = forces[e + 1] + q[e + 1] if e + 1 < n else np.zeros(3)
+            out.append(f_before - f_after - q[s : e + 1].sum(axis=0))
+        return np.array(out)
+
     # ---------------------------------------------------------------- sensitivities
     def node_jacobian(self, frames: FloatArray) -> FloatArray:
-        """``∂x / ∂z`` of the chained nodes w.r.t. the Newton unknowns, (3(n+1), size).
+        """``∂x / ∂z`` of the nodes w.r.t. the Newton unknowns, (3(n+1), size).
 
         Rows of nodes fixed by clamps are zero; run forces do not move nodes.
         """
-        n, nf = self.n, self.n_free
-        blocks = np.zeros((n + 1, nf, 3, 3))
-        d = -(self.lengths[:, None, None] * (frames @ _SKEW_EX))  # ∂e^i/∂δ_i
-        fi = self.free_index
-        for seg in self.segments:
-            idx = np.arange(seg.first, seg.last + 1)
-            if seg.kind == "start":
-                # x_k = x_a - Σ_{i=k}^{a-1} e^i
-                for k in range(seg.first, seg.last + 1):
-                    ii = idx[idx >= k]
-                    blocks[k, fi[ii]] = -d[ii]
-            else:
-                # x_k = x_a + Σ_{i=a}^{k-1} e^i, k = a+1 .. b (+1 for an end run)
-                top = seg.last + 1 if seg.kind == "end" else seg.last
-                for k in range(seg.first + 1, top + 1):
-                    ii = idx[idx < k]
-                    blocks[k, fi[ii]] = d[ii]
-        out = np.zeros((3 * (n + 1), self.size))
-        out[:, : 3 * nf] = blocks.transpose(0, 2, 1, 3).reshape(3 * (n + 1), 3 * nf)
+        free = self.free
+        d = -(self.lengths[free, None, None] * np.matmul(frames[free], _SKEW_EX))  # ∂e^i/∂δ_i
+        sign = self._sign[:, free]
+        blk = sign[:, None, :, None] * np.transpose(d, (1, 0, 2))[None]  # (n+1, 3, nf, 3)
+        out = np.zeros((3 * (self.n + 1), self.size))
+        out[:, : 3 * self.n_free] = blk.reshape(3 * (self.n + 1), 3 * self.n_free)
         return out
 
     def load_jacobian(
@@ -753,26 +889,19 @@ class StaticRod:
 
         Forces on clamp pieces give zero columns (the clamp takes them).
         """
-        fr = np.broadcast_to(np.asarray(fractions, dtype=np.float64), (len(pieces),))
-        e = self.lengths[:, None] * frames[:, :, 0]
-        se = skew(e) / self.moment_scale  # (n, 3, 3)
-        out = np.zeros((self.size, 3 * len(pieces)))
-        for col, (k, r) in enumerate(zip(pieces, fr, strict=True)):
-            sk = self.segment_of[k]
-            if self.is_clamp[k] or sk < 0:
-                continue
-            seg = self.segments[sk]
-            idx = np.arange(seg.first, seg.last + 1)
-            coef = np.zeros(idx.size)
-            if seg.kind == "start":
-                coef[idx >= k] = -1.0
-            else:
-                coef[idx < k] = 1.0
-            coef[idx == k] += r
-            rows = self.free_index[idx]
-            blk = coef[:, None, None] * se[idx]  # (m, 3, 3)
-            for b, rr in enumerate(rows):
-                out[3 * rr : 3 * rr + 3, 3 * col : 3 * col + 3] = blk[b]
+        pieces = np.asarray(pieces, dtype=int)
+        k = pieces.size
+        fr = np.broadcast_to(np.asarray(fractions, dtype=np.float64), (k,))
+        free = self.free
+        coef = self._fcoef[np.ix_(free, pieces)].copy()  # (nf, k)
+        hit = free[:, None] == pieces[None, :]
+        coef += hit * fr[None, :]
+        coef[:, self.is_clamp[pieces]] = 0.0
+        e = self.lengths[free, None] * frames[free, :, 0]
+        se = skew(e) / self.moment_scale  # (nf, 3, 3)
+        blk = coef[:, None, :, None] * se[:, :, None, :]  # (nf, 3, k, 3)
+        out = np.zeros((self.size, 3 * k))
+        out[: 3 * self.n_free] = blk.reshape(3 * self.n_free, 3 * k)
         return out
 
     def fraction_jacobian(
@@ -794,16 +923,32 @@ class StaticRod:
 
         Returns shape (size,).
         """
-        jt = self._joints(frames)
         s, e = self.clamp_runs[run]
         out = np.zeros(self.size)
         if s > 0 and not self.is_clamp[s - 1]:
+            right = self._joint_right(frames, s)
             rr = self.free_index[s - 1]
-            out[3 * rr : 3 * rr + 3] += jt.right[s - 1] @ _EX  # +m_s on piece s-1, right piece s
+            out[3 * rr : 3 * rr + 3] += right @ _EX  # +m_s on piece s-1 (right piece s)
         if e + 1 < self.n and not self.is_clamp[e + 1]:
+            left = self._joint_left(frames, e + 1)
             rr = self.free_index[e + 1]
-            out[3 * rr : 3 * rr + 3] -= jt.left[e] @ _EX  # -m_{e+1} on piece e+1, left piece e
+            out[3 * rr : 3 * rr + 3] -= left @ _EX  # -m_{e+1} on piece e+1 (left piece e)
         return out / self.moment_scale
+
+    def _joint_right(self, frames: FloatArray, j: int) -> FloatArray:
+        """``∂m_j/∂δ_j`` of joint ``j`` (3, 3)."""
+        r0 = frames[j - 1]
+        w = log_so3(r0.T @ frames[j])
+        kl = self._kl[j - 1]
+        return r0 @ (kl[:, None] * _jr_inv(w)[0])
+
+    def _joint_left(self, frames: FloatArray, j: int) -> FloatArray:
+        """``∂m_j/∂δ_{j-1}`` of joint ``j`` (3, 3)."""
+        r0 = frames[j - 1]
+        w = log_so3(r0.T @ frames[j])
+        kl = self._kl[j - 1]
+        mloc = kl * w[0]
+        return -r0 @ (skew(mloc) + kl[:, None] * _jr_inv(w)[0].T)
 
     def scale_jacobian(
         self, frames: FloatArray, run_forces: FloatArray, loads: _Loads, base: ArrayLike
@@ -815,83 +960,83 @@ class StaticRod:
         dres : ndarray, shape (size,)
             ``∂ residual / ∂s`` at fixed unknowns (run forces held).
         dnodes : ndarray, shape (n+1, 3)
-            ``∂ x / ∂s`` of the chained nodes at fixed frames.
+            ``∂ x / ∂s`` of the nodes at fixed frames.
         """
-        n = self.n
         b = np.where(self.is_clamp, 0.0, np.asarray(base, dtype=np.float64))
         t = frames[:, :, 0]
         jt = self._joints(frames)
-        forces = self.piece_forces(run_forces, loads)
-        v = self._moment_vectors(forces, loads)
-        mg = self.material.mass_per_length * self.gravity
-        dw = b[:, None] * mg[None]  # ∂w_i/∂s
-        beyond = np.cumsum(dw[::-1], axis=0)[::-1] - dw
-        upto = np.cumsum(dw, axis=0)
-        dforce = np.zeros((n, 3))
-        for seg in self.segments:
-            sl = slice(seg.first, seg.last + 1)
-            if seg.kind == "start":
-                dforce[sl] = -upto[sl]
-            elif seg.kind == "end":
-                dforce[sl] = beyond[sl]
-            else:
-                dforce[sl] = beyond[sl] - beyond[seg.last]
+        v = self._free_forces(run_forces, loads) + 0.5 * self.weights + loads.rf
+        dw = b[:, None] * (self.material.mass_per_length * self.gravity)[None]  # ∂w_i/∂s
+        dforce = self._fcoef @ dw
         e = self.lengths[:, None] * t
-        dres = np.cross(b[:, None] * t, v) + np.cross(e, dforce + 0.5 * dw)
-        # ∂m_j/∂s = -m_j b_{j-1} / l_{j-1}
-        dm = -jt.m * (b[:-1] / self.lengths[:-1])[:, None]
+        de = b[:, None] * t
+        dres = _cross(de, v) + _cross(e, dforce + 0.5 * dw)
+        dm = -jt.m * (b[:-1] / self.lengths[:-1])[:, None]  # ∂m_j/∂s
         dres[:-1] += dm
         dres[1:] -= dm
-        out = [dres[self.free].ravel() / self.moment_scale]
-        de = b[:, None] * t
-        dx = np.zeros((n + 1, 3))
-        for seg in self.segments:
-            if seg.kind == "start":
-                a = seg.last + 1
-                dx[seg.first : a] = -np.cumsum(de[seg.first : a][::-1], axis=0)[::-1]
-            else:
-                a = seg.first
-                dx[a + 1 : seg.last + 2] = np.cumsum(de[a : seg.last + 1], axis=0)
-        for seg in self.inner:
-            out.append(dx[seg.last + 1] / self.length_scale)
-            dx[seg.last + 1] = 0.0
+        out = dres[self.free].ravel() / self.moment_scale
+        if self.n_inner:
+            out = np.concatenate([out, (self._closure @ de).ravel() / self.length_scale])
+        dx = self._sign @ de
         dx[self.fixed_nodes] = 0.0
-        return np.concatenate(out), dx
+        return out, dx
 
-    def factor(self, frames: FloatArray, run_forces: FloatArray, loads: _Loads) -> tuple:
-        """LU factors of the Jacobian at a state (for :meth:`sensitivities`)."""
-        return sla.lu_factor(self.jacobian(frames, run_forces, loads), check_finite=False)
+    def factor(self, frames: FloatArray, run_forces: FloatArray, loads: _Loads) -> _LinearSolver:
+        """A solver with the Jacobian at a state (``.solve(rhs)``, for the sensitivities)."""
+        return _LinearSolver(self.jacobian(frames, run_forces, loads), 3 * self.n_free, self._band)
 
 
 def _hermite_run(
-    p0: FloatArray, t0: FloatArray, p1: FloatArray, t1: FloatArray, lengths: FloatArray
+    p0: FloatArray,
+    t0: FloatArray,
+    p1: FloatArray,
+    t1: FloatArray,
+    lengths: FloatArray,
+    down: FloatArray,
 ) -> FloatArray:
-    """Nodes from ``p0`` to ``p1`` on a cubic Hermite curve of the run's arc length.
+    """Nodes from ``p0`` to ``p1`` along a smooth curve as long as the run.
 
-    The tangent scale ``k`` is chosen so that the curve is as long as the run; nodes are
-    placed at the cumulative piece lengths along it (``p1`` kept exactly).
+    A cubic Hermite curve with the clamps' tangents (scaled by the chord) plus a sag
+    ``k · 4 s (1 - s)`` along ``down`` (gravity, made perpendicular to the chord); ``k`` is
+    found by bisection so that the curve has the run's arc length (if the Hermite curve is
+    already too long, its tangents are shortened instead).  Nodes sit at the cumulative piece
+    lengths along it, ``p1`` exactly.
     """
     s = np.linspace(0.0, 1.0, 801)[:, None]
     h00, h10 = 2 * s**3 - 3 * s**2 + 1, s**3 - 2 * s**2 + s
     h01, h11 = -2 * s**3 + 3 * s**2, s**3 - s**2
+    bump = 4.0 * s * (1.0 - s)
     total = float(lengths.sum())
+    chord_v = p1 - p0
+    chord = float(np.linalg.norm(chord_v))
+    u = chord_v / chord if chord > 0 else np.array([1.0, 0.0, 0.0])
+    d = np.asarray(down, dtype=np.float64) - (np.asarray(down) @ u) * u
+    if np.linalg.norm(d) < 1e-9:
+        d = np.cross(u, [0.0, 0.0, 1.0] if abs(u[2]) < 0.9 else [1.0, 0.0, 0.0])
+    d = d / np.linalg.norm(d)
 
-    def curve(k: float) -> FloatArray:
-        return h00 * p0 + h10 * k * t0 + h01 * p1 + h11 * k * t1
+    def curve(k_tan: float, k_sag: float) -> FloatArray:
+        return h00 * p0 + h10 * k_tan * t0 + h01 * p1 + h11 * k_tan * t1 + k_sag * bump * d
 
-    def arc(k: float) -> float:
-        return float(np.linalg.norm(np.diff(curve(k), axis=0), axis=1).sum())
+    def arc(pts: FloatArray) -> float:
+        return float(np.linalg.norm(np.diff(pts, axis=0), axis=1).sum())
 
-    lo, hi = 0.0, max(total, 1e-9)
-    while arc(hi) < total and hi < 1e3 * total:
-        hi *= 2.0
-    for _ in range(60):
-        mid = 0.5 * (lo + hi)
-        lo, hi = (mid, hi) if arc(mid) < total else (lo, mid)
-    pts = curve(0.5 * (lo + hi))
+    scale = max(chord, 1e-9)
+    if arc(curve(scale, 0.0)) <= total:
+        lo, hi = 0.0, total
+        for _ in range(60):
+            mid = 0.5 * (lo + hi)
+            lo, hi = (mid, hi) if arc(curve(scale, mid)) < total else (lo, mid)
+        pts = curve(scale, 0.5 * (lo + hi))
+    else:
+        lo, hi = 0.0, scale
+        for _ in range(60):
+            mid = 0.5 * (lo + hi)
+            lo, hi = (mid, hi) if arc(curve(mid, 0.0)) < total else (lo, mid)
+        pts = curve(0.5 * (lo + hi), 0.0)
     cum = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(pts, axis=0), axis=1))])
     targets = np.concatenate([[0.0], np.cumsum(lengths)]) * cum[-1] / total
-    out = np.stack([np.interp(targets, cum, pts[:, d]) for d in range(3)], axis=1)
+    out = np.stack([np.interp(targets, cum, pts[:, k]) for k in range(3)], axis=1)
     out[-1] = p1
     return out
 
