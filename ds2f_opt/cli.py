@@ -313,8 +313,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("name")
     p.add_argument("--quick", action="store_true", help="a small, fast version")
     p.add_argument("--workers", type=_positive_int, default=None)
-    p.add_argument("--scheduler", default=None, help="e.g. 'processes', 'dask' or an address")
+    p.add_argument(
+        "--scheduler", default=None, help="Dask scheduler address (default: local processes)"
+    )
     p.add_argument("--out", type=Path, default=None, help="output directory")
+    p.add_argument("--cache", type=Path, default=None, help="cache directory")
+    p.add_argument("--recompute", action="store_true", help="re-run every estimate")
     p.set_defaults(func=cmd_experiment)
 
     # live
@@ -673,10 +677,12 @@ def cmd_simulate(args: argparse.Namespace, out: TextIO) -> int:
             f"points written to {args.points} ({args.units}"
             f"{f', noise σ = {args.noise:g} m' if args.noise else ''})\n"
         )
-        sm = " --smooth bending" if args.noise > 0 else ""
+        # Noisy points: the equilibrium-shape fit (DESIGN.md section 7: the window method
+        # breaks from ~0.1 mm of noise, with or without smoothing).
+        extra = f" --method fit --noise {args.noise:g}" if args.noise > 0 else ""
         out.write(
             f"estimate with: {PROG} estimate {args.points} --units {args.units} "
-            f"--truth {args.out}{sm}{f' --noise {args.noise:g}' if args.noise else ''}\n"
+            f"--truth {args.out}{extra}\n"
         )
     return EXIT_OK
 
@@ -775,8 +781,18 @@ def cmd_experiment(args: argparse.Namespace, out: TextIO) -> int:
     """``ds2f-opt experiment NAME``."""
     from . import study
 
+    kw: dict[str, Any] = {}
+    if args.cache is not None:
+        kw["cache"] = args.cache
+    if args.recompute:
+        kw["recompute"] = True
     path = study.run_experiment(
-        args.name, quick=args.quick, scheduler=args.scheduler, workers=args.workers, out=args.out
+        args.name,
+        quick=args.quick,
+        scheduler=args.scheduler,
+        workers=args.workers,
+        out=args.out,
+        **kw,
     )
     out.write(f"results written to {path}\n")
     return EXIT_OK

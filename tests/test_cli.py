@@ -17,6 +17,7 @@ from ds2f_opt import io as dio
 pytest.importorskip("mujoco")
 
 FORCE = (0.0, 0.5, -0.3)
+SIGMA = 5e-4  # m, node noise of the written points
 
 
 def _run(argv: list[str]) -> tuple[int, str]:
@@ -32,23 +33,20 @@ def _command() -> list[str]:
 
 @pytest.fixture(scope="module")
 def simulated(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path, Path]:
-    """``ds2f-opt simulate`` once, as a subprocess: ground truth, exact points in mm, and the
-    same points with 1 mm noise (clamp nodes exact)."""
+    """``ds2f-opt simulate --noise 0.0005`` once, as a subprocess: the ground truth, exact
+    points in mm (written here from the truth) and the noisy points in mm it wrote."""
     d = tmp_path_factory.mktemp("sim")
     gt, pts, noisy = d / "gt.npz", d / "pts.csv", d / "noisy.csv"
     r = subprocess.run(
         [*_command(), "simulate", "--force", "15", *map(str, FORCE), "--out", str(gt),
-         "--points", str(pts), "--units", "mm", "--tol", "1e-6"],
+         "--points", str(noisy), "--units", "mm", "--noise", str(SIGMA), "--tol", "1e-6"],
         capture_output=True, text=True, timeout=300,
     )  # fmt: skip
     assert r.returncode == 0, r.stderr
     assert "converged" in r.stdout and "estimate with:" in r.stdout
     from ds2f_opt.sim import GroundTruth
 
-    nodes = GroundTruth.load(gt).nodes
-    y = nodes.copy()
-    y[2:31] += np.random.default_rng(0).normal(0.0, 1e-3, y[2:31].shape)  # clamp nodes exact
-    dio.save_points(noisy, y, units="mm")
+    dio.save_points(pts, GroundTruth.load(gt).nodes, units="mm")
     return gt, pts, noisy
 
 
@@ -59,14 +57,34 @@ def _contact_near(est: dict, piece: int) -> dict:
     return max(near, key=lambda c: c["magnitude"])
 
 
-def test_simulate_writes_truth_and_points_in_mm(simulated: tuple[Path, Path, Path]) -> None:
-    gt, pts, _ = simulated
+def test_simulate_writes_truth_and_noisy_points_in_mm(simulated: tuple[Path, Path, Path]) -> None:
+    gt, _, noisy = simulated
     from ds2f_opt.sim import GroundTruth
 
     truth = GroundTruth.load(gt)
     np.testing.assert_allclose(truth.load_forces[0], FORCE)
-    # The points file is in mm: reading it as mm gives the nodes back exactly (repr round trip).
-    np.testing.assert_allclose(dio.load_points(pts, units="mm"), truth.nodes, atol=1e-15)
+    pts = dio.load_points(noisy, units="mm")
+    err = pts - truth.nodes
+    # Clamp pieces' nodes exact (known poses); the other 29 nodes carry σ = 0.5 mm noise: the
+    # sample std of 87 normal values is within 25% of σ with probability > 0.99.
+    np.testing.assert_allclose(err[[0, 1, 31, 32]], 0.0, atol=1e-15)
+    assert float(np.std(err[2:31])) == pytest.approx(SIGMA, rel=0.25)
+
+
+def test_noisy_points_in_mm_recover_the_force_with_fit(
+    simulated: tuple[Path, Path, Path],
+) -> None:
+    """The acceptance run: simulate -> noisy points in mm -> estimate recovers the force."""
+    gt, _, noisy = simulated
+    code, out = _run(
+        ["estimate", str(noisy), "--units", "mm", "--truth", str(gt), "--method", "fit",
+         "--noise", str(SIGMA), "--json"]
+    )  # fmt: skip
+    assert code == 0, out
+    c = _contact_near(json.loads(out), 15)
+    rel = np.linalg.norm(np.subtract(c["force"], FORCE)) / np.linalg.norm(FORCE)
+    # Measured 8.5% at σ = 0.5 mm (DESIGN.md section 7: 4-8% for the fit at 0.5-1 mm).
+    assert rel < 0.25
 
 
 def test_estimate_recovers_the_simulated_force(simulated: tuple[Path, Path, Path]) -> None:
@@ -107,13 +125,14 @@ def test_table_output_compares_with_truth(simulated: tuple[Path, Path, Path]) ->
 def test_resample_and_smooth_pipeline_runs(simulated: tuple[Path, Path, Path]) -> None:
     gt, _, noisy = simulated
     code, out = _run(
-        ["estimate", str(noisy), "--units", "mm", "--truth", str(gt), "--pieces", "32",
-         "--smooth", "bending", "--noise", "0.001", "--json"]
+        ["estimate", str(noisy), "--units", "mm", "--truth", str(gt), "--pieces", "24",
+         "--smooth", "bending", "--noise", str(SIGMA), "--json"]
     )  # fmt: skip
     assert code in (0, 1)
     est = json.loads(out)
-    assert len(est["disturbed"]) == 32
-    assert est["method"] == "svd"
+    assert len(est["disturbed"]) == 24  # resampled
+    clamps = [c["first_piece"] for c in est["contacts"] if c["clamp"]]
+    assert set(clamps) <= {0, 23}  # the truth's clamps mapped onto the resampled rod
 
 
 def test_sequence_json_lines_and_plot(tmp_path: Path, simulated: tuple[Path, Path, Path]) -> None:
