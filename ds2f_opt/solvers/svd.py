@@ -32,26 +32,36 @@ runs jointly.  ``twist_method="linear"`` keeps the linear model throughout.  Wit
 
 Detection threshold (the default rule)
 --------------------------------------
-``tol_c3`` defaults to an adaptive, scale-aware rule::
+``tol_c3`` defaults to an adaptive, scale-aware threshold per window ``w``::
 
-    tol = max(tol_floor · S,  tol_multiple · P_p(r),  z · σ_r)
+    tol_w = max(tol_floor · S,  tol_multiple · min(min_{|v-w| ≤ h} r_v,  P_p(r)),  z · σ_r)
 
-- ``S`` is the torque scale of the data, ``max_i |g^i|`` (N·m), so the rule does not depend
-  on units, piece length or stiffness (it scales exactly with them);
-- ``P_p(r)`` is the ``tol_percentile`` percentile of all window residuals: a low percentile
-  lands on undisturbed windows as long as fewer than ``1 - p`` of the windows are disturbed,
-  and measures how well the model fits *this* shape;
+- ``S`` is the torque scale of the data, ``max_i |g^i|`` (N·m): the rule scales exactly with
+  units, piece length and stiffness, so detection does not depend on them;
+- ``r_v`` are the window residuals ``|A G* - C|``; ``min_{|v-w| ≤ h}`` is the smallest within
+  ``h = tol_neighbours`` windows (3) of ``w``: the *local* fit quality of the model, measured on
+  the undisturbed windows next to a contact (a contact fails 3 consecutive windows, so with
+  contacts at least 4 pieces apart every such neighbourhood holds an undisturbed window);
+  ``P_p(r)`` (``tol_percentile``, the median) caps it, so that inside a long disturbed block
+  the baseline is not a disturbed residual;
 - ``σ_r`` is the residual expected from node noise when ``problem.noise`` is given:
   ``σ_c ≈ √12 EI σ / ℓ̄²`` per couple, ``σ_r = sqrt(dof) σ_c`` with 6 residual degrees of
   freedom per window (2 when the twist is solved), ``z = 3``.
 
-Why: an exact-model simulator leaves undisturbed window residuals ~1e-9 of ``S``, while a
-model mismatch (couples from another rod model) leaves up to ~2e-2 of ``S``, uneven along the
-rod (DESIGN.md section 7).  An absolute threshold (the authors' 3e-4 N·m) misses forces below
-~0.3 N on 15.6 mm pieces and depends on units; a purely scale-relative 1e-5 merges nearby
-contacts under mismatch (every window fails).  A multiple of a low percentile follows the
-actual fit quality: with an exact model the floor ``1e-5 S`` applies (a 0.05 N force on a
-15.6 mm piece is detected), with a mismatched one the threshold rises above the mismatch.
+Why: an exact-model simulator leaves undisturbed window residuals ~1e-9 of ``S``, while a model
+mismatch (couples from another rod model) leaves up to ~1e-2 of ``S`` (DESIGN.md section 7).
+An absolute threshold (the authors' 3e-4 N·m) misses forces below ~0.3 N on 15.6 mm pieces and
+depends on units; a purely scale-relative ``1e-5 S`` merges nearby contacts under mismatch
+(every window fails).  With an exact model the floor applies (a 0.05 N force on a 15.6 mm piece
+is detected); with a mismatched one the threshold rises above the mismatch.  The mismatch is
+uneven: it grows with the curvature (~φ³), so in the dangling scene under DER couples the
+nearly straight free ends fit to 1e-9 while the sagging span misfits by 1e-4 N·m.  A global low
+percentile (first prototype: 30 × the 20th percentile) then lands on the free ends and every
+window of the span fails (measured: one disturbed section from clamp to clamp); the local
+baseline follows the misfit along the rod (measured on MuJoCo scenes with DER couples: the
+largest undisturbed ratio ``r_w / baseline`` was 16, the smallest disturbed one 296 in the
+clamped scenes, hence ``tol_multiple = 30``; the PyElastica held-out scenes pass too).  It
+cannot separate what the model error hides: a contact whose signal is below the local misfit.
 Passing ``tol_c3`` (and ``tol_c2``) in N·m gives the paper's absolute rule instead.  Condition A
 is implied by condition B (``|A| ≤ √2 |r|`` for the normalised form), so by default it is not
 applied separately (``tol_c2=None``).
@@ -65,7 +75,9 @@ tol_c2 : float, optional
 parallel_cos : float
     Parallel-pieces test, ``|cos|`` above which consecutive pieces count as parallel (0.9999).
 tol_floor, tol_multiple, tol_percentile : float
-    The default rule's constants (1e-5, 30, 20).
+    The default rule's constants (1e-5, 30, 50).
+tol_neighbours : int
+    Half-width ``h`` of the default rule's neighbourhood, in windows (3).
 pooling : {"pooled", "average"}
     Run forces by least squares over all pieces or the paper's mean of window solutions.
 position : {"zero_torque", "midpoint"} or array_like, shape (3,) or (m, 3)
@@ -99,6 +111,7 @@ OPTIONS = (
     "parallel_cos",
     "tol_floor",
     "tol_multiple",
+    "tol_neighbours",
     "tol_percentile",
     "pooling",
     "position",
@@ -112,7 +125,8 @@ _DEFAULTS: dict[str, Any] = {
     "parallel_cos": 0.9999,
     "tol_floor": 1e-5,
     "tol_multiple": 30.0,
-    "tol_percentile": 20.0,
+    "tol_neighbours": 3,
+    "tol_percentile": 50.0,
     "pooling": "pooled",
     "position": "zero_torque",
     "pin_ends": True,
@@ -121,6 +135,9 @@ _DEFAULTS: dict[str, Any] = {
 }
 #: Window size of condition B (three pieces, the paper).
 WINDOW = 3
+_DIAG = np.arange(3)
+_ZERO33 = np.zeros((1, 3, 3))
+_ZERO3 = np.zeros((1, 3))
 #: z-score of the noise-derived threshold.
 NOISE_Z = 3.0
 
@@ -146,6 +163,9 @@ def _options(options: dict[str, Any]) -> dict[str, Any]:
     o["tol_floor"] = _positive("tol_floor", o["tol_floor"])
     o["tol_multiple"] = _positive("tol_multiple", o["tol_multiple"])
     o["tol_percentile"] = _positive("tol_percentile", o["tol_percentile"], upper=100.0)
+    nb = o["tol_neighbours"]
+    if isinstance(nb, bool) or not isinstance(nb, int | np.integer) or nb < 0:
+        raise ValueError(f"tol_neighbours must be a non-negative integer, got {nb!r}")
     if o["pooling"] not in ("pooled", "average"):
         raise ValueError(f"pooling must be 'pooled' or 'average', got {o['pooling']!r}")
     if o["twist_method"] not in ("exact", "linear"):
@@ -159,9 +179,9 @@ def _options(options: dict[str, Any]) -> dict[str, Any]:
 
 
 class _Geometry:
-    """Per-call geometry and right-hand sides (computed once)."""
+    """Per-call geometry and right-hand sides, computed once and shared by all stages."""
 
-    __slots__ = ("cos", "edges", "gravity_term", "lengths", "rhs", "tangents")
+    __slots__ = ("bvec", "cos", "edges", "gravity_term", "lengths", "outer", "rhs", "tangents")
 
     def __init__(self, problem: Problem, couples: FloatArray) -> None:
         x = problem.rod.nodes
@@ -173,6 +193,10 @@ class _Geometry:
         self.gravity_term = cross(e, weight_beyond(w) + 0.5 * w)
         self.rhs = -couples - self.gravity_term
         self.cos = np.einsum("ij,ij->i", t[:-1], t[1:])
+        # Row-normalised normal-equation terms per piece: [t]_×^T [t]_× = I - t tᵀ and
+        # [t]_×^T (g/ℓ) = (g/ℓ) × t.
+        self.outer = t[:, :, None] * t[:, None, :]
+        self.bvec = cross(self.rhs / ell[:, None], t)
 
 
 def window_fit(
@@ -195,26 +219,35 @@ def window_fit(
     residuals : ndarray, shape (W, size, 3)
         ``e^i × G* - g^i`` of each window's pieces (N·m).
     """
-    n = edges.shape[0]
     ell = np.sqrt(np.einsum("ij,ij->i", edges, edges))
     t = edges / ell[:, None]
-    q = rhs / ell[:, None]
-    # Σ [t]_×^T [t]_× = Σ (I - t tᵀ) and Σ [t]_×^T q = Σ q × t over each window.
     outer = t[:, :, None] * t[:, None, :]
-    bvec = cross(q, t)
+    bvec = cross(rhs / ell[:, None], t)
+    return _window_fit(edges, rhs, outer, bvec, size)
+
+
+def _window_fit(
+    edges: FloatArray, rhs: FloatArray, outer: FloatArray, bvec: FloatArray, size: int
+) -> tuple[FloatArray, FloatArray]:
+    n = edges.shape[0]
     nw = n - size + 1
-    s_outer = outer[:nw].copy()
-    s_b = bvec[:nw].copy()
-    for k in range(1, size):
+    # Σ [t]_×^T [t]_× = Σ (I - t tᵀ) and Σ [t]_×^T q = Σ q × t over each window.
+    s_outer = outer[:nw] + outer[1 : nw + 1]
+    s_b = bvec[:nw] + bvec[1 : nw + 1]
+    for k in range(2, size):
         s_outer += outer[k : k + nw]
         s_b += bvec[k : k + nw]
     h = -s_outer
-    h[:, [0, 1, 2], [0, 1, 2]] += size
     # Tiny ridge: exactly parallel windows are rank 2 (minimum-norm solution along t).
-    h[:, [0, 1, 2], [0, 1, 2]] += 1e-13 * size
+    h[:, _DIAG, _DIAG] += size * (1.0 + 1e-13)
     forces = np.linalg.solve(h, s_b[..., None])[..., 0]
-    idx = np.arange(nw)[:, None] + np.arange(size)[None]
-    res = cross(edges[idx], forces[:, None, :]) - rhs[idx]
+    if size == WINDOW:
+        res = np.empty((nw, size, 3))
+        for k in range(size):
+            res[:, k] = cross(edges[k : k + nw], forces) - rhs[k : k + nw]
+    else:
+        idx = np.arange(nw)[:, None] + np.arange(size)[None]
+        res = cross(edges[idx], forces[:, None, :]) - rhs[idx]
     return forces, res
 
 
@@ -238,23 +271,30 @@ def _condition_a(
 
 def _threshold(
     residuals: FloatArray, scale: float, problem: Problem, o: dict[str, Any], dof: int
-) -> tuple[float, str]:
-    """The detection threshold on window residuals (N·m) and a description of its source."""
+) -> tuple[FloatArray, str]:
+    """Per-window detection thresholds on the window residuals (N·m), and the rule that set
+    most of them ("absolute", "floor", "local" or "noise"); see the module docstring."""
+    nw = residuals.size
     if o["tol_c3"] is not None:
-        return float(o["tol_c3"]), "absolute"
-    floor = o["tol_floor"] * scale
-    k = int(
-        np.clip(np.floor(o["tol_percentile"] / 100.0 * (residuals.size - 1)), 0, residuals.size - 1)
-    )
-    low = float(np.partition(residuals, k)[k])
-    adaptive = o["tol_multiple"] * low
-    candidates = {"floor": floor, "percentile": adaptive}
+        return np.full(nw, float(o["tol_c3"])), "absolute"
+    h = int(o["tol_neighbours"])
+    padded = np.concatenate([np.full(h, np.inf), residuals, np.full(h, np.inf)])
+    local = np.minimum.reduce([padded[k : k + nw] for k in range(2 * h + 1)])
+    k = int(np.clip(np.floor(o["tol_percentile"] / 100.0 * (nw - 1)), 0, nw - 1))
+    cap = float(np.partition(residuals, k)[k])
+    parts = [
+        np.full(nw, o["tol_floor"] * scale),
+        o["tol_multiple"] * np.minimum(local, cap),
+    ]
+    names = ["floor", "local"]
     if problem.noise:
         ell = float(np.mean(problem.rod.lengths))
         sigma_c = np.sqrt(12.0) * problem.material.bend_stiffness * problem.noise / ell**2
-        candidates["noise"] = NOISE_Z * np.sqrt(dof) * sigma_c
-    source = max(candidates, key=lambda key: candidates[key])
-    return float(candidates[source]), source
+        parts.append(np.full(nw, NOISE_Z * np.sqrt(dof) * sigma_c))
+        names.append("noise")
+    stack = np.stack(parts)
+    which = np.bincount(np.argmax(stack, axis=0), minlength=len(parts))
+    return stack.max(axis=0), names[int(np.argmax(which))]
 
 
 def classify_windows(passing: np.ndarray, n: int, size: int = WINDOW) -> list[tuple[int, int]]:
@@ -307,32 +347,30 @@ def _pooled_forces(
     pc: float,
 ) -> FloatArray:
     """Least squares ``G`` over all pieces of each run (row-normalised normal equations)."""
-    t = geo.tangents
-    q = geo.rhs / geo.lengths[:, None]
-    outer = t[:, :, None] * t[:, None, :]
-    bvec = cross(q, t)
-    bounds = np.array([[a, b + 1] for a, b in runs]).ravel()
-    n = t.shape[0]
+    bounds = np.array(runs).ravel()
+    bounds[1::2] += 1
     # reduceat needs indices < len: append a zero row for runs ending at the last piece.
-    outer = np.concatenate([outer, np.zeros((1, 3, 3))])
-    bvec = np.concatenate([bvec, np.zeros((1, 3))])
+    outer = np.concatenate([geo.outer, _ZERO33])
+    bvec = np.concatenate([geo.bvec, _ZERO3])
     s_outer = np.add.reduceat(outer, bounds, axis=0)[::2]
     s_b = np.add.reduceat(bvec, bounds, axis=0)[::2]
-    counts = np.array([b - a + 1 for a, b in runs], dtype=np.float64)
+    counts = (bounds[1::2] - bounds[::2]).astype(np.float64)
     h = -s_outer
-    h[:, [0, 1, 2], [0, 1, 2]] += counts[:, None]
+    h[:, _DIAG, _DIAG] += counts[:, None]
+    if not parallel.any():
+        h[:, _DIAG, _DIAG] += 1e-13 * counts[:, None]
+        return np.linalg.solve(h, s_b[..., None])[..., 0]
     forces = np.empty((len(runs), 3))
     ok = ~parallel
     if ok.any():
         hh = h[ok].copy()
-        hh[:, [0, 1, 2], [0, 1, 2]] += 1e-13 * counts[ok, None]
+        hh[:, _DIAG, _DIAG] += 1e-13 * counts[ok, None]
         forces[ok] = np.linalg.solve(hh, s_b[ok][..., None])[..., 0]
     for k in np.flatnonzero(parallel):
         # Rank-2: drop directions whose curvature spread is below the parallel test.
         w, v = np.linalg.eigh(h[k])
         keep = w > (1.0 - pc**2) * max(float(w[-1]), 1e-300)
         forces[k] = v[:, keep] @ ((v[:, keep].T @ s_b[k]) / w[keep])
-    del n
     return forces
 
 
@@ -377,8 +415,8 @@ def solve(problem: Problem, **options: Any) -> Estimate:
         From :func:`ds2f_opt.estimate.make_problem`.
     **options
         ``tol_c2``, ``tol_c3``, ``parallel_cos``, ``tol_floor``, ``tol_multiple``,
-        ``tol_percentile``, ``pooling``, ``position``, ``pin_ends``, ``twist_method``,
-        ``max_iter``.
+        ``tol_neighbours``, ``tol_percentile``, ``pooling``, ``position``, ``pin_ends``,
+        ``twist_method``, ``max_iter``.
 
     Returns
     -------
@@ -408,7 +446,7 @@ def solve(problem: Problem, **options: Any) -> Estimate:
         dof = 3 * WINDOW - (3 + WINDOW + 1) if o["twist_method"] == "exact" else 3 * WINDOW - 4
         diag["window_iterations"] = fit.iterations
     else:
-        wforces, rows = window_fit(geo.edges, geo.rhs, WINDOW)
+        wforces, rows = _window_fit(geo.edges, geo.rhs, geo.outer, geo.bvec, WINDOW)
         wres = np.sqrt(np.einsum("wkc,wkc->w", rows, rows))
         dof = 3 * WINDOW - 3
 
@@ -423,7 +461,8 @@ def solve(problem: Problem, **options: Any) -> Estimate:
     runs = classify_windows(passing, n, WINDOW)
 
     diag.update(
-        threshold=tol,
+        threshold=float(np.median(tol)),
+        threshold_range=(float(tol.min()), float(tol.max())),
         threshold_rule=source,
         windows=int(wres.size),
         windows_passing=int(passing.sum()),
