@@ -295,6 +295,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, default=Path("out/demo.png"), help="PNG to write")
     p.add_argument("--piece", type=int, default=15, help="loaded piece (default 15)")
     p.add_argument(
+        "--noise",
+        type=_finite,
+        default=5e-4,
+        metavar="SIGMA",
+        help="also estimate from nodes with this noise (m) by the fit (default 0.0005; 0: off)",
+    )
+    p.add_argument(
         "--force",
         nargs=3,
         type=_finite,
@@ -694,6 +701,8 @@ def cmd_demo(args: argparse.Namespace, out: TextIO) -> int:
     """``ds2f-opt demo``: simulate, settle, estimate (positions only and with frames), draw."""
     if args.out.suffix.lower() != ".png":
         raise UsageError(f"--out must be a .png file, got {args.out.name!r}")
+    if args.noise < 0:
+        raise UsageError(f"--noise must be >= 0 (m), got {args.noise}")
     t_start = time.perf_counter()
     from .metrics import TrueContact, score_estimate
     from .sim import Load, SceneSpec, simulate
@@ -722,6 +731,19 @@ def cmd_demo(args: argparse.Namespace, out: TextIO) -> int:
         "with frames (svd)": estimate(gt.rod(frames=True), gt.material, "svd", **kw),
     }
     nodes = np.asarray(gt.nodes, dtype=float)
+    shapes = {label: nodes for label in runs}
+    if args.noise > 0:
+        # A camera-like measurement: noise on the free nodes (clamp poses known), then the
+        # equilibrium-shape fit (the window method breaks at this noise, DESIGN.md section 7).
+        noisy = nodes.copy()
+        free = np.ones(noisy.shape[0], dtype=bool)
+        for c in clamps:
+            free[[c, c + 1]] = False
+        rng = np.random.default_rng(0)
+        noisy[free] += rng.normal(0.0, args.noise, (int(free.sum()), 3))
+        label = f"{1e3 * args.noise:g} mm noise (fit)"
+        runs[label] = estimate(Rod(noisy), gt.material, "fit", noise=args.noise, **kw)
+        shapes[label] = noisy
     tp = np.asarray(gt.load_points, dtype=float).reshape(-1, 3)
     tf = np.asarray(gt.load_forces, dtype=float).reshape(-1, 3)
     tpieces = np.atleast_1d(gt.load_pieces).astype(int)
@@ -758,11 +780,11 @@ def cmd_demo(args: argparse.Namespace, out: TextIO) -> int:
 
     from .plot import plot_forces
 
-    fig = Figure(figsize=(11, 4.8), dpi=100)
+    fig = Figure(figsize=(5.5 * len(runs), 4.8), dpi=100)
     FigureCanvasAgg(fig)
     for k, (label, est) in enumerate(runs.items()):
-        ax = fig.add_subplot(1, 2, k + 1, projection="3d")
-        plot_forces(nodes, est, actual_points=tp, actual_forces=tf, ax=ax, title=label)
+        ax = fig.add_subplot(1, len(runs), k + 1, projection="3d")
+        plot_forces(shapes[label], est, actual_points=tp, actual_forces=tf, ax=ax, title=label)
     fig.suptitle(
         "ds2f-opt demo: clamped wire, one push (black actual, green estimated, red clamps)",
         fontsize=10,
