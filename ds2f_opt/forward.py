@@ -35,8 +35,8 @@ from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
-import scipy.linalg as sla
 from numpy.typing import ArrayLike
+from scipy.linalg.lapack import get_lapack_funcs
 
 from .mechanics import skew
 from .rod import FloatArray, Material, Rod
@@ -131,6 +131,18 @@ def _cross(a: FloatArray, b: FloatArray) -> FloatArray:
     return out
 
 
+_GBTRF, _GBTRS = get_lapack_funcs(("gbtrf", "gbtrs"), (np.zeros(1),))
+
+
+def _trusted_clamp(piece: int, origin: FloatArray, frame: FloatArray) -> ClampPose:
+    """A ClampPose without validation (for internal variants of validated poses)."""
+    c = object.__new__(ClampPose)
+    object.__setattr__(c, "piece", piece)
+    object.__setattr__(c, "origin", origin)
+    object.__setattr__(c, "frame", frame)
+    return c
+
+
 def _band_indices(size: int, bw: int) -> tuple[np.ndarray, np.ndarray]:
     """Row and column indices of the entries of a (size, size) matrix within bandwidth bw."""
     i, j = np.nonzero(np.abs(np.subtract.outer(np.arange(size), np.arange(size))) <= bw)
@@ -142,42 +154,47 @@ class _LinearSolver:
 
     The Jacobian is ``[[A, B], [C, 0]]``: ``A`` the moment rows against the free pieces'
     rotations (block tridiagonal, scalar bandwidth 5), ``B`` the run-force columns, ``C`` the
-    closure rows.  ``A`` is solved banded (LAPACK ``gbsv``) and the borders by the Schur
-    complement ``C A^{-1} B`` (3 × inner runs).  Dense multithreaded BLAS solves of these small
-    systems are slow on a loaded machine; banded solves are not.
+    closure rows.  ``A`` is factored once as a band matrix (LAPACK ``dgbtrf``) and the borders
+    are handled by the Schur complement ``C A^{-1} B`` (3 × inner runs).  Dense multithreaded
+    BLAS solves of such small systems are slow on a loaded machine; band solves are not.
     """
+
+    _BW = 5
 
     def __init__(
         self, jac: FloatArray, n_rot: int, band: tuple[np.ndarray, np.ndarray] | None = None
     ) -> None:
         self.n_rot = n_rot
-        a = jac[:n_rot, :n_rot]
-        bw = 5
-        ab = np.zeros((2 * bw + 1, n_rot))
+        self.dense = jac
+        bw = self._BW
+        ab = np.zeros((3 * bw + 1, n_rot))
         i, j = band if band is not None else _band_indices(n_rot, bw)
-        ab[bw + i - j, j] = a[i, j]
-        self.ab = ab
-        self.bw = bw
+        ab[2 * bw + i - j, j] = jac[i, j]
+        self.ok = bool(np.all(np.isfinite(jac)))
+        self.lu, self.piv = ab, np.zeros(n_rot, dtype=np.int32)
+        if self.ok and n_rot:
+            self.lu, self.piv, info = _GBTRF(ab, bw, bw)
+            self.ok = info == 0
         self.b = jac[:n_rot, n_rot:]
         self.c = jac[n_rot:, :n_rot]
-        self.dense = jac
-        self.ok = True
         self.schur: FloatArray | None = None
         self.ainv_b: FloatArray | None = None
-        if self.b.shape[1]:
-            try:
-                self.ainv_b = self._banded(self.b)
-                self.schur = self.c @ self.ainv_b
-            except (np.linalg.LinAlgError, ValueError):
+        if self.ok and self.b.shape[1]:
+            self.ainv_b = self._banded(self.b)
+            self.schur = self.c @ self.ainv_b
+            if not np.all(np.isfinite(self.schur)):
                 self.ok = False
 
     def _banded(self, rhs: FloatArray) -> FloatArray:
-        return sla.solve_banded((self.bw, self.bw), self.ab, rhs, check_finite=False)
+        x, info = _GBTRS(self.lu, self._BW, self._BW, rhs, self.piv)
+        if info != 0:
+            raise np.linalg.LinAlgError("band solve failed")
+        return x
 
     def solve(self, rhs: FloatArray) -> FloatArray:
         """``J^{-1} rhs`` for rhs of shape (size,) or (size, k)."""
         one = rhs.ndim == 1
-        r = rhs[:, None] if one else rhs
+        r = np.ascontiguousarray(rhs[:, None] if one else rhs, dtype=np.float64)
         try:
             if not self.ok:
                 raise np.linalg.LinAlgError("structured solve unavailable")
@@ -192,7 +209,7 @@ class _LinearSolver:
         except (np.linalg.LinAlgError, ValueError):
             try:
                 if not np.all(np.isfinite(self.dense)) or not np.all(np.isfinite(r)):
-                    raise np.linalg.LinAlgError("non-finite system")
+                    raise np.linalg.LinAlgError("non-finite system") from None
                 out = np.linalg.lstsq(self.dense, r, rcond=None)[0]
             except (np.linalg.LinAlgError, ValueError):
                 out = np.full((self.dense.shape[1], r.shape[1]), np.nan)
@@ -377,19 +394,12 @@ class StaticRod:
         if len(set(pieces)) != len(pieces) or pieces[0] < 0 or pieces[-1] >= n:
             raise ValueError(f"clamp pieces must be distinct indices in [0, {n - 1}], got {pieces}")
         self.n = n
-        self.lengths = ell
         self.material = material
         self.gravity = g
-        self.clamps = tuple(clamps)
         self.clamp_pieces = tuple(pieces)
         self.stiffness = np.array(
             [material.twist_stiffness, material.bend_stiffness, material.bend_stiffness]
         )
-        self.length_scale = float(ell.mean())
-        self.moment_scale = material.bend_stiffness / self.length_scale
-        self.force_scale = material.bend_stiffness / self.length_scale**2
-        self.weights = material.mass_per_length * ell[:, None] * g[None]
-        self._kl = self.stiffness[None, :] / ell[:-1, None]
         is_clamp = np.zeros(n, dtype=bool)
         is_clamp[pieces] = True
         self.is_clamp = is_clamp
@@ -420,20 +430,57 @@ class StaticRod:
         self.segment_of = np.full(n, -1)
         for k, s in enumerate(segs):
             self.segment_of[s.first : s.last + 1] = k
-        self._structure()
-        self.clamp_frames = np.stack([c.frame for c in clamps])
-        self.clamp_origins = np.stack([c.origin for c in clamps])
-        # Fixed nodes and their positions (a clamp's origin wins over its neighbour's end).
         fixed = np.zeros(n + 1, dtype=bool)
         fixed[pieces] = True
         fixed[np.array(pieces) + 1] = True
         self.fixed_nodes = fixed
-        fx = np.zeros((n + 1, 3))
+        self._structure()
+        self._set_geometry(ell, tuple(clamps))
+
+    def _set_geometry(self, lengths: FloatArray, clamps: tuple[ClampPose, ...]) -> None:
+        """Everything that depends on the piece lengths and the clamp poses."""
+        ell = lengths
+        self.lengths = ell
+        self.clamps = clamps
+        self.length_scale = float(ell.mean())
+        self.moment_scale = self.material.bend_stiffness / self.length_scale
+        self.force_scale = self.material.bend_stiffness / self.length_scale**2
+        self.weights = self.material.mass_per_length * ell[:, None] * self.gravity[None]
+        self._kl = self.stiffness[None, :] / ell[:-1, None]
+        self.clamp_frames = np.stack([c.frame for c in clamps])
+        self.clamp_origins = np.stack([c.origin for c in clamps])
+        fx = np.zeros((self.n + 1, 3))
         for c in clamps:
             fx[c.piece + 1] = c.origin + ell[c.piece] * c.frame[:, 0]
         for c in clamps:
             fx[c.piece] = c.origin
         self._fixed_x = fx
+
+    def variant(
+        self, lengths: ArrayLike | None = None, clamp_frames: FloatArray | None = None
+    ) -> StaticRod:
+        """The same rod (pieces, clamps, material) with other lengths or clamp orientations.
+
+        Cheap: the index structure is shared.  ``clamp_frames`` (k, 3, 3) are in the order of
+        :attr:`clamp_pieces` and must be rotations with column 0 along each clamp piece.
+        """
+        out = object.__new__(StaticRod)
+        out.__dict__.update(self.__dict__)
+        ell = self.lengths if lengths is None else np.asarray(lengths, dtype=np.float64)
+        if ell.shape != (self.n,) or np.any(~(ell > 0)):
+            raise ValueError(f"lengths must be positive with shape ({self.n},), got {ell.shape}")
+        clamps = self.clamps
+        if clamp_frames is not None:
+            cf = np.asarray(clamp_frames, dtype=np.float64)
+            if cf.shape != (len(clamps), 3, 3):
+                raise ValueError(
+                    f"clamp_frames must have shape ({len(clamps)}, 3, 3), got {cf.shape}"
+                )
+            clamps = tuple(
+                _trusted_clamp(c.piece, c.origin, f) for c, f in zip(clamps, cf, strict=True)
+            )
+        out._set_geometry(ell, clamps)
+        return out
 
     def _structure(self) -> None:
         """Index matrices of the chain (depend on n and the clamp pieces only)."""
@@ -485,16 +532,6 @@ class StaticRod:
         self._band = _band_indices(3 * self.n_free, 5)
 
     # ---------------------------------------------------------------- construction helpers
-    def with_lengths(self, lengths: ArrayLike) -> StaticRod:
-        """The same rod with other piece lengths."""
-        return StaticRod(lengths, self.material, self.clamps, self.gravity)
-
-    def with_clamps(self, clamps: Sequence[ClampPose]) -> StaticRod:
-        """The same rod with other clamp poses (same clamp pieces)."""
-        if sorted(c.piece for c in clamps) != list(self.clamp_pieces):
-            raise ValueError("with_clamps must keep the clamp pieces")
-        return StaticRod(self.lengths, self.material, clamps, self.gravity)
-
     def load_arrays(self, loads: Iterable[PointLoad]) -> _Loads:
         """Per-piece load arrays of a load list."""
         f = np.zeros((self.n, 3))
@@ -723,8 +760,13 @@ class StaticRod:
         *,
         tol: float = 1e-11,
         max_iter: int = 40,
+        solver: _LinearSolver | None = None,
     ) -> tuple[FloatArray, FloatArray, bool, int, float]:
         """Newton's method with backtracking from a given state.
+
+        A factorised Jacobian is reused (chord steps) while a full step at least halves the
+        residual; otherwise it is rebuilt and the step is line-searched.  ``solver`` may hold
+        the factorisation of a nearby state (a warm start).
 
         Returns
         -------
@@ -738,20 +780,34 @@ class StaticRod:
         jt = self._joints(frames)
         r = self._residual(frames, run_forces, loads, jt)
         phi = float(r @ r)
-        history = [float(np.abs(r).max())]
+        res = float(np.abs(r).max())
+        history = [res]  # residuals after steps with a fresh Jacobian
+        nf3 = 3 * self.n_free
         it = 0
         for it in range(1, max_iter + 1):
-            if history[-1] < tol:
-                return frames, run_forces, True, it - 1, history[-1]
+            if res < tol:
+                return frames, run_forces, True, it - 1, res
+            if solver is not None:
+                step = -solver.solve(r)
+                if np.all(np.isfinite(step)) and np.abs(step[:nf3]).max(initial=0.0) < 0.5:
+                    f_new, rf_new = self._apply(frames, run_forces, step)
+                    jt_new = self._joints(f_new)
+                    r_new = self._residual(f_new, rf_new, loads, jt_new)
+                    res_new = float(np.abs(r_new).max())
+                    if np.isfinite(res_new) and res_new < 0.5 * res:
+                        frames, run_forces, jt, r = f_new, rf_new, jt_new, r_new
+                        phi, res = float(r @ r), res_new
+                        continue
             # Fail fast when Newton stalls (far from the solution: continuation does better).
             if len(history) > 4 and history[-1] > 0.5 * history[-4]:
                 break
             jac = self.jacobian(frames, run_forces, loads, jt)
-            step = -_LinearSolver(jac, 3 * self.n_free, self._band).solve(r)
+            solver = _LinearSolver(jac, nf3, self._band)
+            step = -solver.solve(r)
             if not np.all(np.isfinite(step)):
                 break
             # Limit rotation steps to keep Log maps well inside (-π, π).
-            big = np.abs(step[: 3 * self.n_free]).max() if self.n_free else 0.0
+            big = np.abs(step[:nf3]).max() if self.n_free else 0.0
             alpha = min(1.0, 0.5 / big) if big > 0 else 1.0
             accepted = False
             for _ in range(12):
@@ -766,10 +822,12 @@ class StaticRod:
             if not accepted:
                 break
             frames, run_forces, jt, r, phi = f_new, rf_new, jt_new, r_new, phi_new
-            history.append(float(np.abs(r).max()))
+            res = float(np.abs(r).max())
+            history.append(res)
+            if alpha < 1.0:
+                solver = None  # far from the solution: rebuild before the next step
             if np.abs(alpha * step).max() < 1e-15:
                 break
-        res = float(np.abs(r).max())
         return frames, run_forces, res < tol, it, res
 
     def solve(

@@ -79,6 +79,9 @@ max_fits : int
     Budget of least-squares fits for the whole search (default 40).
 smoothing : {"bending", "energy", "none"}
     Smoother of :func:`ds2f_opt.io.smooth` for the start shape (default "bending").
+clamp_frames : ndarray (k, 3, 3) or dict {piece: (3, 3)}
+    Known orientations of the clamp pieces (world from piece, column 0 along the piece), e.g.
+    a gripper's pose: the twist between the clamps is then known and not fitted.
 """
 
 from __future__ import annotations
@@ -120,6 +123,7 @@ OPTIONS = (
     "max_nfev",
     "max_fits",
     "smoothing",
+    "clamp_frames",
 )
 
 #: A force whose tangential standard error is this many times its smallest normal one is
@@ -129,6 +133,9 @@ TANGENTIAL_STD_RATIO = 10.0
 _FORCE_TYPICAL = 0.1
 #: Relative floor of σ (times the mean piece length) for noise-free input.
 _SIGMA_FLOOR = 1e-7
+#: Free pieces whose smoothed lengths differ from their mean by more than this fraction are
+#: rejected with ``lengths="fit"`` or ``"uniform"`` (one shared length cannot describe them).
+_UNEQUAL_LENGTHS = 0.25
 #: χ²/dof above this (with a given σ) marks the fit "inaccurate" (model or noise mismatch).
 _CHI2_INACCURATE = 4.0
 
@@ -150,6 +157,7 @@ class _Options:
     max_nfev: int = 60
     max_fits: int = 40
     smoothing: str = "bending"
+    clamp_frames: dict[int, FloatArray] | None = None
 
 
 def _parse_options(problem: Problem, options: dict[str, Any]) -> _Options:
@@ -219,7 +227,9 @@ def _parse_options(problem: Problem, options: dict[str, Any]) -> _Options:
     smoothing = o.get("smoothing", "bending")
     if smoothing not in ("bending", "energy", "none"):
         raise ValueError(f"smoothing must be 'bending', 'energy' or 'none', got {smoothing!r}")
+    clamp_frames = _parse_clamp_frames(problem, o.get("clamp_frames"))
     return _Options(
+        clamp_frames=clamp_frames,
         max_contacts=int(mc),
         pieces=pieces,
         fraction=frac,
@@ -230,6 +240,51 @@ def _parse_options(problem: Problem, options: dict[str, Any]) -> _Options:
         smoothing=smoothing,
         **ints,
     )
+
+
+def _parse_clamp_frames(problem: Problem, value: Any) -> dict[int, FloatArray] | None:
+    """Validate ``clamp_frames=``: (k, 3, 3) in the order of ``clamps``, or {piece: (3, 3)}.
+
+    Column 0 of each frame must be within 0.05 rad of the clamp piece's tangent (from its two
+    exact nodes); it is then turned onto the tangent by the minimal rotation.
+    """
+    if value is None:
+        return None
+    from ..rod import minimal_rotations
+
+    clamps = problem.clamps
+    if not clamps:
+        raise ValueError("clamp_frames= needs clamps=")
+    if isinstance(value, dict):
+        items = {int(k): np.asarray(v, dtype=np.float64) for k, v in value.items()}
+        if sorted(items) != list(clamps):
+            raise ValueError(
+                f"clamp_frames keys must be the clamp pieces {clamps}, got {sorted(items)}"
+            )
+    else:
+        arr = np.asarray(value, dtype=np.float64)
+        if arr.shape != (len(clamps), 3, 3):
+            raise ValueError(
+                f"clamp_frames must have shape ({len(clamps)}, 3, 3) (one frame per clamp piece), "
+                f"got {arr.shape}"
+            )
+        items = {c: arr[i] for i, c in enumerate(clamps)}
+    tangents = problem.rod.tangents
+    out = {}
+    for c, f in items.items():
+        if f.shape != (3, 3) or not np.all(np.isfinite(f)):
+            raise ValueError(f"clamp frame of piece {c} must be a finite (3, 3) rotation")
+        if np.abs(f.T @ f - np.eye(3)).max() > 1e-5 or np.linalg.det(f) < 0:
+            raise ValueError(f"clamp frame of piece {c} must be a rotation matrix")
+        u, _, vt = np.linalg.svd(f)
+        f = u @ vt
+        ang = float(np.arccos(np.clip(f[:, 0] @ tangents[c], -1.0, 1.0)))
+        if ang > 0.05:
+            raise ValueError(
+                f"clamp frame of piece {c}: column 0 must lie along the piece ({ang:.3g} rad off)"
+            )
+        out[c] = minimal_rotations(f[:, 0][None], tangents[c][None])[0] @ f
+    return out
 
 
 # --------------------------------------------------------------------------------------------
@@ -243,6 +298,7 @@ class _State:
     rod: StaticRod
     rolls: FloatArray
     scale: float
+    solver: Any = None  # factorised forward Jacobian at this state, once computed
 
 
 @dataclass
@@ -288,17 +344,32 @@ class _Fitter:
         else:
             sm_len = np.linalg.norm(np.diff(smoothed, axis=0), axis=1)
             free_mean = float(sm_len[~is_clamp].mean())
+            # One shared length (and the smoother) assume near-equal pieces; strongly unequal
+            # ones would bend the fitted shape wrongly and invent forces.
+            spread = float(np.abs(sm_len[~is_clamp] / free_mean - 1.0).max())
+            if spread > _UNEQUAL_LENGTHS:
+                raise ValueError(
+                    f"method='fit' with lengths={opts.lengths!r} needs near-equal pieces "
+                    f"(within {_UNEQUAL_LENGTHS:.0%} of their mean), got a spread of {spread:.0%}"
+                    "; resample the shape (ds2f_opt.io.resample) or pass lengths='data'"
+                )
             base = np.where(is_clamp, data_len, free_mean)
         base[is_clamp] = data_len[is_clamp]
         self.base_lengths = base
         self.fit_scale = opts.lengths == "fit"
         self.fit_fraction = opts.fraction == "fit"
         self.fixed_fraction = 0.5 if self.fit_fraction else float(opts.fraction)
-        # Reference clamp frames: given frames, or the zero-twist frames of the smoothed shape.
+        # Reference clamp frames: given frames, or the zero-twist frames of the smoothed shape
+        # (then every clamp run after the first gets a roll parameter), or clamp_frames=.
         if rod.frames_given:
             ref = rod.frames
         else:
             ref = zero_twist_frames(smoothed)
+        self.frames_known = rod.frames_given or opts.clamp_frames is not None
+        if opts.clamp_frames is not None:
+            ref = ref.copy()
+            for c, f in opts.clamp_frames.items():
+                ref[c] = f
         self.ref_frames = ref
         self.clamp_pieces = tuple(clamps)
         template = StaticRod(
@@ -308,7 +379,7 @@ class _Fitter:
             problem.gravity,
         )
         self.template = template
-        self.n_roll = 0 if rod.frames_given else len(template.clamp_runs) - 1
+        self.n_roll = 0 if self.frames_known else len(template.clamp_runs) - 1
         self.roll0 = np.zeros(self.n_roll) if roll0 is None else np.asarray(roll0, float)
         self.scale0 = float(scale0)
         free_nodes = np.flatnonzero(~template.fixed_nodes)
@@ -386,16 +457,16 @@ class _Fitter:
     def rod_for(self, rolls: FloatArray, scale: float) -> StaticRod:
         t = self.template
         lengths = np.where(t.is_clamp, self.base_lengths, scale * self.base_lengths)
-        clamps = []
-        for r, (s, e) in enumerate(t.clamp_runs):
-            rot = (
-                np.eye(3)
-                if r == 0 or self.n_roll == 0
-                else exp_so3(np.array([rolls[r - 1], 0, 0]))[0]
-            )
-            for c in range(s, e + 1):
-                clamps.append(ClampPose(c, self.y[c], self.ref_frames[c] @ rot))
-        return StaticRod(lengths, self.problem.material, clamps, self.problem.gravity)
+        frames = None
+        if self.n_roll:
+            frames = self.template.clamp_frames.copy()
+            k = 0
+            for r, (s, e) in enumerate(t.clamp_runs):
+                for _c in range(s, e + 1):
+                    if r > 0:
+                        frames[k] = frames[k] @ exp_so3(np.array([rolls[r - 1], 0.0, 0.0]))[0]
+                    k += 1
+        return t.variant(lengths, frames)
 
     # ---------------------------------------------------------------- evaluation
     def evaluate(self, p: FloatArray, pieces: tuple[int, ...]) -> tuple[_State, bool]:
@@ -441,7 +512,7 @@ class _Fitter:
             s_try = min(1.0, s_done + ds)
             model, l_s, r_s, sc = at(s_try)
             frames, rf, ok, it, _res = model.newton(
-                l_s, cur.frames, cur.run_forces, tol=1e-10, max_iter=25
+                l_s, cur.frames, cur.run_forces, tol=1e-10, max_iter=25, solver=cur.solver
             )
             self.evaluations += s_try == 1.0
             self.newton_iterations += it
@@ -505,9 +576,10 @@ class _Fitter:
 
     def _factor(self, state: _State) -> tuple[Any, FloatArray]:
         model = state.rod
-        solver = model.factor(state.frames, state.run_forces, state.loads)
+        if state.solver is None:
+            state.solver = model.factor(state.frames, state.run_forces, state.loads)
         nj = model.node_jacobian(state.frames)
-        return solver, nj
+        return state.solver, nj
 
     # ---------------------------------------------------------------- fits
     def typical(self, k: int) -> FloatArray:
@@ -915,8 +987,11 @@ def _build(
     runs = runs_from_mask(~disturbed)
     edges = mrod.edges
     # Straight runs between disturbances hide the force along them (common.unobservable_runs).
-    run_cond = [run_conditioning(edges, a, b) for a, b in runs]
-    straight = unobservable_runs(runs, run_cond, n)
+    # (A single free piece between two loads is pinned by the forward model, not by its own
+    # balance alone, so only stretches of two or more pieces count here.)
+    long_runs = [(a, b) for a, b in runs if b > a]
+    run_cond = [run_conditioning(edges, a, b) for a, b in long_runs]
+    straight = unobservable_runs(long_runs, run_cond, n)
     status = observability_status(status, straight)
     diag["min_run_conditioning"] = min(run_cond, default=1.0)
     diag["unobservable_runs"] = straight
@@ -1138,7 +1213,8 @@ def solve(problem: Problem, **options: Any) -> Estimate:
         diag["init"] = init_used
         if not rod.frames_given and len(problem.clamps) >= 2:
             roll0 = None if twist0 == 0.0 else np.array([twist0])
-    n_roll = 0 if rod.frames_given else max(len(_clamp_runs(problem.clamps)) - 1, 0)
+    known = rod.frames_given or opts.clamp_frames is not None
+    n_roll = 0 if known else max(len(_clamp_runs(problem.clamps)) - 1, 0)
     if roll0 is not None and roll0.size != n_roll:
         roll0 = None
     fitter = _Fitter(problem, sigma, smoothed, opts, roll0=roll0, scale0=scale0)
