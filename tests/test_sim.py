@@ -263,11 +263,11 @@ def test_settled_balance_one_force_with_couple() -> None:
     # The 3D load twists the wire: the check is not a planar special case.
     twist = ds.mechanics.joint_rotation_vectors(gt.frames)[:, 0]
     assert np.abs(twist).max() > 1e-3
-    # Clamps hold: clamp pieces keep their start direction to 5e-4 rad (stiff weld, ~1e-4).
-    x0 = ds.Rod(initial_nodes(spec))
+    # Exact clamps: the clamp pieces sit at their start poses (welds' compliance cancelled).
+    assert gt.clamp_position_error <= 1e-9 and gt.clamp_angle_error <= 1e-9
+    x0 = initial_nodes(spec)
     for i in spec.clamp_pieces:
-        cos = np.dot(gt.rod().tangents[i], x0.tangents[i])
-        assert np.arccos(min(cos, 1.0)) < 5e-4
+        np.testing.assert_allclose(gt.nodes[i : i + 2], x0[i : i + 2], atol=1e-7)  # float32 xml
 
 
 def test_settle_records_or_raises_non_convergence() -> None:
@@ -326,7 +326,9 @@ def test_settling_aids_do_not_change_equilibrium_quick() -> None:
     a = simulate(spec, loads, tol=TIGHT)
     b = simulate(spec, loads, tol=TIGHT, aids=SettleAids(armature=3e-5, timestep=1e-3))
     assert a.converged and b.converged
-    assert np.abs(a.nodes - b.nodes).max() < 1e-4
+    # Required: < 1e-4 m.  Measured ~1e-10 m with exact clamps (plain welds: ~1e-5 m, their
+    # compliance depends on the armature and, through MuJoCo's timeconst floor, the timestep).
+    assert np.abs(a.nodes - b.nodes).max() < 1e-7
 
 
 @pytest.mark.slow
@@ -334,10 +336,17 @@ def test_settling_aids_do_not_change_equilibrium_32_pieces() -> None:
     spec = SceneSpec(kind="clamped", n_pieces=32)
     loads = [Load(piece=10, force=(0.2, 0.6, -0.3)), Load(piece=22, force=(0.0, -0.3, 0.2))]
     ref = simulate(spec, loads, tol=TIGHT)
-    for aids in (SettleAids(armature=3e-5), SettleAids(timestep=1e-3), SettleAids(damping=6e-3)):
+    variants = (
+        SettleAids(armature=1e-6),
+        SettleAids(armature=1e-4),
+        SettleAids(timestep=1e-3),
+        SettleAids(timestep=4e-3),
+        SettleAids(damping=1e-2),
+    )
+    for aids in variants:
         gt = simulate(spec, loads, tol=TIGHT, aids=aids, max_steps=40000)
         assert gt.converged
-        assert np.abs(gt.nodes - ref.nodes).max() < 1e-4, aids
+        assert np.abs(gt.nodes - ref.nodes).max() < 1e-7, aids  # required < 1e-4 m
 
 
 # --- 5. files and validation ----------------------------------------------------------------

@@ -21,6 +21,7 @@ from typing import Literal
 
 import mujoco
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from ..mechanics import folded_rhs, piece_weights, weight_beyond
 from ..rod import FloatArray, Rod, frames_from_quaternions
@@ -28,6 +29,10 @@ from .groundtruth import GroundTruth
 from .scene import Load, SceneSpec, SettleAids, piece_body_name, scene_xml
 
 __all__ = ["CableSim", "SettleError", "simulate", "simulator_couples"]
+
+
+#: First-stage velocity tolerance before the first weld refinement (see CableSim.settle).
+_COARSE_TOL = 1e-5
 
 
 class SettleError(RuntimeError):
@@ -151,9 +156,17 @@ class CableSim:
             dtype=np.int64,
         )
         self.steps_taken = 0
+        #: Weld refinements done by the last :meth:`settle`.
+        self.refinements = 0
         self._loads: tuple[Load, ...] = ()
         self.set_loads(loads)
         mujoco.mj_forward(self.model, self.data)
+        # Clamp targets: the clamp pieces' start poses (the welds' reference at qpos0).
+        cb = self.bodies[list(spec.clamp_pieces)]
+        self._clamp_target_pos = self.data.xpos[cb].copy()
+        self._clamp_target_rot = self.data.xmat[cb].reshape(-1, 3, 3).copy()
+        self._weld_pos = self._clamp_target_pos.copy()
+        self._weld_rot = self._clamp_target_rot.copy()
 
     # --- bookkeeping ----------------------------------------------------------------
     @property
@@ -263,22 +276,121 @@ class CableSim:
         """``max |qvel|`` (rad/s for the ball joints, m/s and rad/s for the free joint)."""
         return float(np.abs(self.data.qvel).max())
 
+    def clamp_errors(self) -> tuple[FloatArray, FloatArray]:
+        """Pose errors of the clamp pieces against their targets (start poses).
+
+        Returns
+        -------
+        position : ndarray, shape (C,)
+            Distance of each clamp piece's first node from its target, m.
+        angle : ndarray, shape (C,)
+            Rotation angle between each clamp piece's frame and its target, rad.
+        """
+        cb = self.bodies[list(self.spec.clamp_pieces)]
+        pos = np.linalg.norm(self.data.xpos[cb] - self._clamp_target_pos, axis=1)
+        rel = np.einsum(
+            "nki,nkj->nij", self._clamp_target_rot, self.data.xmat[cb].reshape(-1, 3, 3)
+        )
+        return pos, Rotation.from_matrix(rel).magnitude()
+
+    def _refine_welds(self) -> None:
+        """Shift each weld's reference so that the clamp's compliance offset is cancelled.
+
+        A weld is a stiff spring: under its reaction the piece sits at ``P = W Δ`` instead of
+        the weld reference ``W``.  Setting ``W' = T P⁻¹ W`` (``T`` the target pose) puts the
+        piece on ``T`` for the same reaction; repeated after re-settling, the remaining error
+        shrinks by the (small) change of the reaction.
+        """
+        d, m = self.data, self.model
+        for k, piece in enumerate(self.spec.clamp_pieces):
+            b = self.bodies[piece]
+            r_p = d.xmat[b].reshape(3, 3)
+            x_p = d.xpos[b]
+            r_t, x_t = self._clamp_target_rot[k], self._clamp_target_pos[k]
+            r_w, x_w = self._weld_rot[k], self._weld_pos[k]
+            shift = r_t @ r_p.T
+            new_rot = shift @ r_w
+            new_pos = shift @ (x_w - x_p) + x_t
+            # Re-orthonormalise (polar factor) against drift over iterations.
+            u, _, vt = np.linalg.svd(new_rot)
+            new_rot = u @ vt
+            self._weld_rot[k], self._weld_pos[k] = new_rot, new_pos
+            # Weld data: [anchor(3), relpose pos(3), relpose quat(4), torquescale, ...]; the
+            # relpose is the pose of body2 (the world) in the frame of body1 at the reference.
+            eq = self._clamp_eq[k]
+            m.eq_data[eq, 3:6] = -new_rot.T @ new_pos
+            quat = np.empty(4)
+            mujoco.mju_mat2Quat(quat, new_rot.T.ravel())
+            m.eq_data[eq, 6:10] = quat
+
     def settle(
-        self, tol: float = 1e-6, max_steps: int = 20000, check_every: int = 10
+        self,
+        tol: float = 1e-8,
+        max_steps: int = 20000,
+        check_every: int = 10,
+        clamp_tol: float | None = 1e-9,
+        max_refinements: int = 8,
     ) -> tuple[int, bool]:
-        """Step until ``max |qvel| < tol`` or ``max_steps``; returns (steps, converged)."""
+        """Step until ``max |qvel| < tol`` (and the clamps hold), or ``max_steps``.
+
+        Parameters
+        ----------
+        tol : float
+            Settled when ``max |qvel| < tol``.
+        max_steps : int
+            Step budget for this call.
+        check_every : int
+            Steps between convergence checks.
+        clamp_tol : float or None
+            Exact clamps: after settling, while a clamp piece is more than ``clamp_tol`` (m,
+            and rad) from its start pose, shift the weld references to cancel the welds'
+            compliance (:meth:`_refine_welds`) and settle again.  Without it the clamps give
+            by ~1e-5 m / 1e-4 rad, and by an amount that depends on the settling aids
+            (armature, timestep).  ``None`` keeps the plain welds.
+        max_refinements : int
+            Maximum number of weld refinements.
+
+        Returns
+        -------
+        steps : int
+            Steps taken in this call.
+        converged : bool
+            ``max |qvel| < tol`` (and clamp errors below ``clamp_tol``) at the end.
+        """
         if not tol > 0:
             raise ValueError(f"tol must be > 0, got {tol}")
         if max_steps < 0:
             raise ValueError(f"max_steps must be >= 0, got {max_steps}")
+        if clamp_tol is not None and not clamp_tol > 0:
+            raise ValueError(f"clamp_tol must be > 0 or None, got {clamp_tol}")
+        exact = clamp_tol is not None and bool(self.spec.clamp_pieces)
         taken = 0
-        while taken < max_steps:
-            k = min(check_every, max_steps - taken)
-            self.step(k)
-            taken += k
-            if self.max_qvel() < tol:
+        refinements = 0
+        while True:
+            # The weld offsets follow the reactions, which are nearly final long before the
+            # velocities are: refine first at a coarse tolerance, then at tol.
+            stage_tol = max(tol, _COARSE_TOL) if exact and refinements == 0 else tol
+            settled = self.max_qvel() < stage_tol and self.steps_taken > 0
+            while not settled and taken < max_steps:
+                k = min(check_every, max_steps - taken)
+                self.step(k)
+                taken += k
+                settled = self.max_qvel() < stage_tol
+            if not settled:
+                return taken, False
+            if not exact:
                 return taken, True
-        return taken, self.max_qvel() < tol
+            pos, ang = self.clamp_errors()
+            if stage_tol == tol and max(pos.max(), ang.max()) <= clamp_tol:
+                self.refinements = refinements
+                return taken, True
+            if refinements >= max_refinements or taken >= max_steps:
+                return taken, False
+            if max(pos.max(), ang.max()) > clamp_tol:
+                self._refine_welds()
+            refinements += 1
+            self.step(1)
+            taken += 1
 
     def forward(self) -> None:
         """Recompute all derived quantities (kinematics, forces, constraint and body wrenches)
@@ -290,7 +402,10 @@ class CableSim:
             mujoco.mj_forward(m, d)
         mujoco.mj_rnePostConstraint(m, d)
 
-    # --- readings (call forward() first for consistent values) ---------------------
+    # --- readings ---------------------------------------------------------------------
+    # All readings come from the last kinematics MuJoCo computed: after step() that is the
+    # state at the start of the last step (mutually consistent); forward() brings them to the
+    # current qpos.
     def nodes(self) -> FloatArray:
         """Node positions, shape (n+1, 3), m: body origins plus the last piece's tip."""
         x = np.empty((self.n + 1, 3))
@@ -312,8 +427,9 @@ class CableSim:
     def internal_forces(self) -> FloatArray:
         """``F^i``, force ON piece ``i`` from piece ``i+1``, shape (n, 3), N; ``F^{n-1} = 0``.
 
-        Needs ``mj_rnePostConstraint`` (done by :meth:`forward`).
+        Runs ``mj_rnePostConstraint`` on the current data first.
         """
+        mujoco.mj_rnePostConstraint(self.model, self.data)
         f = np.zeros((self.n, 3))
         f[:-1] = -self.data.cfrc_int[self.bodies[1:], 3:]
         return f
@@ -322,8 +438,9 @@ class CableSim:
         """Force and couple of each clamp ON its piece, shapes (C, 3) and (C, 3).
 
         The couple is about the piece's first node ``x_i``.  Taken from ``cfrc_ext`` (after
-        ``mj_rnePostConstraint``) minus the applied ``xfrc_applied`` of loads on that piece.
+        ``mj_rnePostConstraint``, run here) minus the ``xfrc_applied`` of loads on that piece.
         """
+        mujoco.mj_rnePostConstraint(self.model, self.data)
         d = self.data
         forces = np.empty((len(self.spec.clamp_pieces), 3))
         couples = np.empty_like(forces)
@@ -360,10 +477,18 @@ class CableSim:
         return float(np.abs(res[mask]).max() / scale) if scale > 0 else float("inf")
 
     def snapshot(
-        self, steps: int | None = None, wall_time_s: float = 0.0, tol: float = float("nan")
+        self,
+        steps: int | None = None,
+        wall_time_s: float = 0.0,
+        tol: float = float("nan"),
+        converged: bool | None = None,
     ) -> GroundTruth:
-        """The current state as a :class:`GroundTruth` (calls :meth:`forward` first)."""
+        """The current state as a :class:`GroundTruth` (calls :meth:`forward` first).
+
+        ``converged`` defaults to ``max |qvel| < tol``.
+        """
         self.forward()
+        pos_err, ang_err = self.clamp_errors()
         mat = self.spec.material
         cf, cc = self.clamp_reactions()
         k = len(self._loads)
@@ -392,11 +517,13 @@ class CableSim:
             steps=self.steps_taken if steps is None else steps,
             wall_time_s=wall_time_s,
             max_qvel=max_qvel,
-            converged=bool(max_qvel < tol),
+            converged=bool(max_qvel < tol) if converged is None else bool(converged),
             balance_residual=self.balance_residual(),
             tol=tol,
             spec_json=self.spec.to_json(),
             aids_json=self.aids.to_json(),
+            clamp_position_error=float(pos_err.max()) if pos_err.size else 0.0,
+            clamp_angle_error=float(ang_err.max()) if ang_err.size else 0.0,
         )
 
 
@@ -408,6 +535,7 @@ def simulate(
     aids: SettleAids | None = None,
     *,
     on_failure: Literal["record", "raise"] = "record",
+    exact_clamps: bool = True,
 ) -> GroundTruth:
     """Build a scene, apply the loads and settle it to static equilibrium.
 
@@ -425,6 +553,11 @@ def simulate(
     on_failure : {"record", "raise"}
         When ``max_steps`` is reached unsettled: return the state with
         ``converged=False`` ("record") or raise :class:`SettleError`.
+    exact_clamps : bool
+        Cancel the welds' compliance so that the clamp pieces sit at their start poses to
+        1e-9 m / rad (:meth:`CableSim.settle`); the equilibrium then does not depend on the
+        settling aids (measured: 1e-10 m between armature 1e-6 / 1e-4 and timestep 1e-3 /
+        4e-3, against 1e-4 m with plain welds).  Costs ~15–20% more steps.
 
     Returns
     -------
@@ -434,11 +567,11 @@ def simulate(
         raise ValueError(f"on_failure must be 'record' or 'raise', got {on_failure!r}")
     sim = CableSim(spec, aids, loads)
     t0 = time.perf_counter()
-    steps, ok = sim.settle(tol=tol, max_steps=max_steps)
+    steps, ok = sim.settle(tol=tol, max_steps=max_steps, clamp_tol=1e-9 if exact_clamps else None)
     wall = time.perf_counter() - t0
     if not ok and on_failure == "raise":
         raise SettleError(
             f"{spec.kind} scene ({spec.n_pieces} pieces) did not settle to max|qvel| < {tol} "
             f"in {max_steps} steps (max|qvel| = {sim.max_qvel():.3g})"
         )
-    return sim.snapshot(steps=steps, wall_time_s=wall, tol=tol)
+    return sim.snapshot(steps=steps, wall_time_s=wall, tol=tol, converged=ok)

@@ -9,7 +9,7 @@ clamp reactions, the material and the settling statistics.  ``save``/``load`` us
 from __future__ import annotations
 
 import os
-from dataclasses import dataclass, fields
+from dataclasses import MISSING, dataclass, fields
 from pathlib import Path
 from typing import Any
 
@@ -92,6 +92,9 @@ class GroundTruth:
         The settling tolerance on ``max |qvel|``.
     spec_json, aids_json : str
         The :class:`SceneSpec` and :class:`SettleAids` used (JSON), see :attr:`spec`.
+    clamp_position_error, clamp_angle_error : float
+        Largest distance (m) of a clamp piece's first node from its start position, and
+        largest rotation (rad) of a clamp piece from its start orientation.
     """
 
     nodes: FloatArray
@@ -120,6 +123,8 @@ class GroundTruth:
     tol: float
     spec_json: str
     aids_json: str
+    clamp_position_error: float = 0.0
+    clamp_angle_error: float = 0.0
 
     def __post_init__(self) -> None:
         n = int(self.n)
@@ -152,7 +157,13 @@ class GroundTruth:
         object.__setattr__(self, "n", n)
         for name in ("bend_stiffness", "twist_stiffness", "mass_per_length", "wall_time_s"):
             object.__setattr__(self, name, float(getattr(self, name)))
-        for name in ("max_qvel", "balance_residual", "tol"):
+        for name in (
+            "max_qvel",
+            "balance_residual",
+            "tol",
+            "clamp_position_error",
+            "clamp_angle_error",
+        ):
             object.__setattr__(self, name, float(getattr(self, name)))
         object.__setattr__(self, "steps", int(self.steps))
         object.__setattr__(self, "converged", bool(self.converged))
@@ -216,6 +227,8 @@ class GroundTruth:
             kwargs: dict[str, Any] = {}
             for f in fields(cls):
                 if f.name not in z:
+                    if f.default is not MISSING:
+                        continue  # a field added later, with a default
                     raise ValueError(f"{path}: missing field {f.name!r}")
                 arr = z[f.name]
                 kwargs[f.name] = arr.item() if arr.ndim == 0 else arr

@@ -17,12 +17,14 @@ Two scenes (DESIGN.md section 7, the paper's section "Simulation Experiments"):
     0.5 m apart along the wire and 0.3 m apart horizontally, the clamp pieces horizontal; the
     excess wire beyond both clamps hangs free under gravity.
 
-Default material (documented choice): radius 3 mm, E = 5e7 Pa, G = E/3 (an incompressible
-polymer jacket, ν = 0.5), density 2000 kg/m³.  That gives EI = 3.2e-3 N·m², GJ = 2.1e-3 N·m²
-and 0.057 kg/m (0.28 N for 0.5 m of wire).  A 0.3–1.5 N load at mid-span of the clamped
-scene then turns the pieces next to it by a clearly visible 0.05–0.5 rad relative to the
-unloaded equilibrium, and the wire does not fold onto itself (measured in
-``tests/test_sim.py``).
+Default material (documented choice): radius 3 mm, E = 3e7 Pa, G = 1e7 Pa (E/3: an
+incompressible polymer jacket, ν = 0.5), density 2000 kg/m³, i.e. EI = 1.9e-3 N·m²,
+GJ = 1.3e-3 N·m² and 0.057 kg/m (0.28 N for 0.5 m of wire).  Measured on the clamped 32-piece
+scene with one load at mid-span (piece 15), relative to the unloaded equilibrium: the largest
+change of a turning angle is 0.040–0.056 rad at 0.3 N and 0.15–0.49 rad at 1.5 N (depending
+on the direction), the largest turning angle stays below 0.6 rad (no folding).  Stiffer (E =
+5e7) gave only 0.03–0.04 rad at 0.3 N.  A load pushing the U's bottom upwards by more than
+about 1 N inverts the loop through the clamps (a large, but still valid, equilibrium).
 """
 
 from __future__ import annotations
