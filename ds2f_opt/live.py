@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import math
 import os
+import sys
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -36,6 +37,7 @@ __all__ = [
     "EXTERNAL_RGBA",
     "Arrow",
     "LiveEstimator",
+    "NoDisplayError",
     "add_arrows",
     "arrows_from_estimate",
     "run_headless",
@@ -49,6 +51,10 @@ CLAMP_RGBA = (0.9, 0.0, 0.0, 1.0)
 #: Default arrow length per newton (m/N) and shaft width (m).
 ARROW_SCALE = 0.15
 ARROW_WIDTH = 0.004
+
+
+class NoDisplayError(OSError):
+    """The interactive viewer cannot open a window (no display)."""
 
 
 @dataclass(frozen=True)
@@ -288,6 +294,13 @@ def run_viewer(
     simulation runs with the scene's settling aids (heavy damping), so the wire moves
     quasi-statically and the estimates are meaningful while it moves slowly.
     """
+    if sys.platform.startswith("linux") and not (
+        os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")
+    ):
+        raise NoDisplayError(
+            "the interactive viewer needs a display (DISPLAY is not set); "
+            "use 'ds2f-opt live --headless --frames DIR' to render frames offscreen"
+        )
     import mujoco
     import mujoco.viewer
 

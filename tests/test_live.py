@@ -89,3 +89,18 @@ def test_frame_without_arrows_has_no_arrow_colours(tmp_path: Path) -> None:
     assert masks["green"].sum() == 0
     assert masks["red"].sum() == 0
     assert (~masks["white"]).sum() > 200  # the wire is there
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="display detection is Linux")
+def test_viewer_without_display_is_a_clear_error(
+    monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from ds2f_opt import cli
+
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    assert cli.main(["live"]) == cli.EXIT_BAD_INPUT
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--headless" in err[0]
+    assert cli.main(["live", "--headless"]) == cli.EXIT_BAD_INPUT  # needs --frames
+    assert "--frames" in capsys.readouterr().err
