@@ -33,6 +33,9 @@ __all__ = ["CableSim", "SettleError", "simulate", "simulator_couples"]
 
 #: First-stage velocity tolerance before the first weld refinement (see CableSim.settle).
 _COARSE_TOL = 1e-5
+#: Steps run after a weld refinement before the velocity test (the refinement's jolt is too
+#: small to lift max|qvel| above the tolerance, but it must decay before the next check).
+_POST_REFINE_STEPS = 100
 
 
 class SettleError(RuntimeError):
@@ -342,20 +345,22 @@ class CableSim:
         check_every : int
             Steps between convergence checks.
         clamp_tol : float or None
-            Exact clamps: after settling, while a clamp piece is more than ``clamp_tol`` (m,
-            and rad) from its start pose, shift the weld references to cancel the welds'
-            compliance (:meth:`_refine_welds`) and settle again.  Without it the clamps give
-            by ~1e-5 m / 1e-4 rad, and by an amount that depends on the settling aids
-            (armature, timestep).  ``None`` keeps the plain welds.
+            Exact clamps: after settling, while a clamp piece is more than
+            ``max(clamp_tol, 0.05 * tol)`` (m, and rad) from its start pose, shift the weld
+            references to cancel the welds' compliance (:meth:`_refine_welds`) and settle
+            again.  Without it the clamps give by ~1e-5 m / 1e-4 rad, and by an amount that
+            depends on the settling aids (armature, timestep).  ``None`` keeps the plain
+            welds.
         max_refinements : int
-            Maximum number of weld refinements.
+            Maximum number of weld refinements (the remaining clamp error is then reported
+            by :meth:`clamp_errors` and in the ground truth, not as non-convergence).
 
         Returns
         -------
         steps : int
             Steps taken in this call.
         converged : bool
-            ``max |qvel| < tol`` (and clamp errors below ``clamp_tol``) at the end.
+            ``max |qvel| < tol`` at the end.
         """
         if not tol > 0:
             raise ValueError(f"tol must be > 0, got {tol}")
@@ -364,33 +369,47 @@ class CableSim:
         if clamp_tol is not None and not clamp_tol > 0:
             raise ValueError(f"clamp_tol must be > 0 or None, got {clamp_tol}")
         exact = clamp_tol is not None and bool(self.spec.clamp_pieces)
-        taken = 0
-        refinements = 0
-        while True:
-            # The weld offsets follow the reactions, which are nearly final long before the
-            # velocities are: refine first at a coarse tolerance, then at tol.
-            stage_tol = max(tol, _COARSE_TOL) if exact and refinements == 0 else tol
+        self.refinements = 0
+        budget = [max_steps]
+
+        def run(stage_tol: float, at_least: int = 0) -> bool:
+            """Step until max|qvel| < stage_tol (after at least ``at_least`` steps)."""
+            first = min(at_least, budget[0])
+            if first:
+                self.step(first)
+                budget[0] -= first
             settled = self.max_qvel() < stage_tol and self.steps_taken > 0
-            while not settled and taken < max_steps:
-                k = min(check_every, max_steps - taken)
+            while not settled and budget[0] > 0:
+                k = min(check_every, budget[0])
                 self.step(k)
-                taken += k
+                budget[0] -= k
                 settled = self.max_qvel() < stage_tol
-            if not settled:
-                return taken, False
-            if not exact:
-                return taken, True
+            return settled
+
+        if not exact:
+            ok = run(tol)
+            return max_steps - budget[0], ok
+        assert clamp_tol is not None
+        # The weld offsets follow the reactions, which are nearly final long before the
+        # velocities are: refine first at a coarse tolerance, then at tol.  The clamp poses
+        # cannot be known better than the settled state itself (~0.025 s * tol).
+        ctol = max(clamp_tol, 0.05 * tol)
+        if not run(max(tol, _COARSE_TOL)):
+            return max_steps - budget[0], False
+        final = tol >= _COARSE_TOL
+        while True:
             pos, ang = self.clamp_errors()
-            if stage_tol == tol and max(pos.max(), ang.max()) <= clamp_tol:
-                self.refinements = refinements
-                return taken, True
-            if refinements >= max_refinements or taken >= max_steps:
-                return taken, False
-            if max(pos.max(), ang.max()) > clamp_tol:
+            err = max(float(pos.max()), float(ang.max()))
+            if err <= ctol or self.refinements >= max_refinements:
+                if final:
+                    return max_steps - budget[0], True
+            else:
                 self._refine_welds()
-            refinements += 1
-            self.step(1)
-            taken += 1
+                self.refinements += 1
+            # Let the response to the new reference decay before judging it.
+            if not run(tol, at_least=_POST_REFINE_STEPS if err > ctol else 0):
+                return max_steps - budget[0], False
+            final = True
 
     def forward(self) -> None:
         """Recompute all derived quantities (kinematics, forces, constraint and body wrenches)

@@ -23,8 +23,10 @@ GJ = 1.3e-3 N·m² and 0.057 kg/m (0.28 N for 0.5 m of wire).  Measured on the c
 scene with one load at mid-span (piece 15), relative to the unloaded equilibrium: the largest
 change of a turning angle is 0.040–0.056 rad at 0.3 N and 0.15–0.49 rad at 1.5 N (depending
 on the direction), the largest turning angle stays below 0.6 rad (no folding).  Stiffer (E =
-5e7) gave only 0.03–0.04 rad at 0.3 N.  A load pushing the U's bottom upwards by more than
-about 1 N inverts the loop through the clamps (a large, but still valid, equilibrium).
+5e7) gave only 0.03–0.04 rad at 0.3 N.  A load pushing the U's bottom straight up by more
+than about 0.7 N flips the loop up towards the clamps' level (nodes move by 0.18–0.27 m): a
+large but valid equilibrium, still without self-contact (non-adjacent nodes stay >= 4 cm
+apart; the geoms do not collide, so the wire could not detect one anyway).
 """
 
 from __future__ import annotations
