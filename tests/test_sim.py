@@ -135,6 +135,11 @@ def test_model_structure_masses_and_nodes() -> None:
     assert "mujoco.elasticity.cable" in sim.xml
     mujoco.mj_forward(m, d)
     assert np.all(np.isfinite(sim.couples()))
+    # Dangling scene: interior clamp pieces welded to the world, free ends.
+    dang = CableSim(SceneSpec(kind="dangling", n_pieces=30, wire_length=0.75))
+    welded = [dang.piece_of_body(b) for b in dang.model.eq_obj1id[: dang.model.neq]]
+    assert welded == list(dang.spec.clamp_pieces) == [5, 24]
+    assert np.all(dang.model.eq_obj2id[: dang.model.neq] == 0)  # the world
 
 
 # --- 1. elastic couples: numpy cable model == the plugin ----------------------------------
