@@ -109,6 +109,30 @@ def test_mujoco_positions_only_exact_twist() -> None:
     assert np.abs(est.twist_angles - psi).max() <= 1e-5
 
 
+def test_twist_solve_from_known_runs() -> None:
+    """solve_twist(problem, runs) alone: the simulator's twist and internal forces."""
+    from ds2f_opt.estimate import make_problem
+    from ds2f_opt.mechanics import weight_beyond
+    from ds2f_opt.solvers import common, twist
+
+    gt = two_contacts()
+    p = make_problem(gt.rod(frames=False), gt.material, gravity=gt.gravity)
+    runs = common.runs_from_mask(gt.unloaded_pieces)
+    sol = twist.solve_twist(p, runs)
+    assert sol.converged and sol.method == "exact"
+    folded = gt.internal_forces - weight_beyond(p.weights)
+    for (a, _), g in zip(runs, sol.forces, strict=True):
+        assert np.linalg.norm(g - folded[a]) <= 1e-6
+    psi = true_twist(gt)
+    known = np.zeros(gt.n - 1, dtype=bool)
+    for a, b in runs:
+        known[max(a, 1) - 1 : min(b + 1, gt.n - 1)] = True
+    assert np.abs(sol.angles - psi)[known].max() <= 1e-5
+    assert np.abs(sol.couples - gt.couples).max() <= 1e-6 * np.abs(gt.couples).max()
+    lin = twist.linear_twist(p, runs)
+    assert np.abs(lin.angles - psi)[known].max() < 0.2 * np.abs(psi).max()
+
+
 def test_mujoco_zero_twist_and_linear_twist_are_worse() -> None:
     """The paper's literal zero-twist couples and the linear twist model lose accuracy."""
     gt = two_contacts()
@@ -219,16 +243,17 @@ def test_acceptance_medians() -> None:
 
 @pytest.mark.slow
 def test_weak_force_detected_by_default_rule() -> None:
-    """0.05 N on a 15.6 mm piece: found by the default rule, lost by the authors' 3e-4 N·m."""
+    """0.05 N on a 15.6 mm piece: found by the default rule with a wide margin (its windows'
+    residuals ~2e-4 N·m, the threshold 1e-5 of the torque scale ~1e-7 N·m)."""
     spec = sim.SceneSpec(kind="clamped", n_pieces=32)
     assert abs(spec.piece_length - 0.015625) < 1e-12
     f = np.array([0.0, 0.04, -0.03])
     gt = sim.simulate(spec, [sim.Load(piece=15, force=tuple(f))], tol=1e-7, max_steps=40000)
     for frames in (True, False):
-        (c,) = matches(run(gt, frames=frames), gt)
-        assert c.first_piece == 15 and rel_err(c.force, f) <= 1e-3
-    authors = run(gt, frames=True, tol_c3=3e-4, tol_c2=3e-4)
-    assert not any(15 in c.pieces for c in authors.external_contacts)
+        est = run(gt, frames=frames)
+        (c,) = matches(est, gt)
+        assert (c.first_piece, c.last_piece) == (15, 15) and rel_err(c.force, f) <= 1e-3
+        assert est.diagnostics["min_failing_residual"] > 100 * est.diagnostics["threshold"]
 
 
 @pytest.mark.slow

@@ -1,0 +1,134 @@
+"""Speed of method="svd": time per estimate at n = 32, 100, 1000 (plain script, not a test).
+
+Cases (noise-free static equilibria, so every run does the full pipeline and must find the
+loads):
+
+- ``mujoco-clamped``: the clamped 32-piece MuJoCo scene with two 3D contacts (both clamps,
+  twist from the 3D loads), n = 32 only (settling larger MuJoCo cables takes minutes);
+- ``cantilever``: one clamp, two 3D loads, gravity, from the static forward model
+  (:func:`ds2f_opt.forward.equilibrium`), n = 32, 100, 1000.
+
+Inputs: ``torques`` (the couples given: the solver alone plus the result assembly),
+``frames`` (couples from the cable model) and ``positions`` (frames unknown: exact twist
+solve).  ``estimate ms`` is the public ``ds.estimate(...)`` call (validation, couples, solve);
+``solve ms`` is ``solvers.svd.solve(problem)`` on a prepared problem.  Median of repeats,
+``time.perf_counter``.  The machine is shared, so the table also prints ``a+b µs``: the time of
+one tiny numpy addition, a yardstick for the per-call overhead at the time of the run.
+
+Run::
+
+    .venv/bin/python benchmarks/bench_svd.py [--quick]
+
+Targets (issue 3, one core): with frames <= 0.3 ms at n = 32 and <= 3 ms at n = 1000;
+positions only (exact twist) <= 10 ms at n = 32.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from collections.abc import Callable
+
+import numpy as np
+
+import ds2f_opt as ds
+from ds2f_opt import forward as fw
+from ds2f_opt.estimate import make_problem
+from ds2f_opt.solvers import svd
+
+
+def median_time(fn: Callable[[], object], repeats: int, budget: float = 2.0) -> float:
+    """Median wall time of ``fn`` in s over ``repeats`` calls (fewer if over ``budget`` s)."""
+    fn()  # warm up (imports, caches)
+    times = []
+    start = time.perf_counter()
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+        if time.perf_counter() - start > budget and len(times) >= 5:
+            break
+    return float(np.median(times))
+
+
+def cantilever(n: int) -> tuple[ds.Rod, ds.Material, np.ndarray, list[int], np.ndarray]:
+    mat = ds.Material.round(radius=3e-3, youngs_modulus=3e7, shear_modulus=1e7, density=2000)
+    th = np.radians(30.0)
+    frame = np.array([[np.cos(th), 0, -np.sin(th)], [0, 1, 0], [np.sin(th), 0, np.cos(th)]])
+    pieces = [int(n * 0.35), int(n * 0.6)]
+    forces = np.array([[0.03, 0.05, -0.03], [-0.02, -0.04, 0.05]])
+    loads = [fw.PointLoad(p, f, r) for p, f, r in zip(pieces, forces, (0.5, 0.3), strict=True)]
+    eq = fw.equilibrium(
+        np.full(n, 0.5 / n), mat, [fw.ClampPose(0, np.zeros(3), frame)], loads, max_iter=100
+    )
+    if not eq.converged:
+        raise RuntimeError(f"forward equilibrium did not converge at n={n}")
+    return ds.Rod(eq.nodes, eq.frames), mat, np.array([0.0, 0.0, -9.81]), pieces, forces
+
+
+def mujoco_clamped() -> tuple[ds.Rod, ds.Material, np.ndarray, list[int], np.ndarray]:
+    from ds2f_opt.sim import Load, SceneSpec, simulate
+
+    loads = [Load(12, (0.3, 0.5, -0.3), 0.5), Load(18, (-0.2, -0.4, 0.5), 0.3)]
+    gt = simulate(SceneSpec(kind="clamped", n_pieces=32), loads, tol=1e-7, max_steps=40000)
+    return gt.rod(), gt.material, np.asarray(gt.gravity), [12, 18], gt.load_forces
+
+
+def found(est: ds.Estimate, pieces: list[int], forces: np.ndarray) -> float:
+    """Largest relative force error over the loads (inf if a load is missed or spurious)."""
+    ext = est.external_contacts
+    if len(ext) != len(pieces):
+        return float("inf")
+    worst = 0.0
+    for p, f in zip(pieces, forces, strict=True):
+        hit = [c for c in ext if c.first_piece <= p <= c.last_piece]
+        if len(hit) != 1:
+            return float("inf")
+        worst = max(worst, float(np.linalg.norm(hit[0].force - f) / np.linalg.norm(f)))
+    return worst
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="n = 32 and 100 only, fewer repeats")
+    args = ap.parse_args()
+    sizes = [32, 100] if args.quick else [32, 100, 1000]
+    reps = 50 if args.quick else 200
+
+    a = np.ones(3)
+    yard = median_time(lambda: a + a, 2000) * 1e6
+    cases = [("mujoco-clamped", 32, mujoco_clamped)]
+    cases += [("cantilever", n, lambda n=n: cantilever(n)) for n in sizes]
+    print(f"numpy a+b: {yard:.2f} µs   (machine load yardstick)")
+    header = f"{'case':16s} {'n':>5s} {'input':10s} {'estimate ms':>12s} {'solve ms':>9s}"
+    header += f" {'iters':>6s} {'max rel err':>12s}"
+    print(header)
+    print("-" * len(header))
+    for name, n, build in cases:
+        rod, mat, gravity, pieces, forces = build()
+        clamps = (0, n - 1) if name == "mujoco-clamped" else (0,)
+        torques = ds.elastic_torques(rod, mat)
+        inputs = {
+            "torques": dict(rod=rod, torques=torques),
+            "frames": dict(rod=rod, torques=None),
+            "positions": dict(rod=ds.Rod(rod.nodes), torques=None),
+        }
+        for label, inp in inputs.items():
+            r, tq = inp["rod"], inp["torques"]
+            kw = dict(gravity=gravity, torques=tq, clamps=clamps)
+            prob = make_problem(r, mat, **kw)
+            est = ds.estimate(r, mat, **kw)
+            n_rep = reps if (label != "positions" or n <= 100) else max(reps // 10, 5)
+            t_est = median_time(lambda r=r, m=mat, kw=kw: ds.estimate(r, m, **kw), n_rep)
+            t_solve = median_time(lambda prob=prob: svd.solve(prob), n_rep)
+            it = est.diagnostics.get("window_iterations", "")
+            it = f"{it}+{est.diagnostics.get('twist_iterations', '')}" if it != "" else "-"
+            err = found(est, pieces, forces)
+            print(
+                f"{name:16s} {n:5d} {label:10s} {t_est * 1e3:12.3f} {t_solve * 1e3:9.3f}"
+                f" {it:>6s} {err:12.2e}"
+            )
+
+
+if __name__ == "__main__":
+    main()
