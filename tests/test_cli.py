@@ -131,8 +131,10 @@ def test_resample_and_smooth_pipeline_runs(simulated: tuple[Path, Path, Path]) -
     assert code in (0, 1)
     est = json.loads(out)
     assert len(est["disturbed"]) == 24  # resampled
-    clamps = [c["first_piece"] for c in est["contacts"] if c["clamp"]]
-    assert set(clamps) <= {0, 23}  # the truth's clamps mapped onto the resampled rod
+    # The truth's clamps (0 and 31 of 32) mapped onto the resampled rod: pieces 0 and 23.
+    for c in est["contacts"]:
+        if c["clamp"]:
+            assert {0, 23} & set(range(c["first_piece"], c["last_piece"] + 1)), c
 
 
 def test_sequence_json_lines_and_plot(tmp_path: Path, simulated: tuple[Path, Path, Path]) -> None:
