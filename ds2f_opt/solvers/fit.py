@@ -79,6 +79,8 @@ max_fits : int
     Budget of least-squares fits for the whole search (default 40).
 smoothing : {"bending", "energy", "none"}
     Smoother of :func:`ds2f_opt.io.smooth` for the start shape (default "bending").
+max_force : float
+    Bound of each force component (N); default ``1000 EI / L²`` (``L`` the rod length).
 clamp_frames : ndarray (k, 3, 3) or dict {piece: (3, 3)}
     Known orientations of the clamp pieces (world from piece, column 0 along the piece), e.g.
     a gripper's pose: the twist between the clamps is then known and not fitted.
@@ -124,6 +126,7 @@ OPTIONS = (
     "max_fits",
     "smoothing",
     "clamp_frames",
+    "max_force",
 )
 
 #: A force whose tangential standard error is this many times its smallest normal one is
@@ -131,6 +134,15 @@ OPTIONS = (
 TANGENTIAL_STD_RATIO = 10.0
 #: Typical contact force (N): the unit of the force variables inside the least squares.
 _FORCE_TYPICAL = 0.1
+#: Least-squares evaluations of a screening fit (candidate moves and additions).
+_QUICK_NFEV = 5
+#: A fitted fraction this close to 0 or 1 sits on its bound (the contact slides on).
+_FRACTION_EDGE = 1e-6
+#: A screened move is fitted fully when its χ² is within this fraction of the current one.
+_SCREEN_MARGIN = 0.1
+#: Default bound of each force component: this many times ``EI / L²`` (L the rod length),
+#: about ten times the force that bends a clamped rod by its own length.
+_MAX_FORCE_FACTOR = 1000.0
 #: Relative floor of σ (times the mean piece length) for noise-free input.
 _SIGMA_FLOOR = 1e-7
 #: Free pieces whose smoothed lengths differ from their mean by more than this fraction are
@@ -158,6 +170,7 @@ class _Options:
     max_fits: int = 40
     smoothing: str = "bending"
     clamp_frames: dict[int, FloatArray] | None = None
+    max_force: float | None = None
 
 
 def _parse_options(problem: Problem, options: dict[str, Any]) -> _Options:
@@ -228,7 +241,16 @@ def _parse_options(problem: Problem, options: dict[str, Any]) -> _Options:
     if smoothing not in ("bending", "energy", "none"):
         raise ValueError(f"smoothing must be 'bending', 'energy' or 'none', got {smoothing!r}")
     clamp_frames = _parse_clamp_frames(problem, o.get("clamp_frames"))
+    max_force = o.get("max_force")
+    if max_force is not None:
+        try:
+            max_force = float(max_force)
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"max_force must be a number > 0 (N), got {max_force!r}") from exc
+        if not math.isfinite(max_force) or max_force <= 0:
+            raise ValueError(f"max_force must be a finite number > 0 (N), got {max_force}")
     return _Options(
+        max_force=max_force,
         clamp_frames=clamp_frames,
         max_contacts=int(mc),
         pieces=pieces,
@@ -357,6 +379,13 @@ class _Fitter:
         base[is_clamp] = data_len[is_clamp]
         self.base_lengths = base
         self.fit_scale = opts.lengths == "fit"
+        # Force components are bounded (a weakly determined component must not run away).
+        total = float(data_len.sum())
+        self.max_force = (
+            float(opts.max_force)
+            if opts.max_force is not None
+            else _MAX_FORCE_FACTOR * problem.material.bend_stiffness / total**2
+        )
         self.fit_fraction = opts.fraction == "fit"
         self.fixed_fraction = 0.5 if self.fit_fraction else float(opts.fraction)
         # Reference clamp frames: given frames, or the zero-twist frames of the smoothed shape
@@ -441,6 +470,7 @@ class _Fitter:
     def bounds(self, k: int) -> tuple[FloatArray, FloatArray]:
         q = self.n_params(k)
         lo, hi = np.full(q, -np.inf), np.full(q, np.inf)
+        lo[: 3 * k], hi[: 3 * k] = -self.max_force, self.max_force
         i = 3 * k
         if self.fit_fraction:
             lo[i : i + k], hi[i : i + k] = 0.0, 1.0
@@ -592,7 +622,9 @@ class _Fitter:
             parts.append(np.array([1e-3]))
         return np.concatenate(parts)
 
-    def fit(self, pieces: tuple[int, ...], p0: FloatArray) -> _FitResult:
+    def fit(
+        self, pieces: tuple[int, ...], p0: FloatArray, max_nfev: int | None = None
+    ) -> _FitResult:
         pieces = tuple(int(p) for p in pieces)
         k = len(pieces)
         lo, hi = self.bounds(k)
@@ -622,7 +654,7 @@ class _Fitter:
                 bounds=((lo - center) / typ, (hi - center) / typ),
                 method="trf",
                 x_scale=1.0,
-                max_nfev=self.opts.max_nfev,
+                max_nfev=self.opts.max_nfev if max_nfev is None else max_nfev,
                 xtol=1e-8,
                 ftol=1e-8,
                 gtol=1e-8,
@@ -710,7 +742,9 @@ class _Search:
         self.fitter = fitter
         self.opts = opts
         self.results: dict[tuple[int, ...], _FitResult] = {}
+        self.partial: dict[tuple[int, ...], _FitResult] = {}
         self.n_fits = 0
+        self.n_quick = 0
 
     def fit(
         self,
@@ -718,19 +752,46 @@ class _Search:
         base: _FitResult | None,
         forces: dict[int, FloatArray],
         fractions: dict[int, float] | None = None,
+        *,
+        quick: bool = False,
     ) -> _FitResult:
+        """Fit a contact set (cached).  ``quick``: only a few least-squares evaluations
+        (:data:`_QUICK_NFEV`), to screen candidates; :meth:`complete` finishes it."""
         pieces = tuple(sorted(pieces))
         if pieces in self.results:
             return self.results[pieces]
+        if quick and pieces in self.partial:
+            return self.partial[pieces]
         fitter = self.fitter
         if base is not None:
             fitter.last = base.state
         p0 = fitter.start_params(base, pieces, forces, fractions)
-        r = fitter.fit(pieces, p0)
+        r = fitter.fit(pieces, p0, max_nfev=_QUICK_NFEV if quick else None)
         r.crit = fitter.criterion(r)
-        self.results[pieces] = r
-        self.n_fits += 1
+        if quick:
+            r.extra["partial"] = True
+            self.partial[pieces] = r
+            self.n_quick += 1
+        else:
+            self.results[pieces] = r
+            self.n_fits += 1
         return r
+
+    def complete(self, r: _FitResult) -> _FitResult:
+        """The full fit of a screened contact set, continued from its parameters."""
+        if not r.extra.get("partial"):
+            return r
+        if r.pieces in self.results:
+            return self.results[r.pieces]
+        self.fitter.last = r.state
+        full = self.fitter.fit(r.pieces, r.params)
+        full.crit = self.fitter.criterion(full)
+        if full.chi2 > r.chi2:  # never worse than the screening fit
+            full = r
+            full.extra = {}
+        self.results[r.pieces] = full
+        self.n_fits += 1
+        return full
 
     def valid(self, pieces: tuple[int, ...]) -> bool:
         n = self.fitter.n
@@ -743,10 +804,52 @@ class _Search:
     def candidates(self, pieces: tuple[int, ...]) -> list[int]:
         return [j for j in range(self.fitter.n) if self.valid((*pieces, j))]
 
-    def refine(self, r: _FitResult, origin: dict[int, int] | None = None) -> _FitResult:
-        """Move each contact to neighbouring pieces while χ² drops."""
+    def refine(self, r: _FitResult) -> _FitResult:
+        """Move contacts along the rod while χ² drops.
+
+        With fitted fractions the point of a contact is continuous along the rod: a force at
+        the end node of piece ``k`` (fraction 1) acts the same as at the start node of piece
+        ``k + 1`` (fraction 0).  A contact whose fraction ends on a bound is moved to the
+        neighbouring piece at the opposite end (the same equilibrium) and the fit continues
+        (:meth:`slide`).  With a fixed fraction, neighbouring pieces are tried instead.
+        """
+        if self.fitter.fit_fraction:
+            return self.slide(r)
+        return self.hop(r)
+
+    def slide(self, r: _FitResult) -> _FitResult:
+        cur = r
+        origin = {p: p for p in r.pieces}
+        while self.budget_left():
+            forces, fracs = _result_forces(self.fitter, cur)
+            moved = None
+            for idx, p in enumerate(cur.pieces):
+                step = (
+                    -1 if fracs[p] <= _FRACTION_EDGE else 1 if fracs[p] >= 1 - _FRACTION_EDGE else 0
+                )
+                if step == 0:
+                    continue
+                q = p + step
+                new = tuple(q if i == idx else x for i, x in enumerate(cur.pieces))
+                start = origin.get(p, p)
+                if not self.valid(new) or abs(q - start) > self.opts.max_moves:
+                    continue
+                f2 = {(q if x == p else x): v for x, v in forces.items()}
+                r2 = {(q if x == p else x): v for x, v in fracs.items()}
+                r2[q] = 1.0 if step < 0 else 0.0
+                cand = self.fit(new, cur, f2, r2)
+                if cand.chi2 < cur.chi2 - 1e-9 * max(cur.chi2, 1.0):
+                    origin[q] = start
+                    moved = cand
+                    break
+            if moved is None:
+                return cur
+            cur = moved
+        return cur
+
+    def hop(self, r: _FitResult) -> _FitResult:
         best = r
-        origin = origin or {p: p for p in r.pieces}
+        origin = {p: p for p in r.pieces}
         improved = True
         while improved:
             improved = False
@@ -767,7 +870,9 @@ class _Search:
                         forces, fracs = _result_forces(self.fitter, cur)
                         forces = {(p_new if q == p_old else q): v for q, v in forces.items()}
                         fracs = {(p_new if q == p_old else q): v for q, v in fracs.items()}
-                        cand = self.fit(new, cur, forces, fracs)
+                        cand = self.fit(new, cur, forces, fracs, quick=True)
+                        if cand.chi2 < cur.chi2 + _SCREEN_MARGIN * max(cur.chi2, 1.0):
+                            cand = self.complete(cand)
                         if cand.chi2 < cur.chi2 - 1e-9 * max(cur.chi2, 1.0):
                             origin[p_new] = start
                             cur = cand
@@ -816,10 +921,10 @@ class _Search:
                 break
             forces, fracs = _result_forces(self.fitter, r)
             forces[cands[j]] = f[j]
-            new = self.fit((*r.pieces, cands[j]), r, forces, fracs)
+            new = self.fit((*r.pieces, cands[j]), r, forces, fracs, quick=len(peaks) > 1)
             if best is None or new.crit < best.crit:
                 best = new
-        return best
+        return None if best is None else self.complete(best)
 
     def prune(self, r: _FitResult) -> _FitResult:
         """Drop contacts while that lowers the criterion (a contact placed early from a poor
@@ -1240,6 +1345,7 @@ def solve(problem: Problem, **options: Any) -> Estimate:
     diag.update(
         {
             "n_fits": search.n_fits,
+            "n_screening_fits": search.n_quick,
             "evaluations": fitter.evaluations,
             "newton_iterations": fitter.newton_iterations,
         }
