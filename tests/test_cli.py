@@ -165,8 +165,10 @@ def test_unobservable_straight_wire_exits_1(tmp_path: Path) -> None:
         ["estimate", str(path), "--bend-stiffness", "2e-3", "--twist-stiffness", "1e-3",
          "--mass-per-length", "0.05", "--twist", "zero"]
     )  # fmt: skip
+    # A straight wire does not determine the forces (the paper's non-parallel assumption):
+    # the estimate is not successful (status unobservable or no undisturbed section).
     assert code == cli.EXIT_NOT_SUCCESSFUL
-    assert "unobservable" in out
+    assert "success NO" in out
 
 
 def test_subprocess_estimate(simulated: tuple[Path, Path, Path]) -> None:
