@@ -297,7 +297,7 @@ def balance_residual(rod: Rod, internal_forces: FloatArray, rhs: FloatArray) -> 
     """Torque balance residual ``e^i × G^i - g^i`` of every piece, shape (n, 3), N·m.
 
     Zero on undisturbed pieces at equilibrium; on a disturbed piece it equals
-    ``(p_i - x_i) × f_i + τ_i`` with ``G^i`` the force beyond the piece.
+    ``-((p_i - x_i) × f_i + τ_i)`` with ``G^i`` the force beyond the piece.
     """
     return cross(rod.edges, internal_forces) - rhs
 

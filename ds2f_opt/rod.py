@@ -262,9 +262,12 @@ def frames_from_quaternions(quats: ArrayLike) -> FloatArray:
     q = _as_float_array(quats, "quats")
     if q.ndim != 2 or q.shape[1] != 4:
         raise ValueError(f"quats must have shape (n, 4), got {q.shape}")
-    norm = np.linalg.norm(q, axis=1)
-    if np.any(norm < 1e-12):
+    # Scale by the largest component first so that huge or tiny quaternions do not overflow.
+    peak = np.abs(q).max(axis=1, keepdims=True)
+    if np.any(peak == 0):
         raise ValueError("quats must be non-zero")
+    q = q / peak
+    norm = np.linalg.norm(q, axis=1)
     w, x, y, z = (q / norm[:, None]).T
     r = np.empty((q.shape[0], 3, 3))
     r[:, 0, 0] = 1 - 2 * (y * y + z * z)
