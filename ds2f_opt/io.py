@@ -40,6 +40,7 @@ from __future__ import annotations
 import csv
 import json
 import math
+import zipfile
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -207,8 +208,12 @@ def load_points(path: str | Path, *, units: str = "m", key: str | None = None) -
             raise ValueError(
                 f"{p}: unknown file type {suffix!r}; expected .npy, .npz, .csv, .txt or .json"
             )
-    except (OSError, json.JSONDecodeError, EOFError) as exc:
-        raise ValueError(f"{p}: cannot read ({exc})") from exc
+    except (OSError, EOFError, zipfile.BadZipFile) as exc:
+        raise ValueError(f"{p}: cannot read as {suffix} ({exc})") from exc
+    except ValueError as exc:  # includes JSONDecodeError and UnicodeDecodeError
+        if str(exc).startswith(str(p)):
+            raise
+        raise ValueError(f"{p}: cannot read as {suffix} ({exc})") from exc
     try:
         arr = np.array(raw, dtype=np.float64)
     except (TypeError, ValueError) as exc:

@@ -154,3 +154,11 @@ def test_subprocess_bad_input_one_line(tmp_path: Path) -> None:
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1 and "too few points" in lines[0], r.stderr
     assert r.stdout == ""
+
+
+@pytest.mark.parametrize("suffix", [".npy", ".npz", ".csv", ".json"])
+def test_garbage_files(tmp_path: Path, capsys: pytest.CaptureFixture[str], suffix: str) -> None:
+    path = tmp_path / f"garbage{suffix}"
+    path.write_bytes(np.random.default_rng(0).bytes(300))
+    code = cli.main(["estimate", str(path), *MATERIAL])
+    _check_one_line(capsys, code, "cannot read")
