@@ -95,6 +95,11 @@ class Contact:
         Unit tangent of the rod at the section (mean of its pieces' tangents).
     force_std : ndarray, shape (3,) or None
         Standard error of each force component (N) where the method provides one.
+    multiple : bool
+        The section is wider than one load needs (more than one piece besides its clamp
+        pieces, or a clamp section with a further piece): it may hold several contacts that
+        the three-piece rule cannot separate (the paper's "at least 3 undisturbed pieces
+        between disturbances"; contacts next to a clamp); ``force`` is their resultant.
     """
 
     first_piece: int
@@ -110,6 +115,7 @@ class Contact:
     tangential_weak: bool = False
     tangent: NDArray[np.float64] = field(default_factory=lambda: np.zeros(3))
     force_std: NDArray[np.float64] | None = None
+    multiple: bool = False
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "first_piece", int(self.first_piece))
@@ -118,7 +124,7 @@ class Contact:
             object.__setattr__(self, name, _frozen_array(getattr(self, name), (3,)))
         if self.force_std is not None:
             object.__setattr__(self, "force_std", _frozen_array(self.force_std, (3,)))
-        for name in ("at_end", "clamp", "at_node", "tangential_weak"):
+        for name in ("at_end", "clamp", "at_node", "tangential_weak", "multiple"):
             object.__setattr__(self, name, bool(getattr(self, name)))
         object.__setattr__(self, "residual", float(self.residual))
         object.__setattr__(self, "conditioning", float(self.conditioning))

@@ -160,6 +160,7 @@ def synthetic_case(
     unequal: bool = False,
     twist: float = 0.05,
     seed: int = 0,
+    nodes: ArrayLike | None = None,
 ) -> tuple[ds.Rod, ds.Material, FloatArray, SyntheticTruth]:
     """An exactly balanced rod with chosen contact loads and the couples that balance it.
 
@@ -185,6 +186,9 @@ def synthetic_case(
         Shape, see :func:`smooth_nodes`.
     twist : float
         Amplitude (rad) of the smooth random twist of the returned frames.
+    nodes : array_like, shape (n+1, 3), optional
+        Use these nodes (m) instead of a :func:`smooth_nodes` curve (``length``, ``max_turn``
+        and ``unequal`` are then ignored): degenerate and hand-made shapes.
 
     Returns
     -------
@@ -197,7 +201,12 @@ def synthetic_case(
     """
     mat = DEFAULT_MATERIAL if material is None else material
     g = np.asarray(gravity, dtype=np.float64)
-    x = smooth_nodes(n, length=length, max_turn=max_turn, unequal=unequal, seed=seed)
+    if nodes is None:
+        x = smooth_nodes(n, length=length, max_turn=max_turn, unequal=unequal, seed=seed)
+    else:
+        x = np.array(nodes, dtype=np.float64)
+        if x.shape != (n + 1, 3):
+            raise ValueError(f"nodes must have shape ({n + 1}, 3), got {x.shape}")
     rng = np.random.default_rng(seed + 1000)
     psi = twist * np.sin(np.linspace(0, 2.5, n - 1) + rng.uniform(0, 6.0))
     rod = ds.Rod(x, zero_twist_frames(x, twist=psi))

@@ -29,6 +29,7 @@ __all__ = [
     "check_options",
     "observability_status",
     "position_mode",
+    "rounding_force",
     "run_conditioning",
     "runs_from_mask",
     "unobservable_runs",
@@ -149,6 +150,64 @@ def observability_status(status: Status, unobservable: Sequence[tuple[int, int]]
     )
 
 
+def rounding_force(problem: Problem) -> float:
+    """Force (N) below which a jump of ``G`` is rounding, not a load.
+
+    Couples carry a relative rounding error of ``~eps · |x| / l_min`` (edges from node
+    differences) on their scale ``max(EI, GJ) / l̄``, and ``G`` is a couple over a length;
+    the weights add ``eps · |W|``.  A thousandfold margin: ~1e-11 N for a 3 mm cable of
+    15.6 mm pieces, far below any detectable contact.
+    """
+    rod = problem.rod
+    mat = problem.material
+    ell = rod.lengths
+    lbar, lmin = float(ell.mean()), float(ell.min())
+    ext = 1.0 + float(np.abs(rod.nodes).max()) / lmin
+    f0 = max(mat.bend_stiffness, mat.twist_stiffness) / (lbar * lmin)
+    f0 += float(np.abs(problem.weights).sum())
+    return 1e3 * float(np.finfo(np.float64).eps) * ext * f0
+
+
+def _merge_rounding_gaps(
+    problem: Problem, runs: list[Run], rhs: FloatArray, fmin: float
+) -> list[Run]:
+    """Merge runs (and extend end runs) across gaps whose load is rounding.
+
+    A gap between two runs (or between a run and a rod end) that holds no clamp piece, across
+    which ``G`` jumps by less than ``fmin`` and on whose pieces the balance holds to
+    ``fmin · l̄`` with the run's force, carries no load: reporting it would invent a contact
+    out of rounding (e.g. a solver splitting a straight, unloaded rod).
+    """
+    rod = problem.rod
+    n = rod.n
+    clamps = set(problem.clamps)
+    tol = fmin * float(rod.lengths.mean())
+    before, beyond = boundary_forces(problem.weights)
+
+    def quiet(first: int, last: int, g_before: FloatArray, g_after: FloatArray) -> bool:
+        if clamps & set(range(first, last + 1)):
+            return False
+        if float(np.linalg.norm(g_before - g_after)) > fmin:
+            return False
+        if last < first:
+            return True
+        res = cross(rod.edges[first : last + 1], g_after) - rhs[first : last + 1]
+        return float(np.linalg.norm(res, axis=1).max()) <= tol
+
+    out: list[Run] = []
+    for r in runs:
+        if out and quiet(out[-1].last + 1, r.first - 1, out[-1].force, r.force):
+            prev = out.pop()
+            force = prev.force if prev.first == 0 else r.force
+            r = Run(prev.first, r.last, force)
+        out.append(r)
+    if out and out[0].first > 0 and quiet(0, out[0].first - 1, before, out[0].force):
+        out[0] = Run(0, out[0].last, out[0].force)
+    if out and out[-1].last < n - 1 and quiet(out[-1].last + 1, n - 1, out[-1].force, beyond):
+        out[-1] = Run(out[-1].first, n - 1, out[-1].force)
+    return out
+
+
 def position_mode(position: Any) -> str | FloatArray:
     """Validate the ``position=`` option: ``"zero_torque"``, ``"midpoint"`` or points (m, 3)."""
     if isinstance(position, str):
@@ -249,6 +308,7 @@ def build_estimate(
             raise RuntimeError(
                 f"overlapping undisturbed runs {a.first}-{a.last} and {b.first}-{b.last}"
             )
+    runs = _merge_rounding_gaps(problem, runs, rhs, rounding_force(problem))
 
     if not runs:
         return Estimate(
@@ -352,6 +412,8 @@ def build_estimate(
             weak = weak or float(np.abs(std @ tangent)) > 0.25 * max(
                 float(np.linalg.norm(f)), 1e-300
             )
+        in_clamps = len(clamps & set(range(first, last + 1))) if not at_node else 0
+        free_pieces = 0 if at_node else last - first + 1 - in_clamps
         contacts.append(
             Contact(
                 first_piece=first,
@@ -360,16 +422,24 @@ def build_estimate(
                 force=f,
                 torque=torque,
                 at_end=(first <= 0 or last >= n - 1) and not at_node,
-                clamp=bool(clamps & set(range(max(first, 0), last + 1))) and not at_node,
+                clamp=in_clamps > 0,
                 at_node=at_node,
                 residual=res,
                 conditioning=cond,
                 tangential_weak=weak,
                 tangent=tangent,
                 force_std=std,
+                # Wider than one load needs: may hold several contacts (Contact.multiple).
+                multiple=free_pieces >= 2 or (in_clamps > 0 and free_pieces >= 1),
             )
         )
     straight = unobservable_runs([(r.first, r.last) for r in runs], run_cond, n)
+    if (
+        not straight
+        and len(runs) > 1
+        and run_conditioning(rod.edges, 0, n - 1) < (UNOBSERVABLE_CONDITIONING)
+    ):
+        straight = [(0, n - 1)]  # a rod straight everywhere, however the solver split it
     diag.setdefault("max_run_residual", max(run_res))
     diag.setdefault("min_run_conditioning", min(run_cond))
     diag.setdefault("unobservable_runs", straight)
