@@ -71,6 +71,7 @@ __all__ = [
     "Scenario",
     "aggregate",
     "aggregate_contacts",
+    "build_evals",
     "build_scenarios",
     "build_tasks",
     "evaluate_scenario",
@@ -78,6 +79,7 @@ __all__ = [
     "load_config",
     "main",
     "noisy_rod",
+    "observe",
     "run_experiment",
     "run_tasks",
 ]
@@ -240,37 +242,112 @@ class Scenario:
 class MethodSpec:
     """A labelled estimator configuration (``ds2f_opt.estimate(method=..., **options)``).
 
-    ``options`` is the keyword arguments as canonical JSON (hashable, exact); ``inputs``,
-    ``twist`` and ``noise_mm`` restrict the settings the method is run in (``None``: all of
-    the study's).
+    Attributes
+    ----------
+    label, method : str
+    options : str
+        Keyword arguments of the method as canonical JSON (hashable, exact).
+    smooth : str or None
+        Smooth the observed nodes first with :func:`ds2f_opt.io.smooth` (``"bending"``,
+        ``"energy"``), keeping the clamp pieces' nodes; ``smooth_options`` as JSON.
+    inputs, twist, noise_mm : tuple or None
+        Restrict the settings the method is run in (``None``: all of the study's).
+    only : str
+        Restrict the scenes, as JSON ``{column: [values]}`` over the scenario columns
+        (``kind``, ``n``, ``K``, ...), e.g. ``only = { n = [32], K = [1, 2, 3] }``.
+    pass_noise : bool
+        Pass the true σ as ``noise=`` (to the smoother and the method) when σ > 0.
     """
 
     label: str
     method: str
     options: str = "{}"
+    smooth: str | None = None
+    smooth_options: str = "{}"
     inputs: tuple[str, ...] | None = None
     twist: tuple[str, ...] | None = None
     noise_mm: tuple[float, ...] | None = None
+    only: str = "{}"
     pass_noise: bool = True
 
     @classmethod
     def from_config(cls, m: Mapping[str, Any]) -> MethodSpec:
-        opts = m.get("options", {})
+        known = {
+            "label",
+            "method",
+            "options",
+            "smooth",
+            "smooth_options",
+            "inputs",
+            "twist",
+            "noise_mm",
+            "only",
+            "pass_noise",
+        }
+        unknown = sorted(set(m) - known)
+        if unknown:
+            raise ValueError(
+                f"[[methods]] {m.get('label')!r}: unknown keys {unknown}; expected {sorted(known)}"
+            )
+
+        def opt(key: str, conv: Callable[[Any], Any]) -> Any:
+            return None if key not in m else tuple(conv(x) for x in m[key])
+
         return cls(
             label=str(m["label"]),
             method=str(m.get("method", m["label"])),
-            options=json.dumps(dict(opts), sort_keys=True),
-            inputs=None if "inputs" not in m else tuple(m["inputs"]),
-            twist=None if "twist" not in m else tuple(m["twist"]),
-            noise_mm=None if "noise_mm" not in m else tuple(float(x) for x in m["noise_mm"]),
+            options=json.dumps(dict(m.get("options", {})), sort_keys=True),
+            smooth=None if m.get("smooth") in (None, "none") else str(m["smooth"]),
+            smooth_options=json.dumps(dict(m.get("smooth_options", {})), sort_keys=True),
+            inputs=opt("inputs", str),
+            twist=opt("twist", str),
+            noise_mm=opt("noise_mm", float),
+            only=json.dumps(
+                {str(k): list(v) for k, v in dict(m.get("only", {})).items()}, sort_keys=True
+            ),
             pass_noise=bool(m.get("pass_noise", True)),
         )
+
+    def applies_to(self, scenario: Scenario) -> bool:
+        """Whether the method runs on a scenario (its ``only`` restriction)."""
+        cols = {"kind": scenario.kind, "n": scenario.n_pieces, **dict(scenario.tags)}
+        for key, values in json.loads(self.only).items():
+            if key not in cols:
+                raise ValueError(
+                    f"{self.label!r}: 'only' names {key!r}, not a scenario column {sorted(cols)}"
+                )
+            if cols[key] not in values:
+                return False
+        return True
 
     @property
     def kwargs(self) -> dict[str, Any]:
         """The method options as keyword arguments."""
         out: dict[str, Any] = json.loads(self.options)
         return out
+
+    def validate(self) -> None:
+        """Raise ``ValueError`` for an unknown method, option or smoother (before a study runs)."""
+        import importlib
+
+        from .estimate import METHODS
+
+        if self.method not in METHODS:
+            raise ValueError(
+                f"method {self.method!r} of {self.label!r} is not one of {sorted(METHODS)}"
+            )
+        allowed = getattr(importlib.import_module(METHODS[self.method]), "OPTIONS", None)
+        if allowed is not None:
+            bad = sorted(set(self.kwargs) - set(allowed))
+            if bad:
+                raise ValueError(
+                    f"{self.label!r}: unknown option(s) {bad} for method {self.method!r}; "
+                    f"expected some of {sorted(allowed)}"
+                )
+        if self.smooth not in (None, "bending", "energy"):
+            raise ValueError(
+                f"{self.label!r}: smooth must be 'bending' or 'energy', got {self.smooth!r}"
+            )
 
 
 @dataclass(frozen=True)
@@ -306,6 +383,8 @@ class EvalSpec:
                 "twist": self.twist,
                 "method": self.method.method,
                 "options": self.method.kwargs,
+                "smooth": self.method.smooth,
+                "smooth_options": json.loads(self.method.smooth_options),
                 "pass_noise": self.method.pass_noise,
             },
             sort_keys=True,
@@ -507,7 +586,8 @@ def _random_design(
             ref = refs(kind, int(n))
             allowed = _allowed_pieces(ref, int(n), clamp_gap, end_gap)
             for k in sc.get("contacts", [1]):
-                for rep in range(int(sc.get("repeats", 1))):
+                reps = int(dict(sc.get("repeats_for_n", {})).get(str(n), sc.get("repeats", 1)))
+                for rep in range(reps):
                     rng = _rng(seed, _word(kind), int(n), int(k), rep)
                     pieces = _pick_pieces(rng, allowed, int(k), gap)
                     if pieces is None:
@@ -698,6 +778,36 @@ def noisy_rod(gt: Any, sigma_m: float, frames: bool, noise: FloatArray | None = 
     return Rod(nodes, f)
 
 
+def observe(gt: Any, ev: EvalSpec, unit_noise: FloatArray) -> tuple[Rod, float]:
+    """The rod an estimator sees in evaluation ``ev``: noisy nodes, optionally smoothed.
+
+    Returns the rod and the smoothing time (s).  Smoothing keeps the clamp pieces' nodes and
+    gets the true σ when the method is told the noise (``pass_noise``); the simulator's frames
+    (with frames input) are turned onto the smoothed tangents.
+    """
+    sigma = ev.noise_mm * 1e-3
+    rod = noisy_rod(gt, sigma, ev.input == "frames", unit_noise)
+    if ev.method.smooth is None:
+        return rod, 0.0
+    from .io import smooth
+
+    t0 = time.perf_counter()
+    nodes = smooth(
+        rod.nodes,
+        ev.method.smooth,
+        noise=sigma if (ev.method.pass_noise and sigma > 0) else None,
+        clamps=[int(c) for c in np.atleast_1d(gt.clamp_pieces)],
+        **json.loads(ev.method.smooth_options),
+    )
+    elapsed = time.perf_counter() - t0
+    if not rod.frames_given:
+        return Rod(nodes), elapsed
+    e = np.diff(nodes, axis=0)
+    t = e / np.linalg.norm(e, axis=1, keepdims=True)
+    f = minimal_rotations(rod.frames[:, :, 0], t) @ rod.frames
+    return Rod(nodes, f), elapsed
+
+
 def _true_contacts(gt: Any) -> tuple[list[TrueContact], list[TrueContact]]:
     nodes = np.asarray(gt.nodes, dtype=np.float64)
     e = np.diff(nodes, axis=0)
@@ -786,19 +896,20 @@ def _run_estimate(gt: Any, rod: Rod, ev: EvalSpec) -> dict[str, Any]:
             gravity=tuple(np.asarray(gt.gravity)),
             **kwargs,
         )
-    except ValueError:
-        raise  # configuration errors must stop the study
-    except Exception as exc:  # a numerical failure of one case is a result, not a crash
-        elapsed = time.perf_counter() - t0
-        return {
-            "success": False,
-            "status": "exception",
-            "message": f"{type(exc).__name__}: {exc}"[:300],
-            "time_s": elapsed,
-            "contacts": [],
-            "n_disturbed": rod.n,
-        }
+    except Exception as exc:  # a failure on one case is a result (options were validated)
+        return _failed_record(f"{type(exc).__name__}: {exc}", time.perf_counter() - t0, rod.n)
     return _estimate_record(est, time.perf_counter() - t0)
+
+
+def _failed_record(message: str, elapsed: float, n: int) -> dict[str, Any]:
+    return {
+        "success": False,
+        "status": "exception",
+        "message": message[:300],
+        "time_s": elapsed,
+        "contacts": [],
+        "n_disturbed": n,
+    }
 
 
 @dataclass(frozen=True)
@@ -871,8 +982,14 @@ def evaluate_scenario(task: Task) -> TaskResult:
                     rec = json.loads(path.read_text())
                     res.estimates_cached += 1
         if rec is None:
-            rod = noisy_rod(gt, ev.noise_mm * 1e-3, ev.input == "frames", unit_noise)
-            rec = _run_estimate(gt, rod, ev)
+            try:
+                rod, smooth_s = observe(gt, ev, unit_noise)
+            except ValueError as exc:  # e.g. noise folded the polyline back on itself
+                rec = _failed_record(f"observation: {exc}", 0.0, n)
+            else:
+                rec = _run_estimate(gt, rod, ev)
+                rec["time_s"] += smooth_s
+                rec["smooth_s"] = smooth_s
             if path is not None:
                 path.parent.mkdir(parents=True, exist_ok=True)
                 tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
@@ -987,12 +1104,14 @@ def build_tasks(
 ) -> list[Task]:
     """One task per scenario with every evaluation of the config."""
     evals = tuple(build_evals(cfg))
+    for m in {e.method for e in evals}:
+        m.validate()
     ev = cfg.get("evaluation", {})
     sim_fp, est_fp = sim_fingerprint(), estimator_fingerprint()
     return [
         Task(
             scenario=s,
-            evals=evals,
+            evals=tuple(e for e in evals if e.method.applies_to(s)),
             cache_dir=None if cache_dir is None else str(cache_dir),
             sim_fp=sim_fp,
             est_fp=est_fp,

@@ -339,3 +339,41 @@ def test_pick_pieces_is_uniform_over_valid_sets():
     assert all(b - a > 3 for a, b in counts)
     chi2 = sum((c - 500) ** 2 / 500 for c in counts.values())
     assert chi2 < 27.9
+
+
+def test_method_restrictions_and_validation():
+    m = MethodSpec.from_config({"label": "f", "method": "fit", "only": {"n": [32], "K": [1, 2]}})
+    s32 = Scenario(0, "clamped", 32, (), tags=(("K", 2),))
+    assert m.applies_to(s32)
+    assert not m.applies_to(Scenario(0, "clamped", 20, (), tags=(("K", 2),)))
+    assert not m.applies_to(Scenario(0, "clamped", 32, (), tags=(("K", 3),)))
+    bad = MethodSpec.from_config({"label": "g", "method": "svd", "only": {"colour": ["red"]}})
+    with pytest.raises(ValueError, match="colour"):
+        bad.applies_to(s32)
+    with pytest.raises(ValueError, match="unknown keys"):
+        MethodSpec.from_config({"label": "h", "method": "svd", "optoins": {}})
+    with pytest.raises(ValueError, match="not one of"):
+        MethodSpec.from_config({"label": "x", "method": "magic"}).validate()
+    with pytest.raises(ValueError, match="tol_c9"):
+        MethodSpec.from_config({"label": "y", "method": "svd", "options": {"tol_c9": 1}}).validate()
+    MethodSpec.from_config({"label": "z", "method": "svd", "options": {"tol_c2": 1e-4}}).validate()
+
+
+def test_observe_with_smoothing_keeps_clamp_nodes_and_removes_noise():
+    from ds2f_opt.study import observe
+
+    gt = _fake_truth(n=30)
+    z = np.random.default_rng(4).standard_normal(gt.nodes.shape)
+    m = MethodSpec.from_config({"label": "s", "method": "svd", "smooth": "bending"})
+    raw = MethodSpec.from_config({"label": "r", "method": "svd"})
+    smoothed, t_smooth = observe(gt, EvalSpec(1.0, "positions", "solve", m), z)
+    noisy, t_raw = observe(gt, EvalSpec(1.0, "positions", "solve", raw), z)
+    assert t_raw == 0.0 and t_smooth > 0.0
+    clamp_nodes = [0, 1, gt.n - 1, gt.n]
+    np.testing.assert_array_equal(smoothed.nodes[clamp_nodes], gt.nodes[clamp_nodes])
+    # a smooth arc under 1 mm node noise: the smoother must bring the nodes closer to the truth
+    err_noisy = np.sqrt(np.mean((noisy.nodes - gt.nodes) ** 2))
+    err_smooth = np.sqrt(np.mean((smoothed.nodes - gt.nodes) ** 2))
+    assert err_smooth < 0.7 * err_noisy
+    framed, _ = observe(gt, EvalSpec(1.0, "frames", "given", m), z)
+    np.testing.assert_allclose(framed.frames[:, :, 0], framed.tangents, atol=1e-12)
