@@ -34,34 +34,42 @@ Detection threshold (the default rule)
 --------------------------------------
 ``tol_c3`` defaults to an adaptive, scale-aware threshold per window ``w``::
 
-    tol_w = max(tol_floor · S,  tol_multiple · min(min_{|v-w| ≤ h} r_v,  P_p(r)),  z · σ_r)
+    tol_w = max(tol_floor · S,  tol_multiple · b_w,  z · σ_r)
+    b_w   = min(max(L_w, R_w),  P_p(r),  1e-3 S),
+    L_w   = min(r_{w-h} .. r_w),   R_w = min(r_w .. r_{w+h})
 
 - ``S`` is the torque scale of the data, ``max_i |g^i|`` (N·m): the rule scales exactly with
   units, piece length and stiffness, so detection does not depend on them;
-- ``r_v`` are the window residuals ``|A G* - C|``; ``min_{|v-w| ≤ h}`` is the smallest within
-  ``h = tol_neighbours`` windows (3) of ``w``: the *local* fit quality of the model, measured on
-  the undisturbed windows next to a contact (a contact fails 3 consecutive windows, so with
-  contacts at least 4 pieces apart every such neighbourhood holds an undisturbed window);
-  ``P_p(r)`` (``tol_percentile``, the median) caps it, so that inside a long disturbed block
-  the baseline is not a disturbed residual;
+- ``r_v`` are the window residuals ``|A G* - C|``; ``L_w`` and ``R_w`` are the smallest within
+  ``h = tol_neighbours`` windows (3) before and after ``w``: the *local* fit quality of the
+  model, measured on undisturbed windows next to a contact (a contact fails 3 consecutive
+  windows, so with contacts at least 4 pieces apart each side reaches an undisturbed window).
+  Taking the larger side follows a misfit that grows or decays along the rod; at a rod end the
+  missing side is ignored.  The median ``P_p(r)`` (``tol_percentile``) and ``1e-3 S`` cap the
+  baseline, so that inside a long disturbed block it is not a disturbed residual; with fewer
+  than 10 windows only the floor applies;
 - ``σ_r`` is the residual expected from node noise when ``problem.noise`` is given:
   ``σ_c ≈ √12 EI σ / ℓ̄²`` per couple, ``σ_r = sqrt(dof) σ_c`` with 6 residual degrees of
   freedom per window (2 when the twist is solved), ``z = 3``.
+- The floor is never below the rounding level of the balance (a straight unloaded rod).
 
 Why: an exact-model simulator leaves undisturbed window residuals ~1e-9 of ``S``, while a model
 mismatch (couples from another rod model) leaves up to ~1e-2 of ``S`` (DESIGN.md section 7).
-An absolute threshold (the authors' 3e-4 N·m) misses forces below ~0.3 N on 15.6 mm pieces and
-depends on units; a purely scale-relative ``1e-5 S`` merges nearby contacts under mismatch
-(every window fails).  With an exact model the floor applies (a 0.05 N force on a 15.6 mm piece
-is detected); with a mismatched one the threshold rises above the mismatch.  The mismatch is
-uneven: it grows with the curvature (~φ³), so in the dangling scene under DER couples the
-nearly straight free ends fit to 1e-9 while the sagging span misfits by 1e-4 N·m.  A global low
-percentile (first prototype: 30 × the 20th percentile) then lands on the free ends and every
-window of the span fails (measured: one disturbed section from clamp to clamp); the local
-baseline follows the misfit along the rod (measured on MuJoCo scenes with DER couples: the
-largest undisturbed ratio ``r_w / baseline`` was 16, the smallest disturbed one 296 in the
-clamped scenes, hence ``tol_multiple = 30``; the PyElastica held-out scenes pass too).  It
-cannot separate what the model error hides: a contact whose signal is below the local misfit.
+An absolute threshold (the authors' 3e-4 N·m) depends on units and misses weak forces on short
+pieces; a purely scale-relative ``1e-5 S`` merges nearby contacts under mismatch (every window
+fails).  With an exact model the floor applies (a 0.05 N force on a 15.6 mm piece is detected
+with a 1000× margin); with a mismatched one the threshold rises above the mismatch.  The
+mismatch is uneven: it grows with the curvature (~φ³), so in the dangling scene under DER
+couples the nearly straight free ends fit to 1e-9 while the sagging span misfits by 1e-4 N·m.
+A global low percentile (first prototype: 30 × the 20th percentile) then lands on the free
+ends and every window of the span fails (measured: one disturbed section from clamp to clamp);
+the local baseline follows the misfit along the rod.  Measured on 16 MuJoCo scenes (both kinds,
+1-5 contacts) with DER couples, frames and positions only: 27 of 32 estimates find exactly
+the loads with the two-sided baseline and ``tol_multiple = 20`` (24 with a plain ±3 minimum and
+30, 18 with 30 × the global 20th percentile); every exact-model scene, and every PyElastica
+held-out scene but the straight cantilever (a zero-force section at its tip), in all three.
+It cannot separate what the model error hides: a contact whose signal is below the local
+misfit (e.g. a nearly tangential force next to a clamp under DER couples).
 Passing ``tol_c3`` (and ``tol_c2``) in N·m gives the paper's absolute rule instead.  Condition A
 is implied by condition B (``|A| ≤ √2 |r|`` for the normalised form), so by default it is not
 applied separately (``tol_c2=None``).
@@ -75,7 +83,7 @@ tol_c2 : float, optional
 parallel_cos : float
     Parallel-pieces test, ``|cos|`` above which consecutive pieces count as parallel (0.9999).
 tol_floor, tol_multiple, tol_percentile : float
-    The default rule's constants (1e-5, 30, 50).
+    The default rule's constants (1e-5, 20, 50).
 tol_neighbours : int
     Half-width ``h`` of the default rule's neighbourhood, in windows (3).
 pooling : {"pooled", "average"}
@@ -101,7 +109,7 @@ from ..mechanics import cross, weight_beyond
 from ..results import Estimate, Status
 from ..rod import FloatArray
 from . import twist as tw
-from .common import Run, build_estimate, check_options, position_mode
+from .common import Run, build_estimate, check_options, position_mode, rounding_force
 
 __all__ = ["OPTIONS", "classify_windows", "solve", "window_fit"]
 
@@ -124,7 +132,7 @@ _DEFAULTS: dict[str, Any] = {
     "tol_c3": None,
     "parallel_cos": 0.9999,
     "tol_floor": 1e-5,
-    "tol_multiple": 30.0,
+    "tol_multiple": 20.0,
     "tol_neighbours": 3,
     "tol_percentile": 50.0,
     "pooling": "pooled",
@@ -140,6 +148,10 @@ _ZERO33 = np.zeros((1, 3, 3))
 _ZERO3 = np.zeros((1, 3))
 #: z-score of the noise-derived threshold.
 NOISE_Z = 3.0
+#: Largest local baseline of the adaptive threshold, relative to the torque scale ``S``.
+MAX_BASELINE = 1e-3
+#: Fewer windows than this: no adaptive baseline (floor and noise rules only).
+MIN_ADAPTIVE_WINDOWS = 10
 
 
 def _positive(name: str, value: Any, *, upper: float | None = None) -> float:
@@ -278,13 +290,32 @@ def _threshold(
     if o["tol_c3"] is not None:
         return np.full(nw, float(o["tol_c3"])), "absolute"
     h = int(o["tol_neighbours"])
+    # One-sided minima over w-h..w and w..w+h; the larger of the two follows a misfit that
+    # grows or decays along the rod, and each side still reaches past a contact's three
+    # failing windows to an undisturbed one.  A side cut off by the rod end is ignored.
     padded = np.concatenate([np.full(h, np.inf), residuals, np.full(h, np.inf)])
-    local = np.minimum.reduce([padded[k : k + nw] for k in range(2 * h + 1)])
+    left = np.minimum.reduce([padded[k : k + nw] for k in range(h + 1)])
+    right = np.minimum.reduce([padded[k : k + nw] for k in range(h, 2 * h + 1)])
+    w_idx = np.arange(nw)
+    has_left, has_right = w_idx >= h, w_idx <= nw - 1 - h
+    local = np.where(
+        has_left & has_right,
+        np.maximum(left, right),
+        np.where(has_left, left, np.where(has_right, right, np.minimum(left, right))),
+    )
     k = int(np.clip(np.floor(o["tol_percentile"] / 100.0 * (nw - 1)), 0, nw - 1))
     cap = float(np.partition(residuals, k)[k])
+    # The baseline is a model misfit, never a contact's residual: at most MAX_BASELINE · S
+    # (mismatch measured up to ~1e-2 S is still passed: 20 × 1e-3 S), and only where enough
+    # windows exist for some to be undisturbed (a 4-piece rod with a contact has none).
+    baseline = np.minimum(np.minimum(local, cap), MAX_BASELINE * scale)
+    if nw < MIN_ADAPTIVE_WINDOWS:
+        baseline = np.zeros(nw)
+    # Never below rounding (a straight, unloaded rod has S itself at rounding level).
+    rounding = rounding_force(problem) * float(np.mean(problem.rod.lengths))
     parts = [
-        np.full(nw, o["tol_floor"] * scale),
-        o["tol_multiple"] * np.minimum(local, cap),
+        np.full(nw, max(o["tol_floor"] * scale, rounding)),
+        o["tol_multiple"] * baseline,
     ]
     names = ["floor", "local"]
     if problem.noise:

@@ -45,7 +45,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.linalg import solveh_banded
+from scipy.linalg import get_lapack_funcs
 
 from ..estimate import Problem
 from ..mechanics import cross, weight_beyond
@@ -195,6 +195,9 @@ def joint_model(problem: Problem) -> JointModel:
 def _atan_ratio(s: FloatArray, w: FloatArray) -> tuple[FloatArray, FloatArray]:
     """``k = 2 atan2(s, w) / s`` and ``R = (2 w - k) / s²`` for ``s² + w² = 1``, ``w > 0``."""
     small = s < _SERIES_S
+    if not small.any():
+        k = 2.0 * np.arctan2(s, w) / s
+        return k, (2.0 * w - k) / (s * s)
     s_safe = np.where(small, 1.0, s)
     k_direct = 2.0 * np.arctan2(s, w) / s_safe
     r_direct = (2.0 * w - k_direct) / s_safe**2
@@ -728,47 +731,56 @@ def solve_twist(
 
     r, da, db = residuals(psi, g)
     cost = float(np.einsum("ij,ij->", r, r))
+    # Rounding level of the cost: residual components ~1e-15 of the largest term.
+    tiny = len(pieces) * (1e-15 * max(float(np.abs(jm.gravity_term[pieces]).max()), 1e-300)) ** 2
+    tiny += len(pieces) * (1e-15 * float(np.abs(r).max())) ** 2
     lam = 1e-8
     converged = False
     it = 0
+    nj = n - 1
     gfree_mask = np.repeat(free_g, 3)
+    # Constant parts of the normal equations: the G blocks Σ Eᵀ E and the index maps.
+    ete = np.einsum("ick,icl->ikl", sk, sk)
+    cfull0 = np.zeros((ng, ng))
+    for k in range(nr):
+        blk = ete[rid == k].sum(axis=0) if free_g[k] else np.eye(3)
+        cfull0[3 * k : 3 * k + 3, 3 * k : 3 * k + 3] = blk
+    idx_a = (ja * nr + rid) * 3
+    idx_b = (jb * nr + rid) * 3
+    up_known = known[1:] & known[:-1]
+    dpbsv = get_lapack_funcs("pbsv", dtype=np.float64)
     for it in range(1, max_iter + 1):  # noqa: B007
-        # Tridiagonal ψ block (upper banded form for solveh_banded), ψ-G coupling, G blocks.
-        diag = np.zeros(n - 1)
-        np.add.at(diag, ja[has_a], np.einsum("ij,ij->i", da, da)[has_a])
-        np.add.at(diag, jb[has_b], np.einsum("ij,ij->i", db, db)[has_b])
-        off = np.zeros(n - 1)  # off[j] couples ψ_j and ψ_{j+1} (rows j-1, j)
-        both = has_a & has_b
-        np.add.at(off, ja[both] + 1, np.einsum("ij,ij->i", da, db)[both])
-        gpsi = np.zeros(n - 1)
-        np.add.at(gpsi, ja[has_a], np.einsum("ij,ij->i", da, r)[has_a])
-        np.add.at(gpsi, jb[has_b], np.einsum("ij,ij->i", db, r)[has_b])
-        ca = np.einsum("ic,icj->ij", da, sk)  # a^T E  (m, 3)
+        # Tridiagonal ψ block (LAPACK upper band storage), ψ-G coupling B, G blocks C.
+        # Rows of a missing joint (piece 0's ψ_0, piece n-1's ψ_n) have zero derivatives.
+        diag = np.bincount(ja, np.einsum("ij,ij->i", da, da), nj)
+        diag += np.bincount(jb, np.einsum("ij,ij->i", db, db), nj)
+        off = np.bincount(ja + 1, np.einsum("ij,ij->i", da, db), nj + 1)[:nj]
+        gpsi = np.bincount(ja, np.einsum("ij,ij->i", da, r), nj)
+        gpsi += np.bincount(jb, np.einsum("ij,ij->i", db, r), nj)
+        ca = np.einsum("ic,icj->ij", da, sk)  # aᵀ E  (m, 3)
         cb = np.einsum("ic,icj->ij", db, sk)
-        bmat = np.zeros((n - 1, nr, 3))
-        np.add.at(bmat, (ja[has_a], rid[has_a]), ca[has_a])
-        np.add.at(bmat, (jb[has_b], rid[has_b]), cb[has_b])
-        bmat = bmat.reshape(n - 1, ng)
-        cblk = np.zeros((nr, 3, 3))
-        np.add.at(cblk, rid, np.einsum("ick,icl->ikl", sk, sk))
-        gg = np.zeros((nr, 3))
-        np.add.at(gg, rid, np.einsum("ick,ic->ik", sk, r))
-        gg = gg.reshape(ng)
+        bflat = np.zeros(nj * ng)
+        for c_ in range(3):
+            bflat += np.bincount(idx_a + c_, ca[:, c_], nj * ng)
+            bflat += np.bincount(idx_b + c_, cb[:, c_], nj * ng)
+        bmat = bflat.reshape(nj, ng)
+        gg = np.einsum("ick,ic->ik", sk, r)
+        gg = np.stack([np.bincount(rid, gg[:, c_], nr) for c_ in range(3)], axis=1).reshape(ng)
         bmat[:, ~gfree_mask] = 0.0
         gg[~gfree_mask] = 0.0
-        cfull = np.zeros((ng, ng))
-        for k in range(nr):
-            cfull[3 * k : 3 * k + 3, 3 * k : 3 * k + 3] = cblk[k] if free_g[k] else np.eye(3)
+        cfull = cfull0.copy()
         dmax = max(float(diag.max(initial=0.0)), float(np.trace(cfull)) / max(ng, 1), 1e-300)
         tdiag = np.where(known, diag * (1.0 + lam) + 1e-14 * dmax, 1.0)
         cfull[np.diag_indices(ng)] *= 1.0 + lam
         # Ridge like the ψ block's: a straight run leaves G along its tangent undetermined.
         cfull[np.diag_indices(ng)] += 1e-14 * dmax
-        ab = np.zeros((2, n - 1))
+        ab = np.zeros((2, nj))
         ab[1] = tdiag
-        ab[0, 1:] = np.where(known[1:] & known[:-1], off[1:], 0.0)
+        ab[0, 1:] = np.where(up_known, off[1:], 0.0)
         rhs = np.concatenate([gpsi[:, None], bmat], axis=1)
-        x = solveh_banded(ab, rhs, lower=False, check_finite=False)
+        _, x, info = dpbsv(ab, rhs, lower=0)
+        if info != 0:
+            break
         xg, xb = x[:, 0], x[:, 1:]
         schur = cfull - bmat.T @ xb
         dgv = np.linalg.solve(schur, -gg + bmat.T @ xg)
@@ -784,13 +796,16 @@ def solve_twist(
             improvement = cost - cost_try
             cost = cost_try
             lam = max(lam * 0.1, 1e-12)
-            if step < 1e-11 or improvement <= 1e-14 * cost:
+            # Gauss-Newton converges quadratically near the solution: a negligible gain or
+            # step, or a cost at rounding level, means the next step changes nothing.
+            if step < 1e-11 or improvement <= 1e-8 * cost or cost <= tiny:
                 converged = True
                 break
         else:
             lam *= 10.0
-            if lam > 1e8 or step < 1e-12:
-                converged = step < 1e-9
+            # No descent even for tiny steps: at the minimum to rounding.
+            if step < 1e-9 or cost <= tiny or lam > 1e8:
+                converged = step < 1e-9 or cost <= tiny
                 break
     psi = _fill_angles(jm, psi, known)
     couples = _assemble_couples(jm, psi)
