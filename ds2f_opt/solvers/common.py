@@ -228,6 +228,8 @@ def position_mode(position: Any) -> str | FloatArray:
 
 
 def _polyline_midpoint(nodes: FloatArray) -> FloatArray:
+    if len(nodes) == 2:  # one piece: its centre (the general formula gives r = 0.5 exactly)
+        return nodes[0] + 0.5 * (nodes[1] - nodes[0])
     seg = np.linalg.norm(np.diff(nodes, axis=0), axis=1)
     s = np.concatenate([[0.0], np.cumsum(seg)])
     half = 0.5 * s[-1]
@@ -247,10 +249,11 @@ def _nearest_on_polyline_to_line(nodes: FloatArray, a: FloatArray, u: FloatArray
         dd, ee = d @ w0, u @ w0
         den = aa * cc - bb * bb
         s = (bb * ee - cc * dd) / den if den > 1e-15 * aa else 0.0
-        s = float(np.clip(s, 0.0, 1.0))
+        s = min(max(float(s), 0.0), 1.0)  # (np.clip on a scalar costs ~5 µs)
         x = p + s * d
         r = x - a
-        dist = float(np.linalg.norm(r - (r @ u) * u))
+        v = r - (r @ u) * u
+        dist = float(np.sqrt(v @ v))
         if dist < best_d:
             best, best_d = x, dist
     return best

@@ -448,50 +448,58 @@ def exact_window_fit(
     r, da, db = _window_residuals(jm, pieces, joints, valid, g, psi)
     cost = np.einsum("wlc,wlc->w", r, r)
     nu = 3 + nj
-    eye = np.eye(nu)
+    diag_idx = np.arange(nu)
     converged = False
     it = 0
     scale_psi = np.where(valid, 1.0, 0.0)
-    done = np.zeros(nw, dtype=bool)
     tiny = (1e-15 * max(float(np.abs(jm.gravity_term).max()), float(np.abs(r).max()), 1e-300)) ** 2
     tiny = np.maximum(tiny, (atol / jm.lengths[pieces].max(axis=1)) ** 2)
+    li = np.arange(size)
+    # Only windows still improving are iterated (the active set shrinks to the disturbed
+    # windows after two or three steps).
+    act = np.flatnonzero(cost > tiny)
     for it in range(1, max_iter + 1):  # noqa: B007
-        jac = np.zeros((nw, size, 3, nu))
-        jac[..., :3] = sk
-        li = np.arange(size)
-        jac[:, li, :, 3 + li] = da.transpose(1, 0, 2)
-        jac[:, li, :, 4 + li] = db.transpose(1, 0, 2)
-        jac = jac.reshape(nw, 3 * size, nu)
-        jac[:, :, 3:] *= scale_psi[:, None, :]
-        h = np.einsum("wri,wrj->wij", jac, jac)
-        grad = np.einsum("wri,wr->wi", jac, r.reshape(nw, -1))
-        dg = np.einsum("wii->wi", h)
-        # Invalid joints have zero columns: pin them with a unit diagonal.
-        dg_safe = np.where(dg > 0, dg, 1.0)
-        hd = h + (lam[:, None] * dg_safe + (dg <= 0))[:, :, None] * eye[None]
-        step = -np.linalg.solve(hd, grad[..., None])[..., 0]
-        g_try = g + step[:, :3]
-        psi_try = psi + step[:, 3:] * scale_psi
-        r_try, da_try, db_try = _window_residuals(jm, pieces, joints, valid, g_try, psi_try)
-        cost_try = np.einsum("wlc,wlc->w", r_try, r_try)
-        ok = cost_try <= cost
-        # Converged: the accepted step improved the cost by a negligible fraction (Gauss-Newton
-        # converges quadratically, so the next one would not change the residual), or the
-        # residual is at rounding level.
-        gain = cost - cost_try
-        fine = ok & ((gain <= 1e-4 * cost_try) | (cost_try <= tiny))
-        g = np.where(ok[:, None], g_try, g)
-        psi = np.where(ok[:, None], psi_try, psi)
-        r = np.where(ok[:, None, None], r_try, r)
-        da = np.where(ok[:, None, None], da_try, da)
-        db = np.where(ok[:, None, None], db_try, db)
-        cost = np.where(ok, cost_try, cost)
-        lam = np.where(ok, np.maximum(lam * 0.1, 1e-12), lam * 10.0)
-        # A window is done when its accepted step is negligible or LM cannot improve it.
-        done = done | fine | (ok & (np.abs(step[:, 3:]).max(axis=1) < 1e-11)) | (lam > 1e3)
-        if np.all(done):
+        if act.size == 0:
             converged = True
             break
+        m = act.size
+        jac = np.zeros((m, size, 3, nu))
+        jac[..., :3] = sk[act]
+        jac[:, li, :, 3 + li] = da[act].transpose(1, 0, 2)
+        jac[:, li, :, 4 + li] = db[act].transpose(1, 0, 2)
+        jac = jac.reshape(m, 3 * size, nu)
+        jac[:, :, 3:] *= scale_psi[act][:, None, :]
+        jt = jac.transpose(0, 2, 1)
+        h = jt @ jac
+        grad = (jt @ r[act].reshape(m, -1, 1))[..., 0]
+        dg = h[:, diag_idx, diag_idx]
+        # Invalid joints have zero columns: pin them with a unit diagonal.
+        h[:, diag_idx, diag_idx] += np.where(dg > 0, lam[act][:, None] * dg, 1.0)
+        step = -np.linalg.solve(h, grad[..., None])[..., 0]
+        g_try = g[act] + step[:, :3]
+        psi_try = psi[act] + step[:, 3:] * scale_psi[act]
+        r_try, da_try, db_try = _window_residuals(
+            jm, pieces[act], joints[act], valid[act], g_try, psi_try
+        )
+        cost_try = np.einsum("wlc,wlc->w", r_try, r_try)
+        c_old = cost[act]
+        ok = cost_try <= c_old
+        # Converged: the accepted step improved the cost by a negligible fraction (Gauss-Newton
+        # converges quadratically, so the next one would not change the residual), or the
+        # residual is at rounding level (or below atol).
+        gain = c_old - cost_try
+        fine = ok & ((gain <= 1e-4 * cost_try) | (cost_try <= tiny[act]))
+        acc = act[ok]
+        g[acc], psi[acc] = g_try[ok], psi_try[ok]
+        r[acc], da[acc], db[acc] = r_try[ok], da_try[ok], db_try[ok]
+        cost[acc] = cost_try[ok]
+        lam[act] = np.where(ok, np.maximum(lam[act] * 0.1, 1e-12), lam[act] * 10.0)
+        # A window is done when its accepted step is negligible or LM cannot improve it.
+        small = np.abs(step[:, 3:]).max(axis=1) < 1e-11
+        done = fine | (ok & small) | (lam[act] > 1e3)
+        act = act[~done]
+    else:
+        converged = act.size == 0
     rr = r * jm.lengths[pieces][..., None]
     res = np.sqrt(np.einsum("wlc,wlc->w", rr, rr))
     return WindowFit(g, res, psi, it, converged)
