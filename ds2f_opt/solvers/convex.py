@@ -5,48 +5,70 @@ Formulation
 Unknowns: the folded internal forces ``G^0 .. G^{n-2}`` (N; boundary values ``G^{-1} = -W``
 before the first node and ``G^{n-1} = 0`` beyond the last, :func:`~ds2f_opt.mechanics.
 boundary_forces`), a couple slack ``s_i`` per piece (N·m) and, for positions-only input with
-``twist="solve"``, the twist moment ``τ_j`` along the tangent at each joint ``j = 1 .. n-1``
-(N·m, ``τ_0 = τ_n = 0``).  The balance of piece ``i`` is written with the force at its centre,
+``twist="solve"``, the twist moment ``τ_j`` at each joint ``j = 1 .. n-1`` (N·m,
+``τ_0 = τ_n = 0``).  The balance of piece ``i`` is written with the force at its centre,
 ``(G^{i-1} + G^i) / 2`` (a contact at the piece centre then shows as a jump of ``G`` at that one
-piece, not smeared over two), with the linear twist model of DESIGN.md §4
-(``g^i <- g^i - (τ_{i+1} t^i - τ_i t^{i-1})``), and row-normalised by ``ℓ_i``::
+piece, not smeared over two) and row-normalised by ``ℓ_i``::
 
-    r_i = [ e^i × (G^{i-1} + G^i)/2 + s_i - g^i + τ_{i+1} t^i - τ_i t^{i-1} ] / ℓ_i      (N)
+    r_i = [ e^i × (G^{i-1} + G^i)/2 + s_i - g^i + P'_{i+1} τ_{i+1} + Q'_i τ_i ] / ℓ_i      (N)
 
-    minimise  Σ_i |r_i|²  +  Σ_i λ_i |G^{i-1} - G^i|  +  Σ_i μ_i |(s_i, τ_{i+1} - τ_i)| / ℓ_i
+    minimise  Σ_i |r_i|²  +  Σ_i λ_i |G^{i-1} - G^i|  +  Σ_i μ_i |s_i| / ℓ_i
 
 with ``|.|`` the Euclidean norm (``penalty="group"``: a group fused lasso, an SOCP) or the
 1-norm (``penalty="l1"``: a QP).  ``g^i`` is the folded right-hand side
-(:func:`~ds2f_opt.mechanics.folded_rhs`: gravity folded in).  The end jumps
-``-W - G^0`` and ``G^{n-2}`` are the end pieces' forces (a clamp at an end), so clamped and
-free ends need no special case.  Pieces named in ``clamps=`` are not penalised.
+(:func:`~ds2f_opt.mechanics.folded_rhs`: gravity folded in).  The end jumps ``-W - G^0`` and
+``G^{n-2}`` are the end pieces' forces (a clamp at an end), so clamped and free ends need no
+special case.  Pieces named in ``clamps=`` are not penalised.
 
-Pipeline: (1) solve with uniform weights; (2) ``reweight`` passes with
-``λ_i = λ ε_d / (|ΔG_i| + ε_d)`` (and the same for the couple groups); (3) support = pieces
-whose jump or couple group exceeds ``support_tol`` (relative to the force scale) or the noise
-level; (4) ``refit``: with the support fixed, the force of every undisturbed run (and its
-twist moment) by unpenalised least squares — a run containing piece 0 has ``G = -W`` and one
-containing piece ``n-1`` has ``G = 0``, both with zero twist (free ends); (5) ``cleanup``: a
-greedy pass that drops support pieces (section ends, whole sections) while every undisturbed
-run still fits (a likelihood-ratio test at the noise level); (6)
-:func:`~ds2f_opt.solvers.common.build_estimate` turns the runs into contacts, points/torques
-(``position=``) and diagnostics.
+Twist (positions only).  ``P'_j``, ``Q'_j`` are the couples that joint ``j`` puts on pieces
+``j-1`` and ``j`` per unit twist moment, the linearisation at zero twist of the elastic model
+(:func:`ds2f_opt.solvers.twist.joint_terms`; cable model: ``P' ≈ t^{j-1} ≈ -Q'``, the linear
+model ``g^i <- g^i - τ (t^i - t^{i-1})`` of DESIGN.md §4 when ``τ`` is constant).  The twist
+moments are not penalised: the tangential component of each row, ``t^i·(s_i + P'_{i+1}
+τ_{i+1} + Q'_i τ_i) = 0`` (the other terms have none), carries ``τ`` from joint to joint, and it
+can change only where a piece takes an external couple about its tangent.  A contact force
+exerts none; with ``axial_couples="clamps"`` (the default for positions-only input with known
+clamps) only the clamp pieces' slacks may have a tangential component (``t^i·s_i = 0``
+elsewhere), so the twist moment runs through the contacts — a handful of unknowns instead of
+one per section, which is what makes the twist solve robust to noise.
+
+Pipeline
+--------
+1. Solve with uniform weights, then ``reweight`` passes with ``λ_i = λ ε / (|ΔG_i| + ε)``
+   (the same for the couple groups, ``ε = max(3σ, 10⁻³ F)``, ``F`` the force scale).
+2. Support: pieces whose jump or couple exceeds ``max(support_tol · F, σ)``, and the clamps.
+3. ``refit``: with the support fixed, unpenalised least squares — each undisturbed run has one
+  ``G``; a run containing piece 0 has ``G = -W`` and one containing piece ``n-1`` has ``G = 0``
+  (free ends); positions only: jointly with the twist of every joint, exactly (Gauss-Newton on
+  the twist angles of the cable or DER couples, ``twist_method="exact"``) or linearised.
+4. ``cleanup``: greedy — drop the end piece of a disturbed section, a whole section, or carve
+  an undisturbed stretch out of a section, whichever raises the residual least, while the rise
+  stays within the ``1 - 10⁻⁴`` quantile of ``σ² χ²`` (degrees of freedom: the re-admitted
+  balance rows minus the freed run parameters); repeat until no move passes.  This removes the
+  spread of a clamp couple over the pieces next to it (a contact 3 pieces from a clamp is then
+  separated), spurious pieces next to contacts, and spurious sections.
+5. :func:`~ds2f_opt.solvers.common.build_estimate`: contacts from the jumps between runs,
+   points or couples (``position=``), diagnostics.
 
 Regularisation from the noise level
 -----------------------------------
-The rows ``r_i`` have a per-component noise ``σ`` (N).  It comes from ``torque_noise=`` (the
-couple noise ``σ_c`` in N·m: ``σ = σ_c / ℓ̄``), else from ``noise=`` (node noise ``σ_x`` in m:
-``σ_c = EI √6 σ_x / ℓ̄²``, the joint-angle noise ``√6 σ_x / ℓ`` times ``EI / ℓ``), else it is
-estimated from the data: a low percentile of the least-squares residuals of all three-piece
-windows, divided by the same percentile of ``χ²`` (robust to the few windows that straddle a
-contact).  It is floored at ``1e-9`` of the force scale (noise-free input).  Then
+The rows ``r_i`` have a per-component noise ``σ`` (N).  Estimated from the data (always):
+``σ_d = 2 ×`` a low percentile of the least-squares residuals of all three-piece windows,
+divided by the same percentile of ``χ²`` (robust to the windows that straddle a contact; the
+factor 2 was measured: three-piece windows absorb part of the smoothing residual, runs do
+not).  ``torque_noise=`` (couple noise ``σ_c`` in N·m) gives ``σ = σ_c / ℓ̄`` instead.  The
+node noise ``noise=`` (``σ_x`` in m) gives the couple noise of *raw* nodes,
+``σ_c = EI √6 σ_x / ℓ̄²`` (joint-angle noise ``√6 σ_x / ℓ`` times ``EI / ℓ``), and caps the data
+estimate, ``σ = min(σ_c / ℓ̄, σ_d)``: smoothed nodes have far less couple noise than raw ones
+(measured 5–40× less at σ_x = 0.1–1 mm), which only the data show.  ``σ`` is floored at
+``10⁻⁹ F`` (noise-free input).  Then
 
     λ = α · 2σ√n,        μ = α · 2σ (√3 + √(2 ln n)),
 
 ``α = alpha`` (default 2): the optimality condition of a fused lasso makes the dual variable at
 a jump a cumulative sum of ``2 r_i``, a random walk of size ``2σ√n`` under pure noise, so
-``α ≈ 1–2`` keeps spurious jumps out at low noise; ``μ`` is the same bound for one piece's
-three components (the largest of ``n`` of them).  ``lam=`` / ``mu=`` override both.
+``α ≈ 1–2`` keeps spurious jumps out; ``μ`` is the same bound for one piece's three components
+(the largest of ``n``).  ``lam=`` / ``mu=`` override both.  The clean-up tests use ``σ``.
 
 Options (keyword arguments of :func:`ds2f_opt.estimate` with ``method="convex"``)
 ---------------------------------------------------------------------------------
@@ -69,19 +91,29 @@ refit : bool
 cleanup : bool
     Greedy clean-up of the support (default True; needs ``refit``).
 support_tol : float
-    Jumps and couple groups below this fraction of the force scale count as zero (1e-6).
+    Jumps and couples below this fraction of the force scale count as zero (1e-6).
 position : {"zero_torque", "midpoint"} or points (m, 3)
     The paper's point/torque modes (:func:`~ds2f_opt.solvers.common.build_estimate`).
+twist_method : {"exact", "linear"}
+    Positions only: the refit's twist model (default "exact").
+axial_couples : {"auto", "clamps", "any"}
+    Which pieces may take a couple about their tangent: "clamps" (the pieces in ``clamps=``),
+    "any", or "auto" (default): "clamps" for positions-only input with known clamps, else "any".
 backend : {"cvxpy", "clarabel", "auto"}
     "cvxpy" (default for :func:`solve`): the CVXPY formulation; "clarabel": the same program
-    assembled directly in Clarabel's conic form (used by :class:`ConvexEstimator` for speed);
-    "auto": "clarabel" when ``solver == "CLARABEL"``.
+    assembled directly in Clarabel's conic form (the default of :class:`ConvexEstimator`, for
+    speed); "auto": "clarabel" when ``solver == "CLARABEL"``.
+
+Streams of frames: :class:`ConvexEstimator` builds the program once per rod size and
+re-solves it.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
+import warnings
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from typing import Any
@@ -93,13 +125,21 @@ from ..estimate import Problem, make_problem
 from ..mechanics import ElasticModel, skew
 from ..results import Estimate, Status
 from ..rod import FloatArray, Material, Rod
-from .common import Run, build_estimate, check_options, position_mode, runs_from_mask
+from .common import (
+    Run,
+    build_estimate,
+    check_options,
+    position_mode,
+    rounding_force,
+    runs_from_mask,
+)
 
 __all__ = ["OPTIONS", "ConvexEstimator", "ConvexSettings", "solve"]
 
 #: Option names accepted by :func:`solve` (besides the common ``noise``/``clamps``/``twist``).
 OPTIONS = (
     "alpha",
+    "axial_couples",
     "backend",
     "cleanup",
     "lam",
@@ -112,6 +152,7 @@ OPTIONS = (
     "solver_options",
     "support_tol",
     "torque_noise",
+    "twist_method",
 )
 _PENALTIES = ("group", "l1")
 _BACKENDS = ("cvxpy", "clarabel", "auto")
@@ -126,10 +167,27 @@ _DEFAULT_SOLVER_OPTIONS: dict[str, dict[str, Any]] = {
 }
 #: Noise floor: a fraction of the force scale (noise-free input).
 _SIGMA_FLOOR = 1e-9
-#: Percentile of the window residuals used to estimate the noise.
+#: Fewer windows than this: no noise estimate from the data (the floor applies).
+_MIN_NOISE_WINDOWS = 10
+#: A noise level estimated from the data above this fraction of the force scale means most
+#: windows are disturbed (or the data are very noisy): the estimate is flagged "inaccurate".
+#: Model mismatch measured 1e-8 .. 2e-5 on the PyElastica held-out scenes.
+_MAX_DATA_SIGMA = 0.02
+#: Percentile of the window residuals used to estimate the noise, and the measured factor
+#: from window residuals to run residuals.
 _WINDOW_PERCENTILE = 25.0
+_WINDOW_FACTOR = 1.5
+#: Fraction of the raw couple noise that survives smoothing (measured), and how noise= is used.
+_SMOOTHED_FRACTION = 0.07
+_NOISE_MODE = "floor"
 #: Likelihood-ratio test level of the clean-up (probability of dropping a real contact).
 _DROP_LEVEL = 1e-4
+#: Longest disturbed section whose inside the clean-up tries to carve into a run, and the
+#: largest gap between two sections that the clean-up tries to merge into one piece.
+_MAX_CARVE = 16
+_MAX_MERGE_GAP = 3
+#: Gauss-Newton iterations of the exact twist refit.
+_TWIST_ITERATIONS = 8
 
 
 # --------------------------------------------------------------------------------------
@@ -145,13 +203,15 @@ class ConvexSettings:
     lam: float | None = None
     mu: float | None = None
     torque_noise: float | None = None
-    alpha: float = 2.0
+    alpha: float = 1.5
     reweight: int = 2
     refit: bool = True
     cleanup: bool = True
     support_tol: float = 1e-6
     position: str | FloatArray = "zero_torque"
     backend: str = "cvxpy"
+    twist_method: str = "exact"
+    axial_couples: str = "auto"
 
     @classmethod
     def from_options(
@@ -174,6 +234,12 @@ class ConvexSettings:
             backend = "clarabel" if solver == "CLARABEL" else "cvxpy"
         if backend == "clarabel" and solver != "CLARABEL":
             raise ValueError(f"backend='clarabel' needs solver='CLARABEL', got solver={solver!r}")
+        twist_method = opts.get("twist_method", "exact")
+        if twist_method not in ("exact", "linear"):
+            raise ValueError(f"twist_method must be 'exact' or 'linear', got {twist_method!r}")
+        axial = opts.get("axial_couples", "auto")
+        if axial not in ("auto", "clamps", "any"):
+            raise ValueError(f"axial_couples must be 'auto', 'clamps' or 'any', got {axial!r}")
         reweight = opts.get("reweight", 2)
         if isinstance(reweight, bool) or not isinstance(reweight, int | np.integer) or reweight < 0:
             raise ValueError(f"reweight must be a non-negative integer, got {reweight!r}")
@@ -187,13 +253,15 @@ class ConvexSettings:
             lam=_opt_positive(opts, "lam", allow_zero=True),
             mu=_opt_positive(opts, "mu", allow_zero=True),
             torque_noise=_opt_positive(opts, "torque_noise", allow_zero=True),
-            alpha=_opt_positive(opts, "alpha") or 2.0,
+            alpha=_opt_positive(opts, "alpha") or 1.5,
             reweight=int(reweight),
             refit=bool(opts.get("refit", True)),
             cleanup=bool(opts.get("cleanup", True)),
             support_tol=_opt_positive(opts, "support_tol") or 1e-6,
             position=position_mode(opts.get("position", "zero_torque")),
             backend=backend,
+            twist_method=twist_method,
+            axial_couples=axial,
         )
 
 
@@ -205,9 +273,8 @@ def _opt_positive(opts: Mapping[str, Any], name: str, allow_zero: bool = False) 
     except (TypeError, ValueError) as exc:
         raise ValueError(f"{name} must be a number, got {opts[name]!r}") from exc
     if not math.isfinite(v) or v < 0 or (v == 0 and not allow_zero):
-        raise ValueError(
-            f"{name} must be a finite number {'>= 0' if allow_zero else '> 0'}, got {v}"
-        )
+        expected = ">= 0" if allow_zero else "> 0"
+        raise ValueError(f"{name} must be a finite number {expected}, got {v}")
     return v
 
 
@@ -228,18 +295,32 @@ def _check_solver(solver: Any, penalty: str) -> str:
     return name
 
 
+def _axial_pieces(problem: Problem, mode: str) -> np.ndarray:
+    """Pieces whose couple slack may have a component along the tangent, (n,) bool."""
+    n = problem.n
+    if mode == "auto":
+        mode = "clamps" if problem.twist == "solve" and problem.clamps else "any"
+    if mode == "any":
+        return np.ones(n, dtype=bool)
+    out = np.zeros(n, dtype=bool)
+    out[list(problem.clamps)] = True
+    return out
+
+
 # --------------------------------------------------------------------------------------
 # The balance system (numpy)
 # --------------------------------------------------------------------------------------
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class _System:
     """Data of the program for one rod.
 
     ``t`` (n, 3) tangents, ``ell`` (n,) lengths (m), ``b`` (n, 3) ``g^i / ℓ_i`` (N), ``W``
-    (3,) total weight (N), ``beta`` (n, 3) the constant part of the rows
-    (``b`` minus the ``G^{-1} = -W`` term of row 0), ``a_next``/``a_prev`` (n, 3) the twist
-    coefficients ``ℓ̄ t^i / ℓ_i`` and ``ℓ̄ t^{i-1} / ℓ_i`` of the scaled twist unknowns
-    ``T_j = τ_j / ℓ̄`` (N), ``inv_l`` (n,) ``ℓ̄ / ℓ_i``.
+    (3,) total weight (N), ``beta`` (n, 3) the constant part of the rows (``b`` minus the
+    ``G^{-1} = -W`` term of row 0), ``a_next``/``a_prev`` (n, 3) the coefficients of the
+    scaled twist unknowns ``T_j = τ_j / ℓ̄`` (N) in row ``i``: ``+a_next_i T_{i+1} - a_prev_i
+    T_i`` (``a_next_i = ℓ̄ P'_{i+1} / ℓ_i``, ``a_prev_i = -ℓ̄ Q'_i / ℓ_i``), ``axial`` (n,) the
+    pieces whose slack may have a tangential component, ``jm`` the joint model of the twist
+    solve (positions only).
     """
 
     n: int
@@ -252,25 +333,33 @@ class _System:
     beta: FloatArray
     a_next: FloatArray
     a_prev: FloatArray
-    inv_l: FloatArray
+    axial: np.ndarray
     force_scale: float
+    jm: Any = None
 
     @classmethod
-    def from_problem(cls, problem: Problem) -> _System:
+    def from_problem(cls, problem: Problem, axial_mode: str = "auto") -> _System:
         rod = problem.rod
         n = rod.n
         t = rod.tangents
         ell = rod.lengths
         ellbar = float(ell.mean())
-        g = problem.rhs
-        b = g / ell[:, None]
+        b = problem.rhs / ell[:, None]
         big_w = problem.weights.sum(axis=0)
         beta = b.copy()
         beta[0] -= 0.5 * np.cross(t[0], -big_w)
         twist = problem.twist == "solve"
-        a_next = ellbar * t / ell[:, None]
+        a_next = np.zeros_like(t)
         a_prev = np.zeros_like(t)
-        a_prev[1:] = ellbar * t[:-1] / ell[1:, None]
+        jm = None
+        if twist:
+            from .twist import joint_model, joint_terms
+
+            jm = joint_model(problem)
+            _, _, dp, dq = joint_terms(jm, np.arange(1, n), np.zeros(n - 1))
+            k = jm.stiffness[:, None]
+            a_next[:-1] = ellbar * dp / k / ell[:-1, None]
+            a_prev[1:] = -ellbar * dq / k / ell[1:, None]
         scale = max(float(np.linalg.norm(b, axis=1).max()), float(np.linalg.norm(big_w)))
         if scale <= 0:
             scale = float(problem.material.bend_stiffness / ellbar**2 * 1e-12)
@@ -285,14 +374,20 @@ class _System:
             beta=beta,
             a_next=a_next,
             a_prev=a_prev,
-            inv_l=ellbar / ell,
+            axial=_axial_pieces(problem, axial_mode),
             force_scale=scale,
+            jm=jm,
         )
 
     @property
     def nz(self) -> int:
         """Number of unknowns ``[G (3(n-1)), U (3n), T (n-1)]``."""
         return 3 * (self.n - 1) + 3 * self.n + (self.n - 1 if self.twist else 0)
+
+    @property
+    def structure(self) -> tuple[int, bool, tuple[int, ...]]:
+        """What fixes the sparsity pattern: ``n``, twist, the non-axial pieces."""
+        return self.n, self.twist, tuple(int(i) for i in np.flatnonzero(~self.axial))
 
     def unpack(self, z: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
         """``G`` (n, 3) incl. ``G^{n-1} = 0``, ``U`` (n, 3), ``tau`` (n+1,) joint moments (N·m)."""
@@ -310,33 +405,25 @@ class _System:
         before = np.vstack([-self.W[None], g[:-1]])
         return before - g
 
-    def couple_groups(self, u: FloatArray, tau: FloatArray) -> FloatArray:
-        """Norm of ``(U_i, (τ_{i+1} - τ_i) / ℓ_i)`` per piece (N)."""
-        h = np.sum(u**2, axis=1)
-        if self.twist:
-            h = h + (np.diff(tau) / self.ell) ** 2
-        return np.sqrt(h)
-
     def residual_matrix(self) -> Any:
         """Sparse ``M`` (3n × nz) with rows ``r = M z - beta``."""
         import scipy.sparse as sp
 
-        rows, cols, vals = self._m_triplets()
+        rows, cols, vals = self.m_triplets()
         return sp.csr_matrix((vals, (rows, cols)), shape=(3 * self.n, self.nz))
 
-    def _m_triplets(self) -> tuple[np.ndarray, np.ndarray, FloatArray]:
-        """Row, column and value arrays of ``M`` (fixed structure for given ``n`` and twist)."""
+    def m_triplets(self) -> tuple[np.ndarray, np.ndarray, FloatArray]:
+        """Row, column and value arrays of ``M`` (a fixed structure for given ``n``, twist)."""
         n = self.n
         sk = skew(self.t) * 0.5  # (n, 3, 3)
         rows, cols, vals = [], [], []
         ii, aa, bb = np.meshgrid(np.arange(n), np.arange(3), np.arange(3), indexing="ij")
-        # G^{i-1} (i >= 1) and G^i (i <= n-2), each with [t^i]_× / 2.
+        # G^{i-1} (i >= 1) and G^i (i <= n-2), each with [t^i]_× / 2 (no diagonal: zero).
         for shift, sel in ((-1, (ii >= 1) & (aa != bb)), (0, (ii <= n - 2) & (aa != bb))):
             i, a, b = ii[sel], aa[sel], bb[sel]
             rows.append(3 * i + a)
             cols.append(3 * (i + shift) + b)
             vals.append(sk[i, a, b])
-        # U_i
         off_u = 3 * (n - 1)
         i3 = np.arange(3 * n)
         rows.append(i3)
@@ -345,15 +432,41 @@ class _System:
         if self.twist:
             off_t = off_u + 3 * n  # T_j, j = 1 .. n-1, at off_t + j - 1
             i, a = np.meshgrid(np.arange(n), np.arange(3), indexing="ij")
-            sel = i <= n - 2  # τ_{i+1} exists as an unknown
+            sel = i <= n - 2  # T_{i+1}
             rows.append(3 * i[sel] + a[sel])
             cols.append(off_t + i[sel])
             vals.append(self.a_next[i[sel], a[sel]])
-            sel = i >= 1  # τ_i
+            sel = i >= 1  # T_i
             rows.append(3 * i[sel] + a[sel])
             cols.append(off_t + i[sel] - 1)
             vals.append(-self.a_prev[i[sel], a[sel]])
         return np.concatenate(rows), np.concatenate(cols), np.concatenate(vals)
+
+
+def _probe_system(structure: tuple[int, bool, tuple[int, ...]]) -> _System:
+    """A system with generic (non-zero) data, for building sparsity patterns."""
+    n, twist, non_axial = structure
+    rng = np.random.default_rng(0)
+    t = rng.normal(size=(n, 3))
+    t /= np.linalg.norm(t, axis=1, keepdims=True)
+    axial = np.ones(n, dtype=bool)
+    axial[list(non_axial)] = False
+    a_prev = np.zeros_like(t)
+    a_prev[1:] = t[:-1]
+    return _System(
+        n=n,
+        twist=twist,
+        t=t,
+        ell=np.ones(n),
+        ellbar=1.0,
+        b=np.zeros((n, 3)),
+        W=np.zeros(3),
+        beta=np.zeros((n, 3)),
+        a_next=t.copy(),
+        a_prev=a_prev,
+        axial=axial,
+        force_scale=1.0,
+    )
 
 
 # --------------------------------------------------------------------------------------
@@ -361,7 +474,7 @@ class _System:
 # --------------------------------------------------------------------------------------
 @dataclass(frozen=True)
 class _PassResult:
-    """One solve: ``G`` (n, 3) with ``G^{n-1} = 0``, ``U`` (n, 3), joint moments ``tau``
+    """One solve: ``G`` (n, 3) with ``G^{n-1} = 0``, ``U`` (n, 3) (N), joint moments ``tau``
     (n+1,) in N·m, the outcome and the solver's statistics."""
 
     g: FloatArray
@@ -375,16 +488,18 @@ class _PassResult:
     iterations: int
 
 
-def _failed_pass(n: int, status: str) -> _PassResult:
+def _failed_pass(n: int, status: str, solve_time: float = 0.0) -> _PassResult:
     nan = np.full((n, 3), np.nan)
-    return _PassResult(nan, nan, np.full(n + 1, np.nan), False, False, status, math.nan, 0.0, 0)
+    return _PassResult(
+        nan, nan, np.full(n + 1, np.nan), False, False, status, math.nan, solve_time, 0
+    )
 
 
 # --------------------------------------------------------------------------------------
 # Backend 1: the CVXPY formulation
 # --------------------------------------------------------------------------------------
 class _CvxpyProgram:
-    """The program written in CVXPY for one rod size.
+    """The program written in CVXPY for one rod structure.
 
     ``data="parameters"``: every datum is a ``cp.Parameter`` (DPP): the problem is
     canonicalised once and re-solved for new rods.  ``data="constants"``: only the penalty
@@ -394,20 +509,21 @@ class _CvxpyProgram:
 
     def __init__(
         self,
-        n: int,
-        twist: bool,
+        structure: tuple[int, bool, tuple[int, ...]],
         penalty: str,
         solver: str,
         solver_options: Mapping[str, Any],
         data: str = "parameters",
     ) -> None:
-        self.n, self.twist, self.penalty, self.solver = n, twist, penalty, solver
+        self.structure = structure
+        self.n, self.twist, self.non_axial = structure
+        self.penalty, self.solver = penalty, solver
         self.options = {**_DEFAULT_SOLVER_OPTIONS.get(solver, {}), **dict(solver_options)}
         self.data = data
         self._problem: Any = None
         self._params: dict[str, Any] = {}
         self._vars: dict[str, Any] = {}
-        self._sys_id: int | None = None
+        self._sys: _System | None = None
         if data == "parameters":
             self._build(None)
 
@@ -415,79 +531,83 @@ class _CvxpyProgram:
         import cvxpy as cp
 
         n, twist = self.n, self.twist
+        values = _cvxpy_data(sys, self.non_axial) if sys is not None else {}
 
-        def datum(name: str, shape: tuple[int, ...], value: FloatArray | None) -> Any:
+        def datum(name: str, shape: tuple[int, ...]) -> Any:
             if sys is None:
                 p = cp.Parameter(shape, name=name)
                 self._params[name] = p
                 return p
-            return value
+            return values[name]
 
-        arrays = _cvxpy_data(sys) if sys is not None else {}
-        tp1 = datum("tp1", (n, 3), arrays.get("tp1"))
-        tp2 = datum("tp2", (n, 3), arrays.get("tp2"))
-        beta = datum("beta", (n, 3), arrays.get("beta"))
-        minus_w = datum("minus_w", (1, 3), arrays.get("minus_w"))
         lam_w = cp.Parameter(n, nonneg=True, name="lam_w")
         mu_w = cp.Parameter(n, nonneg=True, name="mu_w")
         self._params["lam_w"], self._params["mu_w"] = lam_w, mu_w
-
         g = cp.Variable((n - 1, 3), name="G")
         u = cp.Variable((n, 3), name="U")
+        # G^{-1} = -W as a variable fixed by a constraint: a parameter inside the norms would
+        # make the problem non-DPP (a parameter times a parameter-dependent expression).
+        g_before = cp.Variable((1, 3), name="G_before")
+        cons = [g_before == datum("minus_w", (1, 3))]
         zero = np.zeros((1, 3))
         gc = (cp.vstack([zero, g]) + cp.vstack([g, zero])) / 2.0
-        res = cp.multiply(tp1, gc[:, [2, 0, 1]]) - cp.multiply(tp2, gc[:, [1, 2, 0]]) + u - beta
-        jumps = cp.vstack([minus_w, g]) - cp.vstack([g, zero])
+        res = (
+            cp.multiply(datum("tp1", (n, 3)), gc[:, [2, 0, 1]])
+            - cp.multiply(datum("tp2", (n, 3)), gc[:, [1, 2, 0]])
+            + u
+            - datum("beta", (n, 3))
+        )
+        jumps = cp.vstack([g_before, g]) - cp.vstack([g, zero])
         self._vars = {"G": g, "U": u}
         if twist:
-            a_next = datum("a_next", (n, 3), arrays.get("a_next"))
-            a_prev = datum("a_prev", (n, 3), arrays.get("a_prev"))
-            inv_l = datum("inv_l", (n,), arrays.get("inv_l"))
             tv = cp.Variable(n - 1, name="T")
             tfull = cp.hstack([np.zeros(1), tv, np.zeros(1)])
             res = (
                 res
-                + cp.multiply(a_next, cp.reshape(tfull[1:], (n, 1), order="C"))
-                - cp.multiply(a_prev, cp.reshape(tfull[:-1], (n, 1), order="C"))
+                + cp.multiply(datum("a_next", (n, 3)), cp.reshape(tfull[1:], (n, 1), order="C"))
+                - cp.multiply(datum("a_prev", (n, 3)), cp.reshape(tfull[:-1], (n, 1), order="C"))
             )
-            dt = cp.multiply(inv_l, tfull[1:] - tfull[:-1])
-            groups = cp.hstack([u, cp.reshape(dt, (n, 1), order="C")])
             self._vars["T"] = tv
-        else:
-            groups = u
+        if self.non_axial:
+            idx = list(self.non_axial)
+            t_ax = datum("t_ax", (len(idx), 3))
+            cons.append(cp.sum(cp.multiply(t_ax, u[idx, :]), axis=1) == 0)
         if self.penalty == "group":
-            pen = lam_w @ cp.norm(jumps, 2, axis=1) + mu_w @ cp.norm(groups, 2, axis=1)
+            pen = lam_w @ cp.norm(jumps, 2, axis=1) + mu_w @ cp.norm(u, 2, axis=1)
         else:
-            pen = lam_w @ cp.sum(cp.abs(jumps), axis=1) + mu_w @ cp.sum(cp.abs(groups), axis=1)
-        self._problem = cp.Problem(cp.Minimize(cp.sum_squares(res) + pen))
+            pen = lam_w @ cp.sum(cp.abs(jumps), axis=1) + mu_w @ cp.sum(cp.abs(u), axis=1)
+        self._problem = cp.Problem(cp.Minimize(cp.sum_squares(res) + pen), cons)
 
     def solve(self, sys: _System, lam_w: FloatArray, mu_w: FloatArray) -> _PassResult:
         import cvxpy as cp
 
         if self.data == "parameters":
-            for name, value in _cvxpy_data(sys).items():
+            for name, value in _cvxpy_data(sys, self.non_axial).items():
                 if name in self._params:
                     self._params[name].value = value
-        elif self._sys_id != id(sys) or self._problem is None:
+        elif self._sys is not sys or self._problem is None:
             self._params = {}
             self._build(sys)
-            self._sys_id = id(sys)
+            self._sys = sys
         self._params["lam_w"].value = np.asarray(lam_w, dtype=np.float64)
         self._params["mu_w"].value = np.asarray(mu_w, dtype=np.float64)
         t0 = time.perf_counter()
         try:
-            self._problem.solve(solver=self.solver, warm_start=True, **self.options)
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")  # "inaccurate" is reported by the status
+                self._problem.solve(solver=self.solver, warm_start=True, **self.options)
         except cp.error.SolverError as exc:
-            return _failed_pass(self.n, f"solver_error: {exc}")
-        except (ValueError, ArithmeticError) as exc:
-            return _failed_pass(self.n, f"solver_error: {type(exc).__name__}: {exc}")
+            return _failed_pass(self.n, f"solver_error: {exc}", time.perf_counter() - t0)
+        except (ValueError, TypeError, ArithmeticError) as exc:
+            return _failed_pass(
+                self.n, f"solver_error: {type(exc).__name__}: {exc}", time.perf_counter() - t0
+            )
         elapsed = time.perf_counter() - t0
         status = str(self._problem.status)
         stats = self._problem.solver_stats
-        ok = status in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE)
         g_val = self._vars["G"].value
-        if not ok or g_val is None:
-            return _failed_pass(self.n, status)
+        if status not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE) or g_val is None:
+            return _failed_pass(self.n, status, elapsed)
         g = np.zeros((self.n, 3))
         g[:-1] = g_val
         u = np.asarray(self._vars["U"].value, dtype=np.float64)
@@ -507,7 +627,7 @@ class _CvxpyProgram:
         )
 
 
-def _cvxpy_data(sys: _System) -> dict[str, Any]:
+def _cvxpy_data(sys: _System, non_axial: tuple[int, ...]) -> dict[str, Any]:
     t = sys.t
     return {
         "tp1": t[:, [1, 2, 0]],
@@ -516,7 +636,7 @@ def _cvxpy_data(sys: _System) -> dict[str, Any]:
         "minus_w": -sys.W[None],
         "a_next": sys.a_next,
         "a_prev": sys.a_prev,
-        "inv_l": sys.inv_l,
+        "t_ax": t[list(non_axial)] if non_axial else np.zeros((0, 3)),
     }
 
 
@@ -527,103 +647,113 @@ class _ClarabelProgram:
     """The program assembled directly for Clarabel (``min ½xᵀPx + qᵀx, Ax + s = b, s ∈ K``).
 
     ``x = [z, r, e]``: ``z`` the unknowns of :class:`_System`, ``r`` the rows (``M z - r =
-    beta``, a zero cone) and ``e`` the epigraph variables of the penalties (one per group and
-    piece for ``"group"``: second-order cones; one per component for ``"l1"``: non-negative
-    cones).  ``P = 2I`` on ``r`` keeps the objective ``|r|² + penalty`` free of the constant
-    ``|beta|²`` (with ``P = 2MᵀM`` that constant dominates and the relative gap tolerance no
-    longer resolves the nearly exact fits of noise-free data).  The sparsity patterns depend
-    only on ``n``, the twist mode and the penalty, so a new rod refills values (Clarabel's
-    data update, no new symbolic factorisation).
+    beta``, a zero cone, with the no-axial-couple rows ``t^i·U_i = 0``) and ``e`` the epigraph
+    variables of the penalties (one per group and piece for ``"group"``: second-order cones;
+    one per component for ``"l1"``: non-negative cones).  ``P = 2I`` on ``r`` keeps the
+    objective ``|r|² + penalty`` free of the constant ``|beta|²`` (with ``P = 2MᵀM`` that
+    constant dominates and the relative gap tolerance no longer resolves the nearly exact fits
+    of noise-free data).  The sparsity pattern depends only on :attr:`_System.structure` and
+    the penalty, so a new rod refills values (Clarabel's data update: no new symbolic
+    factorisation).  Clarabel is an interior-point method: no warm start.
     """
 
     def __init__(
-        self, n: int, twist: bool, penalty: str, solver_options: Mapping[str, Any]
+        self,
+        structure: tuple[int, bool, tuple[int, ...]],
+        penalty: str,
+        solver_options: Mapping[str, Any],
     ) -> None:
         import clarabel
         import scipy.sparse as sp
 
-        self.n, self.twist, self.penalty = n, twist, penalty
+        self.structure = structure
+        n, _, non_axial = structure
+        self.n, self.penalty = n, penalty
         self._clarabel = clarabel
         settings = clarabel.DefaultSettings()
         settings.verbose = False
         settings.presolve_enable = False  # keeps the data-update path available
+        # Measured: iterative refinement costs ~35% of the solve time and does not change the
+        # solution at the default tolerances.
+        settings.iterative_refinement_enable = False
         for key, value in dict(solver_options).items():
             if not hasattr(settings, key):
                 raise ValueError(f"unknown Clarabel setting {key!r} in solver_options")
             setattr(settings, key, value)
         self.settings = settings
 
-        probe = _probe_system(n, twist)
-        m_rows, m_cols, _ = probe._m_triplets()
-        self._m_rows, self._m_cols = m_rows, m_cols
+        probe = _probe_system(structure)
+        m_rows, m_cols, _ = probe.m_triplets()
         nz = probe.nz
         self._nz = nz
-        gsz = 4 if twist else 3  # size of a couple group
-        self.gsz = gsz
-
-        # Cone rows: jump and couple groups as linear maps of z.
-        jr, jc, jv = self._jump_linear(n)  # d = D z + d0, row 3i + a
-        gr, gcol, gk = self._group_linear(n, twist)  # h = H z, row gsz*i + a
-        self._grp_kind, self._grp_piece = gk, gr // gsz
         nr = 3 * n
-        # Zero cone: s = beta - (M z - r) = 0.  "M": the entries of M (refilled).
-        rows: list[np.ndarray] = [m_rows, np.arange(nr)]
-        cols: list[np.ndarray] = [m_cols, nz + np.arange(nr)]
-        vals: list[FloatArray | str] = ["M", -np.ones(nr)]  # "grp"/"-grp": couple groups
-        cones: list[Any] = [clarabel.ZeroConeT(nr)]
+        off_u = 3 * (n - 1)
+        na = np.asarray(non_axial, dtype=np.int64)
+        self._non_axial = na
+        n_zero = nr + na.size
+        # Zero cone: s = beta - (M z - r) = 0 and s = -(t^i·U_i) = 0.  String entries are
+        # refilled per rod: "M" the entries of M, "T" the tangents of the non-axial pieces.
+        rows: list[np.ndarray] = [m_rows, np.arange(nr), np.repeat(nr + np.arange(na.size), 3)]
+        cols: list[np.ndarray] = [
+            m_cols,
+            nz + np.arange(nr),
+            (off_u + 3 * na[:, None] + np.arange(3)[None]).ravel(),
+        ]
+        vals: list[FloatArray | str] = ["M", -np.ones(nr), "T"]
+        cones: list[Any] = [clarabel.ZeroConeT(n_zero)]
         off_e = nz + nr
+        jr, jc, jv = self._jump_linear(n)  # d = D z + d0, row 3i + a
+        ur = np.arange(3 * n)  # U_i component a at row 3i + a, column off_u + 3i + a
+        uc = off_u + ur
         if penalty == "group":
             # [td_i; d_i] in SOC(4): s = b - A x with A = -[1; D_i], b = [0; d0_i].
-            rows += [nr + 4 * np.arange(n), nr + 4 * (jr // 3) + 1 + jr % 3]
+            base = n_zero
+            rows += [base + 4 * np.arange(n), base + 4 * (jr // 3) + 1 + jr % 3]
             cols += [off_e + np.arange(n), jc]
             vals += [-np.ones(n), -jv]
-            self._d0_rows = (nr + 4 * np.arange(n)[:, None] + 1 + np.arange(3)[None]).ravel()
-            base = nr + 4 * n
-            cones += [clarabel.SecondOrderConeT(4) for _ in range(n)]
-            # [tu_i; h_i] in SOC(gsz + 1).
-            rows += [base + (gsz + 1) * np.arange(n), base + (gsz + 1) * (gr // gsz) + 1 + gr % gsz]
-            cols += [off_e + n + np.arange(n), gcol]
-            vals += [-np.ones(n), "-grp"]
-            n_rows = base + (gsz + 1) * n
-            cones += [clarabel.SecondOrderConeT(gsz + 1) for _ in range(n)]
-            self._q_slices = (
-                (slice(off_e, off_e + n), 1),
-                (slice(off_e + n, off_e + 2 * n), 1),
-            )
+            self._d0_rows = (base + 4 * np.arange(n)[:, None] + 1 + np.arange(3)[None]).ravel()
+            base += 4 * n
+            # [tu_i; U_i] in SOC(4).
+            rows += [base + 4 * np.arange(n), base + 4 * (ur // 3) + 1 + ur % 3]
+            cols += [off_e + n + np.arange(n), uc]
+            vals += [-np.ones(n), -np.ones(3 * n)]
+            n_rows = base + 4 * n
+            cones += [clarabel.SecondOrderConeT(4) for _ in range(2 * n)]
+            self._q_slices = ((slice(off_e, off_e + n), 1), (slice(off_e + n, off_e + 2 * n), 1))
             n_x = off_e + 2 * n
         else:
-            k = gsz * n
             vd = off_e + np.arange(3 * n)
-            vu = off_e + 3 * n + np.arange(k)
-            # vd - d >= 0, vd + d >= 0, vu - h >= 0, vu + h >= 0 (non-negative cone).
-            rows += [nr + jr, nr + np.arange(3 * n), nr + 3 * n + jr, nr + 3 * n + np.arange(3 * n)]
+            vu = off_e + 3 * n + np.arange(3 * n)
+            # vd - d >= 0, vd + d >= 0, vu - U >= 0, vu + U >= 0 (one non-negative cone).
+            base = n_zero
+            rows += [base + jr, base + ur, base + 3 * n + jr, base + 3 * n + ur]
             cols += [jc, vd, jc, vd]
             vals += [jv, -np.ones(3 * n), -jv, -np.ones(3 * n)]
-            self._d0_rows = np.stack([nr + np.arange(3 * n), nr + 3 * n + np.arange(3 * n)])
-            base = nr + 6 * n
-            rows += [base + gr, base + np.arange(k), base + k + gr, base + k + np.arange(k)]
-            cols += [gcol, vu, gcol, vu]
-            vals += ["grp", -np.ones(k), "-grp", -np.ones(k)]
-            n_rows = base + 2 * k
-            cones.append(clarabel.NonnegativeConeT(n_rows - nr))
+            self._d0_rows = np.stack([base + ur, base + 3 * n + ur])
+            base += 6 * n
+            rows += [base + ur, base + ur, base + 3 * n + ur, base + 3 * n + ur]
+            cols += [uc, vu, uc, vu]
+            vals += [np.ones(3 * n), -np.ones(3 * n), -np.ones(3 * n), -np.ones(3 * n)]
+            n_rows = base + 6 * n
+            cones.append(clarabel.NonnegativeConeT(12 * n))
             self._q_slices = (
                 (slice(off_e, off_e + 3 * n), 3),
-                (slice(off_e + 3 * n, off_e + 3 * n + k), gsz),
+                (slice(off_e + 3 * n, off_e + 6 * n), 3),
             )
-            n_x = off_e + 3 * n + k
+            n_x = off_e + 6 * n
         self._cones = cones
         self._vals = vals
         self._n_x, self._n_rows = n_x, n_rows
         a_rows, a_cols = np.concatenate(rows), np.concatenate(cols)
         ids = np.arange(1, a_rows.size + 1, dtype=np.float64)
         self._a = sp.csc_matrix((ids, (a_rows, a_cols)), shape=(n_rows, n_x))
+        if self._a.nnz != a_rows.size:
+            raise RuntimeError("duplicate entries in the conic assembly")
+        self._a_perm = self._a.data.astype(np.int64) - 1
         p_diag = np.zeros(n_x)
         p_diag[nz : nz + nr] = 2.0
         self._p = sp.csc_matrix(sp.diags(p_diag))
         self._p.eliminate_zeros()
-        if self._a.nnz != a_rows.size:
-            raise RuntimeError("duplicate entries in the conic assembly")
-        self._a_perm = self._a.data.astype(np.int64) - 1
         self._solver: Any = None
 
     @staticmethod
@@ -641,39 +771,17 @@ class _ClarabelProgram:
             vals.append(-np.ones(n - 1))
         return np.concatenate(rows), np.concatenate(cols), np.concatenate(vals)
 
-    @staticmethod
-    def _group_linear(n: int, twist: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Rows (blocks of ``gsz``), columns and kinds (0: ``U``, ±1: ``±T``) of the couple
-        groups ``h_i = (U_i, ℓ̄/ℓ_i (T_{i+1} - T_i))``."""
-        gsz = 4 if twist else 3
-        off_u = 3 * (n - 1)
-        rows, cols, kinds = [], [], []
-        for a in range(3):
-            rows.append(gsz * np.arange(n) + a)
-            cols.append(off_u + 3 * np.arange(n) + a)
-            kinds.append(np.zeros(n, dtype=np.int64))
-        if twist:
-            off_t = off_u + 3 * n
-            i = np.arange(0, n - 1)  # +T_{i+1}
-            rows.append(gsz * i + 3)
-            cols.append(off_t + i)
-            kinds.append(np.ones(n - 1, dtype=np.int64))
-            i = np.arange(1, n)  # -T_i
-            rows.append(gsz * i + 3)
-            cols.append(off_t + i - 1)
-            kinds.append(-np.ones(n - 1, dtype=np.int64))
-        return np.concatenate(rows), np.concatenate(cols), np.concatenate(kinds)
-
     def _data(
         self, sys: _System, lam_w: FloatArray, mu_w: FloatArray
     ) -> tuple[FloatArray, FloatArray, FloatArray]:
         """``q``, ``A.data`` and ``b`` for one rod and one set of weights."""
-        _, _, m_vals = sys._m_triplets()
+        if sys.structure != self.structure:
+            raise ValueError(f"rod structure {sys.structure} does not match {self.structure}")
+        _, _, m_vals = sys.m_triplets()
         q = np.zeros(self._n_x)
         for (sl, rep), w in zip(self._q_slices, (lam_w, mu_w), strict=True):
             q[sl] = np.repeat(w, rep)
-        grp = np.where(self._grp_kind == 0, 1.0, self._grp_kind * sys.inv_l[self._grp_piece])
-        sub = {"M": m_vals, "grp": grp, "-grp": -grp}
+        sub = {"M": m_vals, "T": -sys.t[self._non_axial].ravel()}
         parts = [sub[v] if isinstance(v, str) else v for v in self._vals]
         av = np.concatenate(parts)[self._a_perm]
         b = np.zeros(self._n_rows)
@@ -699,70 +807,42 @@ class _ClarabelProgram:
             else:
                 self._solver.update(q=q, A=av, b=b)
             sol = self._solver.solve()
-        except Exception as exc:  # Clarabel raises plain Exception on bad data
+        except Exception as exc:  # Clarabel raises a plain Exception on bad data
             self._solver = None
-            return _failed_pass(self.n, f"solver_error: {type(exc).__name__}: {exc}")
+            return _failed_pass(
+                self.n, f"solver_error: {type(exc).__name__}: {exc}", time.perf_counter() - t0
+            )
         elapsed = time.perf_counter() - t0
         status = str(sol.status)
         accurate = status == "Solved"
         if not (accurate or status == "AlmostSolved"):
             self._solver = None
-            return _failed_pass(self.n, status)
-        z = np.asarray(sol.x)[: self._nz]
-        g, u, tau = sys.unpack(z)
-        objective = float(sol.obj_val)
+            return _failed_pass(self.n, status, elapsed)
+        g, u, tau = sys.unpack(np.asarray(sol.x)[: self._nz])
         return _PassResult(
-            g, u, tau, True, accurate, status, objective, elapsed, int(sol.iterations)
+            g, u, tau, True, accurate, status, float(sol.obj_val), elapsed, int(sol.iterations)
         )
 
 
-def _probe_system(n: int, twist: bool) -> _System:
-    """A system with generic (non-zero) data, for building sparsity patterns."""
-    rng = np.random.default_rng(0)
-    t = rng.normal(size=(n, 3))
-    t /= np.linalg.norm(t, axis=1, keepdims=True)
-    ell = np.ones(n)
-    a_prev = np.zeros_like(t)
-    a_prev[1:] = t[:-1]
-    return _System(
-        n=n,
-        twist=twist,
-        t=t,
-        ell=ell,
-        ellbar=1.0,
-        b=np.zeros((n, 3)),
-        W=np.zeros(3),
-        beta=np.zeros((n, 3)),
-        a_next=t.copy(),
-        a_prev=a_prev,
-        inv_l=ell.copy(),
-        force_scale=1.0,
-    )
-
-
 # --------------------------------------------------------------------------------------
-# Noise level and the refit of undisturbed runs (numpy)
+# Noise level
 # --------------------------------------------------------------------------------------
-def _row_blocks(sys: _System) -> FloatArray:
-    """Per-piece blocks ``A_i`` (n, 3, p) of a run's unknowns ``[G, T]`` (T: scaled twist)."""
-    p = 4 if sys.twist else 3
-    a = np.zeros((sys.n, 3, p))
-    a[:, :, :3] = skew(sys.t)
-    if sys.twist:
-        a[:, :, 3] = sys.a_next - sys.a_prev
-    return a
-
-
-def _window_sigma(sys: _System, blocks: FloatArray) -> float:
+def _window_sigma(sys: _System) -> float:
     """Row noise σ (N) from the least-squares residuals of all three-piece windows.
 
-    The ``_WINDOW_PERCENTILE`` percentile of the window residual sums of squares divided by the
-    same percentile of ``χ²`` with ``9 - p`` degrees of freedom: windows that straddle a
-    contact (large residuals) do not move a low percentile.
+    Each window has one ``G`` (and, positions only, one twist moment): the
+    ``_WINDOW_PERCENTILE`` percentile of the window residual sums of squares divided by the
+    same percentile of ``χ²`` with ``9 - p`` degrees of freedom, times ``_WINDOW_FACTOR``.
+    Windows that straddle a contact (large residuals) do not move a low percentile.
     """
     from scipy.stats import chi2
 
-    n, p = sys.n, blocks.shape[2]
+    n = sys.n
+    p = 4 if sys.twist else 3
+    blocks = np.zeros((n, 3, p))
+    blocks[:, :, :3] = skew(sys.t)
+    if sys.twist:
+        blocks[:, :, 3] = sys.a_next - sys.a_prev
     ata = np.einsum("nkp,nkq->npq", blocks, blocks)
     atb = np.einsum("nkp,nk->np", blocks, sys.b)
     nw = ata[:-2] + ata[1:-1] + ata[2:]
@@ -772,65 +852,191 @@ def _window_sigma(sys: _System, blocks: FloatArray) -> float:
     for k in range(3):
         r = np.einsum("nkp,np->nk", blocks[k : n - 2 + k], x) - sys.b[k : n - 2 + k]
         rss += np.sum(r**2, axis=1)
-    dof = 9 - p
     q = float(np.percentile(rss, _WINDOW_PERCENTILE))
-    return math.sqrt(max(q, 0.0) / float(chi2.ppf(_WINDOW_PERCENTILE / 100.0, dof)))
+    ref = float(chi2.ppf(_WINDOW_PERCENTILE / 100.0, 9 - p))
+    return _WINDOW_FACTOR * math.sqrt(max(q, 0.0) / ref)
 
 
-def _noise_level(
-    problem: Problem, sys: _System, settings: ConvexSettings, blocks: FloatArray
-) -> tuple[float, str]:
+def _noise_level(problem: Problem, sys: _System, settings: ConvexSettings) -> tuple[float, str]:
     """Row noise σ (N) and where it came from (module docstring, "Regularisation")."""
     floor = _SIGMA_FLOOR * sys.force_scale
     if settings.torque_noise is not None:
         return max(settings.torque_noise / sys.ellbar, floor), "torque_noise"
+    data = _window_sigma(sys) if sys.n - 2 >= _MIN_NOISE_WINDOWS else 0.0
     if problem.noise is not None:
         sigma_c = problem.material.bend_stiffness * math.sqrt(6.0) * problem.noise / sys.ellbar**2
-        return max(sigma_c / sys.ellbar, floor), "noise"
-    return max(_window_sigma(sys, blocks), floor), "data"
+        raw = sigma_c / sys.ellbar
+        if _NOISE_MODE == "floor" and _SMOOTHED_FRACTION * raw > data:
+            return max(_SMOOTHED_FRACTION * raw, floor), "noise"
+        if _NOISE_MODE == "cap" and raw < data:
+            return max(raw, floor), "noise"
+    return max(data, floor), "data"
 
 
+# --------------------------------------------------------------------------------------
+# Refit on a support: runs (independent) and, positions only, runs with the twist (joint)
+# --------------------------------------------------------------------------------------
 class _RunFitter:
-    """Unpenalised least-squares force (and twist moment) of undisturbed runs, cached.
+    """Unpenalised least-squares force of undisturbed runs, cached.
 
-    A run ``k .. l`` has one ``G`` (and one scaled twist moment ``T``) for all its pieces;
-    a run containing piece 0 has ``G = -W`` and one containing piece ``n-1`` has ``G = 0``,
-    both with zero twist (free ends carry no twist moment).
+    A run ``k .. l`` has one ``G`` for all its pieces (rows ``[t^i]_× G = b^i``); a run
+    containing piece 0 has ``G = -W`` and one containing piece ``n-1`` has ``G = 0``.
     """
 
-    def __init__(self, sys: _System, blocks: FloatArray) -> None:
+    def __init__(self, sys: _System, b: FloatArray) -> None:
         self.sys = sys
-        self.blocks = blocks
-        self.p = blocks.shape[2]
+        self.b = b
+        self.blocks = skew(sys.t)
         self._cache: dict[tuple[int, int], tuple[FloatArray, float, int]] = {}
 
-    def fixed(self, k: int, l: int) -> FloatArray | None:
-        if k == 0:
-            return np.concatenate([-self.sys.W, np.zeros(self.p - 3)])
-        if l == self.sys.n - 1:
-            return np.zeros(self.p)
-        return None
-
     def fit(self, k: int, l: int) -> tuple[FloatArray, float, int]:
-        """``(x, rss, free parameters)`` of run ``k .. l``; ``x = [G (N), T (N)]``."""
+        """``(G, rss, free parameters)`` of run ``k .. l`` (N, N², count)."""
         key = (k, l)
         hit = self._cache.get(key)
         if hit is not None:
             return hit
-        a = self.blocks[k : l + 1].reshape(-1, self.p)
-        b = self.sys.b[k : l + 1].ravel()
-        if k == 0 and l == self.sys.n - 1:
-            out = (np.zeros(self.p), math.inf, 0)
+        n = self.sys.n
+        a = self.blocks[k : l + 1].reshape(-1, 3)
+        b = self.b[k : l + 1].ravel()
+        if k == 0 and l == n - 1:
+            out = (np.zeros(3), math.inf, 0)
         else:
-            x = self.fixed(k, l)
             npar = 0
-            if x is None:
+            if k == 0:
+                x = -self.sys.W
+            elif l == n - 1:
+                x = np.zeros(3)
+            else:
                 x = np.linalg.lstsq(a, b, rcond=None)[0]
-                npar = self.p
+                npar = 3
             r = a @ x - b
             out = (x, float(r @ r), npar)
         self._cache[key] = out
         return out
+
+
+@dataclass(frozen=True)
+class _TwistFit:
+    """Joint refit with the twist: run forces, angles (rad), couples (N·m), rows' rhs (N)."""
+
+    forces: list[FloatArray]
+    angles: FloatArray
+    couples: FloatArray
+    b: FloatArray
+    iterations: int
+    converged: bool
+
+
+def _twist_refit(
+    problem: Problem, sys: _System, mask: np.ndarray, psi0: FloatArray, exact: bool
+) -> _TwistFit:
+    """Least squares on a support with the twist angle of every joint (positions only).
+
+    Unknowns: ``G`` of every interior run, the twist angle ``ψ_j`` of every joint, and the
+    couple slack of every disturbed piece (tangential component only on ``axial`` pieces).
+    Rows: all pieces.  ``exact``: Gauss-Newton on ``ψ`` with the model's couples
+    (:func:`ds2f_opt.solvers.twist.joint_terms`), else one linear step from ``psi0``.
+    """
+    import scipy.sparse as sp
+    import scipy.sparse.linalg as spla
+
+    from .twist import joint_terms
+
+    jm = sys.jm
+    n = sys.n
+    ell = sys.ell
+    t = sys.t
+    joints = np.arange(1, n)
+    runs = runs_from_mask(~mask)
+    # Column layout: G of interior runs, then s_j = k_j δψ_j / ℓ̄ (N), then slacks.
+    col = 0
+    g_cols: list[int | None] = []
+    fixed_rows = np.zeros((n, 3))
+    sk = skew(t)
+    run_of = np.full(n, -1)
+    for r, (k, l) in enumerate(runs):
+        run_of[k : l + 1] = r
+        if k == 0 and l < n - 1:
+            fixed_rows[k : l + 1] = sk[k : l + 1] @ -sys.W
+            g_cols.append(None)
+        elif l == n - 1:
+            g_cols.append(None)
+        else:
+            g_cols.append(col)
+            col += 3
+    off_s = col
+    col += n - 1
+    slack: list[tuple[int, FloatArray]] = []  # (piece, basis (3, m))
+    for i in np.flatnonzero(mask):
+        if sys.axial[i]:
+            basis = np.eye(3)
+        else:
+            ref = np.eye(3)[int(np.argmin(np.abs(t[i])))]
+            n1 = np.cross(t[i], ref)
+            n1 /= np.linalg.norm(n1)
+            basis = np.stack([n1, np.cross(t[i], n1)], axis=1)
+        slack.append((int(i), basis))
+    off_u = col
+    col += sum(bs.shape[1] for _, bs in slack)
+    ncol = col
+    psi = np.array(psi0, dtype=np.float64)
+    k_j = jm.stiffness
+    forces: list[FloatArray] = []
+    converged = not exact
+    iterations = 0
+    for iterations in range(1, (_TWIST_ITERATIONS if exact else 1) + 1):  # noqa: B007
+        p_, q_, dp, dq = joint_terms(jm, joints, psi)
+        c = jm.base.copy()
+        c[:-1] += p_
+        c[1:] += q_
+        b = -(c + jm.gravity_term) / ell[:, None]
+        a = np.zeros((3 * n, ncol))
+        for i in range(n):
+            r = run_of[i]
+            if r >= 0 and g_cols[r] is not None:
+                a[3 * i : 3 * i + 3, g_cols[r] : g_cols[r] + 3] = sk[i]
+        scale_prev = sys.ellbar / k_j  # δψ_j = s_j ℓ̄ / k_j
+        for j in range(1, n):
+            a[3 * (j - 1) : 3 * j, off_s + j - 1] = dp[j - 1] * scale_prev[j - 1] / ell[j - 1]
+            a[3 * j : 3 * j + 3, off_s + j - 1] = dq[j - 1] * scale_prev[j - 1] / ell[j]
+        c0 = off_u
+        for i, basis in slack:
+            a[3 * i : 3 * i + 3, c0 : c0 + basis.shape[1]] = basis
+            c0 += basis.shape[1]
+        y = (b - fixed_rows).ravel()
+        if n <= 400:
+            x = np.linalg.lstsq(a, y, rcond=None)[0]
+        else:
+            am = sp.csr_matrix(a)
+            h = (am.T @ am).tocsc()
+            h = h + sp.identity(ncol, format="csc") * (1e-14 * h.diagonal().max())
+            x = spla.spsolve(h, am.T @ y)
+        dpsi = x[off_s : off_s + n - 1] * scale_prev
+        forces = []
+        for r, (k, _) in enumerate(runs):
+            gc = g_cols[r]
+            if gc is not None:
+                forces.append(x[gc : gc + 3].copy())
+            elif k == 0:
+                forces.append(-sys.W.copy())
+            else:
+                forces.append(np.zeros(3))
+        psi = psi + dpsi
+        if exact and float(np.abs(dpsi).max(initial=0.0)) < 1e-12:
+            converged = True
+            break
+    if exact:
+        p_, q_, _, _ = joint_terms(jm, joints, psi)
+        couples = jm.base.copy()
+        couples[:-1] += p_
+        couples[1:] += q_
+    else:
+        # Linearised couples about psi0.
+        couples = c.copy()
+        couples[:-1] += dp * dpsi[:, None]
+        couples[1:] += dq * dpsi[:, None]
+    b = -(couples + jm.gravity_term) / ell[:, None]
+    return _TwistFit(forces, psi, couples, b, iterations, converged)
 
 
 def _merge_short_runs(mask: np.ndarray, min_run: int = 2) -> np.ndarray:
@@ -853,52 +1059,70 @@ def _chi2_quantiles(max_df: int, level: float) -> FloatArray:
 def _cleanup(
     mask: np.ndarray, fitter: _RunFitter, sigma: float, clamps: np.ndarray
 ) -> tuple[np.ndarray, int]:
-    """Greedy clean-up: drop support pieces while the runs they rejoin still fit.
+    """Greedy clean-up of the support: simpler supports while the runs still fit.
 
-    Candidates: the first or last piece of a disturbed section, or a whole section (never a
-    known clamp piece).  Dropping re-admits ``3·k`` balance rows and changes the runs' free
-    parameters; the candidate is acceptable when the rise of the residual sum of squares is
-    within the ``1 - _DROP_LEVEL`` quantile of ``σ² χ²`` with that many degrees of freedom.
-    The most acceptable candidate (smallest ratio to its quantile) is applied, and so on.
+    Moves (never touching a known clamp piece): drop the first or last piece of a disturbed
+    section; drop a whole section; carve an undisturbed stretch of >= 2 pieces out of a
+    section of at most ``_MAX_CARVE`` pieces; replace two sections at most ``_MAX_MERGE_GAP``
+    pieces apart by one piece between them (a contact whose smoothed kink looks like two).
+    A move changes the balance rows in the runs and the runs' free parameters; it is
+    acceptable when the rise of the residual sum of squares stays within the
+    ``1 - _DROP_LEVEL`` quantile of ``σ² χ²`` with ``df = 3 Δrows + Δ(free parameters removed)``
+    degrees of freedom (a likelihood-ratio test of the nested model).  The most acceptable move
+    (smallest ratio to its quantile) is applied, and so on until none is acceptable.
     """
     n = mask.size
     sigma2 = sigma**2
     quant = _chi2_quantiles(3 * n + 8, _DROP_LEVEL)
     mask = _merge_short_runs(mask)
+
+    def score(m: np.ndarray) -> tuple[float, int, int]:
+        rss, rows, npar = 0.0, 0, 0
+        for k, l in runs_from_mask(~m):
+            _, r, p = fitter.fit(k, l)
+            rss += r
+            rows += l - k + 1
+            npar += p
+        return rss, rows, npar
+
     drops = 0
     while True:
-        runs = runs_from_mask(~mask)
-        fits = {r: fitter.fit(*r) for r in runs}
-        best: tuple[float, np.ndarray] | None = None
-        for s, e in runs_from_mask(mask):
-            cands: list[list[int]] = []
+        cur = score(mask)
+        sections = runs_from_mask(mask)
+        cands: list[np.ndarray] = []
+
+        def add(pieces_off: Iterable[int], pieces_on: Iterable[int] = ()) -> None:
+            new = mask.copy()
+            new[list(pieces_off)] = False
+            new[list(pieces_on)] = True
+            cands.append(new)
+
+        for s, e in sections:
             if e > s and not clamps[s]:
-                cands.append([s])
+                add([s])
             if e > s and not clamps[e]:
-                cands.append([e])
+                add([e])
             if not clamps[s : e + 1].any():
-                cands.append(list(range(s, e + 1)))
-            for drop in cands:
-                new = mask.copy()
-                new[drop] = False
-                lo, hi = drop[0], drop[-1]
-                # The new run containing the dropped pieces, and the old runs inside it.
-                k = lo
-                while k > 0 and not new[k - 1]:
-                    k -= 1
-                l = hi
-                while l < n - 1 and not new[l + 1]:
-                    l += 1
-                _, rss_new, p_new = fitter.fit(k, l)
-                old = [r for r in runs if r[0] >= k and r[1] <= l]
-                rss_old = sum(fits[r][1] for r in old)
-                p_old = sum(fits[r][2] for r in old)
-                df = 3 * len(drop) + p_old - p_new
-                if not math.isfinite(rss_new) or df <= 0:
-                    continue
-                ratio = max(rss_new - rss_old, 0.0) / sigma2 / quant[min(df, quant.size) - 1]
-                if ratio <= 1.0 and (best is None or ratio < best[0]):
-                    best = (ratio, new)
+                add(range(s, e + 1))
+            for a in range(s + 1, e - 1 if e - s < _MAX_CARVE else s + 1):
+                for b in range(a + 1, e):
+                    if not clamps[a : b + 1].any():
+                        add(range(a, b + 1))
+        for (s1, e1), (s2, e2) in zip(sections[:-1], sections[1:], strict=True):
+            if s2 - e1 - 1 <= _MAX_MERGE_GAP and not clamps[s1 : e2 + 1].any():
+                for p in range(s1, e2 + 1):
+                    add(range(s1, e2 + 1), [p])
+        best: tuple[float, np.ndarray] | None = None
+        for new in cands:
+            if (new == mask).all() or _merge_short_runs(new).sum() != new.sum():
+                continue
+            rss, rows, npar = score(new)
+            df = 3 * (rows - cur[1]) + (cur[2] - npar)
+            if not math.isfinite(rss) or df <= 0:
+                continue
+            ratio = max(rss - cur[0], 0.0) / sigma2 / quant[min(df, quant.size) - 1]
+            if ratio <= 1.0 and (best is None or ratio < best[0]):
+                best = (ratio, new)
         if best is None:
             return mask, drops
         mask = best[1]
@@ -908,26 +1132,34 @@ def _cleanup(
 # --------------------------------------------------------------------------------------
 # The pipeline
 # --------------------------------------------------------------------------------------
-def _make_program(n: int, twist: bool, settings: ConvexSettings, data: str) -> Any:
+def _make_program(
+    structure: tuple[int, bool, tuple[int, ...]], settings: ConvexSettings, data: str
+) -> Any:
     if settings.backend == "clarabel":
-        return _ClarabelProgram(n, twist, settings.penalty, settings.solver_options)
-    return _CvxpyProgram(n, twist, settings.penalty, settings.solver, settings.solver_options, data)
-
-
-def _failure(problem: Problem, code: str, message: str, diagnostics: dict[str, Any]) -> Estimate:
-    return build_estimate(
-        problem, [], method="convex", status=Status(False, code, message), diagnostics=diagnostics
+        return _ClarabelProgram(structure, settings.penalty, settings.solver_options)
+    return _CvxpyProgram(
+        structure, settings.penalty, settings.solver, settings.solver_options, data
     )
 
 
-def _run(problem: Problem, settings: ConvexSettings, program: Any) -> Estimate:
+def _solve_unit(program: Any, sys: _System, lam: FloatArray, mu: FloatArray) -> _PassResult:
+    """One pass on the system divided by its force scale (the program is homogeneous of
+    degree one in ``b, W, λ, μ``), so that the solver's tolerances do not depend on units:
+    loads of 1e-9 N and of 1e9 N are solved alike."""
+    s = sys.force_scale
+    unit = dataclasses.replace(sys, b=sys.b / s, W=sys.W / s, beta=sys.beta / s, force_scale=1.0)
+    res = program.solve(unit, lam / s, mu / s)
+    return dataclasses.replace(
+        res, g=res.g * s, u=res.u * s, tau=res.tau * s, objective=res.objective * s * s
+    )
+
+
+def _run(problem: Problem, settings: ConvexSettings, program: Any, sys: _System) -> Estimate:
     """The whole method on one problem (module docstring, "Pipeline")."""
-    sys = _System.from_problem(problem)
     n = sys.n
-    blocks = _row_blocks(sys)
     clamps = np.zeros(n, dtype=bool)
     clamps[list(problem.clamps)] = True
-    sigma, source = _noise_level(problem, sys, settings, blocks)
+    sigma, source = _noise_level(problem, sys, settings)
     lam = settings.lam if settings.lam is not None else settings.alpha * 2.0 * sigma * math.sqrt(n)
     mu = (
         settings.mu
@@ -949,76 +1181,85 @@ def _run(problem: Problem, settings: ConvexSettings, program: Any) -> Estimate:
     }
     eps = max(3.0 * sigma, 1e-3 * sys.force_scale)
     lam_w, mu_w = base_l, base_m
-    solve_time, iterations, passes = 0.0, 0, 0
-    res: _PassResult | None = None
+    solve_time, iterations = 0.0, 0
+    res = _failed_pass(n, "not run")
     for k in range(settings.reweight + 1):
-        res = program.solve(sys, lam_w, mu_w)
-        passes += 1
+        res = _solve_unit(program, sys, lam_w, mu_w)
         solve_time += res.solve_time
         iterations += res.iterations
+        diag.update(
+            solver_status=res.status, passes=k + 1, solve_time_s=solve_time, iterations=iterations
+        )
         if not res.ok:
-            diag.update(
-                solver_status=res.status,
-                passes=passes,
-                solve_time_s=solve_time,
-                iterations=iterations,
-            )
-            return _failure(problem, "solver_failed", f"{settings.solver}: {res.status}", diag)
+            status = Status(False, "solver_failed", f"{settings.solver}: {res.status}")
+            return build_estimate(problem, [], method="convex", status=status, diagnostics=diag)
         if k < settings.reweight:
             d = np.linalg.norm(sys.jumps(res.g), axis=1)
-            h = sys.couple_groups(res.u, res.tau)
+            h = np.linalg.norm(res.u, axis=1)
             lam_w = base_l * eps / (d + eps)
             mu_w = base_m * eps / (h + eps)
-    assert res is not None
-    diag.update(
-        solver_status=res.status,
-        objective=res.objective,
-        passes=passes,
-        solve_time_s=solve_time,
-        iterations=iterations,
-    )
+    diag["objective"] = res.objective
     d = np.linalg.norm(sys.jumps(res.g), axis=1)
-    h = sys.couple_groups(res.u, res.tau)
+    h = np.linalg.norm(res.u, axis=1)
     thr = max(settings.support_tol * sys.force_scale, sigma)
     mask = (d > thr) | (h > thr) | clamps
     diag["support_convex"] = int(mask.sum())
-    fitter = _RunFitter(sys, blocks)
-    if settings.refit and settings.cleanup:
-        mask, drops = _cleanup(mask, fitter, sigma, clamps)
-        diag["cleanup_drops"] = drops
-    elif settings.refit:
-        mask = _merge_short_runs(mask)
-    diag["support_final"] = int(mask.sum())
 
-    runs: list[Run] = []
-    tau_joint = np.full(n + 1, np.nan)
-    tau_joint[0] = tau_joint[n] = 0.0
-    for k, l in runs_from_mask(~mask):
-        if settings.refit:
-            x, _, _ = fitter.fit(k, l)
-            if not np.all(np.isfinite(x)):
-                continue
-            force = x[:3]
-            tau_run = x[3] * sys.ellbar if sys.twist else 0.0
-        else:
-            force = res.g[k : l + 1].mean(axis=0) if l < n - 1 else np.zeros(3)
-            if k == 0:
-                force = -sys.W
-            tau_run = float(res.tau[k : l + 2].mean()) if sys.twist else 0.0
-        runs.append(Run(k, l, np.asarray(force, dtype=np.float64)))
-        tau_joint[k : l + 2] = tau_run
     couples = problem.couples
     twist_angles = None
-    if sys.twist:
-        tau_joint = _fill_gaps(tau_joint)
-        t = sys.t
-        c_tw = tau_joint[1:, None] * t
-        c_tw[1:] -= tau_joint[1:n, None] * t[:-1]
-        couples = problem.couples + c_tw
-        twist_angles = tau_joint[1:n] * sys.ell[:-1] / problem.material.twist_stiffness
+    runs: list[Run] = []
+    if settings.refit:
+        exact = settings.twist_method == "exact"
+        b_fit = sys.b
+        psi = np.zeros(n - 1)
+        if sys.twist:
+            mask = _merge_short_runs(mask)
+            tf = _twist_refit(problem, sys, mask, psi, exact)
+            b_fit, psi = tf.b, tf.angles
+        if settings.cleanup:
+            mask, drops = _cleanup(mask, _RunFitter(sys, b_fit), sigma, clamps)
+            diag["cleanup_drops"] = drops
+        else:
+            mask = _merge_short_runs(mask)
+        pairs = runs_from_mask(~mask)
+        if sys.twist:
+            tf = _twist_refit(problem, sys, mask, psi if exact else np.zeros(n - 1), exact)
+            forces = tf.forces
+            couples, twist_angles = tf.couples, tf.angles
+            diag["twist_iterations"] = tf.iterations
+            diag["twist_converged"] = tf.converged
+        else:
+            fitter = _RunFitter(sys, sys.b)
+            forces = [fitter.fit(k, l)[0] for k, l in pairs]
+        runs = [
+            Run(k, l, np.asarray(f, dtype=np.float64))
+            for (k, l), f in zip(pairs, forces, strict=True)
+        ]
+    else:
+        for k, l in runs_from_mask(~mask):
+            force = (
+                -sys.W if k == 0 else (np.zeros(3) if l == n - 1 else res.g[k : l + 1].mean(axis=0))
+            )
+            runs.append(Run(k, l, np.asarray(force, dtype=np.float64)))
+        if sys.twist:
+            tj = res.tau[1:n]
+            couples = problem.couples.copy()
+            couples[:-1] += (sys.a_next[:-1] * sys.ell[:-1, None] / sys.ellbar) * tj[:, None]
+            couples[1:] -= (sys.a_prev[1:] * sys.ell[1:, None] / sys.ellbar) * tj[:, None]
+            twist_angles = tj / sys.jm.stiffness
+    diag["support_final"] = int(mask.sum())
     status = None
     if not res.accurate:
         status = Status(False, "inaccurate", f"{settings.solver}: {res.status}")
+    elif source == "data" and sigma > _MAX_DATA_SIGMA * max(
+        sys.force_scale, rounding_force(problem)
+    ):
+        status = Status(
+            False,
+            "inaccurate",
+            f"the noise level estimated from the data is {sigma / sys.force_scale:.2g} of the "
+            "force scale: most windows are disturbed or the shape is noisy (pass noise=)",
+        )
     est = build_estimate(
         problem,
         runs,
@@ -1029,19 +1270,8 @@ def _run(problem: Problem, settings: ConvexSettings, program: Any) -> Estimate:
         twist_angles=twist_angles,
         diagnostics=diag,
     )
-    if "min_run_conditioning" in est.diagnostics:
-        diag["conditioning"] = est.diagnostics["min_run_conditioning"]
-    return est
-
-
-def _fill_gaps(values: FloatArray) -> FloatArray:
-    """Linear interpolation over NaN entries (joints inside disturbed sections)."""
-    out = values.copy()
-    bad = ~np.isfinite(out)
-    if bad.any():
-        idx = np.arange(out.size)
-        out[bad] = np.interp(idx[bad], idx[~bad], out[~bad])
-    return out
+    extra = {"conditioning": est.diagnostics.get("min_run_conditioning", math.nan)}
+    return dataclasses.replace(est, diagnostics={**est.diagnostics, **extra})
 
 
 # --------------------------------------------------------------------------------------
@@ -1058,7 +1288,7 @@ def solve(problem: Problem, **options: Any) -> Estimate:
     **options
         See the module docstring (``penalty``, ``solver``, ``solver_options``, ``lam``,
         ``mu``, ``torque_noise``, ``alpha``, ``reweight``, ``refit``, ``cleanup``,
-        ``support_tol``, ``position``, ``backend``).
+        ``support_tol``, ``position``, ``twist_method``, ``axial_couples``, ``backend``).
 
     Returns
     -------
@@ -1072,23 +1302,25 @@ def solve(problem: Problem, **options: Any) -> Estimate:
         installed ones).
     """
     settings = ConvexSettings.from_options(options)
-    program = _make_program(problem.n, problem.twist == "solve", settings, data="constants")
-    return _run(problem, settings, program)
+    sys = _System.from_problem(problem, settings.axial_couples)
+    program = _make_program(sys.structure, settings, data="constants")
+    return _run(problem, settings, program, sys)
 
 
 class ConvexEstimator:
     """The convex method for a stream of shapes of one rod (one program, many solves).
 
-    The program for ``n`` pieces is built once and re-solved per frame: with the direct Clarabel
-    backend (``backend="auto"`` and the Clarabel solver) only the numeric data are refilled;
-    with the CVXPY backend the data are ``cp.Parameter`` s (DPP) for ``n <= dpp_max_n`` and
-    constants otherwise (the first DPP compile grows as n², DESIGN.md §7).  Clarabel is an
+    The program is built once per rod structure (``n``, twist mode, clamps) and re-solved per
+    frame: with the direct Clarabel backend (the default here) only the numeric data are
+    refilled; with the CVXPY backend the data are ``cp.Parameter`` s (DPP) for
+    ``n <= dpp_max_n`` and constants otherwise, with only the penalty weights as parameters
+    (the first DPP compile grows as n² with SOC terms, DESIGN.md §7).  Clarabel is an
     interior-point solver (no warm start); CVXPY passes ``warm_start=True`` to the others.
 
     Parameters
     ----------
     n : int
-        Pieces per rod (a rod of another size rebuilds the program).
+        Pieces per rod (a rod of another size builds another program).
     material : Material
     gravity, model, twist, noise, clamps
         As for :func:`ds2f_opt.estimate`.
@@ -1096,6 +1328,12 @@ class ConvexEstimator:
         Largest ``n`` whose CVXPY program is fully parametrised.
     **options
         The convex method's options (module docstring); ``backend`` defaults to ``"auto"``.
+
+    Examples
+    --------
+    >>> est = ConvexEstimator(32, material, clamps=(0, 31))
+    >>> for nodes in frames:
+    ...     result = est.estimate(ds.Rod(nodes))
     """
 
     def __init__(
@@ -1118,7 +1356,7 @@ class ConvexEstimator:
         self.n = int(n)
         self.material = material
         self.settings = ConvexSettings.from_options(options, default_backend="auto")
-        self._common = {
+        self._common: dict[str, Any] = {
             "gravity": gravity,
             "model": model,
             "twist": twist,
@@ -1126,14 +1364,13 @@ class ConvexEstimator:
             "clamps": clamps,
         }
         self.dpp_max_n = int(dpp_max_n)
-        self._programs: dict[tuple[int, bool], Any] = {}
+        self._programs: dict[tuple[int, bool, tuple[int, ...]], Any] = {}
 
-    def _program(self, n: int, twist: bool) -> Any:
-        key = (n, twist)
-        if key not in self._programs:
-            data = "parameters" if n <= self.dpp_max_n else "constants"
-            self._programs[key] = _make_program(n, twist, self.settings, data)
-        return self._programs[key]
+    def _program(self, structure: tuple[int, bool, tuple[int, ...]]) -> Any:
+        if structure not in self._programs:
+            data = "parameters" if structure[0] <= self.dpp_max_n else "constants"
+            self._programs[structure] = _make_program(structure, self.settings, data)
+        return self._programs[structure]
 
     def estimate(self, rod: Rod, torques: ArrayLike | None = None) -> Estimate:
         """Estimate the contacts of one frame.
@@ -1141,19 +1378,19 @@ class ConvexEstimator:
         Parameters
         ----------
         rod : Rod
-            The frame's shape (``n + 1`` nodes).
+            The frame's shape (nodes (n+1, 3), frames if known).
         torques : array_like, shape (n, 3), optional
             Elastic couples overriding the model (N·m).
 
         Returns
         -------
         Estimate
+            ``diagnostics["time_s"]`` is the wall time of the whole call.
         """
         t0 = time.perf_counter()
         problem = make_problem(rod, self.material, torques=torques, **self._common)
-        est = _run(problem, self.settings, self._program(problem.n, problem.twist == "solve"))
+        sys = _System.from_problem(problem, self.settings.axial_couples)
+        est = _run(problem, self.settings, self._program(sys.structure), sys)
         diagnostics = dict(est.diagnostics)
         diagnostics["time_s"] = time.perf_counter() - t0
-        import dataclasses
-
         return dataclasses.replace(est, diagnostics=diagnostics)

@@ -1,0 +1,186 @@
+"""Convex vs svd on noisy positions-only shapes: detection F1 and force error against σ.
+
+Scenes: MuJoCo clamped wires (32 pieces of 15.6 mm, both end pieces welded), one or two
+contacts of 0.5–1 N on pieces 5–26 (two contacts >= 6 pieces apart), directions at least
+10° from the loaded piece's tangent.  Each scene is settled once (cached as ``.npz``).  A
+frame is the settled nodes plus Gaussian node noise σ per coordinate, except the clamp pieces'
+nodes (their poses are known), smoothed by :func:`ds2f_opt.io.smooth` (bending-energy fit,
+discrepancy rule, clamp nodes kept) and estimated from positions only with
+``clamps=`` the clamp pieces.  Every method sees the same smoothed nodes.
+
+Scores (:func:`ds2f_opt.metrics.score_estimate`, a section matches a contact on it or on a
+neighbouring piece): micro-averaged F1 of the external contacts, recall (fraction of contacts
+found) and the median relative force error of the found ones.
+
+Run::
+
+    .venv/bin/python experiments/convex_noise.py                  # full curve (~10 min)
+    .venv/bin/python experiments/convex_noise.py --quick          # 3 scenes, 2 draws
+    .venv/bin/python experiments/convex_noise.py --sigmas 0.25 --contacts 1 --draws 10
+
+Prints a markdown table and writes ``--out`` (JSON) if given.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+import ds2f_opt as ds
+from ds2f_opt import io, metrics
+from ds2f_opt.sim import GroundTruth, Load, SceneSpec, simulate
+
+#: Methods compared: label -> (method, options).  "convex" gets the node noise σ (the
+#: known camera noise), "convex-data" estimates it from the data.
+METHODS: dict[str, tuple[str, dict[str, Any]]] = {
+    "convex": ("convex", {"pass_noise": True}),
+    "convex-data": ("convex", {}),
+    "svd": ("svd", {"pass_noise": True}),
+}
+
+
+def _unit(v: np.ndarray) -> np.ndarray:
+    return v / np.linalg.norm(v)
+
+
+def make_scene(n_contacts: int, seed: int, cache: Path, n_pieces: int = 32) -> GroundTruth:
+    """A settled clamped scene with ``n_contacts`` random loads (cached by seed)."""
+    path = cache / f"clamped_n{n_pieces}_k{n_contacts}_s{seed}.npz"
+    if path.exists():
+        return GroundTruth.load(path)
+    rng = np.random.default_rng(seed)
+    spec = SceneSpec(kind="clamped", n_pieces=n_pieces)
+    for _attempt in range(20):
+        pieces: list[int] = []
+        while len(pieces) < n_contacts:
+            p = int(rng.integers(5, n_pieces - 5))
+            if all(abs(p - q) >= 6 for q in pieces):
+                pieces.append(p)
+        loads = [
+            Load(
+                piece=p,
+                force=tuple(_unit(rng.normal(size=3)) * rng.uniform(0.5, 1.0)),
+                fraction=float(rng.uniform(0.2, 0.8)),
+            )
+            for p in sorted(pieces)
+        ]
+        gt = simulate(spec, loads, tol=1e-8)
+        t = gt.rod(frames=False).tangents
+        angles = [
+            math.degrees(math.acos(min(1.0, abs(float(_unit(f) @ t[p])))))
+            for p, f in zip(gt.load_pieces, gt.load_forces, strict=True)
+        ]
+        if gt.converged and min(angles) >= 10.0:
+            cache.mkdir(parents=True, exist_ok=True)
+            gt.save(path)
+            return gt
+    raise RuntimeError(f"no admissible scene for seed {seed}")
+
+
+def noisy_nodes(gt: GroundTruth, sigma: float, rng: np.random.Generator) -> np.ndarray:
+    """Settled nodes + N(0, σ²) per coordinate, clamp-piece nodes exact, then smoothed."""
+    x = np.array(gt.nodes, dtype=np.float64)
+    keep = np.zeros(x.shape[0], dtype=bool)
+    for c in gt.clamp_pieces:
+        keep[c] = keep[c + 1] = True
+    y = x + np.where(keep[:, None], 0.0, rng.normal(scale=sigma, size=x.shape))
+    return io.smooth(y, noise=sigma, clamps=tuple(int(c) for c in gt.clamp_pieces))
+
+
+def truth(gt: GroundTruth) -> tuple[list[metrics.TrueContact], list[metrics.TrueContact]]:
+    rod = gt.rod(frames=False)
+    t = rod.tangents
+    loads = [
+        metrics.TrueContact(int(p), pt, f, t[int(p)])
+        for p, pt, f in zip(gt.load_pieces, gt.load_points, gt.load_forces, strict=True)
+    ]
+    clamps = [
+        metrics.TrueContact(int(p), rod.centres[int(p)], f, t[int(p)])
+        for p, f in zip(gt.clamp_pieces, gt.clamp_forces, strict=True)
+    ]
+    return loads, clamps
+
+
+def run_method(
+    label: str, gt: GroundTruth, nodes: np.ndarray, sigma: float
+) -> tuple[metrics.FrameScore, float]:
+    method, opts = METHODS[label]
+    opts = dict(opts)
+    pass_noise = opts.pop("pass_noise", False)
+    t0 = time.perf_counter()
+    est = ds.estimate(
+        ds.Rod(nodes),
+        gt.material,
+        method=method,
+        gravity=gt.gravity,
+        clamps=tuple(int(c) for c in gt.clamp_pieces),
+        noise=sigma if pass_noise and sigma > 0 else None,
+        **opts,
+    )
+    elapsed = time.perf_counter() - t0
+    loads, clamps = truth(gt)
+    return metrics.score_estimate(est, loads, gt.nodes, clamps=clamps), elapsed
+
+
+def main(argv: list[str] | None = None) -> dict[str, Any]:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--sigmas", type=float, nargs="+", default=[0.1, 0.25, 0.5, 1.0, 2.0])
+    ap.add_argument("--contacts", type=int, nargs="+", default=[1, 2])
+    ap.add_argument("--scenes", type=int, default=8, help="scenes per contact count")
+    ap.add_argument("--draws", type=int, default=5, help="noise draws per scene and σ")
+    ap.add_argument("--methods", nargs="+", default=list(METHODS))
+    ap.add_argument("--cache", type=Path, default=Path("/tmp/ds2f_convex_noise"))
+    ap.add_argument("--out", type=Path, default=None)
+    ap.add_argument("--quick", action="store_true")
+    args = ap.parse_args(argv)
+    if args.quick:
+        args.scenes, args.draws = 3, 2
+    results: dict[str, Any] = {"config": {k: str(v) for k, v in vars(args).items()}, "rows": []}
+    print("| K | σ (mm) | method | F1 | recall | precision | median rel. error | time (ms) |")
+    print("|---|---|---|---|---|---|---|---|")
+    for k in args.contacts:
+        scenes = [make_scene(k, 1000 * k + s, args.cache) for s in range(args.scenes)]
+        for sigma_mm in args.sigmas:
+            sigma = sigma_mm * 1e-3
+            rng = np.random.default_rng(int(sigma_mm * 1e4) + 7 * k)
+            frames = [(gt, noisy_nodes(gt, sigma, rng)) for gt in scenes for _ in range(args.draws)]
+            for label in args.methods:
+                counts = metrics.DetectionCounts()
+                errors: list[float] = []
+                times: list[float] = []
+                for gt, nodes in frames:
+                    score, dt = run_method(label, gt, nodes, sigma)
+                    counts = counts + score.contacts
+                    errors += [e.relative for e in score.errors if e is not None]
+                    times.append(dt)
+                med = float(np.median(errors)) if errors else math.nan
+                row = {
+                    "contacts": k,
+                    "sigma_mm": sigma_mm,
+                    "method": label,
+                    "frames": len(frames),
+                    "f1": counts.f1,
+                    "recall": counts.recall,
+                    "precision": counts.precision,
+                    "median_rel_error": med,
+                    "median_time_ms": 1e3 * float(np.median(times)),
+                }
+                results["rows"].append(row)
+                print(
+                    f"| {k} | {sigma_mm:g} | {label} | {counts.f1:.3f} | {counts.recall:.3f} | "
+                    f"{counts.precision:.3f} | {med:.3f} | {row['median_time_ms']:.1f} |",
+                    flush=True,
+                )
+    if args.out is not None:
+        args.out.write_text(json.dumps(results, indent=2))
+    return results
+
+
+if __name__ == "__main__":
+    main()
