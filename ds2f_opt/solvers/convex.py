@@ -111,6 +111,7 @@ re-solves it.
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import math
 import time
 import warnings
@@ -1091,11 +1092,16 @@ def _cleanup(
         sections = runs_from_mask(mask)
         cands: list[np.ndarray] = []
 
-        def add(pieces_off: Iterable[int], pieces_on: Iterable[int] = ()) -> None:
-            new = mask.copy()
+        def add(
+            pieces_off: Iterable[int],
+            pieces_on: Iterable[int] = (),
+            base: np.ndarray = mask,
+            out: list[np.ndarray] = cands,
+        ) -> None:
+            new = base.copy()
             new[list(pieces_off)] = False
             new[list(pieces_on)] = True
-            cands.append(new)
+            out.append(new)
 
         for s, e in sections:
             if e > s and not clamps[s]:
@@ -1108,7 +1114,7 @@ def _cleanup(
                 for b in range(a + 1, e):
                     if not clamps[a : b + 1].any():
                         add(range(a, b + 1))
-        for (s1, e1), (s2, e2) in zip(sections[:-1], sections[1:], strict=True):
+        for (s1, e1), (s2, e2) in itertools.pairwise(sections):
             if s2 - e1 - 1 <= _MAX_MERGE_GAP and not clamps[s1 : e2 + 1].any():
                 for p in range(s1, e2 + 1):
                     add(range(s1, e2 + 1), [p])
