@@ -70,9 +70,12 @@ initial : Estimate
     A previous fit (e.g. the last frame of a sequence): its contacts, roll and length start
     the search, which then only adds, moves or removes contacts near them.
 min_separation : int
-    Smallest index distance between two contact pieces (default 2).
+    Smallest index distance between two contact pieces (default 2).  Pieces next to a clamp
+    are never contact candidates: the force transmitted through the clamp's node leaves only
+    its moment about that node visible in the shape (two of four parameters), so such a load
+    is not identifiable; it shows as the clamp's couple or moves to the next piece.
 max_moves : int
-    Largest shift of a contact from its start piece during the local search (default 4).
+    Largest shift of a contact from its start piece during the local search (default 8).
 max_nfev : int
     Evaluations per least-squares fit (default 60).
 max_fits : int
@@ -165,7 +168,7 @@ class _Options:
     init: str = "auto"
     initial: Estimate | None = None
     min_separation: int = 2
-    max_moves: int = 4
+    max_moves: int = 8
     max_nfev: int = 60
     max_fits: int = 40
     smoothing: str = "bending"
@@ -189,6 +192,11 @@ def _parse_options(problem: Problem, options: dict[str, Any]) -> _Options:
         for p in pieces:
             if not 0 <= p < n or p in problem.clamps:
                 raise ValueError(f"pieces must be unclamped piece indices in [0, {n - 1}], got {p}")
+            if p - 1 in problem.clamps or p + 1 in problem.clamps:
+                raise ValueError(
+                    f"pieces: piece {p} is next to a clamp; only the moment of a force there "
+                    "about the clamp's node shapes the rod, its force is not identifiable"
+                )
         if len(set(pieces)) != len(pieces):
             raise ValueError(f"pieces must be distinct, got {pieces}")
     frac = o.get("fraction", "fit")
@@ -229,7 +237,7 @@ def _parse_options(problem: Problem, options: dict[str, Any]) -> _Options:
     ints = {}
     for name, default, lo in (
         ("min_separation", 2, 1),
-        ("max_moves", 4, 0),
+        ("max_moves", 8, 0),
         ("max_nfev", 60, 2),
         ("max_fits", 40, 1),
     ):
@@ -767,6 +775,12 @@ class _Search:
             fitter.last = base.state
         p0 = fitter.start_params(base, pieces, forces, fractions)
         r = fitter.fit(pieces, p0, max_nfev=_QUICK_NFEV if quick else None)
+        if not quick and not r.success and math.isfinite(r.chi2):
+            # Out of evaluations (or a failed trial step): continue once from where it stopped.
+            fitter.last = r.state
+            r2 = fitter.fit(pieces, r.params)
+            if r2.chi2 <= r.chi2:
+                r = r2
         r.crit = fitter.criterion(r)
         if quick:
             r.extra["partial"] = True
@@ -797,7 +811,7 @@ class _Search:
         n = self.fitter.n
         clamps = set(self.fitter.clamp_pieces)
         s = sorted(pieces)
-        if any(p < 0 or p >= n or p in clamps for p in s):
+        if any(p < 0 or p >= n or p in clamps or p - 1 in clamps or p + 1 in clamps for p in s):
             return False
         return all(b - a >= self.opts.min_separation for a, b in itertools.pairwise(s))
 
@@ -920,11 +934,32 @@ class _Search:
             if not self.budget_left():
                 break
             forces, fracs = _result_forces(self.fitter, r)
-            forces[cands[j]] = f[j]
+            forces[cands[j]] = self.damped_start(r, cands[j], f[j])
             new = self.fit((*r.pieces, cands[j]), r, forces, fracs, quick=len(peaks) > 1)
             if best is None or new.crit < best.crit:
                 best = new
         return None if best is None else self.complete(best)
+
+    def damped_start(self, r: _FitResult, piece: int, f_lin: FloatArray) -> FloatArray:
+        """Start force of a new contact: the score test's linearised force ``f_lin`` scaled by
+        the best of α = 1, 1/2, 1/4, 0 (the linearisation from a far model overshoots)."""
+        fitter = self.fitter
+        pieces = (*r.pieces, piece)
+        order = np.argsort(pieces)
+        forces, fracs = _result_forces(fitter, r)
+        best_a, best_chi2 = 0.0, r.chi2
+        for a in (1.0, 0.5, 0.25):
+            forces[piece] = a * np.asarray(f_lin)
+            fitter.last = r.state
+            p = fitter.start_params(r, tuple(np.array(pieces)[order]), forces, fracs)
+            res = fitter.residual(p, tuple(int(q) for q in np.array(pieces)[order]))
+            chi2 = float(res @ res)
+            if chi2 < best_chi2:
+                best_a, best_chi2 = a, chi2
+            if best_a == a and a == 1.0:
+                break
+        fitter.last = r.state
+        return best_a * np.asarray(f_lin)
 
     def prune(self, r: _FitResult) -> _FitResult:
         """Drop contacts while that lowers the criterion (a contact placed early from a poor
@@ -949,8 +984,10 @@ class _Search:
     def run(
         self, start: list[tuple[tuple[int, ...], dict[int, FloatArray], dict[int, float]]]
     ) -> _FitResult:
+        """Best model by the criterion over two searches: forward selection from the start
+        contacts (the initial estimate or a previous frame), and from no contact at all."""
         empty = self.fit((), None, {})
-        best = empty
+        finals = [self.forward(empty)]
         for pieces, forces, fracs in start:
             kept: list[int] = []
             order = sorted(set(pieces), key=lambda p: -float(np.linalg.norm(forces.get(p, 0.0))))
@@ -960,9 +997,12 @@ class _Search:
             if not kept:
                 continue
             r = self.prune(self.fit(tuple(kept), empty, forces, fracs))
-            if r.crit < best.crit:
-                best = self.refine(r)
-        # Forward selection, each step followed by pruning and local moves.
+            finals.append(self.forward(self.refine(r) if r.crit < empty.crit else empty))
+        ok = [r for r in finals if r.success] or finals
+        return min(ok, key=lambda r: r.crit)
+
+    def forward(self, best: _FitResult) -> _FitResult:
+        """Forward selection from ``best``, each step followed by pruning and local moves."""
         while self.budget_left():
             new = self.add_best(best)
             if new is None:
@@ -1113,6 +1153,8 @@ def _build(
 
     contacts: list[Contact] = []
     items: list[tuple[int, Contact]] = []
+    tstd: list[float] = []
+    nstd: list[float] = []
     for i, p in enumerate(r.pieces):
         t = tangents[p]
         c_f = cov[3 * i : 3 * i + 3, 3 * i : 3 * i + 3]
@@ -1124,6 +1166,8 @@ def _build(
         std_n = float(np.sqrt(max(np.sort(w)[-1], 0.0)))  # largest normal std
         fmag = float(np.linalg.norm(forces[i]))
         weak = std_t > 0.25 * max(fmag, 1e-300) or std_t > TANGENTIAL_STD_RATIO * max(std_n, 1e-300)
+        tstd.append(std_t)
+        nstd.append(std_n)
         cond, _tcond = bounding_conditioning(p, p, t)
         items.append(
             (
@@ -1195,6 +1239,8 @@ def _build(
             "fit_pieces": list(r.pieces),
             "fit_fractions": [float(v) for v in fr],
             "fit_rolls": [float(v) for v in rolls],
+            "fit_tangential_std": tstd,
+            "fit_normal_std": nstd,
             "fit_length_scale": float(scale),
             "piece_length": float(scale * fitter.base_lengths[~model.is_clamp].mean())
             if model.n_free

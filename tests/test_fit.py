@@ -1,0 +1,208 @@
+"""method="fit": equilibrium-shape fit of noisy measured nodes (ds2f_opt.solvers.fit).
+
+Data come from the forward model itself (exact cable equilibria, no MuJoCo) so that these
+tests are fast; tests/test_fit_mujoco.py checks against MuJoCo.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import ds2f_opt as ds
+from ds2f_opt.forward import ClampPose, PointLoad, equilibrium
+from ds2f_opt.rod import zero_twist_frames
+from ds2f_opt.sim import SceneSpec, initial_nodes
+
+SPEC = SceneSpec(kind="clamped", n_pieces=16)
+MAT = SPEC.material
+GRAVITY = np.array(SPEC.gravity)
+CLAMPS = SPEC.clamp_pieces
+
+
+def make_case(loads: list[tuple[int, tuple[float, float, float], float]]):
+    """Exact equilibrium of the 16-piece clamped scene under point loads."""
+    x0 = initial_nodes(SPEC)
+    f0 = zero_twist_frames(x0)
+    poses = [ClampPose(c, x0[c], f0[c]) for c in CLAMPS]
+    ell = np.full(SPEC.n, SPEC.piece_length)
+    eq = equilibrium(ell, MAT, poses, [PointLoad(p, f, r) for p, f, r in loads], GRAVITY)
+    assert eq.converged
+    return eq, np.stack([p.frame for p in poses])
+
+
+def noisy(eq, sigma: float, seed: int) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    y = np.array(eq.nodes)
+    keep = np.zeros(len(y), dtype=bool)
+    for c in CLAMPS:
+        keep[c] = keep[c + 1] = True
+    y[~keep] += rng.normal(0.0, sigma, (int((~keep).sum()), 3))
+    return y
+
+
+def fit(nodes: np.ndarray, noise: float | None, **options) -> ds.Estimate:
+    return ds.estimate(
+        ds.Rod(nodes), MAT, method="fit", gravity=GRAVITY, noise=noise, clamps=CLAMPS, **options
+    )
+
+
+LOAD = (8, (0.1, 0.35, -0.2), 0.3)
+
+
+def test_noise_free_recovers_the_load_exactly() -> None:
+    eq, cframes = make_case([LOAD])
+    est = fit(eq.nodes, 0.0, clamp_frames=cframes)
+    assert est.success
+    ext = est.external_contacts
+    assert len(ext) == 1
+    c = ext[0]
+    assert c.first_piece == c.last_piece == LOAD[0]
+    # Exact model and data: limited by the forward tolerance and the σ floor (~1e-9 m).
+    assert np.linalg.norm(c.force - LOAD[1]) < 1e-6 * np.linalg.norm(LOAD[1])
+    assert est.diagnostics["fit_fractions"] == pytest.approx([LOAD[2]], abs=1e-5)
+    assert np.allclose(c.point, eq.nodes[8] + LOAD[2] * (eq.nodes[9] - eq.nodes[8]), atol=1e-8)
+    assert np.allclose(c.torque, 0.0)
+    # Clamps are contacts too (conventions of build_estimate): ends, flagged, reactions.
+    clamps = [k for k in est.contacts if k.clamp]
+    assert [(k.first_piece, k.last_piece, k.at_end) for k in clamps] == [
+        (0, 0, True),
+        (15, 15, True),
+    ]
+    assert np.allclose(np.stack([k.force for k in clamps]), eq.clamp_forces, atol=1e-6)
+    assert [k.first_piece for k in est.contacts] == sorted(k.first_piece for k in est.contacts)
+    assert est.disturbed.tolist() == [i in (0, 8, 15) for i in range(16)]
+    assert np.allclose(est.internal_forces, eq.internal_forces, atol=1e-6)
+    assert est.twist == "solve"
+
+
+def test_noise_free_positions_only_fits_the_twist() -> None:
+    """Without clamp frames the roll between the clamps is a parameter; exact data fix it."""
+    eq, _ = make_case([(6, (0.2, 0.5, 0.1), 0.6)])
+    est = fit(eq.nodes, 0.0)
+    ext = est.external_contacts
+    assert len(ext) == 1 and ext[0].first_piece == 6
+    assert np.linalg.norm(ext[0].force - np.array([0.2, 0.5, 0.1])) < 1e-5
+    assert len(est.diagnostics["fit_rolls"]) == 1
+    assert est.twist_angles is not None and est.twist_angles.shape == (15,)
+
+
+def test_noisy_single_contact_within_its_standard_errors() -> None:
+    """σ = 0.5 mm: located on the right piece or a neighbour, force within 4 standard errors."""
+    eq, cframes = make_case([LOAD])
+    est = fit(noisy(eq, 5e-4, seed=3), 5e-4, clamp_frames=cframes)
+    assert est.success
+    ext = est.external_contacts
+    assert len(ext) == 1
+    c = ext[0]
+    assert abs(c.first_piece - LOAD[0]) <= 1
+    assert c.force_std is not None and np.all(c.force_std > 0)
+    err = np.abs(c.force - LOAD[1])
+    assert np.all(err < 4 * c.force_std + 1e-3)
+    # χ²/dof near 1 for the right model at the true σ (87 dof: 1 ± 0.15 at 1σ).
+    assert 0.5 < est.diagnostics["chi2_dof"] < 1.6
+    for k in est.contacts:
+        if k.clamp:
+            assert k.force_std is not None and np.all(np.isfinite(k.force_std))
+
+
+def test_noise_estimated_when_not_given() -> None:
+    eq, cframes = make_case([LOAD])
+    est = fit(noisy(eq, 5e-4, seed=4), None, clamp_frames=cframes)
+    assert not est.diagnostics["noise_given"]
+    # Third-difference estimate of σ: within a factor 2 for 14 free nodes.
+    assert 2.5e-4 < est.diagnostics["noise"] < 1e-3
+    assert len(est.external_contacts) == 1
+
+
+def test_no_contact_without_load() -> None:
+    eq, cframes = make_case([])
+    est = fit(noisy(eq, 5e-4, seed=5), 5e-4, clamp_frames=cframes)
+    assert est.external_contacts == ()
+    assert len(est.contacts) == 2
+
+
+def tangential_case(piece: int, degrees: float, seed: int) -> tuple[ds.Estimate, np.ndarray]:
+    eq0, _ = make_case([])
+    t = eq0.frames[piece][:, 0]
+    n = np.cross(t, [0.0, 0.0, 1.0])
+    n /= np.linalg.norm(n)
+    f = 0.6 * (np.cos(np.radians(degrees)) * t + np.sin(np.radians(degrees)) * n)
+    eq, cframes = make_case([(piece, tuple(f), 0.5)])
+    return fit(noisy(eq, 5e-4, seed=seed), 5e-4, clamp_frames=cframes, max_contacts=1), f
+
+
+def test_nearly_tangential_force_is_reported_with_its_larger_tangential_error() -> None:
+    """5° from the wire on a curved stretch: found, with a larger error along the tangent."""
+    est, f = tangential_case(7, 5.0, seed=6)
+    (c,) = est.external_contacts
+    assert abs(c.first_piece - 7) <= 1
+    std_t = est.diagnostics["fit_tangential_std"][0]
+    std_n = est.diagnostics["fit_normal_std"][0]
+    assert std_t > std_n > 0
+    assert np.linalg.norm(c.force - f) < 4 * np.linalg.norm(c.force_std)
+
+
+def test_poorly_determined_tangential_force_is_flagged() -> None:
+    """5° from the wire two pieces from a clamp (a nearly straight, vertical stretch): the
+    tangential standard error exceeds a quarter of the force and the contact is flagged."""
+    est, _f = tangential_case(3, 5.0, seed=6)
+    (c,) = est.external_contacts
+    assert c.tangential_weak
+    assert est.diagnostics["fit_tangential_std"][0] > 0.25 * np.linalg.norm(c.force)
+
+
+def test_warm_start_from_previous_frame() -> None:
+    eq1, cframes = make_case([LOAD])
+    eq2, _ = make_case([(8, (0.12, 0.36, -0.2), 0.3)])
+    first = fit(noisy(eq1, 5e-4, seed=7), 5e-4, clamp_frames=cframes)
+    cold = fit(noisy(eq2, 5e-4, seed=8), 5e-4, clamp_frames=cframes)
+    warm = fit(noisy(eq2, 5e-4, seed=8), 5e-4, clamp_frames=cframes, initial=first)
+    assert warm.diagnostics["init"] == "initial"
+    fc, fw = cold.external_contacts[0].force, warm.external_contacts[0].force
+    assert warm.external_contacts[0].first_piece == cold.external_contacts[0].first_piece
+    assert np.linalg.norm(fw - fc) < 1e-4
+    assert warm.diagnostics["evaluations"] <= cold.diagnostics["evaluations"]
+
+
+def test_fixed_pieces_and_max_contacts() -> None:
+    eq, cframes = make_case([LOAD])
+    y = noisy(eq, 5e-4, seed=9)
+    est = fit(y, 5e-4, clamp_frames=cframes, pieces=[8], fraction=0.5)
+    assert [c.first_piece for c in est.external_contacts] == [8]
+    assert est.diagnostics["fit_fractions"] == [0.5]
+    none = fit(y, 5e-4, clamp_frames=cframes, max_contacts=0)
+    assert none.external_contacts == ()
+    assert none.diagnostics["chi2_dof"] > 10  # the load is not explained
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [
+        ({"bogus": 1}, "unknown option"),
+        ({"max_contacts": -1}, "max_contacts"),
+        ({"fraction": 2.0}, "fraction"),
+        ({"lengths": "stretchy"}, "lengths"),
+        ({"pieces": [0]}, "pieces"),
+        ({"clamp_frames": np.eye(3)}, "clamp_frames"),
+        ({"max_force": 0.0}, "max_force"),
+        ({"initial": "previous"}, "initial"),
+    ],
+)
+def test_invalid_options(kwargs, match) -> None:
+    eq, _ = make_case([LOAD])
+    with pytest.raises(ValueError, match=match):
+        fit(eq.nodes, 0.0, **kwargs)
+
+
+def test_requirements() -> None:
+    eq, _ = make_case([LOAD])
+    rod = ds.Rod(eq.nodes)
+    with pytest.raises(ValueError, match="clamps="):
+        ds.estimate(rod, MAT, method="fit", gravity=GRAVITY)
+    with pytest.raises(ValueError, match="cable"):
+        ds.estimate(rod, MAT, method="fit", gravity=GRAVITY, clamps=CLAMPS, model="der")
+    with pytest.raises(ValueError, match="torques"):
+        ds.estimate(
+            rod, MAT, method="fit", gravity=GRAVITY, clamps=CLAMPS, torques=np.zeros((16, 3))
+        )

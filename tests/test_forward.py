@@ -1,0 +1,160 @@
+"""Forward model: static equilibrium of the discrete cable rod (ds2f_opt.forward)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import ds2f_opt as ds
+from ds2f_opt.forward import (
+    ClampPose,
+    PointLoad,
+    StaticRod,
+    equilibrium,
+    exp_so3,
+    log_so3,
+)
+from ds2f_opt.mechanics import balance_residual, folded_rhs, piece_weights
+from ds2f_opt.rod import zero_twist_frames
+from ds2f_opt.sim import SceneSpec, initial_nodes
+
+SPEC = SceneSpec(kind="clamped", n_pieces=16)
+MAT = SPEC.material
+GRAVITY = np.array(SPEC.gravity)
+
+
+def clamped_setup(spec: SceneSpec = SPEC) -> tuple[np.ndarray, list[ClampPose], np.ndarray]:
+    """Piece lengths, clamp poses and the start shape of a scene (no MuJoCo)."""
+    x0 = initial_nodes(spec)
+    f0 = zero_twist_frames(x0)
+    ell = np.full(spec.n, spec.piece_length)
+    return ell, [ClampPose(c, x0[c], f0[c]) for c in spec.clamp_pieces], x0
+
+
+def test_so3_log_inverts_exp() -> None:
+    rng = np.random.default_rng(0)
+    v = rng.normal(size=(50, 3))
+    v *= (rng.uniform(0, 3.0, 50) / np.linalg.norm(v, axis=1))[:, None]
+    v[0] = 0.0
+    v[1] = [1e-9, 0, 0]
+    assert np.allclose(log_so3(exp_so3(v)), v, atol=1e-12)
+
+
+def test_jacobian_matches_finite_differences() -> None:
+    ell, clamps, x0 = clamped_setup()
+    model = StaticRod(ell, MAT, clamps, GRAVITY)
+    la = model.load_arrays([PointLoad(7, np.array([0.2, 0.5, -0.4]), 0.3, np.array([0, 1e-3, 0]))])
+    rng = np.random.default_rng(1)
+    frames = model.initial_frames(x0)
+    frames[model.free] = frames[model.free] @ exp_so3(rng.normal(0, 0.2, (model.n_free, 3)))
+    run_forces = rng.normal(0, 0.5, (model.n_inner, 3))
+    jac = model.jacobian(frames, run_forces, la)
+    num = np.zeros_like(jac)
+    h = 1e-6
+    for k in range(model.size):
+        step = np.zeros(model.size)
+        step[k] = h
+        rp = model.residual(*model._apply(frames, run_forces, step), la)
+        rm = model.residual(*model._apply(frames, run_forces, -step), la)
+        num[:, k] = (rp - rm) / (2 * h)
+    # Central differences: truncation ~h² |r'''| and rounding ~eps/h relative to |J| ~ 1-10.
+    assert np.abs(jac - num).max() < 1e-7 * max(1.0, np.abs(jac).max())
+
+
+@pytest.mark.parametrize("kind", ["clamped", "dangling"])
+def test_equilibrium_balances_every_free_piece(kind: str) -> None:
+    """The solution satisfies DESIGN.md section 4 with mechanics.elastic_torques (cable)."""
+    spec = SceneSpec(kind=kind, n_pieces=16)
+    ell, clamps, _x0 = clamped_setup(spec)
+    piece = 8
+    force = np.array([0.3, 0.6, -0.2])
+    eq = equilibrium(ell, spec.material, clamps, [PointLoad(piece, force, 0.25)], spec.gravity)
+    assert eq.converged
+    rod = eq.rod
+    couples = ds.elastic_torques(rod, spec.material, "cable")
+    w = piece_weights(rod, spec.material, spec.gravity)
+    res = balance_residual(rod, eq.internal_forces, folded_rhs(rod, couples, w))
+    scale = np.abs(couples).max()
+    free = [i for i in range(spec.n) if i not in spec.clamp_pieces and i != piece]
+    assert np.abs(res[free]).max() < 1e-10 * scale
+    # On the loaded piece the residual is minus the load's own moment about x_piece.
+    arm = 0.25 * rod.edges[piece]
+    assert np.allclose(res[piece], -np.cross(arm, force), atol=1e-10 * scale)
+    # G jumps by the load across its piece.
+    assert np.allclose(eq.internal_forces[piece - 1] - eq.internal_forces[piece], force, atol=1e-10)
+    # Clamp nodes are held exactly, piece lengths kept.
+    for c in clamps:
+        assert np.allclose(eq.nodes[c.piece], c.origin, atol=1e-14)
+    assert np.allclose(rod.lengths, ell, rtol=1e-12)
+    # Total force balance: clamps + load + weight = 0.
+    total = eq.clamp_forces.sum(axis=0) + force + w.sum(axis=0)
+    assert np.abs(total).max() < 1e-10
+
+
+def test_cold_start_and_warm_start_agree() -> None:
+    ell, clamps, x0 = clamped_setup()
+    loads = [PointLoad(5, np.array([0.0, 0.9, 0.4]), 0.5), PointLoad(11, np.array([0.5, -0.3, 0]))]
+    cold = equilibrium(ell, MAT, clamps, loads, GRAVITY)
+    warm = equilibrium(ell, MAT, clamps, loads, GRAVITY, initial=x0)
+    assert cold.converged and warm.converged
+    assert np.abs(cold.nodes - warm.nodes).max() < 1e-9
+
+
+def test_node_sensitivities_match_finite_differences() -> None:
+    """dx/df by the implicit function theorem (what the fit uses) against re-solving."""
+    ell, clamps, x0 = clamped_setup()
+    model = StaticRod(ell, MAT, clamps, GRAVITY)
+    f0 = np.array([0.2, 0.4, -0.3])
+
+    def solve(f: np.ndarray, frames: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        la = model.load_arrays([PointLoad(6, f, 0.4)])
+        fr, rf, ok, _, _ = model.solve(la, frames, tol=1e-13)
+        assert ok
+        return fr, rf, model.nodes(fr)
+
+    fr, rf, _x = solve(f0, model.initial_frames(x0))
+    la = model.load_arrays([PointLoad(6, f0, 0.4)])
+    dz = -model.factor(fr, rf, la).solve(model.load_jacobian(fr, [6], 0.4))
+    dx = model.node_jacobian(fr) @ dz
+    h = 1e-5
+    for d in range(3):
+        e = np.zeros(3)
+        e[d] = h
+        xp = solve(f0 + e, fr)[2]
+        xm = solve(f0 - e, fr)[2]
+        num = ((xp - xm) / (2 * h)).ravel()
+        assert np.abs(dx[:, d] - num).max() < 1e-6 * np.abs(num).max()
+
+
+def test_invalid_inputs() -> None:
+    ell, clamps, _ = clamped_setup()
+    with pytest.raises(ValueError, match="at least one clamped piece"):
+        StaticRod(ell, MAT, [], GRAVITY)
+    with pytest.raises(ValueError, match="lengths"):
+        StaticRod(-ell, MAT, clamps, GRAVITY)
+    with pytest.raises(ValueError, match="frame must be a rotation"):
+        ClampPose(0, np.zeros(3), 2 * np.eye(3))
+    with pytest.raises(ValueError, match="initial must be"):
+        equilibrium(ell, MAT, clamps, (), GRAVITY, initial=np.zeros((3, 3)))
+    model = StaticRod(ell, MAT, clamps, GRAVITY)
+    with pytest.raises(ValueError, match="load piece"):
+        model.load_arrays([PointLoad(99, np.ones(3))])
+
+
+def test_reproduces_mujoco_equilibrium() -> None:
+    """Same loads and clamp poses as a settled MuJoCo cable: same nodes to well below 1e-6 m."""
+    from ds2f_opt.sim import Load, simulate
+
+    gt = simulate(SPEC, [Load(piece=7, force=(0.1, 0.4, -0.25), fraction=0.3)], tol=1e-9)
+    assert gt.converged
+    clamps = [ClampPose(int(c), gt.nodes[c], gt.frames[c]) for c in gt.clamp_pieces]
+    loads = [
+        PointLoad(int(p), f, r)
+        for p, f, r in zip(gt.load_pieces, gt.load_forces, gt.load_fractions, strict=True)
+    ]
+    ell = np.full(SPEC.n, SPEC.piece_length)
+    eq = equilibrium(ell, gt.material, clamps, loads, gt.gravity)
+    assert eq.converged
+    # Measured 2.9e-9 m at 32 pieces (MuJoCo settled to max|qvel| < 1e-9).
+    assert np.abs(eq.nodes - gt.nodes).max() < 1e-7
+    assert np.abs(eq.clamp_forces - gt.clamp_forces).max() < 1e-5
