@@ -11,9 +11,10 @@ loads):
 Inputs: ``torques`` (the couples given: the solver alone plus the result assembly),
 ``frames`` (couples from the cable model) and ``positions`` (frames unknown: exact twist
 solve).  ``estimate ms`` is the public ``ds.estimate(...)`` call (validation, couples, solve);
-``solve ms`` is ``solvers.svd.solve(problem)`` on a prepared problem.  Median of repeats,
-``time.perf_counter``.  The machine is shared, so the table also prints ``a+b µs``: the time of
-one tiny numpy addition, a yardstick for the per-call overhead at the time of the run.
+``solve ms`` is ``solvers.svd.solve(problem)`` on a prepared problem.  Median of repeats
+(minimum in brackets), ``time.perf_counter``.  The machine is shared, so the table also
+prints ``a+b µs``: the time of one tiny numpy addition, a yardstick for the per-call overhead
+at the time of the run.
 
 Run::
 
@@ -37,8 +38,9 @@ from ds2f_opt.estimate import make_problem
 from ds2f_opt.solvers import svd
 
 
-def median_time(fn: Callable[[], object], repeats: int, budget: float = 2.0) -> float:
-    """Median wall time of ``fn`` in s over ``repeats`` calls (fewer if over ``budget`` s)."""
+def median_time(fn: Callable[[], object], repeats: int, budget: float = 2.0) -> tuple[float, float]:
+    """Median and minimum wall time of ``fn`` in s over ``repeats`` calls (fewer if over
+    ``budget`` s).  On a shared machine the minimum is the better estimate of the cost."""
     fn()  # warm up (imports, caches)
     times = []
     start = time.perf_counter()
@@ -48,7 +50,7 @@ def median_time(fn: Callable[[], object], repeats: int, budget: float = 2.0) -> 
         times.append(time.perf_counter() - t0)
         if time.perf_counter() - start > budget and len(times) >= 5:
             break
-    return float(np.median(times))
+    return float(np.median(times)), float(np.min(times))
 
 
 def cantilever(n: int) -> tuple[ds.Rod, ds.Material, np.ndarray, list[int], np.ndarray]:
@@ -96,12 +98,12 @@ def main() -> None:
     reps = 50 if args.quick else 200
 
     a = np.ones(3)
-    yard = median_time(lambda: a + a, 2000) * 1e6
+    yard = median_time(lambda: a + a, 2000)[0] * 1e6
     cases = [("mujoco-clamped", 32, mujoco_clamped)]
     cases += [("cantilever", n, lambda n=n: cantilever(n)) for n in sizes]
     print(f"numpy a+b: {yard:.2f} µs   (machine load yardstick)")
-    header = f"{'case':16s} {'n':>5s} {'input':10s} {'estimate ms':>12s} {'solve ms':>9s}"
-    header += f" {'iters':>6s} {'max rel err':>12s}"
+    header = f"{'case':16s} {'n':>5s} {'input':10s} {'estimate ms (min)':>18s}"
+    header += f" {'solve ms (min)':>16s} {'iters':>6s} {'max rel err':>12s}"
     print(header)
     print("-" * len(header))
     for name, n, build in cases:
@@ -125,8 +127,8 @@ def main() -> None:
             it = f"{it}+{est.diagnostics.get('twist_iterations', '')}" if it != "" else "-"
             err = found(est, pieces, forces)
             print(
-                f"{name:16s} {n:5d} {label:10s} {t_est * 1e3:12.3f} {t_solve * 1e3:9.3f}"
-                f" {it:>6s} {err:12.2e}"
+                f"{name:16s} {n:5d} {label:10s} {t_est[0] * 1e3:9.3f} ({t_est[1] * 1e3:6.3f})"
+                f" {t_solve[0] * 1e3:8.3f} ({t_solve[1] * 1e3:6.3f}) {it:>6s} {err:12.2e}"
             )
 
 

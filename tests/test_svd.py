@@ -211,14 +211,14 @@ def test_detection_does_not_depend_on_units(lam: float) -> None:
 
 
 def test_absolute_threshold_option() -> None:
-    """tol_c3 in N·m replaces the default rule; a huge value finds no disturbance at all."""
+    """tol_c3 in N·m replaces the default rule; a huge value finds only the clamps."""
     rod, mat, torques, truth = synthetic_case(32, [(12, (0.3, 0.5, -0.3), 0.5)], seed=15)
     est = estimate(rod, mat, torques, truth, tol_c3=1e-6, tol_c2=1e-6)
     check_truth(est, truth)
     assert est.diagnostics["threshold_rule"] == "absolute"
     loose = estimate(rod, mat, torques, truth, tol_c3=1e3)
-    assert not loose.disturbed.any()
-    assert len(loose.contacts) == 0 or all(c.at_end for c in loose.contacts)
+    assert np.flatnonzero(loose.disturbed).tolist() == list(truth.clamp_pieces)
+    assert not loose.external_contacts
 
 
 def test_condition_a_is_implied_by_condition_b() -> None:
@@ -304,3 +304,15 @@ def test_synthetic_case_is_balanced() -> None:
     free = [i for i in range(rod.n) if i not in loaded]
     assert np.abs(res[free]).max() < 1e-15
     assert np.abs(res[list(loaded)]).max() > 1e-4
+
+
+def test_clamp_pieces_are_always_disturbed() -> None:
+    """A piece named in clamps= is a disturbed section even when its load is negligible."""
+    rod, mat, torques, truth = synthetic_case(32, [(12, (0.3, 0.5, -0.3), 0.5)], seed=20)
+    # Declare an extra, unloaded piece as clamped: it is reported, with ~zero force.
+    est = ds.estimate(rod, mat, torques=torques, gravity=truth.gravity, clamps=(0, 20, 31))
+    c20 = [c for c in est.contacts if 20 in c.pieces]
+    assert len(c20) == 1 and c20[0].clamp and c20[0].first_piece == c20[0].last_piece == 20
+    assert np.linalg.norm(c20[0].force) <= 1e-9
+    free = ds.estimate(rod, mat, torques=torques, gravity=truth.gravity, clamps=(0, 31))
+    assert not free.disturbed[20]

@@ -13,8 +13,9 @@ External Disturbances"; DESIGN.md sections 4-5), vectorised over all windows at 
    ``|t^i·t^{i+1}| > parallel_cos`` (authors: 0.9999) flags windows whose pieces are all
    parallel: their force along the tangent is not determined.
 3. A window passes when its residual is at most ``tol_c3`` and condition A at most
-   ``tol_c2``.  Chains of consecutive passing windows are the undisturbed runs; the pieces no
-   passing window covers are disturbed.  A piece covered by two chains that a failing window
+   ``tol_c2`` and it holds no piece of ``problem.clamps`` (a clamped piece is disturbed).
+   Chains of consecutive passing windows are the undisturbed runs; the pieces no passing
+   window covers are disturbed.  A piece covered by two chains that a failing window
    separates (consistent with both forces: a load along its tangent) is disturbed.
 4. The force ``G`` of each run by least squares over all its pieces (``pooling="pooled"``,
    measured better than the paper's average of window solutions, ``pooling="average"``).  A
@@ -511,6 +512,10 @@ def solve(problem: Problem, **options: Any) -> Estimate:
     if o["tol_c2"] is not None:
         assert rows is not None
         passing &= _condition_a(geo.edges, geo.lengths, rows) <= o["tol_c2"]
+    if problem.clamps:
+        # A clamped piece is held: disturbed by definition, whatever its window shows.
+        for c in problem.clamps:
+            passing[max(c - WINDOW + 1, 0) : c + 1] = False
     pc = o["parallel_cos"]
     par_pairs = np.abs(geo.cos) > pc
     par_windows = par_pairs[:-1] & par_pairs[1:]
