@@ -68,7 +68,8 @@ estimate, ``σ = min(σ_c / ℓ̄, σ_d)``: smoothed nodes have far less couple 
 ``α = alpha`` (default 2): the optimality condition of a fused lasso makes the dual variable at
 a jump a cumulative sum of ``2 r_i``, a random walk of size ``2σ√n`` under pure noise, so
 ``α ≈ 1–2`` keeps spurious jumps out; ``μ`` is the same bound for one piece's three components
-(the largest of ``n``).  ``lam=`` / ``mu=`` override both.  The clean-up tests use ``σ``.
+(the largest of ``n``).  ``lam=`` / ``mu=`` override them (one of them alone sets the other by
+the same ratio).  The clean-up tests use ``σ``.
 
 Options (keyword arguments of :func:`ds2f_opt.estimate` with ``method="convex"``)
 ---------------------------------------------------------------------------------
@@ -166,14 +167,21 @@ _DEFAULT_SOLVER_OPTIONS: dict[str, dict[str, Any]] = {
     "SCS": {"eps_abs": 1e-9, "eps_rel": 1e-9, "max_iters": 200000},
     "OSQP": {"eps_abs": 1e-10, "eps_rel": 1e-10, "max_iter": 400000, "polish": True},
 }
-#: Noise floor: a fraction of the force scale (noise-free input).
-_SIGMA_FLOOR = 1e-9
+#: Noise floor: a fraction of the force scale (noise-free input).  It keeps the penalty well
+#: above the solvers' absolute tolerances (the program is solved in units of the force scale).
+_SIGMA_FLOOR = 1e-6
 #: Fewer windows than this: no noise estimate from the data (the floor applies).
 _MIN_NOISE_WINDOWS = 10
-#: A noise level estimated from the data above this fraction of the force scale means most
-#: windows are disturbed (or the data are very noisy): the estimate is flagged "inaccurate".
-#: Model mismatch measured 1e-8 .. 2e-5 on the PyElastica held-out scenes.
-_MAX_DATA_SIGMA = 0.02
+#: A noise level estimated from the data above this fraction of the force scale: the data are
+#: too noisy for the balance equations and the estimate is flagged "inaccurate".  Measured on
+#: smoothed positions-only MuJoCo shapes: 0.005–0.05 at node noise 0.1–2 mm, where the
+#: estimates are still useful; model mismatch 1e-8 .. 2e-5 (PyElastica held-out scenes).
+_MAX_DATA_SIGMA = 0.2
+#: When the low percentile of the window residuals is below this fraction of the
+#: ``_WINDOW_PERCENTILE`` one, most windows are disturbed (exact data with many contacts): the
+#: low percentile is used.  Noisy data give 0.6–1.05 (measured).
+_CONTAMINATION_RATIO = 0.3
+_LOW_PERCENTILE = 10.0
 #: Percentile of the window residuals used to estimate the noise, and the measured factor
 #: from window residuals to run residuals.
 _WINDOW_PERCENTILE = 25.0
@@ -834,7 +842,8 @@ def _window_sigma(sys: _System) -> float:
     Each window has one ``G`` (and, positions only, one twist moment): the
     ``_WINDOW_PERCENTILE`` percentile of the window residual sums of squares divided by the
     same percentile of ``χ²`` with ``9 - p`` degrees of freedom, times ``_WINDOW_FACTOR``.
-    Windows that straddle a contact (large residuals) do not move a low percentile.
+    Windows that straddle a contact (large residuals) do not move a low percentile; when the
+    ``_LOW_PERCENTILE`` estimate is far below it (most windows disturbed), that one is used.
     """
     from scipy.stats import chi2
 
@@ -853,9 +862,12 @@ def _window_sigma(sys: _System) -> float:
     for k in range(3):
         r = np.einsum("nkp,np->nk", blocks[k : n - 2 + k], x) - sys.b[k : n - 2 + k]
         rss += np.sum(r**2, axis=1)
-    q = float(np.percentile(rss, _WINDOW_PERCENTILE))
-    ref = float(chi2.ppf(_WINDOW_PERCENTILE / 100.0, 9 - p))
-    return _WINDOW_FACTOR * math.sqrt(max(q, 0.0) / ref)
+    q, q_low = np.percentile(rss, [_WINDOW_PERCENTILE, _LOW_PERCENTILE])
+    sigma = math.sqrt(max(float(q), 0.0) / float(chi2.ppf(_WINDOW_PERCENTILE / 100.0, 9 - p)))
+    low = math.sqrt(max(float(q_low), 0.0) / float(chi2.ppf(_LOW_PERCENTILE / 100.0, 9 - p)))
+    if low < _CONTAMINATION_RATIO * sigma:
+        sigma = low
+    return _WINDOW_FACTOR * sigma
 
 
 def _noise_level(problem: Problem, sys: _System, settings: ConvexSettings) -> tuple[float, str]:
@@ -1148,15 +1160,25 @@ def _make_program(
     )
 
 
-def _solve_unit(program: Any, sys: _System, lam: FloatArray, mu: FloatArray) -> _PassResult:
-    """One pass on the system divided by its force scale (the program is homogeneous of
-    degree one in ``b, W, λ, μ``), so that the solver's tolerances do not depend on units:
-    loads of 1e-9 N and of 1e9 N are solved alike."""
+def _unit_system(sys: _System) -> _System:
+    """The system divided by its force scale (the program is homogeneous of degree one in
+    ``b, W, λ, μ``), so that the solver's tolerances do not depend on units: loads of 1e-9 N
+    and of 1e9 N are solved alike."""
     s = sys.force_scale
-    unit = dataclasses.replace(sys, b=sys.b / s, W=sys.W / s, beta=sys.beta / s, force_scale=1.0)
-    res = program.solve(unit, lam / s, mu / s)
+    return dataclasses.replace(sys, b=sys.b / s, W=sys.W / s, beta=sys.beta / s, force_scale=1.0)
+
+
+def _solve_unit(
+    program: Any, unit: _System, lam: FloatArray, mu: FloatArray, scale: float
+) -> _PassResult:
+    """One pass on the unit system (:func:`_unit_system`), results back in N."""
+    res = program.solve(unit, lam / scale, mu / scale)
     return dataclasses.replace(
-        res, g=res.g * s, u=res.u * s, tau=res.tau * s, objective=res.objective * s * s
+        res,
+        g=res.g * scale,
+        u=res.u * scale,
+        tau=res.tau * scale,
+        objective=res.objective * scale * scale,
     )
 
 
@@ -1166,12 +1188,14 @@ def _run(problem: Problem, settings: ConvexSettings, program: Any, sys: _System)
     clamps = np.zeros(n, dtype=bool)
     clamps[list(problem.clamps)] = True
     sigma, source = _noise_level(problem, sys, settings)
-    lam = settings.lam if settings.lam is not None else settings.alpha * 2.0 * sigma * math.sqrt(n)
-    mu = (
-        settings.mu
-        if settings.mu is not None
-        else settings.alpha * 2.0 * sigma * (math.sqrt(3.0) + math.sqrt(2.0 * math.log(n)))
-    )
+    # λ = α 2σ√n, μ = α 2σ(√3 + √(2 ln n)); one of them given: the other by the same ratio.
+    ratio = (math.sqrt(3.0) + math.sqrt(2.0 * math.log(n))) / math.sqrt(n)
+    lam = settings.alpha * 2.0 * sigma * math.sqrt(n)
+    if settings.lam is not None:
+        lam = settings.lam
+    elif settings.mu is not None:
+        lam = settings.mu / ratio
+    mu = settings.mu if settings.mu is not None else lam * ratio
     # Known clamps are not penalised (a tiny weight keeps the epigraph variables bounded).
     base_l = np.where(clamps, 1e-9 * lam, lam)
     base_m = np.where(clamps, 1e-9 * mu, mu)
@@ -1186,11 +1210,12 @@ def _run(problem: Problem, settings: ConvexSettings, program: Any, sys: _System)
         "force_scale": sys.force_scale,
     }
     eps = max(3.0 * sigma, 1e-3 * sys.force_scale)
+    unit = _unit_system(sys)  # one object: the CVXPY constants mode re-uses it across passes
     lam_w, mu_w = base_l, base_m
     solve_time, iterations = 0.0, 0
     res = _failed_pass(n, "not run")
     for k in range(settings.reweight + 1):
-        res = _solve_unit(program, sys, lam_w, mu_w)
+        res = _solve_unit(program, unit, lam_w, mu_w, sys.force_scale)
         solve_time += res.solve_time
         iterations += res.iterations
         diag.update(
