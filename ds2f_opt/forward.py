@@ -59,15 +59,31 @@ _SKEW_EX = skew(_EX)
 # SO(3) helpers
 # --------------------------------------------------------------------------------------------
 def exp_so3(v: FloatArray) -> FloatArray:
-    """Rotation matrices ``Exp(v)`` of rotation vectors, shape (m, 3) -> (m, 3, 3) (Rodrigues)."""
+    """Rotation matrices ``Exp(v)`` of rotation vectors, shape (m, 3) -> (m, 3, 3) (Rodrigues).
+
+    ``Exp(v) = I + a [v]× + b [v]×²`` with ``a = sin θ / θ``, ``b = (1 - cos θ) / θ²`` and
+    ``[v]×² = v vᵀ - θ² I`` (series below 1e-4 rad).
+    """
     v = np.asarray(v, dtype=np.float64).reshape(-1, 3)
-    th = np.linalg.norm(v, axis=1)
-    small = th < 1e-8
+    th2 = np.einsum("ij,ij->i", v, v)
+    th = np.sqrt(th2)
+    small = th < 1e-4
     ths = np.where(small, 1.0, th)
-    a = np.where(small, 1.0 - th**2 / 6.0, np.sin(ths) / ths)
-    b = np.where(small, 0.5 - th**2 / 24.0, (1.0 - np.cos(ths)) / ths**2)
-    k = skew(v)
-    return np.eye(3)[None] + a[:, None, None] * k + b[:, None, None] * (k @ k)
+    a = np.where(small, 1.0 - th2 / 6.0, np.sin(ths) / ths)
+    b = np.where(small, 0.5 - th2 / 24.0, (1.0 - np.cos(ths)) / (ths * ths))
+    out = b[:, None, None] * (v[:, :, None] * v[:, None, :])
+    d = 1.0 - b * th2
+    x, y, z = v[:, 0] * a, v[:, 1] * a, v[:, 2] * a
+    out[:, 0, 0] += d
+    out[:, 1, 1] += d
+    out[:, 2, 2] += d
+    out[:, 0, 1] -= z
+    out[:, 1, 0] += z
+    out[:, 0, 2] += y
+    out[:, 2, 0] -= y
+    out[:, 1, 2] -= x
+    out[:, 2, 1] += x
+    return out
 
 
 def log_so3(r: FloatArray) -> FloatArray:
@@ -77,17 +93,19 @@ def log_so3(r: FloatArray) -> FloatArray:
     for small angles); within 1e-6 rad of π the axis comes from ``(R + I)/2``.
     """
     r = np.asarray(r, dtype=np.float64).reshape(-1, 3, 3)
-    v = 0.5 * np.stack(
-        [r[:, 2, 1] - r[:, 1, 2], r[:, 0, 2] - r[:, 2, 0], r[:, 1, 0] - r[:, 0, 1]], axis=1
-    )
-    s = np.linalg.norm(v, axis=1)
-    c = 0.5 * (r[:, 0, 0] + r[:, 1, 1] + r[:, 2, 2] - 1.0)
+    v = np.empty((r.shape[0], 3))
+    v[:, 0] = r[:, 2, 1] - r[:, 1, 2]
+    v[:, 1] = r[:, 0, 2] - r[:, 2, 0]
+    v[:, 2] = r[:, 1, 0] - r[:, 0, 1]
+    v *= 0.5
+    s = np.sqrt(np.einsum("ij,ij->i", v, v))
+    c = 0.5 * (np.einsum("ijj->i", r) - 1.0)
     th = np.arctan2(s, c)
     small = s < 1e-12
-    coef = np.where(small, 1.0 + th**2 / 6.0, th / np.where(small, 1.0, s))
+    coef = np.where(small, 1.0 + th * th / 6.0, th / np.where(small, 1.0, s))
     out = coef[:, None] * v
     near_pi = (c < 0) & (s < 1e-6)
-    if np.any(near_pi):
+    if near_pi.any():
         for k in np.flatnonzero(near_pi):
             b = 0.5 * (r[k] + np.eye(3))
             col = b[:, int(np.argmax(np.diag(b)))]
@@ -130,6 +148,9 @@ def _cross(a: FloatArray, b: FloatArray) -> FloatArray:
     out[..., 2] = a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
     return out
 
+
+#: A chord step (old Jacobian) is kept when it reduces the residual at least this much.
+_CHORD_RATE = 0.25
 
 _GBTRF, _GBTRS = get_lapack_funcs(("gbtrf", "gbtrs"), (np.zeros(1),))
 
@@ -764,8 +785,8 @@ class StaticRod:
     ) -> tuple[FloatArray, FloatArray, bool, int, float]:
         """Newton's method with backtracking from a given state.
 
-        A factorised Jacobian is reused (chord steps) while a full step at least halves the
-        residual; otherwise it is rebuilt and the step is line-searched.  ``solver`` may hold
+        A factorised Jacobian is reused (chord steps) while a full step cuts the residual by
+        :data:`_CHORD_RATE`; otherwise it is rebuilt and the step is line-searched.  ``solver`` may hold
         the factorisation of a nearby state (a warm start).
 
         Returns
@@ -794,7 +815,7 @@ class StaticRod:
                     jt_new = self._joints(f_new)
                     r_new = self._residual(f_new, rf_new, loads, jt_new)
                     res_new = float(np.abs(r_new).max())
-                    if np.isfinite(res_new) and res_new < 0.5 * res:
+                    if np.isfinite(res_new) and res_new < _CHORD_RATE * res:
                         frames, run_forces, jt, r = f_new, rf_new, jt_new, r_new
                         phi, res = float(r @ r), res_new
                         continue

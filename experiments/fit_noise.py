@@ -188,6 +188,9 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     ap.add_argument("--draws", type=int, default=2, help="noise draws per scene and σ > 0")
     ap.add_argument("--twist", choices=("known", "fit"), default="known")
     ap.add_argument(
+        "--init", choices=("auto", "convex", "svd", "none"), default=None, help="fit's init="
+    )
+    ap.add_argument(
         "--cache", type=Path, default=Path(os.environ.get("DS2F_FIT_CACHE", "/tmp/ds2f_fit_noise"))
     )
     ap.add_argument("--out", type=Path, default=None)
@@ -212,7 +215,8 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
                 for d in range(draws):
                     rng = np.random.default_rng([si, d, k, round(sigma_mm * 1000)])
                     nodes = noisy_nodes(gt, sigma, rng) if sigma > 0 else np.array(gt.nodes)
-                    est, elapsed = run_fit(gt, nodes, sigma, args.twist)
+                    extra = {} if args.init is None else {"init": args.init}
+                    est, elapsed = run_fit(gt, nodes, sigma, args.twist, **extra)
                     row = score(gt, est)
                     row["time"] = elapsed
                     row.update({"scene": si, "draw": d, "sigma_mm": sigma_mm, "k": k})

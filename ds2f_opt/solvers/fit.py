@@ -329,6 +329,9 @@ class _State:
     rolls: FloatArray
     scale: float
     solver: Any = None  # factorised forward Jacobian at this state, once computed
+    params: FloatArray | None = None  # fit parameters of this state ...
+    pieces: tuple[int, ...] | None = None  # ... for these contact pieces
+    dz_dp: FloatArray | None = None  # sensitivity of the Newton unknowns to the parameters
 
 
 @dataclass
@@ -424,10 +427,15 @@ class _Fitter:
         self.rows = (3 * free_nodes[:, None] + np.arange(3)[None]).ravel()
         self.m = self.rows.size
         self.smoothed = smoothed
+        # Forward tolerance (scaled residual ~ rotation error, rad): node errors ~ tol · L stay
+        # three orders below σ, between 1e-12 and 1e-8.
+        self.tol = float(np.clip(1e-3 * sigma / total, 1e-12, 1e-8))
         self._cache: dict[bytes, tuple[_State, bool]] = {}
         self.homotopy_steps = 0
         self.evaluations = 0
         self.newton_iterations = 0
+        self.predicted = 0
+        self.anchor: _State | None = None
         self.last = self._initial_state()
 
     def _initial_state(self) -> _State:
@@ -436,10 +444,10 @@ class _Fitter:
         model = self.rod_for(self.roll0, self.scale0)
         zero = model.load_arrays(())
         frames0 = model.initial_frames(self.smoothed)
-        frames, rf, ok, it, _ = model.newton(zero, frames0, None, tol=1e-10, max_iter=25)
+        frames, rf, ok, it, _ = model.newton(zero, frames0, None, tol=self.tol, max_iter=25)
         self.newton_iterations += it
         if not ok:
-            frames, rf, ok, it, _ = model.solve(zero, model.initial_frames(), tol=1e-10)
+            frames, rf, ok, it, _ = model.solve(zero, model.initial_frames(), tol=self.tol)
             self.newton_iterations += it
         self.start_ok = ok
         return _State(frames, rf, zero, model, self.roll0.copy(), self.scale0)
@@ -520,7 +528,29 @@ class _Fitter:
         for j, piece in enumerate(pieces):
             la.f[piece] += forces[j]
             la.rf[piece] += fr[j] * forces[j]
-        state, ok = self._homotopy(self.last, la, np.asarray(rolls, float), scale)
+        state, ok = None, False
+        last = self.anchor
+        if (
+            last is not None
+            and last.dz_dp is not None
+            and last.pieces == tuple(pieces)
+            and last.params is not None
+        ):
+            # Predictor: first-order step of the state along its parameter sensitivity.
+            model = self.rod_for(np.asarray(rolls, float), scale)
+            frames, rf = model._apply(last.frames, last.run_forces, last.dz_dp @ (p - last.params))
+            frames, rf, ok, it, _res = model.newton(
+                la, frames, rf, tol=self.tol, max_iter=12, solver=last.solver
+            )
+            self.newton_iterations += it
+            self.evaluations += 1
+            self.predicted += 1
+            if ok:
+                state = _State(frames, rf, la, model, np.asarray(rolls, float), scale)
+        if not ok:
+            state, ok = self._homotopy(self.last, la, np.asarray(rolls, float), scale)
+        state.params = np.array(p, dtype=np.float64)
+        state.pieces = tuple(pieces)
         if ok:
             self.last = state
         if len(self._cache) > 256:
@@ -550,7 +580,7 @@ class _Fitter:
             s_try = min(1.0, s_done + ds)
             model, l_s, r_s, sc = at(s_try)
             frames, rf, ok, it, _res = model.newton(
-                l_s, cur.frames, cur.run_forces, tol=1e-10, max_iter=25, solver=cur.solver
+                l_s, cur.frames, cur.run_forces, tol=self.tol, max_iter=25, solver=cur.solver
             )
             self.evaluations += s_try == 1.0
             self.newton_iterations += it
@@ -609,6 +639,8 @@ class _Fitter:
         lu, nj = self._factor(state)
         jp, direct = self._param_jac_forward(state, np.asarray(p, float), pieces)
         dz = -lu.solve(jp)
+        state.dz_dp = dz
+        self.anchor = state
         dx = nj @ dz + direct
         return dx[self.rows] / self.sigma
 
@@ -832,6 +864,9 @@ class _Search:
         return self.hop(r)
 
     def slide(self, r: _FitResult) -> _FitResult:
+        """Slide contacts whose fraction sits on a bound to the next piece; intermediate
+        positions are screening fits, the final one is completed (and slides on if it lands
+        on a bound again)."""
         cur = r
         origin = {p: p for p in r.pieces}
         while self.budget_left():
@@ -851,15 +886,48 @@ class _Search:
                 f2 = {(q if x == p else x): v for x, v in forces.items()}
                 r2 = {(q if x == p else x): v for x, v in fracs.items()}
                 r2[q] = 1.0 if step < 0 else 0.0
-                cand = self.fit(new, cur, f2, r2)
+                cand = self.fit(new, cur, f2, r2, quick=True)
                 if cand.chi2 < cur.chi2 - 1e-9 * max(cur.chi2, 1.0):
                     origin[q] = start
                     moved = cand
                     break
             if moved is None:
-                return cur
+                if not cur.extra.get("partial"):
+                    return cur
+                cur = self.complete(cur)
+                continue
             cur = moved
-        return cur
+        return self.complete(cur)
+
+    def relocate(self, r: _FitResult) -> _FitResult:
+        """Re-place each contact where the score test puts it given the others.
+
+        A contact placed early (e.g. the single contact that first explained two loads) can
+        sit pieces away from any load once another contact joins it; sliding would take one
+        fit per piece.  For each contact: the fit without it, the score test there, and a fit
+        with it on the best piece if that is elsewhere (kept when χ² drops).
+        """
+        best = r
+        for idx in range(len(r.pieces)):
+            if not self.budget_left() or idx >= len(best.pieces):
+                break
+            rest = tuple(p for i, p in enumerate(best.pieces) if i != idx)
+            forces, fracs = _result_forces(self.fitter, best)
+            reduced = self.fit(rest, best, forces, fracs)
+            cands = self.candidates(rest)
+            if not cands:
+                continue
+            sc, fl = self.scores(reduced, cands)
+            j = int(np.argmax(sc))
+            q = cands[j]
+            if q == best.pieces[idx]:
+                continue
+            f2, r2 = _result_forces(self.fitter, reduced)
+            f2[q] = self.damped_start(reduced, q, fl[j])
+            cand = self.fit((*rest, q), reduced, f2, r2)
+            if cand.chi2 < best.chi2:
+                best = cand
+        return best
 
     def hop(self, r: _FitResult) -> _FitResult:
         best = r
@@ -942,22 +1010,21 @@ class _Search:
 
     def damped_start(self, r: _FitResult, piece: int, f_lin: FloatArray) -> FloatArray:
         """Start force of a new contact: the score test's linearised force ``f_lin`` scaled by
-        the best of α = 1, 1/2, 1/4, 0 (the linearisation from a far model overshoots)."""
+        the best of α = 1/4, 1/2, 1 (increasing, each warm-started from the previous; the
+        linearisation from a far model overshoots), 0 if none lowers χ²."""
         fitter = self.fitter
-        pieces = (*r.pieces, piece)
-        order = np.argsort(pieces)
+        pieces = tuple(sorted((*r.pieces, piece)))
         forces, fracs = _result_forces(fitter, r)
         best_a, best_chi2 = 0.0, r.chi2
-        for a in (1.0, 0.5, 0.25):
+        fitter.last = r.state
+        for a in (0.25, 0.5, 1.0):
             forces[piece] = a * np.asarray(f_lin)
-            fitter.last = r.state
-            p = fitter.start_params(r, tuple(np.array(pieces)[order]), forces, fracs)
-            res = fitter.residual(p, tuple(int(q) for q in np.array(pieces)[order]))
+            p = fitter.start_params(r, pieces, forces, fracs)
+            res = fitter.residual(p, pieces)
             chi2 = float(res @ res)
-            if chi2 < best_chi2:
-                best_a, best_chi2 = a, chi2
-            if best_a == a and a == 1.0:
+            if not chi2 < best_chi2:
                 break
+            best_a, best_chi2 = a, chi2
         fitter.last = r.state
         return best_a * np.asarray(f_lin)
 
@@ -982,12 +1049,15 @@ class _Search:
         return best
 
     def run(
-        self, start: list[tuple[tuple[int, ...], dict[int, FloatArray], dict[int, float]]]
+        self,
+        start: list[tuple[tuple[int, ...], dict[int, FloatArray], dict[int, float]]],
+        from_empty: bool = True,
     ) -> _FitResult:
         """Best model by the criterion over two searches: forward selection from the start
-        contacts (the initial estimate or a previous frame), and from no contact at all."""
+        contacts (the initial estimate or a previous frame), and from no contact at all
+        (``from_empty``; a warm start from a previous frame skips it)."""
         empty = self.fit((), None, {})
-        finals = [self.forward(empty)]
+        finals = [self.forward(empty)] if from_empty or not start else []
         for pieces, forces, fracs in start:
             kept: list[int] = []
             order = sorted(set(pieces), key=lambda p: -float(np.linalg.norm(forces.get(p, 0.0))))
@@ -1008,6 +1078,8 @@ class _Search:
             if new is None:
                 break
             new = self.prune(new)
+            if len(new.pieces) > 1:
+                new = self.relocate(new)
             if new.crit >= best.crit:
                 break
             best = self.refine(new)
@@ -1374,7 +1446,7 @@ def solve(problem: Problem, **options: Any) -> Estimate:
         forces = starts[0][1] if starts else {}
         best = search.fit(opts.pieces, None, {p: forces.get(p, np.zeros(3)) for p in opts.pieces})
     else:
-        best = search.run(starts)
+        best = search.run(starts, from_empty=opts.initial is None)
     ok = best.success
     k = len(best.pieces)
     chi2_dof = best.chi2 / max(fitter.m - fitter.n_params(k), 1)
@@ -1394,6 +1466,8 @@ def solve(problem: Problem, **options: Any) -> Estimate:
             "n_screening_fits": search.n_quick,
             "evaluations": fitter.evaluations,
             "newton_iterations": fitter.newton_iterations,
+            "predicted_starts": fitter.predicted,
+            "homotopy_halvings": fitter.homotopy_steps,
         }
     )
     diag["time_s"] = time.perf_counter() - t0
