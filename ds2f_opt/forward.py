@@ -786,8 +786,8 @@ class StaticRod:
         """Newton's method with backtracking from a given state.
 
         A factorised Jacobian is reused (chord steps) while a full step cuts the residual by
-        :data:`_CHORD_RATE`; otherwise it is rebuilt and the step is line-searched.  ``solver`` may hold
-        the factorisation of a nearby state (a warm start).
+        :data:`_CHORD_RATE`; otherwise it is rebuilt and the step is line-searched.  ``solver``
+        may hold the factorisation of a nearby state (a warm start).
 
         Returns
         -------
