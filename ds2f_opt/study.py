@@ -338,6 +338,7 @@ class MethodSpec:
             )
         allowed = getattr(importlib.import_module(METHODS[self.method]), "OPTIONS", None)
         if allowed is not None:
+            allowed = (*allowed, "model")  # estimate()'s own keyword: the elastic model
             bad = sorted(set(self.kwargs) - set(allowed))
             if bad:
                 raise ValueError(
@@ -1256,7 +1257,7 @@ def aggregate(
         One per group, sorted by the group values: ``frames``, ``P``, ``R``, ``F1`` (external
         contacts), ``clamp_F1``, ``success`` (fraction), ``rel_med``/``rel_p90`` (relative L2
         force error of matched contacts), ``angle_med`` (deg), ``pos_med_mm``,
-        ``along_med``/``across_med`` (N), ``time_med_ms``.
+        ``pos_med_pieces``, ``along_med``/``across_med`` (N), ``time_med_ms``.
     """
     groups: dict[tuple[Any, ...], list[Mapping[str, Any]]] = {}
     for r in rows:
@@ -1288,6 +1289,7 @@ def aggregate(
                 "rel_p90": _q(rel, 90),
                 "angle_med": _median(_finite(r.get("angle_deg") for r in m)),
                 "pos_med_mm": _median(_finite(r.get("pos_mm") for r in m)),
+                "pos_med_pieces": _median(_finite(r.get("pos_pieces") for r in m)),
                 "along_med": _median(_finite(r.get("along_N") for r in m)),
                 "across_med": _median(_finite(r.get("across_N") for r in m)),
                 "time_med_ms": 1e3 * _median(_finite(r.get("time_s") for r in g)),
@@ -1393,6 +1395,7 @@ HEADERS = {
     "rel_p90": "rel. L2 err (p90)",
     "angle_med": "angle (°, median)",
     "pos_med_mm": "position (mm, median)",
+    "pos_med_pieces": "position (pieces, median)",
     "along_med": "err ∥ tangent (N)",
     "across_med": "err ⊥ tangent (N)",
     "time_med_ms": "time/frame (ms, median)",
@@ -1437,13 +1440,11 @@ def _report_sweep(
         "Force errors over matched contacts only.\n"
     )
     by_sigma = aggregate(rows, crows, ["method", "setting", "sigma_mm"])
-    parts.append(
-        markdown_table(
-            by_sigma,
-            ["method", "setting", "sigma_mm", *_SCORE_COLS, "along_med", "across_med", "clamp_F1"],
-            HEADERS,
-        )
-    )
+    cols = [*_SCORE_COLS, "pos_med_pieces", "along_med", "across_med", "clamp_F1"]
+    for setting in _distinct(by_sigma, "setting"):
+        parts.append(f"\nInput: {setting}.\n")
+        sel = [r for r in by_sigma if r["setting"] == setting]
+        parts.append(markdown_table(sel, ["method", "sigma_mm", *cols], HEADERS))
     figs = []
     if len(_distinct(rows, "sigma_mm")) > 1:
         figs.append(
@@ -1549,31 +1550,53 @@ def _report_sweep(
     return "\n".join(parts) + "\n\n" + fig_md + "\n", timing
 
 
+_PAPER_HEADERS = {
+    **HEADERS,
+    "detected": "detected",
+    "spurious": "spurious/frame",
+    "rel_mean": "rel. L2 (mean)",
+    "rel_max": "rel. L2 (max)",
+    "angle_mean": "angle ° (mean)",
+    "angle_max": "angle ° (max)",
+    "pos_mean": "pos. mm (mean)",
+    "pos_max": "pos. mm (max)",
+    "paper_abs": "paper: abs. N",
+    "paper_rad": "paper: angle rad",
+    "rel_err": "rel. L2",
+    "angle_deg": "angle (°)",
+    "pos_mm": "position (mm)",
+    "magnitude": "|f| (N)",
+    "piece": "piece",
+    "fraction": "fraction",
+}
+
+
 def _report_paper(
     cfg: Mapping[str, Any], rows: list[dict[str, Any]], crows: list[dict[str, Any]], out: Path
 ) -> tuple[str, str]:
+    """P1/P2: a summary table per series, per-step tables and one paper-style plot per series.
+
+    A series is one (scene kind, n, method, setting, σ); its steps are the frames.
+    """
     from . import plot_sweeps
 
     design = cfg["scenes"]["design"]
     title = cfg.get("title", cfg["name"])
-    parts = [f"### {title}\n"]
-    summary = []
-    for method, setting, sigma in sorted(
-        {(r["method"], r["setting"], r["sigma_mm"]) for r in rows}
-    ):
-        sel = [
-            r
-            for r in rows
-            if (r["method"], r["setting"], r["sigma_mm"]) == (method, setting, sigma)
-        ]
-        csel = [
-            r
-            for r in crows
-            if (r["method"], r["setting"], r["sigma_mm"]) == (method, setting, sigma)
-        ]
+
+    def series_key(r: Mapping[str, Any]) -> tuple[Any, ...]:
+        return (r["kind"], r["n"], r["method"], r["setting"], r["sigma_mm"])
+
+    keys = sorted({series_key(r) for r in rows}, key=lambda k: tuple(map(str, k)))
+    summary, figs, steps_md = [], [], []
+    for key in keys:
+        kind, n, method, setting, sigma = key
+        sel = [r for r in rows if series_key(r) == key]
+        csel = sorted((r for r in crows if series_key(r) == key), key=lambda r: r["step"])
         m = [r for r in csel if int(r["matched"])]
         summary.append(
             {
+                "kind": kind,
+                "n": n,
                 "method": method,
                 "setting": setting,
                 "sigma_mm": sigma,
@@ -1590,16 +1613,49 @@ def _report_paper(
                 "paper_rad": _mean(_finite(r.get("paper_angle_rad") for r in sel)),
             }
         )
+        tag = f"{kind}_n{n}_{method}_{setting.replace('/', '-')}_s{_fmt(sigma)}".replace(".", "p")
+        path = out / f"{design}_{tag}.png"
+        label = f"{design.upper()} ({kind}, {n} pieces): {method}, {setting}, σ = {_fmt(sigma)} mm"
+        plot = plot_sweeps.paper_p1 if design == "p1" else plot_sweeps.paper_p2
+        figs.append(plot(csel, path, title=label))
+        per = [
+            {
+                "step": r["step"],
+                "piece": r["piece"],
+                "fraction": r["fraction"],
+                "magnitude": r["magnitude"],
+                "rel_err": r.get("rel_err", math.nan),
+                "angle_deg": r.get("angle_deg", math.nan),
+                "pos_mm": r.get("pos_mm", math.nan),
+            }
+            for r in csel
+        ]
+        write_csv(out / f"{design}_{tag}.csv", per)
+        steps_md.append(f"\n#### {label}\n")
+        steps_md.append(
+            markdown_table(
+                per,
+                ["step", "piece", "fraction", "magnitude", "rel_err", "angle_deg", "pos_mm"],
+                _PAPER_HEADERS,
+            )
+        )
+    (out / "steps.md").write_text(
+        f"### {title}: errors per step (– = not detected)\n" + "\n".join(steps_md) + "\n"
+    )
+    parts = [f"### {title}\n"]
     parts.append(
-        "Errors of the matched estimated contact (one-to-one, on the loaded piece or a neighbour): "
-        "relative L2 force error, angle difference (°), position difference (mm). The last two "
-        "columns follow the paper's table as its authors computed it: largest estimated force "
-        "against the actual one, absolute error in N and angle in radians.\n"
+        "Errors of the matched estimated contact (one-to-one, on the loaded piece or a "
+        "neighbour): relative L2 force error, angle difference (°), position difference (mm). "
+        "The last two columns follow the paper's table as its authors computed it: largest "
+        "estimated force against the actual one, absolute error in N and angle in radians. "
+        "Per-step errors: [steps.md](steps.md).\n"
     )
     parts.append(
         markdown_table(
             summary,
             [
+                "kind",
+                "n",
                 "method",
                 "setting",
                 "sigma_mm",
@@ -1615,53 +1671,13 @@ def _report_paper(
                 "paper_abs",
                 "paper_rad",
             ],
-            {
-                **HEADERS,
-                "detected": "detected",
-                "spurious": "spurious/frame",
-                "rel_mean": "rel. L2 (mean)",
-                "rel_max": "rel. L2 (max)",
-                "angle_mean": "angle ° (mean)",
-                "angle_max": "angle ° (max)",
-                "pos_mean": "pos. mm (mean)",
-                "pos_max": "pos. mm (max)",
-                "paper_abs": "paper: abs. N",
-                "paper_rad": "paper: angle rad",
-            },
+            _PAPER_HEADERS,
         )
     )
-    figs = []
-    for method, setting, sigma in sorted(
-        {(r["method"], r["setting"], r["sigma_mm"]) for r in rows}
-    ):
-        csel = [
-            r
-            for r in crows
-            if (r["method"], r["setting"], r["sigma_mm"]) == (method, setting, sigma)
-        ]
-        tag = f"{method}_{setting.replace('/', '-')}_s{_fmt(sigma)}".replace(".", "p")
-        path = out / f"{design}_{tag}.png"
-        label = f"{title}: {method}, {setting}, σ = {_fmt(sigma)} mm"
-        if design == "p1":
-            figs.append(plot_sweeps.paper_p1(csel, path, title=label))
-        else:
-            figs.append(plot_sweeps.paper_p2(csel, path, title=label))
-        per = [
-            {
-                "step": r["step"],
-                "piece": r["piece"],
-                "magnitude": r["magnitude"],
-                "rel_err": r.get("rel_err", math.nan),
-                "angle_deg": r.get("angle_deg", math.nan),
-                "pos_mm": r.get("pos_mm", math.nan),
-            }
-            for r in sorted(csel, key=lambda r: r["step"])
-        ]
-        write_csv(out / f"{design}_{tag}.csv", per)
     fig_md = "\n".join(f"![{p.stem}]({p.name})" for p in figs)
-    timing_rows = aggregate(rows, crows, ["method", "setting", "sigma_mm"])
+    timing_rows = aggregate(rows, crows, ["kind", "method", "setting", "sigma_mm"])
     timing = markdown_table(
-        timing_rows, ["method", "setting", "sigma_mm", "frames", "time_med_ms"], HEADERS
+        timing_rows, ["kind", "method", "setting", "sigma_mm", "frames", "time_med_ms"], HEADERS
     )
     return "\n".join(parts) + "\n\n" + fig_md + "\n", timing
 
@@ -1762,6 +1778,10 @@ def run_experiment(
         out = (cache_dir / "quick" / study) if quick else (_REPO_DIR / "docs" / "results" / study)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
+    if (out / "run.json").is_file():  # a previous run of a study: drop its generated files
+        for pattern in ("*.png", "*.csv", "tables.md", "steps.md", "timings.md"):
+            for f in out.glob(pattern):
+                f.unlink()
     scenarios, skipped = build_scenarios(cfg, cache_dir)
     tasks = build_tasks(cfg, scenarios, cache_dir, recompute=recompute)
     t_tasks = time.perf_counter()

@@ -191,3 +191,14 @@ def test_module_command_runs_a_study(cache: Path, tmp_path, capsys):
     )
     assert capsys.readouterr().out.strip() == str(tmp_path)
     assert (tmp_path / "tables.md").is_file()
+
+
+def test_scale_quick(cache: Path, tmp_path):
+    out = run_experiment("scale", quick=True, workers=1, out=tmp_path, cache=cache)
+    run = json.loads((out / "run.json").read_text())
+    rows = read_rows(out / "rows.csv")
+    assert run["scenarios"] == 2 and run["seed"] == 7
+    # svd only in the quick version: σ {0, 0.5} × {frames, positions/solve}
+    assert len(rows) == 2 * 4 and {r["method"] for r in rows} == {"svd"}
+    exact = [r for r in rows if r["sigma_mm"] == "0.0" and r["setting"] == "frames"]
+    assert all(r["tp"] == "1" and r["fn"] == "0" for r in exact)
