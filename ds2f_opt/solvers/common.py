@@ -304,6 +304,8 @@ def build_estimate(
     rhs = problem.rhs_for(c)
     scale = max(float(np.linalg.norm(rhs, axis=1).max()), 1e-300)
     tangents = rod.tangents
+    nodes_all = rod.nodes
+    lbar = float(rod.lengths.mean())
     diag = dict(diagnostics or {})
     runs = sorted(runs, key=lambda r: r.first)
     for a, b in pairwise(runs):
@@ -382,29 +384,25 @@ def build_estimate(
             # Jump at node x_s between two adjacent runs (s = a.last + 1 = b.first).
             k = s
             first, last = k - 1, k
-            point = rod.nodes[k].copy()
+            point = nodes_all[k].copy()
             torque = np.zeros(3)
             tangent = tangents[k - 1] + tangents[k]
         else:
             first, last = s, e
             h = section_moment(rod, c, problem.weights, s, e, g_after)
-            nodes = rod.nodes[s : e + 2]
+            nodes = nodes_all[s : e + 2]
             is_clamp = bool(clamps & set(range(s, e + 1)))
             fn2 = float(f @ f)
             if i in assigned:
                 point = assigned[i]
-            elif (
-                is_clamp
-                or position == "midpoint"
-                or fn2 <= (1e-12 * scale / rod.lengths.mean()) ** 2
-            ):
+            elif is_clamp or position == "midpoint" or fn2 <= (1e-12 * scale / lbar) ** 2:
                 point = _polyline_midpoint(nodes)
             else:
                 a = cross(f, h) / fn2
-                point = _nearest_on_polyline_to_line(nodes, rod.nodes[s] + a, f / np.sqrt(fn2))
-            torque = h - cross(point - rod.nodes[s], f)
+                point = _nearest_on_polyline_to_line(nodes, nodes_all[s] + a, f / np.sqrt(fn2))
+            torque = h - cross(point - nodes_all[s], f)
             tangent = tangents[s : e + 1].sum(axis=0)
-        tn = np.linalg.norm(tangent)
+        tn = float(np.sqrt(tangent @ tangent))
         tangent = tangent / tn if tn > 0 else tangents[min(max(first, 0), n - 1)]
         res = max(run_res[b] for b in bounds)
         cond = min(run_cond[b] for b in bounds)

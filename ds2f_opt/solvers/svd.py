@@ -316,42 +316,43 @@ def _threshold(
     if o["tol_c3"] is not None:
         return np.full(nw, float(o["tol_c3"])), "absolute"
     h = int(o["tol_neighbours"])
-    # One-sided minima over w-h..w and w..w+h; the larger of the two follows a misfit that
-    # grows or decays along the rod, and each side still reaches past a contact's three
-    # failing windows to an undisturbed one.  A side cut off by the rod end is ignored.
-    padded = np.concatenate([np.full(h, np.inf), residuals, np.full(h, np.inf)])
-    left = np.minimum.reduce([padded[k : k + nw] for k in range(h + 1)])
-    right = np.minimum.reduce([padded[k : k + nw] for k in range(h, 2 * h + 1)])
-    w_idx = np.arange(nw)
-    has_left, has_right = w_idx >= h, w_idx <= nw - 1 - h
-    local = np.where(
-        has_left & has_right,
-        np.maximum(left, right),
-        np.where(has_left, left, np.where(has_right, right, np.minimum(left, right))),
-    )
-    k = int(np.clip(np.floor(o["tol_percentile"] / 100.0 * (nw - 1)), 0, nw - 1))
-    cap = float(np.partition(residuals, k)[k])
-    # The baseline is a model misfit, never a contact's residual: at most MAX_BASELINE · S
-    # (mismatch measured up to ~1e-2 S is still passed: 20 × 1e-3 S), and only where enough
-    # windows exist for some to be undisturbed (a 4-piece rod with a contact has none).
-    baseline = np.minimum(np.minimum(local, cap), MAX_BASELINE * scale)
-    if nw < MIN_ADAPTIVE_WINDOWS:
-        baseline = np.zeros(nw)
+    floor = o["tol_floor"] * scale
     # Never below rounding (a straight, unloaded rod has S itself at rounding level).
-    rounding = rounding_force(problem) * float(np.mean(problem.rod.lengths))
-    parts = [
-        np.full(nw, max(o["tol_floor"] * scale, rounding)),
-        o["tol_multiple"] * baseline,
-    ]
-    names = ["floor", "local"]
+    floor = max(floor, rounding_force(problem) * float(np.mean(problem.rod.lengths)))
+    if nw < MIN_ADAPTIVE_WINDOWS:
+        # Too few windows for some to be undisturbed (a 4-piece rod with a contact has none).
+        local = np.zeros(nw)
+    else:
+        # One-sided minima over w-h..w and w..w+h; the larger of the two follows a misfit that
+        # grows or decays along the rod, and each side still reaches past a contact's three
+        # failing windows to an undisturbed one.  A side cut off by the rod end is ignored.
+        left, right = residuals.copy(), residuals.copy()
+        for k in range(1, h + 1):
+            np.minimum(left[k:], residuals[:-k], out=left[k:])
+            np.minimum(right[:-k], residuals[k:], out=right[:-k])
+        local = np.maximum(left, right)
+        if h > 0:
+            local[:h] = right[:h]
+            local[nw - h :] = left[nw - h :]
+            if nw <= 2 * h:  # both sides cut off
+                mid = slice(nw - h, h)
+                local[mid] = np.minimum(left[mid], right[mid])
+        k = int(np.clip(np.floor(o["tol_percentile"] / 100.0 * (nw - 1)), 0, nw - 1))
+        cap = float(np.partition(residuals, k)[k])
+        # The baseline is a model misfit, never a contact's residual: at most MAX_BASELINE · S
+        # (mismatch measured up to ~1e-2 S is still passed: 20 × 1e-3 S).
+        np.minimum(local, min(cap, MAX_BASELINE * scale), out=local)
+        local *= o["tol_multiple"]
+    tol = np.maximum(local, floor)
+    source = "local" if 2 * int(np.count_nonzero(local > floor)) > nw else "floor"
     if problem.noise:
         ell = float(np.mean(problem.rod.lengths))
         sigma_c = np.sqrt(12.0) * problem.material.bend_stiffness * problem.noise / ell**2
-        parts.append(np.full(nw, NOISE_Z * np.sqrt(dof) * sigma_c))
-        names.append("noise")
-    stack = np.stack(parts)
-    which = np.bincount(np.argmax(stack, axis=0), minlength=len(parts))
-    return stack.max(axis=0), names[int(np.argmax(which))]
+        noise = NOISE_Z * np.sqrt(dof) * sigma_c
+        if 2 * int(np.count_nonzero(tol < noise)) > nw:
+            source = "noise"
+        np.maximum(tol, noise, out=tol)
+    return tol, source
 
 
 def classify_windows(passing: np.ndarray, n: int, size: int = WINDOW) -> list[tuple[int, int]]:
