@@ -58,14 +58,18 @@ pieces : sequence of int
     Fix the contact pieces (no search); forces start from zero or ``init``.
 fraction : "fit" or float
     Fit the point of each force along its piece (default) or fix it (e.g. 0.5).
-lengths : {"fit", "uniform", "data"}
-    Free-piece lengths: one fitted length (default); one length from the smoothed shape;
+lengths : {"fit", "uniform", "clamps", "data"}
+    Free-piece lengths: one fitted length (default); one length from the smoothed shape; the
+    clamp pieces' length (their nodes are exact: right when every piece has the same length);
     the input rod's own lengths (noise-free input).
 penalty : float
     Multiplier of the BIC penalty per contact (default 1).
 init : {"auto", "convex", "svd", "none"}
-    Estimator run on the smoothed shape for the first guess (default "auto": convex if
-    importable, else svd, else none — forward selection alone).
+    Estimator run on the smoothed shape for a second start of the search besides the
+    contact-free model (default "auto": svd, else convex, else none).  Measured on the MuJoCo
+    two-contact frames of experiments/fit_noise.py: the same accuracy from svd as from convex
+    (12.8 % at σ = 0.5 mm), at ~16 ms instead of ~150 ms per frame (plus ~2 s for CVXPY's
+    first call in a process).
 initial : Estimate
     A previous fit (e.g. the last frame of a sequence): its contacts, roll and length start
     the search, which then only adds, moves or removes contacts near them.
@@ -214,8 +218,8 @@ def _parse_options(problem: Problem, options: dict[str, Any]) -> _Options:
         if not 0.0 <= frac <= 1.0:
             raise ValueError(f"fraction must be in [0, 1], got {frac}")
     lengths = o.get("lengths", "fit")
-    if lengths not in ("fit", "uniform", "data"):
-        raise ValueError(f"lengths must be 'fit', 'uniform' or 'data', got {lengths!r}")
+    if lengths not in ("fit", "uniform", "data", "clamps"):
+        raise ValueError(f"lengths must be 'fit', 'uniform', 'clamps' or 'data', got {lengths!r}")
     penalty = o.get("penalty", 1.0)
     try:
         penalty = float(penalty)
@@ -374,6 +378,8 @@ class _Fitter:
         is_clamp[list(clamps)] = True
         if opts.lengths == "data":
             base = data_len.copy()
+        elif opts.lengths == "clamps":
+            base = np.full(n, float(data_len[is_clamp].mean()))
         else:
             sm_len = np.linalg.norm(np.diff(smoothed, axis=0), axis=1)
             free_mean = float(sm_len[~is_clamp].mean())
@@ -1097,7 +1103,7 @@ def _initial_guess(
         return [], 0.0, "none"
     from ..estimate import METHODS, estimate
 
-    order = ["convex", "svd"] if opts.init == "auto" else [opts.init]
+    order = ["svd", "convex"] if opts.init == "auto" else [opts.init]
     for method in order:
         if method not in METHODS:
             continue
