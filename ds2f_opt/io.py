@@ -377,7 +377,10 @@ def _walk(points: FloatArray, cum: FloatArray, chord: float, n: int) -> tuple[Fl
             if disc >= 0.0:
                 sq = math.sqrt(disc)
                 for u in sorted(((-bb - sq) / (2 * aa), (-bb + sq) / (2 * aa))):
-                    if u > u0 + 1e-15 and u <= 1.0:
+                    # A node exactly on a vertex must not fall between the end of this
+                    # segment (u = 1 + rounding) and the start of the next (u = 0 - rounding).
+                    if u > u0 + 1e-15 and u <= 1.0 + 1e-12:
+                        u = min(u, 1.0)
                         nodes[k] = a + u * d
                         u0 = u
                         found = True
@@ -412,7 +415,11 @@ def resample(points: ArrayLike, n_pieces: int) -> FloatArray:
     ndarray, shape (n_pieces + 1, 3)
         Nodes in m; ``nodes[0] = points[0]`` and ``nodes[-1] = points[-1]`` exactly.
     """
-    if isinstance(n_pieces, bool) or int(n_pieces) != n_pieces:
+    try:
+        is_int = not isinstance(n_pieces, bool) and int(n_pieces) == n_pieces
+    except (TypeError, ValueError, OverflowError):
+        is_int = False
+    if not is_int:
         raise ValueError(f"n_pieces must be an integer >= 3, got {n_pieces!r}")
     n = int(n_pieces)
     if n < 3:
@@ -714,8 +721,10 @@ def smooth_energy(
     sigma: float | None = None
     if weight is None:
         sigma = estimate_noise(y) if noise is None else _check_noise(noise)
-        if sigma == 0.0:
-            return SmoothResult(y.copy(), "energy", 0.0, 0.0, 0.0, 0, held)
+        if sigma <= 1e-9 * ell:
+            # Noise-free input (a rounding-level estimate): relaxing it would only flatten
+            # the true shape (20000 steps and 3 mm rms on a clean 0.5 m curve before).
+            return SmoothResult(y.copy(), "energy", 0.0, sigma, 0.0, 0, held)
         mp = ei * sigma / ell**3
     else:
         mp = float(weight)
