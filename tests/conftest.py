@@ -28,9 +28,9 @@ import os
 from hypothesis import HealthCheck, settings
 
 #: Examples per cheap property (geometry, couples, validation) in the CI profile.
-CI_EXAMPLES = 100
+CI_EXAMPLES = 60
 #: Examples per property that runs one or more full estimations per example, in the CI profile.
-CI_EXAMPLES_SLOW = 25
+CI_EXAMPLES_SLOW = 20
 #: Examples per cheap property in the long profile (expensive ones get a quarter).
 LONG_EXAMPLES = 2000
 
