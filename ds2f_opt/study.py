@@ -1425,8 +1425,17 @@ def _distinct(rows: Sequence[Mapping[str, Any]], key: str) -> list[Any]:
     return sorted({r.get(key) for r in rows}, key=lambda x: (str(type(x)), x))
 
 
+def _figure(enabled: bool, fn: Callable[..., Path], *args: Any, **kwargs: Any) -> Path | None:
+    """Call a plot function, or skip it (``figures=False``)."""
+    return fn(*args, **kwargs) if enabled else None
+
+
 def _report_sweep(
-    cfg: Mapping[str, Any], rows: list[dict[str, Any]], crows: list[dict[str, Any]], out: Path
+    cfg: Mapping[str, Any],
+    rows: list[dict[str, Any]],
+    crows: list[dict[str, Any]],
+    out: Path,
+    figures: bool = True,
 ) -> tuple[str, str]:
     from . import plot_sweeps
 
@@ -1448,12 +1457,20 @@ def _report_sweep(
     figs = []
     if len(_distinct(rows, "sigma_mm")) > 1:
         figs.append(
-            plot_sweeps.metric_vs(
-                by_sigma, "sigma_mm", "F1", out / "f1_vs_noise.png", xlabel="node noise σ (mm)"
+            _figure(
+                figures,
+                plot_sweeps.metric_vs,
+                by_sigma,
+                "sigma_mm",
+                "F1",
+                out / "f1_vs_noise.png",
+                xlabel="node noise σ (mm)",
             )
         )
         figs.append(
-            plot_sweeps.metric_vs(
+            _figure(
+                figures,
+                plot_sweeps.metric_vs,
                 by_sigma,
                 "sigma_mm",
                 "rel_med",
@@ -1471,10 +1488,20 @@ def _report_sweep(
         parts.append(f"\n### {title}: scores by number of contacts K (σ = {_fmt(sig0)} mm)\n")
         parts.append(markdown_table(by_k, ["method", "setting", "K", *_SCORE_COLS], HEADERS))
         figs.append(
-            plot_sweeps.metric_vs(by_k, "K", "F1", out / "f1_vs_k.png", xlabel="contacts K")
+            _figure(
+                figures,
+                plot_sweeps.metric_vs,
+                by_k,
+                "K",
+                "F1",
+                out / "f1_vs_k.png",
+                xlabel="contacts K",
+            )
         )
         figs.append(
-            plot_sweeps.metric_vs(
+            _figure(
+                figures,
+                plot_sweeps.metric_vs,
                 by_k,
                 "K",
                 "rel_med",
@@ -1536,7 +1563,9 @@ def _report_sweep(
     by_n_time = aggregate(rows, crows, ["method", "setting", "n"])
     timing = markdown_table(by_n_time, ["method", "setting", "n", "frames", "time_med_ms"], HEADERS)
     figs.append(
-        plot_sweeps.metric_vs(
+        _figure(
+            figures,
+            plot_sweeps.metric_vs,
             by_n_time,
             "n",
             "time_med_ms",
@@ -1572,7 +1601,11 @@ _PAPER_HEADERS = {
 
 
 def _report_paper(
-    cfg: Mapping[str, Any], rows: list[dict[str, Any]], crows: list[dict[str, Any]], out: Path
+    cfg: Mapping[str, Any],
+    rows: list[dict[str, Any]],
+    crows: list[dict[str, Any]],
+    out: Path,
+    figures: bool = True,
 ) -> tuple[str, str]:
     """P1/P2: a summary table per series, per-step tables and one paper-style plot per series.
 
@@ -1617,7 +1650,7 @@ def _report_paper(
         path = out / f"{design}_{tag}.png"
         label = f"{design.upper()} ({kind}, {n} pieces): {method}, {setting}, σ = {_fmt(sigma)} mm"
         plot = plot_sweeps.paper_p1 if design == "p1" else plot_sweeps.paper_p2
-        figs.append(plot(csel, path, title=label))
+        figs.append(_figure(figures, plot, csel, path, title=label))
         per = [
             {
                 "step": r["step"],
@@ -1674,7 +1707,7 @@ def _report_paper(
             _PAPER_HEADERS,
         )
     )
-    fig_md = "\n".join(f"![{p.stem}]({p.name})" for p in figs)
+    fig_md = "\n".join(f"![{p.stem}]({p.name})" for p in figs if p is not None)
     timing_rows = aggregate(rows, crows, ["kind", "method", "setting", "sigma_mm"])
     timing = markdown_table(
         timing_rows, ["kind", "method", "setting", "sigma_mm", "frames", "time_med_ms"], HEADERS
@@ -1740,6 +1773,7 @@ def run_experiment(
     cache: Path | None = None,
     recompute: bool = False,
     progress: bool | None = None,
+    figures: bool = True,
 ) -> Path:
     """Run a study from its config and write its tables, figures and CSV files.
 
@@ -1761,6 +1795,8 @@ def run_experiment(
         Re-run every estimate (equilibria still come from the cache), e.g. to time them.
     progress : bool, optional
         Show a progress bar (default: only on a terminal).
+    figures : bool
+        Write the PNG figures (default); False writes the tables only.
 
     Returns
     -------
@@ -1820,7 +1856,7 @@ def run_experiment(
             )
         )
     ]
-    tables, timing = report(cfg, rows, crows, out)
+    tables, timing = report(cfg, rows, crows, out, figures)
     cfg_src = Path(cfg["_path"])
     try:
         cfg_name = str(cfg_src.relative_to(_REPO_DIR))
@@ -1913,6 +1949,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--out", type=Path, default=None, help="output directory")
     ap.add_argument("--cache", type=Path, default=None, help="cache directory")
     ap.add_argument("--recompute", action="store_true", help="re-run estimates (not equilibria)")
+    ap.add_argument("--no-figures", action="store_true", help="write tables only")
     a = ap.parse_args(argv)
     out = run_experiment(
         a.name,
@@ -1922,6 +1959,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         out=a.out,
         cache=a.cache,
         recompute=a.recompute,
+        figures=not a.no_figures,
     )
     print(out)
     return 0

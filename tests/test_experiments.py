@@ -56,7 +56,7 @@ def test_multicontact_quick_writes_tables_figures_and_run_record(multicontact: P
     assert len(rows) == 2 * 2 * 6
     assert run["estimates"] == len(rows)
     tables = (out / "tables.md").read_text()
-    assert "| svd | frames | 0 |" in tables and "convex-group" in tables
+    assert "Input: frames." in tables and "| svd | 0 |" in tables and "convex-group" in tables
 
 
 def test_multicontact_quick_noise_free_shapes_with_frames_are_exact(multicontact: Path):
@@ -85,7 +85,10 @@ def _same_code(a: Path, b: Path) -> bool:
 
 
 def test_rerun_resumes_from_cache_with_identical_numbers(multicontact: Path, cache: Path, tmp_path):
-    out = run_experiment("multicontact", quick=True, workers=1, out=tmp_path, cache=cache)
+    out = run_experiment(
+        "multicontact", quick=True, workers=1, out=tmp_path, cache=cache, figures=False
+    )
+    assert not list(out.glob("*.png"))
     run = json.loads((out / "run.json").read_text())
     if not _same_code(out, multicontact):
         # the source changed since the first run: nothing stale may be reused
@@ -100,7 +103,12 @@ def test_rerun_resumes_from_cache_with_identical_numbers(multicontact: Path, cac
 
 def test_cold_cache_reproduces_numbers_exactly(multicontact: Path, tmp_path):
     out = run_experiment(
-        "multicontact", quick=True, workers=1, out=tmp_path / "out", cache=tmp_path / "cold"
+        "multicontact",
+        quick=True,
+        workers=1,
+        out=tmp_path / "out",
+        cache=tmp_path / "cold",
+        figures=False,
     )
     run = json.loads((out / "run.json").read_text())
     assert run["equilibria_from_cache"] == 0 and run["estimates_from_cache"] == 0
@@ -116,7 +124,13 @@ def test_cold_cache_reproduces_numbers_exactly(multicontact: Path, tmp_path):
 def test_process_pool_gives_the_same_rows(multicontact: Path, cache: Path, tmp_path):
     # slow: two spawned workers each import numpy, scipy, CVXPY (~5-10 s on the shared machine)
     out = run_experiment(
-        "multicontact", quick=True, workers=2, out=tmp_path, cache=cache, recompute=True
+        "multicontact",
+        quick=True,
+        workers=2,
+        out=tmp_path,
+        cache=cache,
+        recompute=True,
+        figures=False,
     )
     run = json.loads((out / "run.json").read_text())
     assert run["estimates_from_cache"] == 0  # really recomputed in the workers
@@ -145,6 +159,7 @@ def test_dask_local_cluster_gives_the_same_rows(multicontact: Path, cache: Path,
             out=tmp_path,
             cache=cache,
             recompute=True,
+            figures=False,
         )
     run = json.loads((out / "run.json").read_text())
     assert run["scheduler"].startswith("tcp://127.0.0.1:")
@@ -194,7 +209,7 @@ def test_module_command_runs_a_study(cache: Path, tmp_path, capsys):
 
 
 def test_scale_quick(cache: Path, tmp_path):
-    out = run_experiment("scale", quick=True, workers=1, out=tmp_path, cache=cache)
+    out = run_experiment("scale", quick=True, workers=1, out=tmp_path, cache=cache, figures=False)
     run = json.loads((out / "run.json").read_text())
     rows = read_rows(out / "rows.csv")
     assert run["scenarios"] == 2 and run["seed"] == 7

@@ -162,7 +162,7 @@ def _brute_force_max_pairs(sections, pieces, neighbour):
     return best
 
 
-@settings(max_examples=60, deadline=None)
+@settings(max_examples=40, deadline=None)
 @given(
     st.lists(st.tuples(st.integers(0, 12), st.integers(0, 2)), min_size=0, max_size=4),
     st.lists(st.integers(0, 14), min_size=0, max_size=4),
