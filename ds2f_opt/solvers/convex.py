@@ -144,6 +144,7 @@ OPTIONS = (
     "axial_couples",
     "backend",
     "cleanup",
+    "initial_twist",
     "lam",
     "mu",
     "penalty",
@@ -154,7 +155,9 @@ OPTIONS = (
     "solver_options",
     "support_tol",
     "torque_noise",
+    "twist_in_program",
     "twist_method",
+    "twist_passes",
 )
 _PENALTIES = ("group", "l1")
 _BACKENDS = ("cvxpy", "clarabel", "auto")
@@ -193,8 +196,11 @@ _NOISE_MODE = "floor"
 _DROP_LEVEL = 1e-4
 #: Longest disturbed section whose inside the clean-up tries to carve into a run, and the
 #: largest gap between two sections that the clean-up tries to merge into one piece.
-_MAX_CARVE = 16
+_MAX_CARVE = 32
 _MAX_MERGE_GAP = 3
+#: Windows whose exact fit residual is within this factor of the lower quartile give the
+#: initial twist (positions only).
+_CLEAN_WINDOW = 10.0
 #: Gauss-Newton iterations of the exact twist refit.
 _TWIST_ITERATIONS = 8
 
@@ -221,6 +227,9 @@ class ConvexSettings:
     backend: str = "cvxpy"
     twist_method: str = "exact"
     axial_couples: str = "auto"
+    twist_passes: int = 2
+    twist_in_program: bool = False
+    initial_twist: str = "windows"
 
     @classmethod
     def from_options(
@@ -249,10 +258,16 @@ class ConvexSettings:
         axial = opts.get("axial_couples", "auto")
         if axial not in ("auto", "clamps", "any"):
             raise ValueError(f"axial_couples must be 'auto', 'clamps' or 'any', got {axial!r}")
+        initial = opts.get("initial_twist", "windows")
+        if initial not in ("windows", "zero"):
+            raise ValueError(f"initial_twist must be 'windows' or 'zero', got {initial!r}")
+        passes = opts.get("twist_passes", 2)
+        if isinstance(passes, bool) or not isinstance(passes, int | np.integer) or passes < 1:
+            raise ValueError(f"twist_passes must be a positive integer, got {passes!r}")
         reweight = opts.get("reweight", 2)
         if isinstance(reweight, bool) or not isinstance(reweight, int | np.integer) or reweight < 0:
             raise ValueError(f"reweight must be a non-negative integer, got {reweight!r}")
-        for name in ("refit", "cleanup"):
+        for name in ("refit", "cleanup", "twist_in_program"):
             if not isinstance(opts.get(name, True), bool | np.bool_):
                 raise ValueError(f"{name} must be True or False, got {opts[name]!r}")
         return cls(
@@ -271,6 +286,9 @@ class ConvexSettings:
             backend=backend,
             twist_method=twist_method,
             axial_couples=axial,
+            twist_passes=int(passes),
+            twist_in_program=bool(opts.get("twist_in_program", False)),
+            initial_twist=initial,
         )
 
 
@@ -316,6 +334,44 @@ def _axial_pieces(problem: Problem, mode: str) -> np.ndarray:
     return out
 
 
+def _initial_twist(problem: Problem, jm: Any) -> FloatArray:
+    """Twist angles (rad, (n-1,)) for the first positions-only stage.
+
+    The exact three-piece window fits (:func:`ds2f_opt.solvers.twist.exact_window_fit`); the
+    windows that fit (residual within ``_CLEAN_WINDOW`` times the lower quartile) give the
+    twist moment ``k_j ψ_j`` of their two inner joints, averaged per joint; joints without a
+    clean window take the moment interpolated along the rod (it changes only at couples).
+    A large twist (a 3D load between two clamps, up to 2.5 rad in the dangling scene) makes
+    the zero-twist couples miss by far more than exact data allow; these angles do not.
+    """
+    from .twist import exact_window_fit
+
+    n = problem.n
+    if n < 5:
+        return np.zeros(n - 1)
+    fit = exact_window_fit(problem, 3, jm=jm)
+    res = np.where(np.isfinite(fit.residuals), fit.residuals, np.inf)
+    finite = res[np.isfinite(res)]
+    if finite.size == 0:
+        return np.zeros(n - 1)
+    clean = res <= _CLEAN_WINDOW * float(np.percentile(finite, 25)) + 1e-300
+    k = jm.stiffness
+    total = np.zeros(n - 1)
+    count = np.zeros(n - 1)
+    w = np.flatnonzero(clean)
+    for off in (1, 2):  # joints w+1 and w+2 are inside window w
+        j = w + off
+        ok = j <= n - 1
+        np.add.at(total, j[ok] - 1, k[j[ok] - 1] * fit.angles[w[ok], off])
+        np.add.at(count, j[ok] - 1, 1.0)
+    known = count > 0
+    if not known.any():
+        return np.zeros(n - 1)
+    idx = np.arange(n - 1)
+    tau = np.interp(idx, idx[known], total[known] / count[known])
+    return tau / k
+
+
 # --------------------------------------------------------------------------------------
 # The balance system (numpy)
 # --------------------------------------------------------------------------------------
@@ -328,8 +384,9 @@ class _System:
     ``G^{-1} = -W`` term of row 0), ``a_next``/``a_prev`` (n, 3) the coefficients of the
     scaled twist unknowns ``T_j = τ_j / ℓ̄`` (N) in row ``i``: ``+a_next_i T_{i+1} - a_prev_i
     T_i`` (``a_next_i = ℓ̄ P'_{i+1} / ℓ_i``, ``a_prev_i = -ℓ̄ Q'_i / ℓ_i``), ``axial`` (n,) the
-    pieces whose slack may have a tangential component, ``jm`` the joint model of the twist
-    solve (positions only).
+    pieces whose slack may have a tangential component; positions only: ``jm`` the joint model
+    of the twist solve, ``psi0`` (n-1,) the twist angles (rad) the couples ``couples0`` (n, 3)
+    and the twist directions are linearised about.
     """
 
     n: int
@@ -345,36 +402,55 @@ class _System:
     axial: np.ndarray
     force_scale: float
     jm: Any = None
+    psi0: Any = None
+    couples0: Any = None
+    positions_only: bool = False
 
     @classmethod
-    def from_problem(cls, problem: Problem, axial_mode: str = "auto") -> _System:
+    def from_problem(
+        cls,
+        problem: Problem,
+        axial_mode: str = "auto",
+        psi0: FloatArray | None = None,
+        twist_unknowns: bool = False,
+    ) -> _System:
+        """The system of ``problem``.  Positions only: couples with the twist angles ``psi0``
+        (rad per joint, default 0) and, with ``twist_unknowns``, the twist moments of the
+        joints as unknowns of the program (linearised about ``psi0``)."""
         rod = problem.rod
         n = rod.n
         t = rod.tangents
         ell = rod.lengths
         ellbar = float(ell.mean())
-        b = problem.rhs / ell[:, None]
-        big_w = problem.weights.sum(axis=0)
-        beta = b.copy()
-        beta[0] -= 0.5 * np.cross(t[0], -big_w)
-        twist = problem.twist == "solve"
+        couples0 = problem.couples
+        positions_only = problem.twist == "solve"
         a_next = np.zeros_like(t)
         a_prev = np.zeros_like(t)
         jm = None
-        if twist:
+        psi = np.zeros(max(n - 1, 0))
+        if positions_only:
             from .twist import joint_model, joint_terms
 
             jm = joint_model(problem)
-            _, _, dp, dq = joint_terms(jm, np.arange(1, n), np.zeros(n - 1))
+            if psi0 is not None:
+                psi = np.asarray(psi0, dtype=np.float64)
+            p_, q_, dp, dq = joint_terms(jm, np.arange(1, n), psi)
+            couples0 = jm.base.copy()
+            couples0[:-1] += p_
+            couples0[1:] += q_
             k = jm.stiffness[:, None]
             a_next[:-1] = ellbar * dp / k / ell[:-1, None]
             a_prev[1:] = -ellbar * dq / k / ell[1:, None]
+        b = problem.rhs_for(couples0) / ell[:, None]
+        big_w = problem.weights.sum(axis=0)
+        beta = b.copy()
+        beta[0] -= 0.5 * np.cross(t[0], -big_w)
         scale = max(float(np.linalg.norm(b, axis=1).max()), float(np.linalg.norm(big_w)))
         if scale <= 0:
             scale = float(problem.material.bend_stiffness / ellbar**2 * 1e-12)
         return cls(
             n=n,
-            twist=twist,
+            twist=positions_only and twist_unknowns,
             t=t,
             ell=ell,
             ellbar=ellbar,
@@ -386,6 +462,9 @@ class _System:
             axial=_axial_pieces(problem, axial_mode),
             force_scale=scale,
             jm=jm,
+            psi0=psi,
+            couples0=couples0,
+            positions_only=positions_only,
         )
 
     @property
@@ -848,10 +927,10 @@ def _window_sigma(sys: _System) -> float:
     from scipy.stats import chi2
 
     n = sys.n
-    p = 4 if sys.twist else 3
+    p = 4 if sys.positions_only else 3
     blocks = np.zeros((n, 3, p))
     blocks[:, :, :3] = skew(sys.t)
-    if sys.twist:
+    if sys.positions_only:
         blocks[:, :, 3] = sys.a_next - sys.a_prev
     ata = np.einsum("nkp,nkq->npq", blocks, blocks)
     atb = np.einsum("nkp,nk->np", blocks, sys.b)
@@ -893,13 +972,19 @@ class _RunFitter:
     """Unpenalised least-squares force of undisturbed runs, cached.
 
     A run ``k .. l`` has one ``G`` for all its pieces (rows ``[t^i]_× G = b^i``); a run
-    containing piece 0 has ``G = -W`` and one containing piece ``n-1`` has ``G = 0``.
+    containing piece 0 has ``G = -W`` and one containing piece ``n-1`` has ``G = 0``.  With
+    ``twist_dir`` (n, 3), an interior run also has one correction of its twist moment along
+    those row directions (the clean-up's runs of a positions-only problem: the twist of the
+    refit it starts from was fitted on another support).
     """
 
-    def __init__(self, sys: _System, b: FloatArray) -> None:
+    def __init__(self, sys: _System, b: FloatArray, twist_dir: FloatArray | None = None) -> None:
         self.sys = sys
         self.b = b
         self.blocks = skew(sys.t)
+        if twist_dir is not None:
+            self.blocks = np.concatenate([self.blocks, twist_dir[:, :, None]], axis=2)
+        self.p = self.blocks.shape[2]
         self._cache: dict[tuple[int, int], tuple[FloatArray, float, int]] = {}
 
     def fit(self, k: int, l: int) -> tuple[FloatArray, float, int]:
@@ -909,21 +994,20 @@ class _RunFitter:
         if hit is not None:
             return hit
         n = self.sys.n
-        a = self.blocks[k : l + 1].reshape(-1, 3)
+        a = self.blocks[k : l + 1].reshape(-1, self.p)
         b = self.b[k : l + 1].ravel()
         if k == 0 and l == n - 1:
             out = (np.zeros(3), math.inf, 0)
         else:
             npar = 0
+            x = np.zeros(self.p)
             if k == 0:
-                x = -self.sys.W
-            elif l == n - 1:
-                x = np.zeros(3)
-            else:
+                x[:3] = -self.sys.W
+            elif l < n - 1:
                 x = np.linalg.lstsq(a, b, rcond=None)[0]
-                npar = 3
+                npar = self.p
             r = a @ x - b
-            out = (x, float(r @ r), npar)
+            out = (x[:3], float(r @ r), npar)
         self._cache[key] = out
         return out
 
@@ -1182,13 +1266,13 @@ def _solve_unit(
     )
 
 
-def _run(problem: Problem, settings: ConvexSettings, program: Any, sys: _System) -> Estimate:
-    """The whole method on one problem (module docstring, "Pipeline")."""
+def _penalties(
+    sys: _System, settings: ConvexSettings, sigma: float, clamps: np.ndarray
+) -> tuple[float, float, FloatArray, FloatArray]:
+    """``λ = α 2σ√n``, ``μ = α 2σ(√3 + √(2 ln n))`` (one given: the other by the same ratio)
+    and the per-piece base weights (known clamps unpenalised; a tiny weight keeps the
+    epigraph variables bounded)."""
     n = sys.n
-    clamps = np.zeros(n, dtype=bool)
-    clamps[list(problem.clamps)] = True
-    sigma, source = _noise_level(problem, sys, settings)
-    # λ = α 2σ√n, μ = α 2σ(√3 + √(2 ln n)); one of them given: the other by the same ratio.
     ratio = (math.sqrt(3.0) + math.sqrt(2.0 * math.log(n))) / math.sqrt(n)
     lam = settings.alpha * 2.0 * sigma * math.sqrt(n)
     if settings.lam is not None:
@@ -1196,34 +1280,33 @@ def _run(problem: Problem, settings: ConvexSettings, program: Any, sys: _System)
     elif settings.mu is not None:
         lam = settings.mu / ratio
     mu = settings.mu if settings.mu is not None else lam * ratio
-    # Known clamps are not penalised (a tiny weight keeps the epigraph variables bounded).
-    base_l = np.where(clamps, 1e-9 * lam, lam)
-    base_m = np.where(clamps, 1e-9 * mu, mu)
-    diag: dict[str, Any] = {
-        "backend": settings.backend,
-        "solver": settings.solver,
-        "penalty": settings.penalty,
-        "lam": lam,
-        "mu": mu,
-        "sigma": sigma,
-        "sigma_source": source,
-        "force_scale": sys.force_scale,
-    }
+    return lam, mu, np.where(clamps, 1e-9 * lam, lam), np.where(clamps, 1e-9 * mu, mu)
+
+
+def _convex_support(
+    sys: _System,
+    settings: ConvexSettings,
+    program: Any,
+    sigma: float,
+    clamps: np.ndarray,
+    diag: dict[str, Any],
+) -> tuple[_PassResult, np.ndarray]:
+    """Solve and reweight (pipeline steps 1-2): the last pass and the support mask."""
+    n = sys.n
+    lam, mu, base_l, base_m = _penalties(sys, settings, sigma, clamps)
+    diag.update(lam=lam, mu=mu)
     eps = max(3.0 * sigma, 1e-3 * sys.force_scale)
     unit = _unit_system(sys)  # one object: the CVXPY constants mode re-uses it across passes
     lam_w, mu_w = base_l, base_m
-    solve_time, iterations = 0.0, 0
     res = _failed_pass(n, "not run")
     for k in range(settings.reweight + 1):
         res = _solve_unit(program, unit, lam_w, mu_w, sys.force_scale)
-        solve_time += res.solve_time
-        iterations += res.iterations
-        diag.update(
-            solver_status=res.status, passes=k + 1, solve_time_s=solve_time, iterations=iterations
-        )
+        diag["solve_time_s"] = diag.get("solve_time_s", 0.0) + res.solve_time
+        diag["iterations"] = diag.get("iterations", 0) + res.iterations
+        diag["passes"] = diag.get("passes", 0) + 1
+        diag["solver_status"] = res.status
         if not res.ok:
-            status = Status(False, "solver_failed", f"{settings.solver}: {res.status}")
-            return build_estimate(problem, [], method="convex", status=status, diagnostics=diag)
+            return res, np.ones(n, dtype=bool)
         if k < settings.reweight:
             d = np.linalg.norm(sys.jumps(res.g), axis=1)
             h = np.linalg.norm(res.u, axis=1)
@@ -1235,49 +1318,94 @@ def _run(problem: Problem, settings: ConvexSettings, program: Any, sys: _System)
     thr = max(settings.support_tol * sys.force_scale, sigma)
     mask = (d > thr) | (h > thr) | clamps
     diag["support_convex"] = int(mask.sum())
+    return res, mask
 
+
+def _run(problem: Problem, settings: ConvexSettings, programs: Any) -> Estimate:
+    """The whole method on one problem (module docstring, "Pipeline").
+
+    ``programs(structure)`` returns the (cached) program for a system structure.
+    Positions only: ``twist_passes`` stages, each with the couples at the twist found by the
+    previous one (the first at zero twist), each ending with the twist refit on its support.
+    """
+    n = problem.n
+    clamps = np.zeros(n, dtype=bool)
+    clamps[list(problem.clamps)] = True
+    positions_only = problem.twist == "solve"
+    exact = settings.twist_method == "exact"
+    stages = settings.twist_passes if positions_only and not settings.twist_in_program else 1
+    diag: dict[str, Any] = {
+        "backend": settings.backend,
+        "solver": settings.solver,
+        "penalty": settings.penalty,
+    }
+    psi: FloatArray | None = None
+    if positions_only and settings.initial_twist == "windows":
+        from .twist import joint_model
+
+        psi = _initial_twist(problem, joint_model(problem))
     couples = problem.couples
     twist_angles = None
     runs: list[Run] = []
-    if settings.refit:
-        exact = settings.twist_method == "exact"
-        b_fit = sys.b
-        psi = np.zeros(n - 1)
-        if sys.twist:
-            mask = _merge_short_runs(mask)
-            tf = _twist_refit(problem, sys, mask, psi, exact)
-            b_fit, psi = tf.b, tf.angles
-        if settings.cleanup:
-            mask, drops = _cleanup(mask, _RunFitter(sys, b_fit), sigma, clamps)
-            diag["cleanup_drops"] = drops
+    mask = clamps.copy()
+    res = _failed_pass(n, "not run")
+    sys: _System | None = None
+    source = "data"
+    sigma = 0.0
+    for stage in range(stages):
+        sys = _System.from_problem(
+            problem, settings.axial_couples, psi0=psi, twist_unknowns=settings.twist_in_program
+        )
+        sigma, source = _noise_level(problem, sys, settings)
+        diag.update(sigma=sigma, sigma_source=source, force_scale=sys.force_scale, stages=stage + 1)
+        res, mask = _convex_support(sys, settings, programs(sys.structure), sigma, clamps, diag)
+        if not res.ok:
+            status = Status(False, "solver_failed", f"{settings.solver}: {res.status}")
+            return build_estimate(problem, [], method="convex", status=status, diagnostics=diag)
+        runs = []
+        if settings.refit:
+            b_fit, psi_fit = sys.b, sys.psi0
+            if positions_only:
+                mask = _merge_short_runs(mask)
+                tf = _twist_refit(problem, sys, mask, sys.psi0, exact)
+                b_fit, psi_fit = tf.b, tf.angles
+            if settings.cleanup:
+                tdir = (sys.a_next - sys.a_prev) if positions_only else None
+                mask, drops = _cleanup(mask, _RunFitter(sys, b_fit, tdir), sigma, clamps)
+                diag["cleanup_drops"] = diag.get("cleanup_drops", 0) + drops
+            else:
+                mask = _merge_short_runs(mask)
+            pairs = runs_from_mask(~mask)
+            if positions_only:
+                tf = _twist_refit(problem, sys, mask, psi_fit if exact else sys.psi0, exact)
+                forces = tf.forces
+                couples, twist_angles, psi = tf.couples, tf.angles, tf.angles
+                diag["twist_iterations"] = tf.iterations
+                diag["twist_converged"] = tf.converged
+            else:
+                fitter = _RunFitter(sys, sys.b)
+                forces = [fitter.fit(k, l)[0] for k, l in pairs]
+            runs = [
+                Run(k, l, np.asarray(f, dtype=np.float64))
+                for (k, l), f in zip(pairs, forces, strict=True)
+            ]
         else:
-            mask = _merge_short_runs(mask)
-        pairs = runs_from_mask(~mask)
-        if sys.twist:
-            tf = _twist_refit(problem, sys, mask, psi if exact else np.zeros(n - 1), exact)
-            forces = tf.forces
-            couples, twist_angles = tf.couples, tf.angles
-            diag["twist_iterations"] = tf.iterations
-            diag["twist_converged"] = tf.converged
-        else:
-            fitter = _RunFitter(sys, sys.b)
-            forces = [fitter.fit(k, l)[0] for k, l in pairs]
-        runs = [
-            Run(k, l, np.asarray(f, dtype=np.float64))
-            for (k, l), f in zip(pairs, forces, strict=True)
-        ]
-    else:
-        for k, l in runs_from_mask(~mask):
-            force = (
-                -sys.W if k == 0 else (np.zeros(3) if l == n - 1 else res.g[k : l + 1].mean(axis=0))
-            )
-            runs.append(Run(k, l, np.asarray(force, dtype=np.float64)))
-        if sys.twist:
-            tj = res.tau[1:n]
-            couples = problem.couples.copy()
-            couples[:-1] += (sys.a_next[:-1] * sys.ell[:-1, None] / sys.ellbar) * tj[:, None]
-            couples[1:] -= (sys.a_prev[1:] * sys.ell[1:, None] / sys.ellbar) * tj[:, None]
-            twist_angles = tj / sys.jm.stiffness
+            for k, l in runs_from_mask(~mask):
+                force = (
+                    -sys.W
+                    if k == 0
+                    else (np.zeros(3) if l == n - 1 else res.g[k : l + 1].mean(axis=0))
+                )
+                runs.append(Run(k, l, np.asarray(force, dtype=np.float64)))
+            if positions_only:
+                couples, twist_angles = sys.couples0.copy(), sys.psi0.copy()
+                if sys.twist:
+                    tj = res.tau[1:n, None] / sys.ellbar
+                    couples[:-1] += sys.a_next[:-1] * sys.ell[:-1, None] * tj
+                    couples[1:] -= sys.a_prev[1:] * sys.ell[1:, None] * tj
+                    twist_angles = sys.psi0 + res.tau[1:n] / sys.jm.stiffness
+                psi = twist_angles
+    assert sys is not None
     diag["support_final"] = int(mask.sum())
     status = None
     if not res.accurate:
@@ -1333,9 +1461,14 @@ def solve(problem: Problem, **options: Any) -> Estimate:
         installed ones).
     """
     settings = ConvexSettings.from_options(options)
-    sys = _System.from_problem(problem, settings.axial_couples)
-    program = _make_program(sys.structure, settings, data="constants")
-    return _run(problem, settings, program, sys)
+    cache: dict[tuple[int, bool, tuple[int, ...]], Any] = {}
+
+    def programs(structure: tuple[int, bool, tuple[int, ...]]) -> Any:
+        if structure not in cache:
+            cache[structure] = _make_program(structure, settings, data="constants")
+        return cache[structure]
+
+    return _run(problem, settings, programs)
 
 
 class ConvexEstimator:
@@ -1420,8 +1553,7 @@ class ConvexEstimator:
         """
         t0 = time.perf_counter()
         problem = make_problem(rod, self.material, torques=torques, **self._common)
-        sys = _System.from_problem(problem, self.settings.axial_couples)
-        est = _run(problem, self.settings, self._program(sys.structure), sys)
+        est = _run(problem, self.settings, self._program)
         diagnostics = dict(est.diagnostics)
         diagnostics["time_s"] = time.perf_counter() - t0
         return dataclasses.replace(est, diagnostics=diagnostics)
