@@ -19,7 +19,7 @@ from .mechanics import (
     piece_weights,
 )
 from .results import Estimate
-from .rod import FloatArray, Material, Rod, zero_twist_frames
+from .rod import MAX_MAGNITUDE, FloatArray, Material, Rod, _as_float_array, zero_twist_frames
 
 __all__ = ["METHODS", "Problem", "estimate", "make_problem"]
 
@@ -135,16 +135,18 @@ def make_problem(
     if noise is not None:
         try:
             noise = float(noise)
-        except (TypeError, ValueError) as exc:
+        except (TypeError, ValueError, OverflowError) as exc:
             raise ValueError(f"noise must be a non-negative number (m), got {noise!r}") from exc
         if not np.isfinite(noise) or noise < 0:
             raise ValueError(f"noise must be a finite non-negative number (m), got {noise}")
     if torques is not None:
-        c = np.array(torques, dtype=np.float64, copy=True)
+        c = _as_float_array(torques, "torques")  # a float64 copy; NaN, inf, complex rejected
         if c.shape != (rod.n, 3):
             raise ValueError(f"torques must have shape ({rod.n}, 3), got {c.shape}")
-        if not np.all(np.isfinite(c)):
-            raise ValueError("torques must be finite (no NaN or inf)")
+        if c.size and float(np.abs(c).max()) > MAX_MAGNITUDE:
+            raise ValueError(
+                f"torques must be at most {MAX_MAGNITUDE:g} N·m, got {float(np.abs(c).max()):.3g}"
+            )
         mode = "given"
     else:
         c = elastic_torques(rod, material, model)

@@ -24,7 +24,7 @@ from typing import Literal
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from .rod import FloatArray, Material, Rod, _as_float_array
+from .rod import MAX_MAGNITUDE, FloatArray, Material, Rod, _as_float_array
 
 __all__ = [
     "ElasticModel",
@@ -254,6 +254,8 @@ def _gravity_vector(gravity: ArrayLike) -> FloatArray:
         raise ValueError(f"gravity must be a finite 3-vector in m/s²: {exc}") from exc
     if g.shape != (3,):
         raise ValueError(f"gravity must be a finite 3-vector in m/s², got shape {g.shape}")
+    if float(np.abs(g).max()) > MAX_MAGNITUDE:
+        raise ValueError(f"gravity must be at most {MAX_MAGNITUDE:g} m/s², got {g!r}")
     return g
 
 

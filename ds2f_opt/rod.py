@@ -38,6 +38,9 @@ MAX_COORDINATE = 1e9
 #: Pieces shorter than this (m) are rejected (besides pieces shorter than 1e-9 of the longest):
 #: powers of the length (down to l^4) must stay representable.
 MIN_PIECE_LENGTH = 1e-12
+#: Material constants, gravity and given couples beyond this (SI) are rejected: far beyond any
+#: physical wire, and where products in the couples and the least squares would overflow.
+MAX_MAGNITUDE = 1e50
 
 
 def _as_float_array(value: ArrayLike, name: str) -> FloatArray:
@@ -61,6 +64,8 @@ def _check_scalar(value: Any, name: str, *, positive: bool, allow_zero: bool = F
         raise ValueError(f"{name} must be a real number, got {value!r}") from exc
     if not math.isfinite(v):
         raise ValueError(f"{name} must be finite, got {v}")
+    if abs(v) > MAX_MAGNITUDE:
+        raise ValueError(f"{name} must be at most {MAX_MAGNITUDE:g} (SI units), got {v:.3g}")
     if positive and (v < 0 or (v == 0 and not allow_zero)):
         expected = ">= 0" if allow_zero else "> 0"
         raise ValueError(f"{name} must be {expected}, got {v}")
