@@ -58,10 +58,16 @@ pieces : sequence of int
     Fix the contact pieces (no search); forces start from zero or ``init``.
 fraction : "fit" or float
     Fit the point of each force along its piece (default) or fix it (e.g. 0.5).
-lengths : {"fit", "uniform", "clamps", "data"}
-    Free-piece lengths: one fitted length (default); one length from the smoothed shape; the
-    clamp pieces' length (their nodes are exact: right when every piece has the same length);
-    the input rod's own lengths (noise-free input).
+lengths : {"auto", "fit", "clamps", "uniform", "data"}
+    Free-piece lengths: ``"clamps"``: the clamp pieces' length (their nodes are exact; right
+    when all pieces are equal, as MuJoCo's and :func:`ds2f_opt.io.resample`'s are); ``"fit"``:
+    one fitted length; ``"uniform"``: one length from the smoothed shape; ``"data"``: the input
+    rod's own lengths (noise-free input).  ``"auto"`` (default): ``"clamps"`` when the clamp
+    pieces agree with each other (0.01 %) and the smoothed free pieces agree with them (2 %),
+    else ``"fit"``.  A fitted length is a parameter correlated with the forces along the wire:
+    measured on the two-contact MuJoCo frames of experiments/fit_noise.py at σ = 1 mm, 30 %
+    median force error with it against 24 % with the clamps' length (and 26 % when a fitted
+    length is kept wherever BIC prefers it: it lets some fits slide into a wrong minimum).
 penalty : float
     Multiplier of the BIC penalty per contact (default 1).
 init : {"auto", "convex", "svd", "none"}
@@ -95,6 +101,7 @@ clamp_frames : ndarray (k, 3, 3) or dict {piece: (3, 3)}
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import math
 import time
@@ -139,6 +146,11 @@ OPTIONS = (
 #: A force whose tangential standard error is this many times its smallest normal one is
 #: flagged ``tangential_weak`` (nearly straight neighbourhood or a force along the wire).
 TANGENTIAL_STD_RATIO = 10.0
+#: Modes of the free pieces' lengths (option ``lengths``).
+_LENGTH_MODES = ("auto", "fit", "clamps", "uniform", "data")
+#: ``lengths="auto"`` takes the clamp pieces' length when the smoothed free pieces agree with
+#: it to this fraction (smoothing shortens them by ~0.2-0.6 % at σ = 0.5-2 mm).
+_CLAMP_LENGTH_AGREEMENT = 0.02
 #: Typical contact force (N): the unit of the force variables inside the least squares.
 _FORCE_TYPICAL = 0.1
 #: Least-squares evaluations of a screening fit (candidate moves and additions).
@@ -167,7 +179,7 @@ class _Options:
     max_contacts: int = 4
     pieces: tuple[int, ...] | None = None
     fraction: str | float = "fit"
-    lengths: str = "fit"
+    lengths: str = "auto"
     penalty: float = 1.0
     init: str = "auto"
     initial: Estimate | None = None
@@ -217,9 +229,9 @@ def _parse_options(problem: Problem, options: dict[str, Any]) -> _Options:
             raise ValueError(f"fraction must be 'fit' or a number in [0, 1], got {frac!r}") from exc
         if not 0.0 <= frac <= 1.0:
             raise ValueError(f"fraction must be in [0, 1], got {frac}")
-    lengths = o.get("lengths", "fit")
-    if lengths not in ("fit", "uniform", "data", "clamps"):
-        raise ValueError(f"lengths must be 'fit', 'uniform', 'clamps' or 'data', got {lengths!r}")
+    lengths = o.get("lengths", "auto")
+    if lengths not in _LENGTH_MODES:
+        raise ValueError(f"lengths must be one of {_LENGTH_MODES}, got {lengths!r}")
     penalty = o.get("penalty", 1.0)
     try:
         penalty = float(penalty)
@@ -804,8 +816,9 @@ class _Search:
         """Fit a contact set (cached).  ``quick``: only a few least-squares evaluations
         (:data:`_QUICK_NFEV`), to screen candidates; :meth:`complete` finishes it."""
         pieces = tuple(sorted(pieces))
-        if pieces in self.results:
-            return self.results[pieces]
+        cached = self.results.get(pieces)
+        if cached is not None and (cached.success or not math.isinf(cached.chi2) or quick):
+            return cached
         if quick and pieces in self.partial:
             return self.partial[pieces]
         fitter = self.fitter
@@ -825,6 +838,8 @@ class _Search:
             self.partial[pieces] = r
             self.n_quick += 1
         else:
+            if cached is not None and not r.chi2 < cached.chi2:
+                r = cached  # a retry of a failed fit from another start did no better
             self.results[pieces] = r
             self.n_fits += 1
         return r
@@ -1063,7 +1078,7 @@ class _Search:
         contacts (the initial estimate or a previous frame), and from no contact at all
         (``from_empty``; a warm start from a previous frame skips it)."""
         empty = self.fit((), None, {})
-        finals = [self.forward(empty)] if from_empty or not start else []
+        finals = []
         for pieces, forces, fracs in start:
             kept: list[int] = []
             order = sorted(set(pieces), key=lambda p: -float(np.linalg.norm(forces.get(p, 0.0))))
@@ -1074,6 +1089,8 @@ class _Search:
                 continue
             r = self.prune(self.fit(tuple(kept), empty, forces, fracs))
             finals.append(self.forward(self.refine(r) if r.crit < empty.crit else empty))
+        if from_empty or not finals:
+            finals.append(self.forward(empty))
         ok = [r for r in finals if r.success] or finals
         return min(ok, key=lambda r: r.crit)
 
@@ -1154,6 +1171,23 @@ def _from_initial(
         (None if rolls is None else np.asarray(rolls, float)),
         scale,
     )
+
+
+def _auto_lengths(problem: Problem, smoothed: FloatArray) -> str:
+    """``lengths="auto"``: "clamps" when the clamp pieces share a length that the smoothed
+    free pieces agree with, else "fit"."""
+    if not problem.clamps:
+        return "fit"
+    ell = problem.rod.lengths
+    lc = ell[list(problem.clamps)]
+    free = np.ones(problem.n, dtype=bool)
+    free[list(problem.clamps)] = False
+    if not free.any():
+        return "clamps"
+    sm = np.linalg.norm(np.diff(smoothed, axis=0), axis=1)[free].mean()
+    agree = float(lc.max() - lc.min()) <= 1e-4 * float(lc.mean())
+    close = abs(sm / float(lc.mean()) - 1.0) <= _CLAMP_LENGTH_AGREEMENT
+    return "clamps" if agree and close else "fit"
 
 
 def _clamp_runs(clamps: tuple[int, ...]) -> list[tuple[int, int]]:
@@ -1446,6 +1480,9 @@ def solve(problem: Problem, **options: Any) -> Estimate:
     n_roll = 0 if known else max(len(_clamp_runs(problem.clamps)) - 1, 0)
     if roll0 is not None and roll0.size != n_roll:
         roll0 = None
+    if opts.lengths == "auto":
+        opts = dataclasses.replace(opts, lengths=_auto_lengths(problem, smoothed))
+    diag["lengths"] = opts.lengths
     fitter = _Fitter(problem, sigma, smoothed, opts, roll0=roll0, scale0=scale0)
     search = _Search(fitter, opts)
     if opts.pieces is not None:
