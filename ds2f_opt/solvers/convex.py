@@ -201,6 +201,9 @@ _MAX_MERGE_GAP = 3
 #: Windows whose exact fit residual is within this factor of the lower quartile give the
 #: initial twist (positions only).
 _CLEAN_WINDOW = 10.0
+#: "auto" initial twist: window fits only when the zero-twist data noise (windows with one
+#: twist moment each) is below this fraction of the force scale (noise-free input).
+_CLEAN_DATA = 1e-4
 #: Gauss-Newton iterations of the exact twist refit.
 _TWIST_ITERATIONS = 8
 
@@ -229,7 +232,7 @@ class ConvexSettings:
     axial_couples: str = "auto"
     twist_passes: int = 2
     twist_in_program: bool = False
-    initial_twist: str = "windows"
+    initial_twist: str = "auto"
 
     @classmethod
     def from_options(
@@ -258,9 +261,9 @@ class ConvexSettings:
         axial = opts.get("axial_couples", "auto")
         if axial not in ("auto", "clamps", "any"):
             raise ValueError(f"axial_couples must be 'auto', 'clamps' or 'any', got {axial!r}")
-        initial = opts.get("initial_twist", "windows")
-        if initial not in ("windows", "zero"):
-            raise ValueError(f"initial_twist must be 'windows' or 'zero', got {initial!r}")
+        initial = opts.get("initial_twist", "auto")
+        if initial not in ("auto", "windows", "zero"):
+            raise ValueError(f"initial_twist must be 'auto', 'windows' or 'zero', got {initial!r}")
         passes = opts.get("twist_passes", 2)
         if isinstance(passes, bool) or not isinstance(passes, int | np.integer) or passes < 1:
             raise ValueError(f"twist_passes must be a positive integer, got {passes!r}")
@@ -1340,10 +1343,14 @@ def _run(problem: Problem, settings: ConvexSettings, programs: Any) -> Estimate:
         "penalty": settings.penalty,
     }
     psi: FloatArray | None = None
-    if positions_only and settings.initial_twist == "windows":
-        from .twist import joint_model
-
-        psi = _initial_twist(problem, joint_model(problem))
+    if positions_only and settings.initial_twist != "zero":
+        zero = _System.from_problem(problem, settings.axial_couples)
+        # "auto": only on clean data (window fits of noisy shapes give wild angles).
+        use = settings.initial_twist == "windows" or (
+            _window_sigma(zero) < _CLEAN_DATA * zero.force_scale
+        )
+        if use:
+            psi = _initial_twist(problem, zero.jm)
     couples = problem.couples
     twist_angles = None
     runs: list[Run] = []
