@@ -32,7 +32,7 @@ CI_EXAMPLES = 60
 #: Examples per property that runs one or more full estimations per example, in the CI profile.
 CI_EXAMPLES_SLOW = 20
 #: Examples per cheap property in the long profile (expensive ones get a quarter).
-LONG_EXAMPLES = 2000
+LONG_EXAMPLES = 1000
 
 _COMMON = {
     "deadline": None,

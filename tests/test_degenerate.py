@@ -452,3 +452,73 @@ def test_conditioning_in_diagnostics(method: str) -> None:
     assert est.diagnostics["unobservable_runs"] == []
     for c in est.contacts:
         assert 0.0 <= c.conditioning <= 1.0
+
+
+# --- the outcomes table of docs/results.md ("Robustness") -----------------------------------
+
+
+def _outcomes() -> None:  # pragma: no cover - a report, run as a script
+    """Print the degenerate-case outcomes: ``python tests/test_degenerate.py``."""
+    import time
+
+    def fmt(est: ds.Estimate) -> str:
+        secs = [
+            f"{c.first_piece}-{c.last_piece}{'*' if c.multiple else ''}"
+            f"{'W' if c.tangential_weak else ''}"
+            for c in est.contacts
+        ]
+        return f"{est.status.code} [{', '.join(secs)}]" if len(secs) < 12 else est.status.code
+
+    def err(est: ds.Estimate, loads) -> float:
+        scale = max(np.linalg.norm(f) for _, f in loads)
+        worst = 0.0
+        for c in est.contacts:
+            inside = [f for p, f in loads if c.first_piece <= p <= c.last_piece]
+            exp = np.sum(inside, axis=0) if inside else np.zeros(3)
+            worst = max(worst, float(np.linalg.norm(c.force - exp)) / scale)
+        return worst
+
+    def row(tag: str, n: int, contacts, **kw) -> None:
+        rod, mat, tq, truth = synthetic_case(n, contacts=contacts, **kw)
+        for m in TORQUE_METHODS:
+            opts = {"backend": "clarabel"} if m == "convex" and n > 500 else {}
+            t0 = time.perf_counter()
+            est = ds.estimate(rod, mat, method=m, torques=tq, clamps=truth.clamp_pieces, **opts)
+            dt = time.perf_counter() - t0
+            print(f"{tag} | {m} | {fmt(est)} | err {err(est, true_loads(truth)):.1e} | {dt:.2f} s")
+
+    row("contacts 10, 12", 32, [(10, F1, 0.5), (12, F2, 0.5)])
+    row("contacts 10, 13", 32, [(10, F1, 0.5), (13, F2, 0.5)])
+    row("contacts 10, 14", 32, [(10, F1, 0.5), (14, F2, 0.5)])
+    row("contacts 1, n-2, end clamps", 32, [(1, F1, 0.5), (30, F2, 0.5)])
+    row("contacts 1, n-2, free ends", 32, [(1, F1, 0.5), (30, F2, 0.5)], free_ends=True)
+    row("turning <= 0.005 rad", 32, [(16, F1, 0.5)], max_turn=0.005)
+    row("turning <= 0.05 rad", 32, [(16, F1, 0.5)], max_turn=0.05)
+    for r in (1e-7, 1e-4):
+        row(f"contact {r:g} of the others", 32, [(16, np.multiply(F1, r), 0.5), (8, F2, 0.5)])
+    for s in (1e-9, 1e9):
+        mat = ds.Material(2.0e-4, 1.5e-4, 0.04 * s)
+        contacts = [(9, np.multiply(F1, s), 0.4), (20, np.multiply(F2, s), 0.6)]
+        row(f"loads x {s:g}", 32, contacts, material=mat)
+    row("n=4, clamp only", 4, [], clamps=(0,))
+    row("n=4, contact", 4, [(2, F1, 0.5)], clamps=(0,))
+    row("n=5, contact", 5, [(2, F1, 0.5)], clamps=(0, 4))
+    row("n=10, two contacts", 10, [(3, F1, 0.5), (6, F2, 0.5)], clamps=(0, 9))
+    row("seven contacts", 32, [(k, (0.0, 0.4 * (-1) ** k, -0.2), 0.5) for k in range(3, 30, 4)])
+    row("n=2000", 2000, [(500, F1, 0.5), (1000, F2, 0.3)], length=2000 * 0.5 / 32)
+    eq, loads = forward_case(24, [(2, (0.0, 0.05, -0.02), 0.5), (14, (0.02, -0.03, 0.0), 0.5)])
+    for m in ALL_METHODS:
+        est = ds.estimate(ds.Rod(eq.nodes), MAT, method=m, clamps=(0, 23))
+        print(f"positions, contact next to clamp | {m} | {fmt(est)} | err {err(est, loads):.1e}")
+    for m in ALL_METHODS:
+        for cl in ((0, 23), None):
+            if m == "fit" and cl is None:
+                continue
+            est = ds.estimate(
+                ds.Rod(straight_nodes(24)), MAT, method=m, gravity=(0, 0, 0), clamps=cl
+            )
+            print(f"straight wire, clamps={cl} | {m} | {fmt(est)}")
+
+
+if __name__ == "__main__":
+    _outcomes()
