@@ -65,7 +65,8 @@ def metric_vs(
     fig, axes = plt.subplots(
         1, len(settings), figsize=(4.2 * len(settings), 3.4), squeeze=False, sharey=True
     )
-    cmap = plt.get_cmap("tab10")
+    cmap = plt.get_cmap("tab20")
+    markers = ("o", "s", "^", "D", "v", "P", "X", "*")
     for ax, s in zip(axes[0], settings, strict=True):
         for k, m in enumerate(methods):
             pts = sorted(
@@ -79,7 +80,10 @@ def metric_vs(
             if not pts:
                 continue
             xs, ys = zip(*pts, strict=True)
-            ax.plot(xs, ys, marker="o", ms=3, lw=1.2, color=cmap(k % 10), label=m)
+            # 20 colours (even entries first: the strong shades) and 8 markers: every method
+            # of a study gets its own (colour, marker) pair
+            colour = cmap((2 * k) % 20 + (k // 10) % 2)
+            ax.plot(xs, ys, marker=markers[k % len(markers)], ms=4, lw=1.2, color=colour, label=m)
         ax.set_title(s, fontsize=9)
         ax.set_xlabel(xlabel or x)
         if log:
