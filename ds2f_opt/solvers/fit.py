@@ -455,6 +455,7 @@ class _Fitter:
         self.predicted = 0
         self.anchor: _State | None = None
         self.last = self._initial_state()
+        self.start_state = self.last
 
     def _initial_state(self) -> _State:
         """An equilibrium without contacts to start from: Newton from the smoothed shape,
@@ -777,6 +778,9 @@ class _Fitter:
         fr = np.array([(fractions or {}).get(p, 0.5) for p in pieces])
         if base is not None:
             _, _, rolls, scale = self.unpack(base.params, len(base.pieces))
+            if not base.pieces:
+                # The contact-free fit's roll is unconstrained (it may sit on a bound).
+                rolls = self.roll0
         else:
             rolls, scale = self.roll0, self.scale0
         return self.pack(f, fr, rolls, scale)
@@ -822,8 +826,7 @@ class _Search:
         if quick and pieces in self.partial:
             return self.partial[pieces]
         fitter = self.fitter
-        if base is not None:
-            fitter.last = base.state
+        fitter.last = base.state if base is not None and base.pieces else fitter.start_state
         p0 = fitter.start_params(base, pieces, forces, fractions)
         r = fitter.fit(pieces, p0, max_nfev=_QUICK_NFEV if quick else None)
         if not quick and not r.success and math.isfinite(r.chi2):
@@ -1006,6 +1009,8 @@ class _Search:
         cands = self.candidates(r.pieces)
         if not cands:
             return None
+        if not r.pieces and self.fitter.n_roll:
+            r = self.empty_base()
         s, f = self.scores(r, cands)
         gate = 0.5 * self.fitter.penalty_per_contact()
         order = np.argsort(-s)
@@ -1028,6 +1033,22 @@ class _Search:
             if best is None or new.crit < best.crit:
                 best = new
         return None if best is None else self.complete(best)
+
+    def empty_base(self) -> _FitResult:
+        """The contact-free model at the start twist (no fit): where contacts are added first.
+
+        The contact-free fit's roll is unconstrained by any load (it may run to a bound); the
+        score test and the new contact's fit start from the initial twist instead.
+        """
+        fitter = self.fitter
+        fitter.last = fitter.start_state
+        p = fitter.start_params(None, (), {})
+        res = fitter.residual(p, ())
+        jac = fitter.jacobian(p, ())
+        state, ok = fitter.evaluate(p, ())
+        r = _FitResult((), p, float(res @ res), res, jac, state, ok, 0)
+        r.crit = fitter.criterion(r)
+        return r
 
     def damped_start(self, r: _FitResult, piece: int, f_lin: FloatArray) -> FloatArray:
         """Start force of a new contact: the score test's linearised force ``f_lin`` scaled by
@@ -1087,7 +1108,9 @@ class _Search:
                     kept.append(p)
             if not kept:
                 continue
-            r = self.prune(self.fit(tuple(kept), empty, forces, fracs))
+            # From the initial estimate's own twist and length (not the contact-free fit's,
+            # whose roll is unconstrained).
+            r = self.prune(self.fit(tuple(kept), None, forces, fracs))
             finals.append(self.forward(self.refine(r) if r.crit < empty.crit else empty))
         if from_empty or not finals:
             finals.append(self.forward(empty))
