@@ -8,15 +8,17 @@ differentiates the data: it fits the static equilibrium shape of the discrete ca
 Model
 -----
 The clamp pieces (``clamps=``, required) have known poses: their nodes are exact and are held.
-For positions-only input the roll of each clamp about its own tangent is unknown; the uniform
-roll of every frame is a symmetry of the round rod, so the first clamp is fixed at the
-zero-twist frame of the observed shape and every further clamp run gets one roll parameter
-``ψ`` (the twist between the clamps — equivalently the twist moment).  With given frames the
-clamp frames are used and there is no roll parameter.  Contact ``k`` is a dead point force
-``f_k`` on piece ``p_k`` at ``x_{p_k} + r_k e^{p_k}`` (``fraction="fit"``: ``r_k`` in [0, 1] is
-fitted; otherwise fixed).  With ``lengths="fit"`` the free pieces share one fitted length
-(the measured lengths are biased by noise, and a wrong arc length between the clamps bends
-the whole fitted shape).
+With ``clamp_frames=`` (a gripper's known orientation) or given rod frames the clamp frames are
+known.  For positions-only input without them the roll of each clamp about its own tangent is
+unknown; the uniform roll of every frame is a symmetry of the round rod, so the first clamp is
+fixed at the zero-twist frame of the observed shape and every further clamp run gets one roll
+parameter ``ψ`` (the twist between the clamps, equivalently the twist moment), started from
+the initial estimate's solved twist and bounded within π of it.  Contact ``k`` is a dead point
+force ``f_k`` on piece ``p_k`` at ``x_{p_k} + r_k e^{p_k}`` (``fraction="fit"``: ``r_k`` in
+[0, 1] is fitted; otherwise fixed); force components are bounded by ``max_force``.  The free
+pieces share one length: the clamp pieces' (exact) one, or a fitted one (``lengths=``).
+Forces on the piece next to a clamp are not identifiable (only their moment about the clamp's
+node shapes the rod), so those pieces are never candidates.
 
 Fit
 ---
@@ -25,21 +27,29 @@ Weighted least squares of the model's free nodes against the measured ones::
     χ²(θ) = Σ_{free nodes k} |x_k(θ) - y_k|² / σ²,   θ = (f_1, r_1, ..., f_K, r_K, ψ, s),
 
 ``σ`` from ``noise=`` or estimated from third differences of the nodes
-(:func:`ds2f_opt.io.estimate_noise`).  ``x(θ)`` is the forward equilibrium (collocation +
-Newton, warm-started from the previous evaluation); ``∂x/∂θ`` follows from its Jacobian by the
-implicit function theorem, so scipy's trust-region least squares gets exact derivatives.
+(:func:`ds2f_opt.io.estimate_noise`).  ``x(θ)`` is the forward equilibrium (collocation and
+Newton, :mod:`ds2f_opt.forward`), started from a first-order prediction along the state's
+parameter sensitivity, with continuation when Newton fails; ``∂x/∂θ`` follows from the forward
+Jacobian by the implicit function theorem, so scipy's trust-region least squares (``trf``)
+gets exact derivatives.  The data are never differentiated; the measured shape is smoothed
+(:func:`ds2f_opt.io.smooth`, clamp nodes held) only to start Newton and the initial estimate.
 
 Where and how many contacts
 ---------------------------
 Forward selection with a score (Lagrange-multiplier) test: at the current fit, the predicted
-drop of χ² from a force on every free piece is ``S_j = g_jᵀ (A_jᵀ P A_j)^{-1} g_j`` (``A_j`` the
-sensitivity of the residuals to a force on piece ``j``, ``P`` the projector orthogonal to the
-current parameters, ``g_j = A_jᵀ P r``), computed for all pieces at once from one
-factorisation.  The best piece (and the pieces of the initial estimate, ``init=``) is fitted,
-then every contact is moved to neighbouring pieces while χ² drops, then removal is tried.  The
-number of contacts minimises the criterion ``BIC = χ² + penalty · K · q · ln(m)`` (``q``
-parameters per contact, ``m`` residuals; ``penalty=1``: the Bayesian information criterion).
-``max_contacts`` bounds ``K``.
+drop of χ² from a force on every candidate piece is ``S_j = g_jᵀ (A_jᵀ P A_j)^{-1} g_j``
+(``A_j`` the sensitivity of the residuals to a force on piece ``j``, ``P`` the projector
+orthogonal to the current parameters, ``g_j = A_jᵀ r``), computed for all pieces at once from
+one factorisation.  The best local maxima of ``S`` above half a contact's penalty are fitted
+(the start force is the linearised one, damped), then contacts are pruned while that lowers
+the criterion, re-placed where the score test puts them given the others, and slid along the
+rod: with fitted fractions a contact's point is continuous along the rod (fraction 1 on piece
+``k`` is fraction 0 on piece ``k + 1``), so a contact whose fraction ends on a bound moves on
+to the next piece.  The search runs from the initial estimate (``init=``: the svd or convex
+estimate of the smoothed shape; ``initial=``: a previous frame) and from the contact-free
+model; the number of contacts minimises ``BIC = χ² + penalty · K · q · ln(m)`` (``q``
+parameters per contact, ``m`` residuals; ``penalty=1``: the Bayesian information criterion);
+``max_contacts`` bounds ``K``.  ``χ²/dof`` is reported in the diagnostics.
 
 Uncertainty
 -----------
@@ -1175,20 +1185,27 @@ def _initial_guess(
 
 
 def _from_initial(
-    est: Estimate, n: int
+    est: Estimate, clamps: tuple[int, ...]
 ) -> tuple[
     tuple[tuple[int, ...], dict[int, FloatArray], dict[int, float]], FloatArray | None, float
 ]:
+    """Start contacts, twist and length scale from a previous estimate (``initial=``).
+
+    A fit's own estimate carries its fractions, rolls and length scale in its diagnostics;
+    another method's gives the middle piece of each section and its solved twist.
+    """
     forces: dict[int, FloatArray] = {}
     fracs: dict[int, float] = {}
     frac_list = est.diagnostics.get("fit_fractions")
     for i, c in enumerate(est.external_contacts):
-        forces[c.first_piece] = np.array(c.force)
-        if frac_list is not None and i < len(frac_list):
-            fracs[c.first_piece] = float(frac_list[i])
+        piece = (c.first_piece + c.last_piece) // 2
+        forces[piece] = forces.get(piece, np.zeros(3)) + np.asarray(c.force)
+        if frac_list is not None and i < len(frac_list) and c.first_piece == c.last_piece:
+            fracs[piece] = float(frac_list[i])
     rolls = est.diagnostics.get("fit_rolls")
+    if rolls is None and est.twist_angles is not None and len(clamps) >= 2:
+        rolls = [float(np.sum(est.twist_angles[clamps[0] : clamps[-1]]))]
     scale = float(est.diagnostics.get("fit_length_scale", 1.0))
-    del n
     return (
         (tuple(forces), forces, fracs),
         (None if rolls is None else np.asarray(rolls, float)),
@@ -1491,7 +1508,7 @@ def solve(problem: Problem, **options: Any) -> Estimate:
     diag: dict[str, Any] = {}
     roll0, scale0 = None, 1.0
     if opts.initial is not None:
-        start_item, roll0, scale0 = _from_initial(opts.initial, problem.n)
+        start_item, roll0, scale0 = _from_initial(opts.initial, problem.clamps)
         starts = [start_item] if start_item[0] else []
         diag["init"] = "initial"
     else:
