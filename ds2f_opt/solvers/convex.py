@@ -112,6 +112,7 @@ re-solves it.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import itertools
 import math
 import time
@@ -496,6 +497,11 @@ class _System:
         before = np.vstack([-self.W[None], g[:-1]])
         return before - g
 
+    @functools.cached_property
+    def m_values(self) -> FloatArray:
+        """The values of :meth:`m_triplets` (computed once per system)."""
+        return self.m_triplets()[2]
+
     def residual_matrix(self) -> Any:
         """Sparse ``M`` (3n × nz) with rows ``r = M z - beta``."""
         import scipy.sparse as sp
@@ -737,15 +743,17 @@ def _cvxpy_data(sys: _System, non_axial: tuple[int, ...]) -> dict[str, Any]:
 class _ClarabelProgram:
     """The program assembled directly for Clarabel (``min ½xᵀPx + qᵀx, Ax + s = b, s ∈ K``).
 
-    ``x = [z, r, e]``: ``z`` the unknowns of :class:`_System`, ``r`` the rows (``M z - r =
-    beta``, a zero cone, with the no-axial-couple rows ``t^i·U_i = 0``) and ``e`` the epigraph
-    variables of the penalties (one per group and piece for ``"group"``: second-order cones;
-    one per component for ``"l1"``: non-negative cones).  ``P = 2I`` on ``r`` keeps the
-    objective ``|r|² + penalty`` free of the constant ``|beta|²`` (with ``P = 2MᵀM`` that
-    constant dominates and the relative gap tolerance no longer resolves the nearly exact fits
-    of noise-free data).  The sparsity pattern depends only on :attr:`_System.structure` and
-    the penalty, so a new rod refills values (Clarabel's data update: no new symbolic
-    factorisation).  Clarabel is an interior-point method: no warm start.
+    ``x = [G, T, r, e]``: the force unknowns ``G`` (and twist moments ``T``), the rows ``r``
+    and the epigraph variables ``e`` of the penalties; the slacks are eliminated,
+    ``U = r - (M_G G + M_T T) + beta``, so each row appears once (in its couple cone) and
+    ``P = 2I`` on ``r``: the objective is ``|r|² + penalty`` itself, free of the constant
+    ``|beta|²`` that ``P = 2MᵀM`` would carry (the relative gap tolerance would then no longer
+    resolve the nearly exact fits of noise-free data).  ``"group"``: second-order cones
+    ``[td_i; d_i]`` and ``[tu_i; U_i]``; ``"l1"``: one non-negative cone ``e ± (d, U) >= 0``;
+    the no-axial-couple pieces add zero-cone rows ``t^i·U_i = t^i·r_i + t^i·beta_i = 0``.  The
+    sparsity pattern depends only on :attr:`_System.structure` and the penalty: a new rod only
+    refills values (Clarabel's data update, no new symbolic factorisation).  Clarabel is an
+    interior-point method: no warm start.
     """
 
     def __init__(
@@ -758,7 +766,7 @@ class _ClarabelProgram:
         import scipy.sparse as sp
 
         self.structure = structure
-        n, _, non_axial = structure
+        n, twist, non_axial = structure
         self.n, self.penalty = n, penalty
         self._clarabel = clarabel
         settings = clarabel.DefaultSettings()
@@ -776,91 +784,91 @@ class _ClarabelProgram:
         probe = _probe_system(structure)
         m_rows, m_cols, _ = probe.m_triplets()
         nz = probe.nz
-        self._nz = nz
-        nr = 3 * n
         off_u = 3 * (n - 1)
+        n_g = off_u
+        n_t = n - 1 if twist else 0
+        # M entries on G and T (the U entries are the identity, eliminated).
+        keep = (m_cols < off_u) | (m_cols >= off_u + 3 * n)
+        self._m_keep = np.flatnonzero(keep)
+        mr = m_rows[keep]
+        mc = m_cols[keep]
+        mc = np.where(mc >= off_u + 3 * n, mc - 3 * n, mc)  # T after G
+        self._nz, self._n_g, self._n_t = nz, n_g, n_t
+        off_r = n_g + n_t
+        nr = 3 * n
+        off_e = off_r + nr
         na = np.asarray(non_axial, dtype=np.int64)
         self._non_axial = na
-        n_zero = nr + na.size
-        # Zero cone: s = beta - (M z - r) = 0 and s = -(t^i·U_i) = 0.  String entries are
-        # refilled per rod: "M" the entries of M, "T" the tangents of the non-axial pieces.
-        rows: list[np.ndarray] = [m_rows, np.arange(nr), np.repeat(nr + np.arange(na.size), 3)]
-        cols: list[np.ndarray] = [
-            m_cols,
-            nz + np.arange(nr),
-            (off_u + 3 * na[:, None] + np.arange(3)[None]).ravel(),
-        ]
-        vals: list[FloatArray | str] = ["M", -np.ones(nr), "T"]
-        cones: list[Any] = [clarabel.ZeroConeT(n_zero)]
-        off_e = nz + nr
-        jr, jc, jv = self._jump_linear(n)  # d = D z + d0, row 3i + a
-        ur = np.arange(3 * n)  # U_i component a at row 3i + a, column off_u + 3i + a
-        uc = off_u + ur
+        ur = np.arange(nr)
+        rows: list[np.ndarray] = []
+        cols: list[np.ndarray] = []
+        vals: list[FloatArray | str] = []  # strings: refilled per rod
+        cones: list[Any] = []
+        # Zero cone: t^i·r_i = -t^i·beta_i on the no-axial-couple pieces.
+        rows.append(np.repeat(np.arange(na.size), 3))
+        cols.append((off_r + 3 * na[:, None] + np.arange(3)[None]).ravel())
+        vals.append("T")
+        if na.size:
+            cones.append(clarabel.ZeroConeT(int(na.size)))
+        base = int(na.size)
+        jr, jc, jv = _jump_linear(n)  # d = D G + d0, row 3i + a
         if penalty == "group":
             # [td_i; d_i] in SOC(4): s = b - A x with A = -[1; D_i], b = [0; d0_i].
-            base = n_zero
             rows += [base + 4 * np.arange(n), base + 4 * (jr // 3) + 1 + jr % 3]
             cols += [off_e + np.arange(n), jc]
             vals += [-np.ones(n), -jv]
             self._d0_rows = (base + 4 * np.arange(n)[:, None] + 1 + np.arange(3)[None]).ravel()
             base += 4 * n
-            # [tu_i; U_i] in SOC(4).
-            rows += [base + 4 * np.arange(n), base + 4 * (ur // 3) + 1 + ur % 3]
-            cols += [off_e + n + np.arange(n), uc]
-            vals += [-np.ones(n), -np.ones(3 * n)]
-            n_rows = base + 4 * n
+            # [tu_i; U_i] in SOC(4), U = r - M_G G - M_T T + beta: A = [-1; M, -I], b = [0; beta].
+            u_rows = base + 4 * (ur // 3) + 1 + ur % 3
+            rows += [base + 4 * np.arange(n), u_rows[mr], u_rows]
+            cols += [off_e + n + np.arange(n), mc, off_r + ur]
+            vals += [-np.ones(n), "M", -np.ones(nr)]
+            self._beta_rows = u_rows
+            base += 4 * n
             cones += [clarabel.SecondOrderConeT(4) for _ in range(2 * n)]
             self._q_slices = ((slice(off_e, off_e + n), 1), (slice(off_e + n, off_e + 2 * n), 1))
             n_x = off_e + 2 * n
         else:
-            vd = off_e + np.arange(3 * n)
-            vu = off_e + 3 * n + np.arange(3 * n)
-            # vd - d >= 0, vd + d >= 0, vu - U >= 0, vu + U >= 0 (one non-negative cone).
-            base = n_zero
-            rows += [base + jr, base + ur, base + 3 * n + jr, base + 3 * n + ur]
+            vd = off_e + ur
+            vu = off_e + nr + ur
+            # vd - d >= 0, vd + d >= 0 (d = D G + d0).
+            rows += [base + jr, base + ur, base + nr + jr, base + nr + ur]
             cols += [jc, vd, jc, vd]
-            vals += [jv, -np.ones(3 * n), -jv, -np.ones(3 * n)]
-            self._d0_rows = np.stack([base + ur, base + 3 * n + ur])
-            base += 6 * n
-            rows += [base + ur, base + ur, base + 3 * n + ur, base + 3 * n + ur]
-            cols += [uc, vu, uc, vu]
-            vals += [np.ones(3 * n), -np.ones(3 * n), -np.ones(3 * n), -np.ones(3 * n)]
-            n_rows = base + 6 * n
-            cones.append(clarabel.NonnegativeConeT(12 * n))
-            self._q_slices = (
-                (slice(off_e, off_e + 3 * n), 3),
-                (slice(off_e + 3 * n, off_e + 6 * n), 3),
-            )
-            n_x = off_e + 6 * n
+            vals += [jv, -np.ones(nr), -jv, -np.ones(nr)]
+            self._d0_rows = np.stack([base + ur, base + nr + ur])
+            base += 2 * nr
+            # vu - U >= 0: A = [-M, +I_r, -I_vu], b = -beta; vu + U >= 0: A = [M, -I_r, -I_vu].
+            rows += [
+                base + mr,
+                base + ur,
+                base + ur,
+                base + nr + mr,
+                base + nr + ur,
+                base + nr + ur,
+            ]
+            cols += [mc, off_r + ur, vu, mc, off_r + ur, vu]
+            vals += ["-M", np.ones(nr), -np.ones(nr), "M", -np.ones(nr), -np.ones(nr)]
+            self._beta_rows = np.stack([base + ur, base + nr + ur])
+            base += 2 * nr
+            cones.append(clarabel.NonnegativeConeT(4 * nr))
+            self._q_slices = ((slice(off_e, off_e + nr), 3), (slice(off_e + nr, off_e + 2 * nr), 3))
+            n_x = off_e + 2 * nr
         self._cones = cones
         self._vals = vals
-        self._n_x, self._n_rows = n_x, n_rows
+        self._n_x, self._n_rows = n_x, base
+        self._off_r = off_r
         a_rows, a_cols = np.concatenate(rows), np.concatenate(cols)
         ids = np.arange(1, a_rows.size + 1, dtype=np.float64)
-        self._a = sp.csc_matrix((ids, (a_rows, a_cols)), shape=(n_rows, n_x))
+        self._a = sp.csc_matrix((ids, (a_rows, a_cols)), shape=(base, n_x))
         if self._a.nnz != a_rows.size:
             raise RuntimeError("duplicate entries in the conic assembly")
         self._a_perm = self._a.data.astype(np.int64) - 1
         p_diag = np.zeros(n_x)
-        p_diag[nz : nz + nr] = 2.0
+        p_diag[off_r : off_r + nr] = 2.0
         self._p = sp.csc_matrix(sp.diags(p_diag))
         self._p.eliminate_zeros()
         self._solver: Any = None
-
-    @staticmethod
-    def _jump_linear(n: int) -> tuple[np.ndarray, np.ndarray, FloatArray]:
-        """Triplets of ``D`` (3n × nz): ``d_i = G^{i-1} - G^i`` (row ``3i + a``)."""
-        rows, cols, vals = [], [], []
-        for a in range(3):
-            i = np.arange(1, n)
-            rows.append(3 * i + a)
-            cols.append(3 * (i - 1) + a)
-            vals.append(np.ones(n - 1))
-            i = np.arange(0, n - 1)
-            rows.append(3 * i + a)
-            cols.append(3 * i + a)
-            vals.append(-np.ones(n - 1))
-        return np.concatenate(rows), np.concatenate(cols), np.concatenate(vals)
 
     def _data(
         self, sys: _System, lam_w: FloatArray, mu_w: FloatArray
@@ -868,22 +876,27 @@ class _ClarabelProgram:
         """``q``, ``A.data`` and ``b`` for one rod and one set of weights."""
         if sys.structure != self.structure:
             raise ValueError(f"rod structure {sys.structure} does not match {self.structure}")
-        _, _, m_vals = sys.m_triplets()
+        m = sys.m_values[self._m_keep]
         q = np.zeros(self._n_x)
         for (sl, rep), w in zip(self._q_slices, (lam_w, mu_w), strict=True):
             q[sl] = np.repeat(w, rep)
-        sub = {"M": m_vals, "T": -sys.t[self._non_axial].ravel()}
-        parts = [sub[v] if isinstance(v, str) else v for v in self._vals]
-        av = np.concatenate(parts)[self._a_perm]
+        sub = {"M": m, "-M": -m, "T": sys.t[self._non_axial].ravel()}
+        av = np.concatenate([sub[v] if isinstance(v, str) else v for v in self._vals])
+        av = av[self._a_perm]
         b = np.zeros(self._n_rows)
-        b[: 3 * self.n] = sys.beta.ravel()
+        beta = sys.beta.ravel()
+        na = self._non_axial
+        b[: na.size] = -np.einsum("ij,ij->i", sys.t[na], sys.beta[na])
         d0 = np.zeros(3 * self.n)
         d0[:3] = -sys.W
         if self.penalty == "group":
             b[self._d0_rows] = d0
+            b[self._beta_rows] = beta
         else:
             b[self._d0_rows[0]] = -d0
             b[self._d0_rows[1]] = d0
+            b[self._beta_rows[0]] = -beta
+            b[self._beta_rows[1]] = beta
         return q, av, b
 
     def solve(self, sys: _System, lam_w: FloatArray, mu_w: FloatArray) -> _PassResult:
@@ -909,10 +922,33 @@ class _ClarabelProgram:
         if not (accurate or status == "AlmostSolved"):
             self._solver = None
             return _failed_pass(self.n, status, elapsed)
-        g, u, tau = sys.unpack(np.asarray(sol.x)[: self._nz])
+        x = np.asarray(sol.x)
+        n, n_g, n_t = self.n, self._n_g, self._n_t
+        z = np.zeros(self._nz)
+        z[:n_g] = x[:n_g]
+        z[n_g + 3 * n :] = x[n_g : n_g + n_t]
+        r = x[self._off_r : self._off_r + 3 * n]
+        # U = r - (M z with U = 0) + beta.
+        z[n_g : n_g + 3 * n] = r - (sys.residual_matrix() @ z) + sys.beta.ravel()
+        g, u, tau = sys.unpack(z)
         return _PassResult(
             g, u, tau, True, accurate, status, float(sol.obj_val), elapsed, int(sol.iterations)
         )
+
+
+def _jump_linear(n: int) -> tuple[np.ndarray, np.ndarray, FloatArray]:
+    """Triplets of ``D`` (3n × 3(n-1)): ``d_i = G^{i-1} - G^i`` (row ``3i + a``)."""
+    rows, cols, vals = [], [], []
+    for a in range(3):
+        i = np.arange(1, n)
+        rows.append(3 * i + a)
+        cols.append(3 * (i - 1) + a)
+        vals.append(np.ones(n - 1))
+        i = np.arange(0, n - 1)
+        rows.append(3 * i + a)
+        cols.append(3 * i + a)
+        vals.append(-np.ones(n - 1))
+    return np.concatenate(rows), np.concatenate(cols), np.concatenate(vals)
 
 
 # --------------------------------------------------------------------------------------
@@ -927,8 +963,6 @@ def _window_sigma(sys: _System) -> float:
     Windows that straddle a contact (large residuals) do not move a low percentile; when the
     ``_LOW_PERCENTILE`` estimate is far below it (most windows disturbed), that one is used.
     """
-    from scipy.stats import chi2
-
     n = sys.n
     p = 4 if sys.positions_only else 3
     blocks = np.zeros((n, 3, p))
@@ -939,14 +973,17 @@ def _window_sigma(sys: _System) -> float:
     atb = np.einsum("nkp,nk->np", blocks, sys.b)
     nw = ata[:-2] + ata[1:-1] + ata[2:]
     cw = atb[:-2] + atb[1:-1] + atb[2:]
-    x = np.einsum("npq,nq->np", np.linalg.pinv(nw, hermitian=True), cw)
+    # Batched normal equations with a relative ridge of 1e-12 (straight windows are singular
+    # along the tangent; the ridge leaves their residual unchanged to ~1e-12).
+    ridge = 1e-12 * np.trace(nw, axis1=1, axis2=2)[:, None, None] * np.eye(p)[None]
+    x = np.linalg.solve(nw + ridge + 1e-300 * np.eye(p)[None], cw[..., None])[..., 0]
     rss = np.zeros(n - 2)
     for k in range(3):
         r = np.einsum("nkp,np->nk", blocks[k : n - 2 + k], x) - sys.b[k : n - 2 + k]
         rss += np.sum(r**2, axis=1)
     q, q_low = np.percentile(rss, [_WINDOW_PERCENTILE, _LOW_PERCENTILE])
-    sigma = math.sqrt(max(float(q), 0.0) / float(chi2.ppf(_WINDOW_PERCENTILE / 100.0, 9 - p)))
-    low = math.sqrt(max(float(q_low), 0.0) / float(chi2.ppf(_LOW_PERCENTILE / 100.0, 9 - p)))
+    sigma = math.sqrt(max(float(q), 0.0) / _chi2_ppf(_WINDOW_PERCENTILE / 100.0, 9 - p))
+    low = math.sqrt(max(float(q_low), 0.0) / _chi2_ppf(_LOW_PERCENTILE / 100.0, 9 - p))
     if low < _CONTAMINATION_RATIO * sigma:
         sigma = low
     return _WINDOW_FACTOR * sigma
@@ -989,30 +1026,59 @@ class _RunFitter:
             self.blocks = np.concatenate([self.blocks, twist_dir[:, :, None]], axis=2)
         self.p = self.blocks.shape[2]
         self._cache: dict[tuple[int, int], tuple[FloatArray, float, int]] = {}
+        # Prefix sums of the normal equations: a run's fit in O(1) (the clean-up tries many).
+        z = np.zeros((1,))
+        self._ata = np.concatenate(
+            [
+                np.zeros((1, self.p, self.p)),
+                np.cumsum(np.einsum("nkp,nkq->npq", self.blocks, self.blocks), axis=0),
+            ]
+        )
+        self._atb = np.concatenate(
+            [np.zeros((1, self.p)), np.cumsum(np.einsum("nkp,nk->np", self.blocks, b), axis=0)]
+        )
+        self._bb = np.concatenate([z, np.cumsum(np.einsum("nk,nk->n", b, b))])
 
     def fit(self, k: int, l: int) -> tuple[FloatArray, float, int]:
-        """``(G, rss, free parameters)`` of run ``k .. l`` (N, N², count)."""
+        """``(G, rss, free parameters)`` of run ``k .. l`` (N, N², count), from the normal
+        equations (the residual to ~1e-16 of ``Σ|b|²``, far below the noise floor)."""
         key = (k, l)
         hit = self._cache.get(key)
         if hit is not None:
             return hit
         n = self.sys.n
-        a = self.blocks[k : l + 1].reshape(-1, self.p)
-        b = self.b[k : l + 1].ravel()
         if k == 0 and l == n - 1:
             out = (np.zeros(3), math.inf, 0)
         else:
+            ata = self._ata[l + 1] - self._ata[k]
+            atb = self._atb[l + 1] - self._atb[k]
+            bb = float(self._bb[l + 1] - self._bb[k])
             npar = 0
             x = np.zeros(self.p)
             if k == 0:
                 x[:3] = -self.sys.W
             elif l < n - 1:
-                x = np.linalg.lstsq(a, b, rcond=None)[0]
                 npar = self.p
-            r = a @ x - b
-            out = (x[:3], float(r @ r), npar)
+                try:
+                    x = np.linalg.solve(ata, atb)
+                except np.linalg.LinAlgError:
+                    x = self.exact(k, l)
+            rss = bb - 2.0 * float(x @ atb) + float(x @ ata @ x)
+            out = (x[:3], max(rss, 0.0), npar)
         self._cache[key] = out
         return out
+
+    def exact(self, k: int, l: int) -> FloatArray:
+        """``[G, ...]`` of run ``k .. l`` by an orthogonal least-squares solve (the final
+        forces: no squared condition number)."""
+        n = self.sys.n
+        x = np.zeros(self.p)
+        if k == 0:
+            x[:3] = -self.sys.W
+        elif l < n - 1:
+            a = self.blocks[k : l + 1].reshape(-1, self.p)
+            x = np.linalg.lstsq(a, self.b[k : l + 1].ravel(), rcond=None)[0]
+        return x
 
 
 @dataclass(frozen=True)
@@ -1079,8 +1145,34 @@ def _twist_refit(
     off_u = col
     col += sum(bs.shape[1] for _, bs in slack)
     ncol = col
+    # Static entries: G blocks of the interior runs' pieces and the slack bases.
+    rr, cc, vv = [], [], []
+    pieces = np.flatnonzero(run_of >= 0)
+    gcol = np.array([-1 if g_cols[r] is None else g_cols[r] for r in run_of[pieces]])
+    pieces, gcol = pieces[gcol >= 0], gcol[gcol >= 0]
+    ia, ib = np.meshgrid(np.arange(3), np.arange(3), indexing="ij")
+    rr.append((3 * pieces[:, None, None] + ia[None]).ravel())
+    cc.append((gcol[:, None, None] + ib[None]).ravel())
+    vv.append(sk[pieces].ravel())
+    c0 = off_u
+    for i, basis in slack:
+        m = basis.shape[1]
+        ia, ib = np.meshgrid(np.arange(3), np.arange(m), indexing="ij")
+        rr.append((3 * i + ia).ravel())
+        cc.append((c0 + ib).ravel())
+        vv.append(basis.ravel())
+        c0 += m
+    # Twist columns: joint j on the rows of pieces j-1 and j.
+    jj = np.arange(1, n)
+    a3 = np.arange(3)
+    tw_rows = np.concatenate([(3 * (jj - 1))[:, None] + a3, (3 * jj)[:, None] + a3]).ravel()
+    tw_cols = np.concatenate([np.repeat(off_s + jj - 1, 3), np.repeat(off_s + jj - 1, 3)])
+    rows_all = np.concatenate([*rr, tw_rows])
+    cols_all = np.concatenate([*cc, tw_cols])
+    static = np.concatenate(vv)
     psi = np.array(psi0, dtype=np.float64)
     k_j = jm.stiffness
+    scale_prev = sys.ellbar / k_j  # δψ_j = s_j ℓ̄ / k_j
     forces: list[FloatArray] = []
     converged = not exact
     iterations = 0
@@ -1090,27 +1182,27 @@ def _twist_refit(
         c[:-1] += p_
         c[1:] += q_
         b = -(c + jm.gravity_term) / ell[:, None]
-        a = np.zeros((3 * n, ncol))
-        for i in range(n):
-            r = run_of[i]
-            if r >= 0 and g_cols[r] is not None:
-                a[3 * i : 3 * i + 3, g_cols[r] : g_cols[r] + 3] = sk[i]
-        scale_prev = sys.ellbar / k_j  # δψ_j = s_j ℓ̄ / k_j
-        for j in range(1, n):
-            a[3 * (j - 1) : 3 * j, off_s + j - 1] = dp[j - 1] * scale_prev[j - 1] / ell[j - 1]
-            a[3 * j : 3 * j + 3, off_s + j - 1] = dq[j - 1] * scale_prev[j - 1] / ell[j]
-        c0 = off_u
-        for i, basis in slack:
-            a[3 * i : 3 * i + 3, c0 : c0 + basis.shape[1]] = basis
-            c0 += basis.shape[1]
+        tw_vals = np.concatenate(
+            [
+                dp * (scale_prev / ell[:-1])[:, None],
+                dq * (scale_prev / ell[1:])[:, None],
+            ]
+        ).ravel()
+        am = sp.csr_matrix(
+            (np.concatenate([static, tw_vals]), (rows_all, cols_all)), shape=(3 * n, ncol)
+        )
         y = (b - fixed_rows).ravel()
-        if n <= 400:
-            x = np.linalg.lstsq(a, y, rcond=None)[0]
-        else:
-            am = sp.csr_matrix(a)
-            h = (am.T @ am).tocsc()
-            h = h + sp.identity(ncol, format="csc") * (1e-14 * h.diagonal().max())
-            x = spla.spsolve(h, am.T @ y)
+        # Normal equations on unit columns with a 1e-14 ridge (joints inside disturbed
+        # sections that take axial couples are undetermined: they get no step).
+        norms = np.sqrt(np.asarray(am.multiply(am).sum(axis=0)).ravel())
+        norms[norms == 0] = 1.0
+        an = am @ sp.diags(1.0 / norms)
+        h = (an.T @ an).tocsc()
+        h = h + sp.identity(ncol, format="csc") * 1e-14
+        rhs = an.T @ y
+        # Sparse LU (SuperLU, one thread): a dense LAPACK solve of this size was measured
+        # 100× slower on the shared 2-core machine (BLAS threads contending).
+        x = spla.spsolve(h, rhs) / norms
         dpsi = x[off_s : off_s + n - 1] * scale_prev
         forces = []
         for r, (k, _) in enumerate(runs):
@@ -1150,10 +1242,21 @@ def _merge_short_runs(mask: np.ndarray, min_run: int = 2) -> np.ndarray:
     return out
 
 
+@functools.lru_cache(maxsize=64)
+def _chi2_ppf(q: float, df: int) -> float:
+    """``χ²`` quantile (cached: scipy's ppf costs ~0.1 ms a call)."""
+    from scipy.stats import chi2
+
+    return float(chi2.ppf(q, df))
+
+
+@functools.lru_cache(maxsize=16)
 def _chi2_quantiles(max_df: int, level: float) -> FloatArray:
     from scipy.stats import chi2
 
-    return np.asarray(chi2.ppf(1.0 - level, np.arange(1, max_df + 1)), dtype=np.float64)
+    out = np.asarray(chi2.ppf(1.0 - level, np.arange(1, max_df + 1)), dtype=np.float64)
+    out.setflags(write=False)
+    return out
 
 
 def _cleanup(
@@ -1391,7 +1494,7 @@ def _run(problem: Problem, settings: ConvexSettings, programs: Any) -> Estimate:
                 diag["twist_converged"] = tf.converged
             else:
                 fitter = _RunFitter(sys, sys.b)
-                forces = [fitter.fit(k, l)[0] for k, l in pairs]
+                forces = [fitter.exact(k, l)[:3] for k, l in pairs]
             runs = [
                 Run(k, l, np.asarray(f, dtype=np.float64))
                 for (k, l), f in zip(pairs, forces, strict=True)
