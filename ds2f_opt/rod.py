@@ -378,11 +378,15 @@ class Rod:
         else:
             f = _validated_frames(frames, t)
             given = True
-        x.setflags(write=False)
-        f.setflags(write=False)
+        # Geometry is computed once (the rod is immutable) and shared as read-only arrays.
+        for arr in (x, f, e, lengths, t):
+            arr.setflags(write=False)
         object.__setattr__(self, "nodes", x)
         object.__setattr__(self, "frames", f)
         object.__setattr__(self, "frames_given", given)
+        object.__setattr__(self, "_edges", e)
+        object.__setattr__(self, "_lengths", lengths)
+        object.__setattr__(self, "_tangents", t)
 
     # --- geometry -----------------------------------------------------------------------
     @property
@@ -392,19 +396,18 @@ class Rod:
 
     @property
     def edges(self) -> FloatArray:
-        """Edge vectors ``e^i``, shape (n, 3), m."""
-        return np.diff(self.nodes, axis=0)
+        """Edge vectors ``e^i``, shape (n, 3), m (read-only, computed once)."""
+        return self._edges
 
     @property
     def lengths(self) -> FloatArray:
-        """Piece lengths ``l_i``, shape (n,), m."""
-        return np.linalg.norm(self.edges, axis=1)
+        """Piece lengths ``l_i``, shape (n,), m (read-only, computed once)."""
+        return self._lengths
 
     @property
     def tangents(self) -> FloatArray:
-        """Unit tangents ``t^i``, shape (n, 3)."""
-        e = self.edges
-        return e / np.linalg.norm(e, axis=1, keepdims=True)
+        """Unit tangents ``t^i``, shape (n, 3) (read-only, computed once)."""
+        return self._tangents
 
     @property
     def centres(self) -> FloatArray:
