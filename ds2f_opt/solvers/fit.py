@@ -13,7 +13,8 @@ known.  For positions-only input without them the roll of each clamp about its o
 unknown; the uniform roll of every frame is a symmetry of the round rod, so the first clamp is
 fixed at the zero-twist frame of the observed shape and every further clamp run gets one roll
 parameter ``ψ`` (the twist between the clamps, equivalently the twist moment), started from
-the initial estimate's solved twist and bounded within π of it.  Contact ``k`` is a dead point
+the initial estimate's solved twist and bounded within π of it (``twist="zero"``: no roll
+parameter, the clamps keep the zero-twist frames).  Contact ``k`` is a dead point
 force ``f_k`` on piece ``p_k`` at ``x_{p_k} + r_k e^{p_k}`` (``fraction="fit"``: ``r_k`` in
 [0, 1] is fitted; otherwise fixed); force components are bounded by ``max_force``.  The free
 pieces share one length: the clamp pieces' (exact) one, or a fitted one (``lengths=``).
@@ -447,7 +448,9 @@ class _Fitter:
             problem.gravity,
         )
         self.template = template
-        self.n_roll = 0 if self.frames_known else len(template.clamp_runs) - 1
+        # twist="zero" (the paper's literal mode): the clamps' frames are the zero-twist ones.
+        fixed_roll = self.frames_known or problem.twist == "zero"
+        self.n_roll = 0 if fixed_roll else len(template.clamp_runs) - 1
         self.roll0 = np.zeros(self.n_roll) if roll0 is None else np.asarray(roll0, float)
         self.scale0 = float(scale0)
         free_nodes = np.flatnonzero(~template.fixed_nodes)
@@ -1516,7 +1519,7 @@ def solve(problem: Problem, **options: Any) -> Estimate:
         diag["init"] = init_used
         if not rod.frames_given and len(problem.clamps) >= 2:
             roll0 = None if twist0 == 0.0 else np.array([twist0])
-    known = rod.frames_given or opts.clamp_frames is not None
+    known = rod.frames_given or opts.clamp_frames is not None or problem.twist == "zero"
     n_roll = 0 if known else max(len(_clamp_runs(problem.clamps)) - 1, 0)
     if roll0 is not None and roll0.size != n_roll:
         roll0 = None
