@@ -791,8 +791,8 @@ class _Fitter:
         fr = np.array([(fractions or {}).get(p, 0.5) for p in pieces])
         if base is not None:
             _, _, rolls, scale = self.unpack(base.params, len(base.pieces))
-            if not base.pieces:
-                # The contact-free fit's roll is unconstrained (it may sit on a bound).
+            if not base.pieces and np.any(np.abs(rolls - self.roll0) > math.pi - 1e-6):
+                # The contact-free fit's roll is unconstrained (here it sits on a bound).
                 rolls = self.roll0
         else:
             rolls, scale = self.roll0, self.scale0
@@ -839,7 +839,7 @@ class _Search:
         if quick and pieces in self.partial:
             return self.partial[pieces]
         fitter = self.fitter
-        fitter.last = base.state if base is not None and base.pieces else fitter.start_state
+        fitter.last = base.state if base is not None else fitter.start_state
         p0 = fitter.start_params(base, pieces, forces, fractions)
         r = fitter.fit(pieces, p0, max_nfev=_QUICK_NFEV if quick else None)
         if not quick and not r.success and math.isfinite(r.chi2):
@@ -1022,7 +1022,7 @@ class _Search:
         cands = self.candidates(r.pieces)
         if not cands:
             return None
-        if not r.pieces and self.fitter.n_roll:
+        if not r.pieces and self.fitter.n_roll and self.roll_on_bound(r):
             r = self.empty_base()
         s, f = self.scores(r, cands)
         gate = 0.5 * self.fitter.penalty_per_contact()
@@ -1046,6 +1046,12 @@ class _Search:
             if best is None or new.crit < best.crit:
                 best = new
         return None if best is None else self.complete(best)
+
+    def roll_on_bound(self, r: _FitResult) -> bool:
+        """Whether a fit's roll ended on its bound (unconstrained, e.g. without contacts)."""
+        _, _, rolls, _ = self.fitter.unpack(r.params, len(r.pieces))
+        off = np.abs(np.asarray(rolls) - self.fitter.roll0)
+        return bool(np.any(off > math.pi - 1e-6))
 
     def empty_base(self) -> _FitResult:
         """The contact-free model at the start twist (no fit): where contacts are added first.
