@@ -173,6 +173,39 @@ def test_nearly_parallel_runs(method: str, max_turn: float) -> None:
         assert_matches_truth(est, true_loads(truth), rtol=1e-6)
 
 
+def _straight_stretch_nodes(n: int, first: int, last: int, turn: float) -> np.ndarray:
+    """A smooth 3D curve whose pieces first..last turn by only ``turn`` rad per joint."""
+    rng = np.random.default_rng(5)
+    t = np.empty((n, 3))
+    t[0] = [1.0, 0.0, 0.0]
+    for i in range(1, n):
+        axis = np.cross(t[i - 1], rng.normal(size=3))
+        angle = turn if first < i <= last else 0.25
+        t[i] = Rotation.from_rotvec(angle * axis / np.linalg.norm(axis)).apply(t[i - 1])
+    return np.vstack([np.zeros(3), np.cumsum(0.02 * t, axis=0)])
+
+
+@pytest.mark.parametrize("method", TORQUE_METHODS)
+@pytest.mark.parametrize("turn", [0.0, 1e-3])
+def test_straight_stretch_between_contact_and_clamp(method: str, turn: float) -> None:
+    """Pieces 14..16 (between a contact on 13 and a clamp on 17) turn by ``turn`` rad: the
+    contact's force along them is not determined by them.  Exactly straight: every method
+    says ``unobservable``.  1e-3 rad (below the paper's parallel test): svd drops the
+    direction and says ``unobservable`` (it reported ``ok`` with a 27 % error before); convex
+    still solves it exactly, flagged ``tangential_weak``."""
+    n = 22
+    x = _straight_stretch_nodes(n, 14, 16, turn)
+    rod, mat, tq, truth = synthetic_case(n, contacts=[(13, F1, 0.5)], clamps=(4, 17), nodes=x)
+    est = ds.estimate(rod, mat, method=method, torques=tq, clamps=truth.clamp_pieces)
+    assert_finite(est)
+    if turn == 0.0 or method == "svd":
+        assert est.status.code == "unobservable" and not est.success
+    else:
+        assert est.success
+        assert_matches_truth(est, true_loads(truth), rtol=1e-6)
+        assert all(c.tangential_weak for c in est.contacts if 13 <= c.first_piece <= 17)
+
+
 # --- 3. contacts closer than the three-piece rule --------------------------------------------
 
 

@@ -270,6 +270,10 @@ def test_reversed_node_order(case, method) -> None:
     pb, fb = _pieces_and_forces(b)
     assert sorted(pa) == sorted((n - 1 - last, n - 1 - first) for first, last in pb)
     assert a.status.code == b.status.code
+    if not a.success:
+        # e.g. "unobservable": the minimum-norm choice along a straight run's tangent is not
+        # reversal-covariant (reversed, G becomes -W - G), and it is not a result.
+        return
     order = np.argsort([n - 1 - last for _, last in pb])
     scale = max(float(np.abs(fa).max(initial=0.0)), 1e-3)
     np.testing.assert_allclose(fb[order], fa, atol=1e-7 * scale)
@@ -374,8 +378,12 @@ def test_fit_positions_only_recovery_and_determinism(case) -> None:
     eq, truth = case
     n = eq.nodes.shape[0] - 1
     nodes = eq.nodes.copy()
-    a = ds.estimate(ds.Rod(nodes), MAT, method="fit", clamps=(0, n - 1))
-    b = ds.estimate(ds.Rod(nodes), MAT, method="fit", clamps=(0, n - 1))
+    # The shapes are exact: say so.  Left to estimate it from third differences, the fit took
+    # the curvature of a coarse 15-piece rod for 0.4 mm of noise and put a contact one piece
+    # off with a 20 % error (and a standard error of 1 %).
+    kw = dict(method="fit", clamps=(0, n - 1), noise=1e-6)
+    a = ds.estimate(ds.Rod(nodes), MAT, **kw)
+    b = ds.estimate(ds.Rod(nodes), MAT, **kw)
     np.testing.assert_array_equal(nodes, eq.nodes)
     _same(a, b)
     assert a.success, a.status

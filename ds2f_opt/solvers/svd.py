@@ -584,9 +584,20 @@ def solve(problem: Problem, **options: Any) -> Estimate:
             forces = _pooled_forces(geo, runs, parallel, pc)
     if o["pin_ends"]:
         forces = _pin(problem, runs, forces)
-    if parallel.all():
+    # A parallel run was solved rank-2: its force along the tangent is not determined unless
+    # a free end pins it, and the forces of the sections beside it are then not either.
+    unpinned = [
+        (a, b)
+        for k, (a, b) in enumerate(runs)
+        if parallel[k] and not (o["pin_ends"] and (a == 0) != (b == n - 1))
+    ]
+    if parallel.all() or unpinned:
+        where = ", ".join(f"{a}-{b}" for a, b in unpinned) or "all"
         status = Status(
-            False, "unobservable", "every undisturbed run is straight (parallel pieces)"
+            False,
+            "unobservable",
+            f"undisturbed run(s) {where} straight (parallel pieces): the force along them is "
+            "not determined",
         )
     diag["parallel_runs"] = int(parallel.sum())
     run_objs = [Run(a, b, forces[k]) for k, (a, b) in enumerate(runs)]
