@@ -18,9 +18,9 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from ..estimate import Problem
-from ..mechanics import balance_residual, boundary_forces, cross, section_moment
+from ..mechanics import balance_residual, boundary_forces, cross
 from ..results import Contact, Estimate, Status
-from ..rod import FloatArray
+from ..rod import FloatArray, Rod
 
 __all__ = [
     "UNOBSERVABLE_CONDITIONING",
@@ -227,10 +227,12 @@ def position_mode(position: Any) -> str | FloatArray:
     return pts
 
 
-def _polyline_midpoint(nodes: FloatArray) -> FloatArray:
+def _polyline_midpoint(nodes: FloatArray, seg: FloatArray | None = None) -> FloatArray:
+    """Arc-length midpoint of the polyline ``nodes`` (m, 3); ``seg``: its segment lengths."""
     if len(nodes) == 2:  # one piece: its centre (the general formula gives r = 0.5 exactly)
         return nodes[0] + 0.5 * (nodes[1] - nodes[0])
-    seg = np.linalg.norm(np.diff(nodes, axis=0), axis=1)
+    if seg is None:
+        seg = np.linalg.norm(np.diff(nodes, axis=0), axis=1)
     s = np.concatenate([[0.0], np.cumsum(seg)])
     half = 0.5 * s[-1]
     k = int(np.clip(np.searchsorted(s, half) - 1, 0, len(seg) - 1))
@@ -238,25 +240,115 @@ def _polyline_midpoint(nodes: FloatArray) -> FloatArray:
     return nodes[k] + r * (nodes[k + 1] - nodes[k])
 
 
-def _nearest_on_polyline_to_line(nodes: FloatArray, a: FloatArray, u: FloatArray) -> FloatArray:
-    """Point of the polyline ``nodes`` nearest to the line ``a + t u`` (``u`` unit)."""
-    best, best_d = nodes[0], np.inf
-    for p, q in pairwise(nodes):
-        d = q - p
-        # minimise |p + s d - a - t u|, s in [0, 1]
-        w0 = p - a
-        aa, bb, cc = d @ d, d @ u, 1.0
-        dd, ee = d @ w0, u @ w0
-        den = aa * cc - bb * bb
-        s = (bb * ee - cc * dd) / den if den > 1e-15 * aa else 0.0
-        s = min(max(float(s), 0.0), 1.0)  # (np.clip on a scalar costs ~5 µs)
-        x = p + s * d
-        r = x - a
-        v = r - (r @ u) * u
-        dist = float(np.sqrt(v @ v))
-        if dist < best_d:
-            best, best_d = x, dist
-    return best
+def _rowdot(a: FloatArray, b: FloatArray) -> FloatArray:
+    """Row-wise dot products of (m, 3) arrays."""
+    return (a * b).sum(axis=1)
+
+
+def _nearest_on_pieces_to_lines(
+    rod: Rod, pieces: FloatArray, a: FloatArray, u: FloatArray
+) -> tuple[FloatArray, FloatArray]:
+    """Point of each piece nearest to a line ``a + t u`` (``u`` unit), and its distance.
+
+    Parameters
+    ----------
+    rod : Rod
+    pieces : ndarray of int, shape (m,)
+    a, u : ndarray, shape (m, 3)
+        A point (m) and the unit direction of the line each piece is compared with.
+
+    Returns
+    -------
+    points : ndarray, shape (m, 3)
+        ``x_i + s e^i`` with ``s`` in [0, 1] minimising ``|x_i + s e^i - a - t u|``.
+    distances : ndarray, shape (m,)
+    """
+    p = rod.nodes[pieces]
+    d = rod.edges[pieces]
+    w0 = p - a
+    aa, bb = _rowdot(d, d), _rowdot(d, u)
+    dd, ee = _rowdot(d, w0), _rowdot(u, w0)
+    den = aa - bb * bb
+    ok = den > 1e-15 * aa  # else parallel to the line: any point, take x_i
+    s = np.zeros_like(aa)
+    s[ok] = (bb[ok] * ee[ok] - dd[ok]) / den[ok]
+    np.clip(s, 0.0, 1.0, out=s)
+    x = p + s[:, None] * d
+    r = x - a
+    v = r - _rowdot(r, u)[:, None] * u
+    return x, np.sqrt(_rowdot(v, v))
+
+
+def _section_moments(
+    rod: Rod,
+    couples: FloatArray,
+    weights: FloatArray,
+    first: np.ndarray,
+    last: np.ndarray,
+    force_beyond: FloatArray,
+) -> FloatArray:
+    """:func:`ds2f_opt.mechanics.section_moment` of many sections at once, shape (m, 3), N·m.
+
+    ``h = -(x_{last+1} - x_s) × (G^{last} + Σ_{j>last} w_j) - Σ_i (x̄_i - x_s) × w_i - Σ_i c^i``
+    over each section's pieces ``i = first .. last`` (inclusive, non-empty), summed per section
+    in piece order (``np.add.reduceat``, the order of ``section_moment``'s sums).
+    """
+    n = rod.n
+    counts = last - first + 1
+    offsets = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    # Every section's pieces in a row, and the first piece of the section each belongs to.
+    start = np.repeat(first, counts)
+    pieces = np.arange(int(counts.sum())) - np.repeat(offsets, counts) + start
+    xs = rod.nodes[first]
+    centres = 0.5 * (rod.nodes[pieces] + rod.nodes[pieces + 1])
+    arms = cross(centres - rod.nodes[start], weights[pieces])
+    # Weights beyond each section: reduceat over [last + 1, n) of weights with a zero row
+    # appended (a section ending at the last piece reads that zero row alone).
+    padded = np.concatenate([weights, np.zeros((1, 3))])
+    beyond = np.stack([last + 1, np.full_like(last, n)], axis=1).ravel()
+    w_after = np.add.reduceat(padded, beyond, axis=0)[::2]
+    h = -cross(rod.nodes[last + 1] - xs, force_beyond + w_after)
+    h -= np.add.reduceat(arms, offsets, axis=0)
+    h -= np.add.reduceat(couples[pieces], offsets, axis=0)
+    return h
+
+
+def _directional_conditioning(w: FloatArray, v: FloatArray, u: FloatArray) -> FloatArray:
+    """:func:`_conditioning_from_eig` with a direction for many runs: (m, 3), (m, 3, 3), (m, 3)."""
+    wmax = np.maximum(w[:, -1], 1e-300)
+    u = u / np.linalg.norm(u, axis=1, keepdims=True)
+    proj = np.einsum("kji,kj->ki", v, u) ** 2  # (vᵀ u)² per run
+    inv = (proj / np.maximum(w, 1e-300)).sum(axis=1)
+    out = 1.0 / np.sqrt(inv * wmax)
+    out[(w[:, 0] <= 1e-14 * wmax) & (proj[:, 0] > 1e-12)] = 0.0
+    return out
+
+
+def _assign_points(
+    rod: Rod,
+    points: FloatArray | None,
+    first: np.ndarray,
+    last: np.ndarray,
+    clamp: np.ndarray,
+) -> np.ndarray:
+    """Index into ``points`` assigned to each section (-1: none).
+
+    Each given point goes to the non-clamp section with the nearest node (the nodes
+    ``x_first .. x_{last+1}``); when several points choose one section, the first one wins.
+    """
+    out = np.full(first.size, -1, dtype=np.intp)
+    real = np.flatnonzero(~clamp)
+    if points is None or real.size == 0:
+        return out
+    for k, p in enumerate(points):
+        dists = [
+            float(np.min(np.linalg.norm(rod.nodes[first[j] : last[j] + 2] - p, axis=1)))
+            for j in real
+        ]
+        j = real[int(np.argmin(dists))]
+        if out[j] < 0:
+            out[j] = k
+    return out
 
 
 def build_estimate(
@@ -343,101 +435,132 @@ def build_estimate(
     counts = np.array([r.last - r.first + 1 for r in runs], dtype=np.float64)
     info = counts[:, None, None] * np.eye(3) - np.add.reduceat(outer, bounds, axis=0)[::2]
     run_w, run_v = np.linalg.eigh(info)
-    run_cond = [_conditioning_from_eig(run_w[k], run_v[k], None) for k in range(len(runs))]
+    wmax = np.maximum(run_w[:, -1], 1e-300)
+    run_cond = np.sqrt(np.maximum(run_w[:, 0], 0.0) / wmax).tolist()
 
-    # Sections: (first, last, G_before, G_after, bounding run indices)
-    sections: list[tuple[int, int, FloatArray, FloatArray, list[int]]] = []
+    # Sections: (first, last, row of G before, row of G after) with rows of `table` (the runs'
+    # forces, then G^{-1} = -W before the first node and G = 0 beyond the last); last = first - 1
+    # for a jump at a node between adjacent runs.
+    nr = len(runs)
+    table = np.array([r.force for r in runs] + [before, beyond])
+    spans = [(r.last + 1, q.first - 1, k, k + 1) for k, (r, q) in enumerate(pairwise(runs))]
     if runs[0].first > 0:
-        sections.append((0, runs[0].first - 1, before, runs[0].force, [0]))
-    for k in range(len(runs) - 1):
-        a, b = runs[k], runs[k + 1]
-        sections.append((a.last + 1, b.first - 1, a.force, b.force, [k, k + 1]))
+        spans.insert(0, (0, runs[0].first - 1, nr, 0))
     if runs[-1].last < n - 1:
-        sections.append((runs[-1].last + 1, n - 1, runs[-1].force, beyond, [len(runs) - 1]))
+        spans.append((runs[-1].last + 1, n - 1, nr - 1, nr + 1))
+    # The undisturbed runs bounding each section (the same one twice at a rod end).
+    bounding = [(a if a < nr else b, b if b < nr else a) for _, _, a, b in spans]
+    sec_res = [max(run_res[a], run_res[b]) for a, b in bounding]
+    sec_cond = [min(run_cond[a], run_cond[b]) for a, b in bounding]
+    in_clamps = [sum(s <= k <= e for k in problem.clamps) for s, e, _, _ in spans]
+    first, last, before_row, after_row = np.array(spans, dtype=np.intp).reshape(-1, 4).T
+    g_after = table[after_row]
+    forces = table[before_row] - g_after
     # Forces beyond disturbed pieces: the following run's force.
-    for s, e, _, g_after, _ in sections:
+    for s, e, _, after in spans:
         if e >= s:
-            internal[s : e + 1] = g_after
+            internal[s : e + 1] = table[after]
 
-    clamps = set(problem.clamps)
-    given_points = None if isinstance(position, str) else np.asarray(position)
-    assigned: dict[int, FloatArray] = {}
-    real = [
-        i
-        for i, (s, e, *_rest) in enumerate(sections)
-        if e >= s and not clamps & set(range(s, e + 1))
-    ]
-    if given_points is not None and real:
-        for p in given_points:
-            dists = []
-            for i in real:
-                s, e = sections[i][0], sections[i][1]
-                seg = rod.nodes[s : e + 2]
-                dists.append(float(np.min(np.linalg.norm(seg - p, axis=1))))
-            assigned.setdefault(real[int(np.argmin(dists))], p)
+    # Points, couples and tangents of the sections: a jump at node x_k acts at x_k; the others
+    # follow the paper's three modes, from each section's moment h.
+    k_wide = [i for i, (s, e, _, _) in enumerate(spans) if e >= s]
+    points = np.empty((len(spans), 3))
+    torques = np.zeros((len(spans), 3))
+    tangent_sums = np.empty((len(spans), 3))
+    for i, (k, e, _, _) in enumerate(spans):
+        if e < k:
+            points[i] = nodes_all[k]
+            tangent_sums[i] = tangents[k - 1] + tangents[k]
+    if k_wide:
+        fw, lw = first[k_wide], last[k_wide]
+        h = _section_moments(rod, c, problem.weights, fw, lw, g_after[k_wide])
+        padded = np.concatenate([tangents, np.zeros((1, 3))])
+        tangent_sums[k_wide] = np.add.reduceat(padded, np.ravel([fw, lw + 1], "F"), axis=0)[::2]
+        f = forces[k_wide]
+        fn2 = _rowdot(f, f)
+        given_points = None if isinstance(position, str) else np.asarray(position)
+        is_clamp = np.array([in_clamps[i] > 0 for i in k_wide])
+        assigned = _assign_points(rod, given_points, fw, lw, is_clamp)
+        tiny = fn2 <= (1e-12 * scale / lbar) ** 2  # no line of action
+        mid_mode = isinstance(position, str) and position == "midpoint"
+        midpoint = (is_clamp | tiny | mid_mode) & (assigned < 0)
+        zero_torque = ~midpoint & (assigned < 0)
+        pts = np.empty((len(k_wide), 3))
+        if given_points is not None:
+            pts[assigned >= 0] = given_points[assigned[assigned >= 0]]
+        for j in np.flatnonzero(midpoint):
+            sl = slice(int(fw[j]), int(lw[j]) + 1)
+            pts[j] = _polyline_midpoint(nodes_all[sl.start : sl.stop + 1], rod.lengths[sl])
+        if zero_torque.any():
+            # The point of the section nearest to its line of action a + t f/|f|, with
+            # a = f × h / |f|² relative to x_s; all pieces of all such sections at once.
+            js = np.flatnonzero(zero_torque)
+            fs, fn2s = f[js], fn2[js]
+            line_a = nodes_all[fw[js]] + cross(fs, h[js]) / fn2s[:, None]
+            line_u = fs / np.sqrt(fn2s)[:, None]
+            counts = lw[js] - fw[js] + 1
+            offsets = np.cumsum(counts) - counts
+            owner = np.repeat(np.arange(js.size), counts)
+            pieces = np.arange(int(counts.sum())) - offsets[owner] + fw[js][owner]
+            near, dist = _nearest_on_pieces_to_lines(rod, pieces, line_a[owner], line_u[owner])
+            for m, j in enumerate(js):
+                o = offsets[m]
+                pts[j] = near[o + int(np.argmin(dist[o : o + counts[m]]))]
+        points[k_wide] = pts
+        torques[k_wide] = h - cross(pts - nodes_all[fw], f)
+
+    tn = np.linalg.norm(tangent_sums, axis=1)
+    unit_tangents = tangent_sums / np.where(tn > 0, tn, 1.0)[:, None]
+    for i in np.flatnonzero(tn == 0):  # tangents cancel: the first piece's
+        k = first[i] - 1 if last[i] < first[i] else first[i]
+        unit_tangents[i] = tangents[min(max(k, 0), n - 1)]
+    # Tangential observability from both bounding runs at once.
+    both = np.array(bounding, dtype=np.intp).T.ravel()
+    ratio = _directional_conditioning(run_w[both], run_v[both], np.tile(unit_tangents, (2, 1)))
+    weak_all = ratio.reshape(2, -1).min(axis=0) < TANGENTIAL_WEAK_RATIO
 
     contacts: list[Contact] = []
-    for i, (s, e, g_before, g_after, bounds) in enumerate(sections):
-        f = np.asarray(g_before - g_after, dtype=np.float64)
-        at_node = e < s
-        if at_node:
-            # Jump at node x_s between two adjacent runs (s = a.last + 1 = b.first).
-            k = s
-            first, last = k - 1, k
-            point = nodes_all[k].copy()
-            torque = np.zeros(3)
-            tangent = tangents[k - 1] + tangents[k]
-        else:
-            first, last = s, e
-            h = section_moment(rod, c, problem.weights, s, e, g_after)
-            nodes = nodes_all[s : e + 2]
-            is_clamp = bool(clamps & set(range(s, e + 1)))
-            fn2 = float(f @ f)
-            if i in assigned:
-                point = assigned[i]
-            elif is_clamp or position == "midpoint" or fn2 <= (1e-12 * scale / lbar) ** 2:
-                point = _polyline_midpoint(nodes)
-            else:
-                a = cross(f, h) / fn2
-                point = _nearest_on_polyline_to_line(nodes, nodes_all[s] + a, f / np.sqrt(fn2))
-            torque = h - cross(point - nodes_all[s], f)
-            tangent = tangents[s : e + 1].sum(axis=0)
-        tn = float(np.sqrt(tangent @ tangent))
-        tangent = tangent / tn if tn > 0 else tangents[min(max(first, 0), n - 1)]
-        res = max(run_res[b] for b in bounds)
-        cond = min(run_cond[b] for b in bounds)
-        tang_ratio = min(_conditioning_from_eig(run_w[b], run_v[b], tangent) for b in bounds)
-        std = None if force_std is None else force_std.get(first)
-        weak = tang_ratio < TANGENTIAL_WEAK_RATIO
+    for i, (s, e, _, _) in enumerate(spans):
+        node = e < s
+        lo, hi = (s - 1, s) if node else (s, e)
+        f = forces[i]
+        tangent = unit_tangents[i]
+        std = None if force_std is None else force_std.get(lo)
+        weak = bool(weak_all[i])
         if std is not None:
             weak = weak or float(np.abs(std @ tangent)) > 0.25 * max(
                 float(np.linalg.norm(f)), 1e-300
             )
-        in_clamps = len(clamps & set(range(first, last + 1))) if not at_node else 0
-        free_pieces = 0 if at_node else last - first + 1 - in_clamps
+        nc = in_clamps[i]
+        free_pieces = 0 if node else hi - lo + 1 - nc
         contacts.append(
             Contact(
-                first_piece=first,
-                last_piece=last,
-                point=point,
+                first_piece=lo,
+                last_piece=hi,
+                point=points[i],
                 force=f,
-                torque=torque,
-                at_end=(first <= 0 or last >= n - 1) and not at_node,
-                clamp=in_clamps > 0,
-                at_node=at_node,
-                residual=res,
-                conditioning=cond,
+                torque=torques[i],
+                at_end=(lo <= 0 or hi >= n - 1) and not node,
+                clamp=nc > 0,
+                at_node=node,
+                residual=sec_res[i],
+                conditioning=sec_cond[i],
                 tangential_weak=weak,
                 tangent=tangent,
                 force_std=std,
                 # Wider than one load needs: may hold several contacts (Contact.multiple).
-                multiple=free_pieces >= 2 or (in_clamps > 0 and free_pieces >= 1),
+                multiple=free_pieces >= 2 or (nc > 0 and free_pieces >= 1),
             )
         )
     straight = unobservable_runs([(r.first, r.last) for r in runs], run_cond, n)
+    # The whole rod's Σ [t]_×^T [t]_× is at least each run's and at most n I, so its
+    # conditioning is at least sqrt(max_k λ_min,k / n): only a rod whose runs are all nearly
+    # straight needs the full check (with a tenfold margin for rounding).
+    surely_bent = float(np.max(run_w[:, 0])) / n >= (10.0 * UNOBSERVABLE_CONDITIONING) ** 2
     if (
         not straight
         and len(runs) > 1
+        and not surely_bent
         and run_conditioning(rod.edges, 0, n - 1) < (UNOBSERVABLE_CONDITIONING)
     ):
         straight = [(0, n - 1)]  # a rod straight everywhere, however the solver split it
