@@ -166,6 +166,8 @@ _CLAMP_LENGTH_AGREEMENT = 0.02
 _FORCE_TYPICAL = 0.1
 #: Least-squares evaluations of a screening fit (candidate moves and additions).
 _QUICK_NFEV = 5
+#: A model is fitted again from a start whose twist differs by more than this (rad).
+_ROLL_RESTART = 0.3
 #: A fitted fraction this close to 0 or 1 sits on its bound (the contact slides on).
 _FRACTION_EDGE = 1e-6
 #: A screened move is fitted fully when its χ² is within this fraction of the current one.
@@ -833,14 +835,21 @@ class _Search:
         """Fit a contact set (cached).  ``quick``: only a few least-squares evaluations
         (:data:`_QUICK_NFEV`), to screen candidates; :meth:`complete` finishes it."""
         pieces = tuple(sorted(pieces))
+        fitter = self.fitter
         cached = self.results.get(pieces)
+        p0 = fitter.start_params(base, pieces, forces, fractions)
+        start_roll = fitter.unpack(p0, len(pieces))[2]
         if cached is not None and (cached.success or not math.isinf(cached.chi2) or quick):
-            return cached
+            # The twist is the one strongly non-convex parameter: a start with another twist
+            # is fitted again (the better fit is kept); otherwise the cached fit answers.
+            tried = cached.extra.get("start_rolls", [])
+            if quick or not tried or any(
+                np.all(np.abs(t - start_roll) <= _ROLL_RESTART) for t in tried
+            ):
+                return cached
         if quick and pieces in self.partial:
             return self.partial[pieces]
-        fitter = self.fitter
         fitter.last = base.state if base is not None else fitter.start_state
-        p0 = fitter.start_params(base, pieces, forces, fractions)
         r = fitter.fit(pieces, p0, max_nfev=_QUICK_NFEV if quick else None)
         if not quick and not r.success and math.isfinite(r.chi2):
             # Out of evaluations (or a failed trial step): continue once from where it stopped.
@@ -854,8 +863,10 @@ class _Search:
             self.partial[pieces] = r
             self.n_quick += 1
         else:
+            tried = [] if cached is None else list(cached.extra.get("start_rolls", []))
             if cached is not None and not r.chi2 < cached.chi2:
-                r = cached  # a retry of a failed fit from another start did no better
+                r = cached  # a retry from another start did no better
+            r.extra["start_rolls"] = [*tried, start_roll]
             self.results[pieces] = r
             self.n_fits += 1
         return r
