@@ -19,10 +19,17 @@ the residuals are the moment balances of all free pieces and, per run between tw
 closure ``x_{b+1}(chain) - x_{b+1}(clamp) = 0``.  A run before the first clamp or after the last
 one ends free (``F = 0`` beyond a free end), so its forces follow from the loads alone.  The
 Jacobian is analytic (SO(3) right Jacobians of the joint rotation vectors) and banded apart from
-the run forces and closures; Newton's method with a backtracking line search solves the square
-system, with load continuation as a fallback.  The same Jacobian gives the sensitivities of the
-equilibrium nodes to the loads, the clamps' roll and the piece length that the fit needs
-(implicit function theorem), see :meth:`StaticRod.sensitivities`.
+the run forces and closures (a band factorisation plus a small Schur complement); Newton's
+method with a backtracking line search and chord steps solves the square system, with load
+continuation as a fallback.  The same Jacobian gives the sensitivities of the equilibrium
+nodes to the loads, the clamps' roll and the piece length that the fit needs (implicit function
+theorem: ``dz/dθ = -J⁻¹ ∂r/∂θ`` with :meth:`StaticRod.factor`, :meth:`~StaticRod.load_jacobian`,
+:meth:`~StaticRod.fraction_jacobian`, :meth:`~StaticRod.roll_jacobian`,
+:meth:`~StaticRod.scale_jacobian`, and ``dx/dz`` from :meth:`~StaticRod.node_jacobian`).
+
+Measured: against a settled MuJoCo cable (32 pieces, same loads and clamp poses) the nodes
+agree to 2.9e-9 m (MuJoCo settled to max|qvel| < 1e-9), the clamp reactions to 1e-8 N;
+a cold solve from the guessed shape takes ~10 Newton steps, a warm one 1-3.
 
 The uniform roll of every frame about its own tangent is a symmetry of the model (the bending
 stiffness is isotropic), so a positions-only fit needs only the relative roll of the clamps.
