@@ -124,7 +124,7 @@ from scipy.optimize import least_squares
 
 from ..estimate import Problem
 from ..forward import ClampPose, StaticRod, _Loads, exp_so3
-from ..mechanics import elastic_torques, section_moment
+from ..mechanics import balance_residual, elastic_torques, folded_rhs, section_moment
 from ..results import Contact, Estimate, Status
 from ..rod import FloatArray, Rod, zero_twist_frames
 from .common import (
@@ -843,8 +843,10 @@ class _Search:
             # The twist is the one strongly non-convex parameter: a start with another twist
             # is fitted again (the better fit is kept); otherwise the cached fit answers.
             tried = cached.extra.get("start_rolls", [])
-            if quick or not tried or any(
-                np.all(np.abs(t - start_roll) <= _ROLL_RESTART) for t in tried
+            if (
+                quick
+                or not tried
+                or any(np.all(np.abs(t - start_roll) <= _ROLL_RESTART) for t in tried)
             ):
                 return cached
         if quick and pieces in self.partial:
@@ -1283,6 +1285,17 @@ def _build(
     eq = model.equilibrium_result(state.frames, state.run_forces, state.loads, True, 0, 0.0)
     couples = elastic_torques(mrod, problem.material, "cable")
     weights = model.weights
+    # Balance of the fitted shape's undisturbed pieces (DESIGN.md section 4), relative to the
+    # largest |g^i|: the forward model's solve accuracy (the fit's misfit is in chi2_dof).
+    rhs = folded_rhs(mrod, couples, weights)
+    und = np.ones(n, dtype=bool)
+    und[list(r.pieces)] = False
+    und[list(problem.clamps)] = False
+    bal = balance_residual(mrod, eq.internal_forces, rhs)[und]
+    balance_rel = float(
+        np.linalg.norm(bal, axis=1).max(initial=0.0)
+        / max(float(np.linalg.norm(rhs, axis=1).max()), 1e-300)
+    )
     k = len(r.pieces)
     forces, fr, _rolls, _scale = fitter.unpack(r.params, k)
     dof = max(fitter.m - fitter.n_params(k), 1)
@@ -1353,7 +1366,7 @@ def _build(
                     at_end=p == 0 or p == n - 1,
                     clamp=False,
                     at_node=False,
-                    residual=float(eq.residual),
+                    residual=balance_rel,
                     conditioning=cond,
                     tangential_weak=weak,
                     tangent=t,
@@ -1387,7 +1400,7 @@ def _build(
                     at_end=s == 0 or e == n - 1,
                     clamp=True,
                     at_node=False,
-                    residual=float(eq.residual),
+                    residual=balance_rel,
                     conditioning=cond,
                     tangential_weak=False,
                     tangent=tan,
@@ -1418,7 +1431,7 @@ def _build(
             if model.n_free
             else float(fitter.base_lengths.mean()),
             "rms_node_residual": float(np.sqrt(r.chi2 / max(fitter.m, 1)) * fitter.sigma),
-            "forward_residual": float(eq.residual),
+            "forward_residual": balance_rel,
         }
     )
     twist = problem.twist
