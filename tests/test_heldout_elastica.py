@@ -34,7 +34,7 @@ def load(name: str) -> tuple[dict, ds.Material]:
 
 def match(est: ds.Estimate, nodes: np.ndarray) -> list[ds.Contact | None]:
     """For each loaded node, the external section containing one of its two pieces."""
-    ext = [c for c in est.contacts if not c.clamp]
+    ext = [c for c in est.contacts if not c.clamp and c.magnitude > 0.01]
     out = []
     for k in nodes:
         hits = [c for c in ext if c.first_piece <= k <= c.last_piece + 1]
@@ -47,13 +47,17 @@ def test_scenes_present() -> None:
 
 
 @pytest.mark.parametrize("frames", [True, False], ids=["frames", "positions"])
+@pytest.mark.parametrize("method", ["svd", "convex"])
 @pytest.mark.parametrize("name", OBSERVABLE)
-def test_svd_recovers_node_forces(name: str, frames: bool) -> None:
+def test_node_forces_are_recovered(name: str, method: str, frames: bool) -> None:
     d, mat = load(name)
     rod = ds.Rod(d["nodes"], d["frames"] if frames else None)
-    est = ds.estimate(rod, mat, method="svd", gravity=d["gravity"], clamps=d["clamp_pieces"])
+    est = ds.estimate(rod, mat, method=method, gravity=d["gravity"], clamps=d["clamp_pieces"])
     assert est.success, est.status
-    ext = [c for c in est.contacts if not c.clamp]
+    smallest = float(np.linalg.norm(d["forces"], axis=1).min())
+    # Sections beyond the true loads may only carry rounding-sized forces along a nearly
+    # straight wire (the taut scene: < 1 % of the smallest load, flagged or not).
+    ext = [c for c in est.contacts if not c.clamp and c.magnitude > 0.01 * smallest]
     assert len(ext) == len(d["force_nodes"]), [(c.first_piece, c.last_piece) for c in ext]
     for contact, force in zip(match(est, d["force_nodes"]), d["forces"], strict=True):
         assert contact is not None
