@@ -166,6 +166,8 @@ _CLAMP_LENGTH_AGREEMENT = 0.02
 _FORCE_TYPICAL = 0.1
 #: Least-squares evaluations of a screening fit (candidate moves and additions).
 _QUICK_NFEV = 5
+#: Start-twist offsets (rad) tried when a fit with an unknown twist cannot explain the data.
+_ROLL_OFFSETS = (math.pi / 2, -math.pi / 2, math.pi)
 #: A model is fitted again from a start whose twist differs by more than this (rad).
 _ROLL_RESTART = 0.3
 #: A fitted fraction this close to 0 or 1 sits on its bound (the contact slides on).
@@ -1235,6 +1237,12 @@ def _from_initial(
     )
 
 
+def _misfit(fitter: _Fitter, r: _FitResult, noise_given: bool) -> bool:
+    """Whether a fit leaves χ²/dof above :data:`_CHI2_INACCURATE` (with a given σ)."""
+    dof = max(fitter.m - fitter.n_params(len(r.pieces)), 1)
+    return noise_given and r.chi2 / dof > _CHI2_INACCURATE
+
+
 def _auto_lengths(problem: Problem, smoothed: FloatArray) -> str:
     """``lengths="auto"``: "clamps" when the clamp pieces share a length that the smoothed
     free pieces agree with, else "fit"."""
@@ -1563,6 +1571,20 @@ def solve(problem: Problem, **options: Any) -> Estimate:
         best = search.fit(opts.pieces, None, {p: forces.get(p, np.zeros(3)) for p in opts.pieces})
     else:
         best = search.run(starts, from_empty=opts.initial is None)
+        # A fit that cannot explain the data with an unknown twist may sit in a wrong twist
+        # basin: search again from other start twists, keep the best by the criterion.
+        if fitter.n_roll and _misfit(fitter, best, problem.noise is not None):
+            for offset in _ROLL_OFFSETS:
+                alt_f = _Fitter(problem, sigma, smoothed, opts, roll0=fitter.roll0 + offset)
+                alt_s = _Search(alt_f, opts)
+                alt = alt_s.run(starts, from_empty=True)
+                search.n_fits += alt_s.n_fits
+                search.n_quick += alt_s.n_quick
+                diag["twist_restarts"] = diag.get("twist_restarts", 0) + 1
+                if alt.success and alt.crit < best.crit:
+                    fitter, best = alt_f, alt
+                if not _misfit(fitter, best, problem.noise is not None):
+                    break
     ok = best.success
     k = len(best.pieces)
     chi2_dof = best.chi2 / max(fitter.m - fitter.n_params(k), 1)
