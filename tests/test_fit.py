@@ -206,3 +206,14 @@ def test_requirements() -> None:
         ds.estimate(
             rod, MAT, method="fit", gravity=GRAVITY, clamps=CLAMPS, torques=np.zeros((16, 3))
         )
+
+
+def test_twist_zero_mode_fixes_the_clamps_at_zero_twist() -> None:
+    """twist="zero" (the paper's literal mode): no twist parameter is fitted."""
+    eq, _ = make_case([LOAD])
+    est = fit(noisy(eq, 5e-4, seed=10), 5e-4, twist="zero", max_contacts=1)
+    assert est.twist == "zero"
+    assert est.diagnostics["fit_rolls"] == []
+    free = fit(noisy(eq, 5e-4, seed=10), 5e-4, max_contacts=1)
+    # Fitting the twist can only lower the misfit of the same contact model.
+    assert free.diagnostics["chi2"] <= est.diagnostics["chi2"] + 1e-6
