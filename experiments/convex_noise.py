@@ -14,7 +14,7 @@ found) and the median relative force error of the found ones.
 
 Run::
 
-    .venv/bin/python experiments/convex_noise.py                  # full curve (~10 min)
+    .venv/bin/python experiments/convex_noise.py                  # full curve (~15 min)
     .venv/bin/python experiments/convex_noise.py --quick          # 3 scenes, 2 draws
     .venv/bin/python experiments/convex_noise.py --sigmas 0.25 --contacts 1 --draws 10
 
@@ -42,6 +42,7 @@ METHODS: dict[str, tuple[str, dict[str, Any]]] = {
     "convex": ("convex", {"pass_noise": True}),
     "convex-data": ("convex", {}),
     "svd": ("svd", {"pass_noise": True}),
+    "svd-data": ("svd", {}),
 }
 
 
@@ -135,6 +136,12 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     ap.add_argument("--scenes", type=int, default=8, help="scenes per contact count")
     ap.add_argument("--draws", type=int, default=5, help="noise draws per scene and σ")
     ap.add_argument("--methods", nargs="+", default=list(METHODS))
+    ap.add_argument(
+        "--seed-offset",
+        type=int,
+        default=5000,
+        help="scene seeds are offset + 1000 K + s (1000 K + s were used to tune the defaults)",
+    )
     ap.add_argument("--cache", type=Path, default=Path("/tmp/ds2f_convex_noise"))
     ap.add_argument("--out", type=Path, default=None)
     ap.add_argument("--quick", action="store_true")
@@ -145,7 +152,8 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     print("| K | σ (mm) | method | F1 | recall | precision | median rel. error | time (ms) |")
     print("|---|---|---|---|---|---|---|---|")
     for k in args.contacts:
-        scenes = [make_scene(k, 1000 * k + s, args.cache) for s in range(args.scenes)]
+        seeds = [args.seed_offset + 1000 * k + s for s in range(args.scenes)]
+        scenes = [make_scene(k, seed, args.cache) for seed in seeds]
         for sigma_mm in args.sigmas:
             sigma = sigma_mm * 1e-3
             rng = np.random.default_rng(int(sigma_mm * 1e4) + 7 * k)

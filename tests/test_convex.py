@@ -231,12 +231,15 @@ def test_noise_rule() -> None:
     assert est.diagnostics["sigma"] == pytest.approx(sigma)
     assert est.diagnostics["lam"] == pytest.approx(2 * sigma * np.sqrt(n))
     assert est.diagnostics["mu"] == pytest.approx(2 * sigma * (np.sqrt(3) + np.sqrt(2 * np.log(n))))
-    # noise= (node σ) floors the data estimate at the smoothed fraction of the raw couple noise.
-    sx = 1e-3
-    est = ds.estimate(rod, mat, method="convex", torques=torques, noise=sx)
-    raw = mat.bend_stiffness * np.sqrt(6) * sx / rod.lengths.mean() ** 3
-    assert est.diagnostics["sigma_source"] == "noise"
-    assert est.diagnostics["sigma"] == pytest.approx(cv._SMOOTHED_FRACTION * raw)
+    # noise= (node σ) floors the data estimate at the couple noise a smoother leaves:
+    # κ × the raw couple noise EI √6 σ / ℓ̄³ × sqrt(ρ_ref / (σ / ℓ̄)).
+    ell = rod.lengths.mean()
+    for sx in (1e-3, 4e-3):
+        est = ds.estimate(rod, mat, method="convex", torques=torques, noise=sx)
+        raw = mat.bend_stiffness * np.sqrt(6) * sx / ell**3
+        floor = cv._SMOOTHED_FRACTION * raw * np.sqrt(cv._SMOOTHED_REF / (sx / ell))
+        assert est.diagnostics["sigma_source"] == "noise"
+        assert est.diagnostics["sigma"] == pytest.approx(floor)
     # lam / mu override.
     est = ds.estimate(rod, mat, method="convex", torques=torques, lam=0.01, mu=0.02)
     assert (est.diagnostics["lam"], est.diagnostics["mu"]) == (0.01, 0.02)

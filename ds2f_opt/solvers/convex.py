@@ -4,13 +4,12 @@ Formulation
 -----------
 Unknowns: the folded internal forces ``G^0 .. G^{n-2}`` (N; boundary values ``G^{-1} = -W``
 before the first node and ``G^{n-1} = 0`` beyond the last, :func:`~ds2f_opt.mechanics.
-boundary_forces`), a couple slack ``s_i`` per piece (N·m) and, for positions-only input with
-``twist="solve"``, the twist moment ``τ_j`` at each joint ``j = 1 .. n-1`` (N·m,
-``τ_0 = τ_n = 0``).  The balance of piece ``i`` is written with the force at its centre,
+boundary_forces`) and a couple slack ``s_i`` per piece (N·m).  The balance of piece ``i``
+(DESIGN.md §4, the paper's torque balance) is written with the force at its centre,
 ``(G^{i-1} + G^i) / 2`` (a contact at the piece centre then shows as a jump of ``G`` at that one
-piece, not smeared over two) and row-normalised by ``ℓ_i``::
+piece, not smeared over two), and row-normalised by ``ℓ_i``::
 
-    r_i = [ e^i × (G^{i-1} + G^i)/2 + s_i - g^i + P'_{i+1} τ_{i+1} + Q'_i τ_i ] / ℓ_i      (N)
+    r_i = [ e^i × (G^{i-1} + G^i)/2 + s_i - g^i ] / ℓ_i                                  (N)
 
     minimise  Σ_i |r_i|²  +  Σ_i λ_i |G^{i-1} - G^i|  +  Σ_i μ_i |s_i| / ℓ_i
 
@@ -20,62 +19,75 @@ with ``|.|`` the Euclidean norm (``penalty="group"``: a group fused lasso, an SO
 ``G^{n-2}`` are the end pieces' forces (a clamp at an end), so clamped and free ends need no
 special case.  Pieces named in ``clamps=`` are not penalised.
 
-Twist (positions only).  ``P'_j``, ``Q'_j`` are the couples that joint ``j`` puts on pieces
-``j-1`` and ``j`` per unit twist moment, the linearisation at zero twist of the elastic model
-(:func:`ds2f_opt.solvers.twist.joint_terms`; cable model: ``P' ≈ t^{j-1} ≈ -Q'``, the linear
-model ``g^i <- g^i - τ (t^i - t^{i-1})`` of DESIGN.md §4 when ``τ`` is constant).  The twist
-moments are not penalised: the tangential component of each row, ``t^i·(s_i + P'_{i+1}
-τ_{i+1} + Q'_i τ_i) = 0`` (the other terms have none), carries ``τ`` from joint to joint, and it
-can change only where a piece takes an external couple about its tangent.  A contact force
-exerts none; with ``axial_couples="clamps"`` (the default for positions-only input with known
-clamps) only the clamp pieces' slacks may have a tangential component (``t^i·s_i = 0``
-elsewhere), so the twist moment runs through the contacts — a handful of unknowns instead of
-one per section, which is what makes the twist solve robust to noise.
+Twist (positions only, ``problem.twist == "solve"``).  The couples are those of the elastic
+model with a twist angle ``ψ_j`` at every joint (:mod:`ds2f_opt.solvers.twist`), found in
+``twist_passes`` stages (default 2): each stage solves the program with the couples at the
+previous stage's twist (the first at the twist of the well-fitting exact three-piece window
+fits on clean data, ``initial_twist="auto"``, else at zero twist) and ends with the twist
+refit on its support.  The twist moment of a rod changes only where a piece takes an external
+couple about its tangent; a contact force exerts none, so with ``axial_couples="clamps"`` (the
+default for positions-only input with known clamps) only the clamp pieces' slacks may have a
+tangential component, and the twist refit carries the twist moment through the contacts.
+``twist_in_program=True`` instead makes the joint twist moments ``τ_j`` unknowns of the
+program (rows ``+ P'_{i+1} τ_{i+1} + Q'_i τ_i``, the linearisation of the couples, cable:
+``P' ≈ t^{j-1} ≈ -Q'``, DESIGN.md §4's ``g^i <- g^i - τ(t^i - t^{i-1})``), the convex twin of the
+svd twist solve.  Measured: the twist moments are weakly observable (only through ``τ φ``, the
+turning angle), and as free unknowns they let the lasso spread a six-contact MuJoCo scene
+over 25 of 32 pieces, where the staged couples give the exact support.
 
 Pipeline
 --------
 1. Solve with uniform weights, then ``reweight`` passes with ``λ_i = λ ε / (|ΔG_i| + ε)``
-   (the same for the couple groups, ``ε = max(3σ, 10⁻³ F)``, ``F`` the force scale).
-2. Support: pieces whose jump or couple exceeds ``max(support_tol · F, σ)``, and the clamps.
+   (the same for the couple slacks, ``ε = max(3σ, 10⁻³ F)``, ``F`` the force scale).
+   The program is solved in units of ``F`` (solver tolerances independent of units).
+2. Support: pieces whose jump or slack exceeds ``max(support_tol · F, σ)``, and the clamps.
 3. ``refit``: with the support fixed, unpenalised least squares — each undisturbed run has one
-  ``G``; a run containing piece 0 has ``G = -W`` and one containing piece ``n-1`` has ``G = 0``
-  (free ends); positions only: jointly with the twist of every joint, exactly (Gauss-Newton on
-  the twist angles of the cable or DER couples, ``twist_method="exact"``) or linearised.
-4. ``cleanup``: greedy — drop the end piece of a disturbed section, a whole section, or carve
-  an undisturbed stretch out of a section, whichever raises the residual least, while the rise
-  stays within the ``1 - 10⁻⁴`` quantile of ``σ² χ²`` (degrees of freedom: the re-admitted
-  balance rows minus the freed run parameters); repeat until no move passes.  This removes the
-  spread of a clamp couple over the pieces next to it (a contact 3 pieces from a clamp is then
-  separated), spurious pieces next to contacts, and spurious sections.
+   ``G``; a run containing piece 0 has ``G = -W`` and one containing piece ``n-1`` has ``G = 0``
+   (free ends); positions only: jointly with the twist angle of every joint (Gauss-Newton on
+   the model's couples, ``twist_method="exact"``, or one linearised step).
+4. ``cleanup``: greedy — drop the end piece of a disturbed section, a whole section, carve an
+   undisturbed stretch out of a section, or replace two sections at most 3 pieces apart by one
+   piece between them, whichever raises the residual least, while the rise stays within the
+   ``1 - 10⁻⁴`` quantile of ``σ² χ²`` (degrees of freedom: the re-admitted balance rows minus
+   the freed run parameters); repeat until no move passes.  This removes the spread of a clamp
+   couple over the pieces next to it (a contact 3 pieces from a clamp is then separated),
+   spurious pieces next to contacts, and spurious sections.
 5. :func:`~ds2f_opt.solvers.common.build_estimate`: contacts from the jumps between runs,
-   points or couples (``position=``), diagnostics.
+   points or couples (``position=``), diagnostics (objective, solver status, solve time,
+   iterations, conditioning).
 
 Regularisation from the noise level
 -----------------------------------
 The rows ``r_i`` have a per-component noise ``σ`` (N).  Estimated from the data (always):
-``σ_d = 2 ×`` a low percentile of the least-squares residuals of all three-piece windows,
-divided by the same percentile of ``χ²`` (robust to the windows that straddle a contact; the
-factor 2 was measured: three-piece windows absorb part of the smoothing residual, runs do
-not).  ``torque_noise=`` (couple noise ``σ_c`` in N·m) gives ``σ = σ_c / ℓ̄`` instead.  The
-node noise ``noise=`` (``σ_x`` in m) gives the couple noise of *raw* nodes,
-``σ_c = EI √6 σ_x / ℓ̄²`` (joint-angle noise ``√6 σ_x / ℓ`` times ``EI / ℓ``), and caps the data
-estimate, ``σ = min(σ_c / ℓ̄, σ_d)``: smoothed nodes have far less couple noise than raw ones
-(measured 5–40× less at σ_x = 0.1–1 mm), which only the data show.  ``σ`` is floored at
-``10⁻⁹ F`` (noise-free input).  Then
+``σ_d = 1.5 ×`` the lower quartile of the least-squares residuals of all three-piece windows
+(one ``G`` each, and one twist moment positions only), divided by the same quartile of
+``χ²``; the quartile is robust to the windows that straddle a contact (when the 10th
+percentile is below 0.3 of it, most windows are disturbed and the 10th percentile is used);
+the factor 1.5 was measured on smoothed MuJoCo shapes (windows absorb part of the smoothing
+residual that runs do not).  ``torque_noise=`` (couple noise ``σ_c`` in N·m) gives
+``σ = σ_c / ℓ̄`` instead.  The node noise ``noise=`` (``σ_x`` in m) floors the data estimate
+at the couple noise a smoother leaves: raw nodes have ``σ_c = EI √6 σ_x / ℓ̄²`` (joint-angle
+noise ``√6 σ_x / ℓ`` times ``EI / ℓ``), smoothed ones far less (5–40× at σ_x = 0.1–1 mm), so
+``σ = max(σ_d, 0.05 σ_c/ℓ̄ sqrt(0.064 ℓ̄ / σ_x))`` — measured best for F1 on clamped 32-piece
+scenes smoothed by :func:`ds2f_opt.io.smooth` (0.05 of the raw noise at 1 mm, 0.035 at 2 mm);
+the floor only acts at high noise, where windows miss the smoother's long-wavelength errors.
+``σ`` is floored at ``10⁻⁶ F`` (noise-free input).  Then
 
     λ = α · 2σ√n,        μ = α · 2σ (√3 + √(2 ln n)),
 
-``α = alpha`` (default 2): the optimality condition of a fused lasso makes the dual variable at
-a jump a cumulative sum of ``2 r_i``, a random walk of size ``2σ√n`` under pure noise, so
+``α = alpha`` (default 1.5): the optimality condition of a fused lasso makes the dual variable
+at a jump a cumulative sum of ``2 r_i``, a random walk of size ``2σ√n`` under pure noise, so
 ``α ≈ 1–2`` keeps spurious jumps out; ``μ`` is the same bound for one piece's three components
 (the largest of ``n``).  ``lam=`` / ``mu=`` override them (one of them alone sets the other by
-the same ratio).  The clean-up tests use ``σ``.
+the same ratio).  The clean-up tests use ``σ``.  An estimate whose data noise exceeds 0.2 F is
+flagged ``inaccurate``.
 
 Options (keyword arguments of :func:`ds2f_opt.estimate` with ``method="convex"``)
 ---------------------------------------------------------------------------------
 penalty : {"group", "l1"}
 solver : str
     A CVXPY solver name: "CLARABEL" (default), "ECOS", "SCS" (group or l1), "OSQP" (l1 only).
+    An unknown or uninstalled name raises ``ValueError`` listing the installed solvers.
 solver_options : dict
     Passed to the solver (CVXPY keyword arguments; for the direct Clarabel backend, Clarabel
     settings names).
@@ -84,7 +96,7 @@ lam, mu : float
 torque_noise : float
     Couple noise σ_c (N·m) for the noise rule.
 alpha : float
-    Multiplier of the noise rule (default 2).
+    Multiplier of the noise rule (default 1.5).
 reweight : int
     Reweighted passes after the first solve (default 2; 0 = off).
 refit : bool
@@ -92,21 +104,31 @@ refit : bool
 cleanup : bool
     Greedy clean-up of the support (default True; needs ``refit``).
 support_tol : float
-    Jumps and couples below this fraction of the force scale count as zero (1e-6).
+    Jumps and slacks below this fraction of the force scale count as zero (1e-6).
 position : {"zero_torque", "midpoint"} or points (m, 3)
     The paper's point/torque modes (:func:`~ds2f_opt.solvers.common.build_estimate`).
 twist_method : {"exact", "linear"}
     Positions only: the refit's twist model (default "exact").
+twist_passes : int
+    Positions only: stages of program + twist refit (default 2).
+initial_twist : {"auto", "windows", "zero"}
+    Positions only: the twist of the first stage (default "auto": the window fits when the
+    data are clean, zero on noisy shapes, where window fits give wild angles).
+twist_in_program : bool
+    Positions only: joint twist moments as unknowns of the program (default False).
 axial_couples : {"auto", "clamps", "any"}
     Which pieces may take a couple about their tangent: "clamps" (the pieces in ``clamps=``),
     "any", or "auto" (default): "clamps" for positions-only input with known clamps, else "any".
 backend : {"cvxpy", "clarabel", "auto"}
     "cvxpy" (default for :func:`solve`): the CVXPY formulation; "clarabel": the same program
-    assembled directly in Clarabel's conic form (the default of :class:`ConvexEstimator`, for
-    speed); "auto": "clarabel" when ``solver == "CLARABEL"``.
+    assembled directly in Clarabel's conic form (slacks eliminated; the default of
+    :class:`ConvexEstimator`, for speed); "auto": "clarabel" when ``solver == "CLARABEL"``.
 
-Streams of frames: :class:`ConvexEstimator` builds the program once per rod size and
-re-solves it.
+Failures: a failed or inaccurate solve returns ``success=False`` with the solver's status
+(``status.code`` ``"solver_failed"`` or ``"inaccurate"``), never an exception.
+
+Streams of frames: :class:`ConvexEstimator` builds the program once per rod structure and
+re-solves it for every frame.
 """
 
 from __future__ import annotations
@@ -190,9 +212,12 @@ _LOW_PERCENTILE = 10.0
 #: from window residuals to run residuals.
 _WINDOW_PERCENTILE = 25.0
 _WINDOW_FACTOR = 1.5
-#: Fraction of the raw couple noise that survives smoothing (measured), and how noise= is used.
-_SMOOTHED_FRACTION = 0.07
-_NOISE_MODE = "floor"
+#: The couple noise left by the bending smoother (discrepancy rule, clamp nodes kept), as a
+#: fraction of the raw couple noise at node noise σ_x = _SMOOTHED_REF piece lengths, scaling
+#: as sqrt(σ_x) (measured on clamped 32-piece MuJoCo scenes at σ_x = 0.1–2 mm: the best floor
+#: for F1 was 0.05 at 1 mm and 0.035 at 2 mm of the raw noise).
+_SMOOTHED_FRACTION = 0.05
+_SMOOTHED_REF = 0.064
 #: Likelihood-ratio test level of the clean-up (probability of dropping a real contact).
 _DROP_LEVEL = 1e-4
 #: Longest disturbed section whose inside the clean-up tries to carve into a run, and the
@@ -998,10 +1023,11 @@ def _noise_level(problem: Problem, sys: _System, settings: ConvexSettings) -> tu
     if problem.noise is not None:
         sigma_c = problem.material.bend_stiffness * math.sqrt(6.0) * problem.noise / sys.ellbar**2
         raw = sigma_c / sys.ellbar
-        if _NOISE_MODE == "floor" and _SMOOTHED_FRACTION * raw > data:
-            return max(_SMOOTHED_FRACTION * raw, floor), "noise"
-        if _NOISE_MODE == "cap" and raw < data:
-            return max(raw, floor), "noise"
+        rel = problem.noise / sys.ellbar
+        if rel > 0:
+            smoothed = _SMOOTHED_FRACTION * raw * math.sqrt(_SMOOTHED_REF / rel)
+            if smoothed > data:
+                return max(smoothed, floor), "noise"
     return max(data, floor), "data"
 
 
