@@ -73,12 +73,15 @@ lengths : {"auto", "fit", "clamps", "uniform", "data"}
     Free-piece lengths: ``"clamps"``: the clamp pieces' length (their nodes are exact; right
     when all pieces are equal, as MuJoCo's and :func:`ds2f_opt.io.resample`'s are); ``"fit"``:
     one fitted length; ``"uniform"``: one length from the smoothed shape; ``"data"``: the input
-    rod's own lengths (noise-free input).  ``"auto"`` (default): ``"clamps"`` when the clamp
-    pieces agree with each other (0.01 %) and the smoothed free pieces agree with them (2 %),
-    else ``"fit"``.  A fitted length is a parameter correlated with the forces along the wire:
-    measured on the two-contact MuJoCo frames of experiments/fit_noise.py at σ = 1 mm, 30 %
-    median force error with it against 24 % with the clamps' length (and 26 % when a fitted
-    length is kept wherever BIC prefers it: it lets some fits slide into a wrong minimum).
+    rod's own lengths (noise-free input).  ``"auto"`` (default): ``"data"`` with ``noise=0``;
+    else ``"clamps"`` when the clamp pieces agree with each other (0.01 %) and the smoothed free
+    pieces agree with them (2 %); else ``"fit"``.  (On noise-free MuJoCo frames the simulator's
+    own piece lengths vary by ~1e-8 relative; the data lengths bring the fit's median force
+    error from 1.5e-7 to 1e-8, the svd method's level.)  A fitted length is a parameter
+    correlated with the forces along the wire: measured on the two-contact MuJoCo frames of
+    experiments/fit_noise.py at σ = 1 mm, 30 % median force error with it against 24 % with
+    the clamps' length (and 26 % when a fitted length is kept wherever BIC prefers it: it lets
+    some fits slide into a wrong minimum).
 penalty : float
     Multiplier of the BIC penalty per contact (default 1).
 init : {"auto", "convex", "svd", "none"}
@@ -1562,7 +1565,8 @@ def solve(problem: Problem, **options: Any) -> Estimate:
     if roll0 is not None and roll0.size != n_roll:
         roll0 = None
     if opts.lengths == "auto":
-        opts = dataclasses.replace(opts, lengths=_auto_lengths(problem, smoothed))
+        mode = "data" if problem.noise == 0 else _auto_lengths(problem, smoothed)
+        opts = dataclasses.replace(opts, lengths=mode)
     diag["lengths"] = opts.lengths
     fitter = _Fitter(problem, sigma, smoothed, opts, roll0=roll0, scale0=scale0)
     search = _Search(fitter, opts)
