@@ -23,6 +23,39 @@ Run::
     .venv/bin/python experiments/fit_noise.py --sigmas 0.5 --contacts 1 --scenes 20 --draws 1
 
 Prints a markdown table and writes ``--out`` (JSON) if given.
+
+Measured (24 scenes per contact count, 2 noise draws per scene and σ > 0; 2-core shared
+machine, times under load; σ = 0 rows: median relative error 1.9e-8 / 6.4e-9, the svd
+method's 5.8e-9 / 4.0e-9 on the same frames):
+
+``--twist known`` (clamp orientations given)
+
+| σ mm | K | frames | median err | p90 | angle ° | located | spurious | weak | χ²/dof | time s |
+|---|---|---|---|---|---|---|---|---|---|---|
+| 0 | 1 | 24 | 0.0% | 0.0% | 0.00 | 100% | 0% | 0% | 0.00 | 0.11 |
+| 0.5 | 1 | 48 | 3.5% | 25.2% | 1.33 | 100% | 0% | 12% | 0.98 | 0.39 |
+| 1 | 1 | 48 | 8.0% | 48.0% | 2.79 | 98% | 0% | 26% | 0.99 | 0.44 |
+| 0 | 2 | 24 | 0.0% | 0.0% | 0.00 | 100% | 0% | 0% | 0.00 | 0.50 |
+| 0.5 | 2 | 48 | 14.3% | 65.7% | 5.28 | 98% | 4% | 18% | 1.04 | 0.98 |
+| 1 | 2 | 48 | 24.1% | 100.0% | 10.74 | 92% | 8% | 52% | 0.97 | 1.12 |
+
+``--twist fit`` (positions only, the twist between the clamps fitted)
+
+| σ mm | K | frames | median err | p90 | angle ° | located | spurious | weak | χ²/dof | time s |
+|---|---|---|---|---|---|---|---|---|---|---|
+| 0 | 1 | 24 | 0.0% | 0.0% | 0.00 | 100% | 0% | 0% | 0.00 | 0.18 |
+| 0.5 | 1 | 48 | 7.5% | 42.2% | 2.59 | 100% | 2% | 25% | 0.97 | 0.40 |
+| 1 | 1 | 48 | 9.3% | 69.6% | 3.71 | 100% | 0% | 42% | 0.98 | 0.35 |
+| 0 | 2 | 24 | 0.0% | 0.0% | 0.00 | 100% | 0% | 0% | 0.00 | 0.76 |
+| 0.5 | 2 | 48 | 18.2% | 72.3% | 8.03 | 96% | 2% | 24% | 1.02 | 1.41 |
+| 1 | 2 | 48 | 29.8% | 100.0% | 13.13 | 92% | 8% | 57% | 0.97 | 1.39 |
+
+The errors are at the information limit of the data: the reported standard errors are
+calibrated (median |error| / standard error per component 0.68 at σ = 0.5 mm one contact and
+0.64 at σ = 1 mm two contacts, 0.674 for a Gaussian), and fixing the contact pieces at the
+true ones changes the two-contact σ = 1 mm error only from 24 % to 20 %.  Large errors come from
+contacts whose force along the wire is weakly determined (near the vertical clamp pieces, or
+taut stretches), which are flagged ``tangential_weak``.
 """
 
 from __future__ import annotations
