@@ -196,7 +196,8 @@ def build_parser() -> argparse.ArgumentParser:
         "--smooth",
         choices=dio.SMOOTHERS,
         default="none",
-        help="smoothing of the shape (default none; 'bending' is the best measured)",
+        help="smoothing of the shape before svd/convex (default none; 'bending' is the best "
+        "measured); --method fit always fits the raw nodes",
     )
     p.add_argument(
         "--smooth-weight",
@@ -447,7 +448,9 @@ def _prepare_nodes(
         nodes = dio.resample(nodes, args.pieces)
     n = nodes.shape[0] - 1
     clamps = _clamps(clamps_spec, n, truth)
-    if args.smooth != "none":
+    # The fit models the raw measurement noise and smooths only for its own start: it gets the
+    # unsmoothed nodes, whatever --smooth says.
+    if args.smooth != "none" and args.method != "fit":
         opts: dict[str, Any] = {}
         if args.smooth_weight is not None:
             opts["weight"] = args.smooth_weight
