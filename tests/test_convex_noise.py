@@ -9,7 +9,8 @@ nodes kept; then both methods on the same smoothed nodes, positions only, ``clam
   10° from the tangent) the contact is found in >= 90% of the frames with a median relative
   force error <= 30% (measured: see experiments/convex_noise.py);
 - slow: at every σ in 0.1–2 mm convex F1 >= svd F1 on the same smoothed frames;
-- default: one quick frame set at σ = 0.25 mm on one scene.
+- slow: three frames at σ = 0.25 mm on one scene (a quick look while editing; the default run
+  covers MuJoCo noise-free in test_convex_mujoco.py).
 """
 
 from __future__ import annotations
@@ -88,7 +89,8 @@ def score(gt, nodes: np.ndarray, sigma: float, method: str) -> metrics.FrameScor
     return metrics.score_estimate(est, loads, gt.nodes, clamps=clamps)
 
 
-def test_quick_one_contact_quarter_millimetre() -> None:
+@pytest.mark.slow
+def test_one_scene_quarter_millimetre() -> None:
     gt = scene("clamped", 32, ((15, (0.0, 0.5, -0.3), 0.5),))
     rng = np.random.default_rng(11)
     errors = []
