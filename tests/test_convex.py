@@ -160,13 +160,15 @@ def test_direct_clarabel_program_equals_cvxpy_program() -> None:
         tq = torques if twist == "given" else None
         prob = make_problem(rod.with_frames(None), mat, torques=tq, clamps=truth.clamp_pieces)
         sys_ = cv._System.from_problem(prob, "auto")
+        unit = cv._unit_system(sys_)  # as the pipeline solves it
         n = sys_.n
         w = np.linspace(1e-3, 3e-3, n)
         for penalty in ("group", "l1"):
-            a = cv._ClarabelProgram(sys_.structure, penalty, {}).solve(sys_, w, 2 * w)
-            b = cv._CvxpyProgram(sys_.structure, penalty, "CLARABEL", {}, "constants").solve(
-                sys_, w, 2 * w
+            progs = (
+                cv._ClarabelProgram(sys_.structure, penalty, {}),
+                cv._CvxpyProgram(sys_.structure, penalty, "CLARABEL", {}, "constants"),
             )
+            a, b = (cv._solve_unit(p, unit, w, 2 * w, sys_.force_scale) for p in progs)
             assert a.ok and b.ok
             scale = sys_.force_scale
             assert np.abs(a.g - b.g).max() < 1e-4 * scale, (twist, penalty)

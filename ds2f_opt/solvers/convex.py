@@ -798,7 +798,8 @@ class _ClarabelProgram:
         settings.verbose = False
         settings.presolve_enable = False  # keeps the data-update path available
         # Measured: iterative refinement costs ~35% of the solve time and does not change the
-        # solution at the default tolerances.
+        # solution at the default tolerances.  (Equilibration stays on: without it the optimal
+        # value came out 1e-6 relative off, for a gain within the timing noise.)
         settings.iterative_refinement_enable = False
         for key, value in dict(solver_options).items():
             if not hasattr(settings, key):
