@@ -211,7 +211,8 @@ def test_diagnostics() -> None:
     for key in ("objective", "solver_status", "solve_time_s", "iterations", "conditioning"):
         assert key in d
     assert d["solver_status"] == "optimal"
-    assert d["passes"] == 3 and d["iterations"] > 0 and d["solve_time_s"] > 0
+    # 1 + up to 2 reweighted passes (a pass that keeps the support ends the reweighting).
+    assert 2 <= d["passes"] <= 3 and d["iterations"] > 0 and d["solve_time_s"] > 0
     assert 0 < d["conditioning"] <= 1
     assert est.to_dict()["method"] == "convex"
 

@@ -1432,6 +1432,9 @@ def _convex_support(
     unit = _unit_system(sys)  # one object: the CVXPY constants mode re-uses it across passes
     lam_w, mu_w = base_l, base_m
     res = _failed_pass(n, "not run")
+    thr = max(settings.support_tol * sys.force_scale, sigma)
+    previous: np.ndarray | None = None
+    mask = clamps.copy()
     for k in range(settings.reweight + 1):
         res = _solve_unit(program, unit, lam_w, mu_w, sys.force_scale)
         diag["solve_time_s"] = diag.get("solve_time_s", 0.0) + res.solve_time
@@ -1440,16 +1443,18 @@ def _convex_support(
         diag["solver_status"] = res.status
         if not res.ok:
             return res, np.ones(n, dtype=bool)
+        d = np.linalg.norm(sys.jumps(res.g), axis=1)
+        h = np.linalg.norm(res.u, axis=1)
+        mask = (d > thr) | (h > thr) | clamps
+        # A reweighted pass that kept the support: further passes only shrink the bias,
+        # which the refit removes anyway.
+        if previous is not None and (mask == previous).all() and settings.refit:
+            break
+        previous = mask
         if k < settings.reweight:
-            d = np.linalg.norm(sys.jumps(res.g), axis=1)
-            h = np.linalg.norm(res.u, axis=1)
             lam_w = base_l * eps / (d + eps)
             mu_w = base_m * eps / (h + eps)
     diag["objective"] = res.objective
-    d = np.linalg.norm(sys.jumps(res.g), axis=1)
-    h = np.linalg.norm(res.u, axis=1)
-    thr = max(settings.support_tol * sys.force_scale, sigma)
-    mask = (d > thr) | (h > thr) | clamps
     diag["support_convex"] = int(mask.sum())
     return res, mask
 
