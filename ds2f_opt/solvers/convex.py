@@ -809,6 +809,7 @@ class _ClarabelProgram:
 
         probe = _probe_system(structure)
         m_rows, m_cols, _ = probe.m_triplets()
+        self._m_rows_all, self._m_cols_all = m_rows, m_cols
         nz = probe.nz
         off_u = 3 * (n - 1)
         n_g = off_u
@@ -954,8 +955,10 @@ class _ClarabelProgram:
         z[:n_g] = x[:n_g]
         z[n_g + 3 * n :] = x[n_g : n_g + n_t]
         r = x[self._off_r : self._off_r + 3 * n]
-        # U = r - (M z with U = 0) + beta.
-        z[n_g : n_g + 3 * n] = r - (sys.residual_matrix() @ z) + sys.beta.ravel()
+        # U = r - (M z with U = 0) + beta (M's triplets, as a bincount: no sparse matrix).
+        rows, cols = self._m_rows_all, self._m_cols_all
+        mz = np.bincount(rows, weights=sys.m_values * z[cols], minlength=3 * n)
+        z[n_g : n_g + 3 * n] = r - mz + sys.beta.ravel()
         g, u, tau = sys.unpack(z)
         return _PassResult(
             g, u, tau, True, accurate, status, float(sol.obj_val), elapsed, int(sol.iterations)
@@ -1306,14 +1309,21 @@ def _cleanup(
     quant = _chi2_quantiles(3 * n + 8, _DROP_LEVEL)
     mask = _merge_short_runs(mask)
 
+    scores: dict[bytes, tuple[float, int, int]] = {}
+
     def score(m: np.ndarray) -> tuple[float, int, int]:
+        key = m.tobytes()
+        hit = scores.get(key)
+        if hit is not None:
+            return hit
         rss, rows, npar = 0.0, 0, 0
         for k, l in runs_from_mask(~m):
             _, r, p = fitter.fit(k, l)
             rss += r
             rows += l - k + 1
             npar += p
-        return rss, rows, npar
+        scores[key] = (rss, rows, npar)
+        return scores[key]
 
     drops = 0
     while True:
