@@ -312,8 +312,9 @@ def run_viewer(
     with mujoco.viewer.launch_passive(sim.model, sim.data) as viewer:
         while viewer.is_running():
             t0 = time.perf_counter()
-            for _ in range(every):
-                mujoco.mj_step(sim.model, sim.data)
+            # CableSim.step re-applies any scripted loads at the moved points; the viewer's own
+            # mouse perturbation (xfrc_applied) is left to the viewer.
+            sim.step(every)
             live.update()
             with viewer.lock():
                 viewer.user_scn.ngeom = 0
