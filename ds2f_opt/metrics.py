@@ -27,6 +27,7 @@ from __future__ import annotations
 import math
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -54,6 +55,7 @@ __all__ = [
     "section_distance",
     "tangential_split",
     "time_summary",
+    "true_contacts",
 ]
 
 #: The paper's ε in the relative L2 error (N): only guards a division by zero.
@@ -305,6 +307,41 @@ class TrueContact:
         object.__setattr__(self, "piece", int(self.piece))
         for name in ("point", "force", "tangent"):
             object.__setattr__(self, name, _vec3(getattr(self, name), name).copy())
+
+
+def true_contacts(gt: Any) -> tuple[list[TrueContact], list[TrueContact]]:
+    """The applied loads and the clamp reactions of a ground-truth record.
+
+    Parameters
+    ----------
+    gt : GroundTruth or similar
+        Any object with ``nodes`` (n+1, 3) m, ``load_pieces`` (K,), ``load_points`` (K, 3) m,
+        ``load_forces`` (K, 3) N, ``clamp_pieces`` (C,) and ``clamp_forces`` (C, 3) N.
+
+    Returns
+    -------
+    loads, clamps : list of TrueContact
+        Clamp reactions act at their piece's centre.
+    """
+    nodes = np.asarray(gt.nodes, dtype=np.float64)
+    e = np.diff(nodes, axis=0)
+    t = e / np.linalg.norm(e, axis=1, keepdims=True)
+    loads = [
+        TrueContact(int(p), pt, f, t[int(p)])
+        for p, pt, f in zip(
+            np.atleast_1d(gt.load_pieces),
+            np.reshape(gt.load_points, (-1, 3)),
+            np.reshape(gt.load_forces, (-1, 3)),
+            strict=True,
+        )
+    ]
+    clamps = [
+        TrueContact(int(c), 0.5 * (nodes[int(c)] + nodes[int(c) + 1]), f, t[int(c)])
+        for c, f in zip(
+            np.atleast_1d(gt.clamp_pieces), np.reshape(gt.clamp_forces, (-1, 3)), strict=True
+        )
+    ]
+    return loads, clamps
 
 
 @dataclass(frozen=True)

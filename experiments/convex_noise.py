@@ -94,20 +94,6 @@ def noisy_nodes(gt: GroundTruth, sigma: float, rng: np.random.Generator) -> np.n
     return io.smooth(y, noise=sigma, clamps=tuple(int(c) for c in gt.clamp_pieces))
 
 
-def truth(gt: GroundTruth) -> tuple[list[metrics.TrueContact], list[metrics.TrueContact]]:
-    rod = gt.rod(frames=False)
-    t = rod.tangents
-    loads = [
-        metrics.TrueContact(int(p), pt, f, t[int(p)])
-        for p, pt, f in zip(gt.load_pieces, gt.load_points, gt.load_forces, strict=True)
-    ]
-    clamps = [
-        metrics.TrueContact(int(p), rod.centres[int(p)], f, t[int(p)])
-        for p, f in zip(gt.clamp_pieces, gt.clamp_forces, strict=True)
-    ]
-    return loads, clamps
-
-
 def run_method(
     label: str, gt: GroundTruth, nodes: np.ndarray, sigma: float
 ) -> tuple[metrics.FrameScore, float]:
@@ -125,7 +111,7 @@ def run_method(
         **opts,
     )
     elapsed = time.perf_counter() - t0
-    loads, clamps = truth(gt)
+    loads, clamps = metrics.true_contacts(gt)
     return metrics.score_estimate(est, loads, gt.nodes, clamps=clamps), elapsed
 
 

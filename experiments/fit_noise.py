@@ -128,20 +128,6 @@ def noisy_nodes(gt: GroundTruth, sigma: float, rng: np.random.Generator) -> np.n
     return x + np.where(keep[:, None], 0.0, rng.normal(scale=sigma, size=x.shape))
 
 
-def truth(gt: GroundTruth) -> tuple[list[metrics.TrueContact], list[metrics.TrueContact]]:
-    rod = gt.rod(frames=False)
-    t = rod.tangents
-    loads = [
-        metrics.TrueContact(int(p), pt, f, t[int(p)])
-        for p, pt, f in zip(gt.load_pieces, gt.load_points, gt.load_forces, strict=True)
-    ]
-    clamps = [
-        metrics.TrueContact(int(p), rod.centres[int(p)], f, t[int(p)])
-        for p, f in zip(gt.clamp_pieces, gt.clamp_forces, strict=True)
-    ]
-    return loads, clamps
-
-
 def run_fit(
     gt: GroundTruth, nodes: np.ndarray, sigma: float, twist: str, **options: Any
 ) -> tuple[ds.Estimate, float]:
@@ -165,7 +151,7 @@ def run_fit(
 
 def score(gt: GroundTruth, est: ds.Estimate) -> dict[str, Any]:
     """Per-frame scores: errors per true contact, located, spurious, flags."""
-    loads, clamps = truth(gt)
+    loads, clamps = metrics.true_contacts(gt)
     fs = metrics.score_estimate(est, loads, gt.nodes, clamps=clamps)
     rel, ang, located, weak = [], [], [], []
     for e in fs.errors:

@@ -62,20 +62,6 @@ def scenes(n_contacts: int, count: int, seed0: int) -> list:
     return out
 
 
-def truth(gt) -> tuple[list[metrics.TrueContact], list[metrics.TrueContact]]:
-    rod = gt.rod(frames=False)
-    t = rod.tangents
-    loads = [
-        metrics.TrueContact(int(p), pt, f, t[int(p)])
-        for p, pt, f in zip(gt.load_pieces, gt.load_points, gt.load_forces, strict=True)
-    ]
-    clamps = [
-        metrics.TrueContact(int(p), rod.centres[int(p)], f, t[int(p)])
-        for p, f in zip(gt.clamp_pieces, gt.clamp_forces, strict=True)
-    ]
-    return loads, clamps
-
-
 def score(gt, nodes: np.ndarray, sigma: float, method: str) -> metrics.FrameScore:
     est = ds.estimate(
         ds.Rod(nodes),
@@ -85,7 +71,7 @@ def score(gt, nodes: np.ndarray, sigma: float, method: str) -> metrics.FrameScor
         clamps=tuple(int(c) for c in gt.clamp_pieces),
         noise=sigma,
     )
-    loads, clamps = truth(gt)
+    loads, clamps = metrics.true_contacts(gt)
     return metrics.score_estimate(est, loads, gt.nodes, clamps=clamps)
 
 

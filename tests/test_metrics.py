@@ -267,3 +267,24 @@ def test_time_summary():
     assert s["median"] == pytest.approx(0.2)
     assert s["max"] == pytest.approx(0.3)
     assert time_summary([])["count"] == 0
+
+
+def test_true_contacts_from_a_ground_truth_record() -> None:
+    from types import SimpleNamespace
+
+    from ds2f_opt.metrics import true_contacts
+
+    nodes = np.array([[0, 0, 0], [1, 0, 0], [2, 0, 0], [2, 1, 0], [2, 2, 0.0]])
+    gt = SimpleNamespace(
+        nodes=nodes,
+        load_pieces=np.array([1]),
+        load_points=np.array([[1.5, 0, 0]]),
+        load_forces=np.array([[0, 0, 1.0]]),
+        clamp_pieces=np.array([0, 3]),
+        clamp_forces=np.array([[0, 0, -0.4], [0, 0, -0.6]]),
+    )
+    loads, clamps = true_contacts(gt)
+    assert [c.piece for c in loads] == [1] and [c.piece for c in clamps] == [0, 3]
+    np.testing.assert_array_equal(loads[0].tangent, [1, 0, 0])
+    np.testing.assert_array_equal(clamps[1].point, [2, 1.5, 0])  # centre of piece 3
+    np.testing.assert_array_equal(clamps[1].tangent, [0, 1, 0])
