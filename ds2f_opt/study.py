@@ -17,8 +17,12 @@ A *study* is a TOML file ``experiments/NAME.toml`` (read with :mod:`tomllib`) de
 Each scenario is simulated once (MuJoCo, :mod:`ds2f_opt.sim`) and its equilibrium cached as a
 ``GroundTruth`` ``.npz`` keyed by a hash of the scenario and of the simulator's source; every
 estimate is cached as JSON keyed by the scenario, the evaluation setting, the method and a hash
-of the estimator source.  An interrupted study resumes from these caches.  Scenarios run in a
-local process pool or on a Dask distributed cluster (``scheduler=ADDRESS``).
+of the estimator source (so editing an estimator re-runs its estimates, editing the simulator
+re-simulates).  An interrupted study resumes from these caches.  Scenarios run in this process
+(``workers=1``), a local process pool (spawned workers, one BLAS thread each) or on a Dask
+distributed cluster (``scheduler=ADDRESS``; the workers need ``ds2f_opt`` installed and write
+to the cache path they are given, so give the cluster a shared directory or accept one cache
+per machine).  One scenario (its simulation and all its estimates) is one task.
 
 Outputs (``docs/results/NAME/`` by default): ``rows.csv`` (one row per scenario × setting ×
 method), ``contacts.csv`` (one row per true contact), ``scenarios.csv``, ``tables.md``,
@@ -1564,7 +1568,7 @@ def _report_sweep(
     timing = markdown_table(by_n_time, ["method", "setting", "n", "frames", "time_med_ms"], HEADERS)
     figs.append(
         _figure(
-            figures,
+            figures and len(_distinct(rows, "n")) > 1,
             plot_sweeps.metric_vs,
             by_n_time,
             "n",
@@ -1825,10 +1829,22 @@ def run_experiment(
     t_run = time.perf_counter() - t_tasks
     rows = [r for res in results for r in res.rows]
     crows = [r for res in results for r in res.contact_rows]
-    write_csv(out / "rows.csv", rows)
-    write_csv(out / "contacts.csv", crows)
+    # Raw per-estimate tables: next to the outputs, or (report.raw = "cache", large studies)
+    # under the cache, with the aggregated summary.csv next to the outputs.
+    raw = str(cfg.get("report", {}).get("raw", "out"))
+    if raw not in ("out", "cache"):
+        raise ValueError(f"report.raw must be 'out' or 'cache', got {raw!r}")
+    raw_dir = out if raw == "out" else cache_dir / "results" / study
+    write_csv(raw_dir / "rows.csv", rows)
+    write_csv(raw_dir / "contacts.csv", crows)
+    summary_by = [
+        k
+        for k in ("kind", "n", "K", "method", "setting", "sigma_mm")
+        if len(_distinct(rows, k)) > 1
+    ] or ["method"]
+    write_csv(out / "summary.csv", aggregate(rows, crows, summary_by))
     write_csv(
-        out / "scenarios.csv",
+        raw_dir / "scenarios.csv",
         [
             {
                 "scenario": s.index,
@@ -1913,6 +1929,7 @@ def run_experiment(
         "scenarios": len(scenarios),
         "skipped": skipped,
         "unconverged": unconverged,
+        "raw_tables": str(raw_dir),
         "estimates": n_est,
         "equilibria_from_cache": sim_cached,
         "estimates_from_cache": est_cached,

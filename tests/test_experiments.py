@@ -43,9 +43,11 @@ def test_multicontact_quick_writes_tables_figures_and_run_record(multicontact: P
     out = multicontact
     for name in ("rows.csv", "contacts.csv", "scenarios.csv", "tables.md", "timings.md"):
         assert (out / name).is_file(), name
-    for png in ("f1_vs_noise.png", "error_vs_noise.png", "f1_vs_k.png", "time_vs_n.png"):
+    for png in ("f1_vs_noise.png", "error_vs_noise.png", "f1_vs_k.png", "error_vs_k.png"):
         size = (out / png).stat().st_size
         assert 5_000 < size < 200_000, (png, size)
+    assert not (out / "time_vs_n.png").exists()  # one piece count in the quick study
+    assert (out / "summary.csv").is_file()
     run = json.loads((out / "run.json").read_text())
     assert run["seed"] == 20261213 and run["version"] == "0.1.0" and run["quick"]
     assert (out / "config.toml").read_text().startswith("# Multi-contact comparison study")
