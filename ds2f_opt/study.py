@@ -1445,6 +1445,12 @@ def _report_sweep(
 
     parts = []
     title = cfg.get("title", cfg["name"])
+    # report.focus: the methods of the tables by K, n, scene and load direction (all if unset)
+    focus_labels = cfg.get("report", {}).get("focus")
+
+    def focus(r: Mapping[str, Any]) -> bool:
+        return focus_labels is None or r["method"] in focus_labels
+
     parts.append(f"### {title}: scores by method, input and noise\n")
     parts.append(
         "Detection: one-to-one matching, an estimated section matches a true contact on it or "
@@ -1486,8 +1492,8 @@ def _report_sweep(
         )
     if len(_distinct(rows, "K")) > 1:
         sig0 = min(_distinct(rows, "sigma_mm"))
-        sel = [r for r in rows if r["sigma_mm"] == sig0]
-        csel = [r for r in crows if r["sigma_mm"] == sig0]
+        sel = [r for r in rows if r["sigma_mm"] == sig0 and focus(r)]
+        csel = [r for r in crows if r["sigma_mm"] == sig0 and focus(r)]
         by_k = aggregate(sel, csel, ["method", "setting", "K"])
         parts.append(f"\n### {title}: scores by number of contacts K (σ = {_fmt(sig0)} mm)\n")
         parts.append(markdown_table(by_k, ["method", "setting", "K", *_SCORE_COLS], HEADERS))
@@ -1517,15 +1523,15 @@ def _report_sweep(
         )
     if len(_distinct(rows, "n")) > 1:
         sig0 = min(_distinct(rows, "sigma_mm"))
-        sel = [r for r in rows if r["sigma_mm"] == sig0]
-        csel = [r for r in crows if r["sigma_mm"] == sig0]
+        sel = [r for r in rows if r["sigma_mm"] == sig0 and focus(r)]
+        csel = [r for r in crows if r["sigma_mm"] == sig0 and focus(r)]
         by_n = aggregate(sel, csel, ["method", "setting", "n"])
         parts.append(f"\n### {title}: scores by piece count n (σ = {_fmt(sig0)} mm)\n")
         parts.append(markdown_table(by_n, ["method", "setting", "n", *_SCORE_COLS], HEADERS))
     if len(_distinct(rows, "kind")) > 1:
         sig0 = min(_distinct(rows, "sigma_mm"))
-        sel = [r for r in rows if r["sigma_mm"] == sig0]
-        csel = [r for r in crows if r["sigma_mm"] == sig0]
+        sel = [r for r in rows if r["sigma_mm"] == sig0 and focus(r)]
+        csel = [r for r in crows if r["sigma_mm"] == sig0 and focus(r)]
         by_kind = aggregate(sel, csel, ["method", "setting", "kind"])
         parts.append(f"\n### {title}: scores by scene (σ = {_fmt(sig0)} mm)\n")
         parts.append(
@@ -1542,7 +1548,7 @@ def _report_sweep(
             else "> 20° from tangent",
         }
         for r in crows
-        if r["sigma_mm"] == sig0
+        if r["sigma_mm"] == sig0 and focus(r)
     ]
     if len(_distinct(tang, "_load")) > 1:
         by_t = aggregate_contacts(tang, ["method", "setting", "_load"])
@@ -1837,11 +1843,10 @@ def run_experiment(
     raw_dir = out if raw == "out" else cache_dir / "results" / study
     write_csv(raw_dir / "rows.csv", rows)
     write_csv(raw_dir / "contacts.csv", crows)
-    summary_by = [
-        k
-        for k in ("kind", "n", "K", "method", "setting", "sigma_mm")
-        if len(_distinct(rows, k)) > 1
-    ] or ["method"]
+    paper = cfg["scenes"].get("design", "random") != "random"
+    summary_by = ["method", "setting", "sigma_mm"]
+    if paper:
+        summary_by = ["kind", "n", *summary_by]
     write_csv(out / "summary.csv", aggregate(rows, crows, summary_by))
     write_csv(
         raw_dir / "scenarios.csv",
