@@ -25,9 +25,11 @@ to the cache path they are given, so give the cluster a shared directory or acce
 per machine).  One scenario (its simulation and all its estimates) is one task.
 
 Outputs (``docs/results/NAME/`` by default): ``rows.csv`` (one row per scenario × setting ×
-method), ``contacts.csv`` (one row per true contact), ``scenarios.csv``, ``tables.md``,
-``timings.md``, PNG figures, the config (``config.toml``) and ``run.json`` (package version,
-seed, git commit, timings).  Numbers other than timings are reproducible from the config.
+method), ``contacts.csv`` (one row per true contact) and ``scenarios.csv`` (these three under
+``.cache/results/NAME/`` with ``report.raw = "cache"``), ``summary.csv``, ``tables.md``,
+``timings.md``, PNG figures, the config (``config.toml``), ``run.json`` (package version,
+seed, git commit, timings) and ``runs.jsonl`` (every run's record appended).  Numbers other
+than timings are reproducible from the config.
 
 Run: ``ds2f-opt experiment NAME`` or ``python -m ds2f_opt.study NAME`` (``--quick``,
 ``--workers N``, ``--scheduler ADDRESS``, ``--out DIR``, ``--cache DIR``, ``--recompute``).
@@ -1768,6 +1770,14 @@ def _update_results_doc(name: str, body: str, doc: Path) -> None:
     doc.write_text(text)
 
 
+def _repo_relative(path: Path) -> str:
+    """``path`` relative to the source checkout when inside it (no machine paths in outputs)."""
+    try:
+        return str(Path(path).resolve().relative_to(_REPO_DIR))
+    except ValueError:
+        return str(path)
+
+
 def _relink(md: str, rel: str) -> str:
     """Point the figure links of a study's tables.md at ``rel/`` (for docs/results.md)."""
     return md.replace("](", f"]({rel}/")
@@ -1924,7 +1934,7 @@ def run_experiment(
     shutil.copyfile(cfg_src, out / "config.toml")
     run_info = {
         "study": study,
-        "config": str(cfg_src),
+        "config": _repo_relative(cfg_src),
         "quick": quick,
         "seed": cfg["seed"],
         "version": __version__,
@@ -1934,7 +1944,7 @@ def run_experiment(
         "scenarios": len(scenarios),
         "skipped": skipped,
         "unconverged": unconverged,
-        "raw_tables": str(raw_dir),
+        "raw_tables": _repo_relative(raw_dir),
         "estimates": n_est,
         "equilibria_from_cache": sim_cached,
         "estimates_from_cache": est_cached,
@@ -1948,6 +1958,8 @@ def run_experiment(
         "estimator_fingerprint": tasks[0].est_fp if tasks else estimator_fingerprint(),
     }
     (out / "run.json").write_text(json.dumps(run_info, indent=2))
+    with (out / "runs.jsonl").open("a") as fh:  # the history of runs (run.json: the last one)
+        fh.write(json.dumps(run_info) + "\n")
     if not quick and out.resolve() == (_REPO_DIR / "docs" / "results" / study).resolve():
         _update_results_doc(
             study, _relink(tables, f"results/{study}") + notes, _REPO_DIR / "docs" / "results.md"
