@@ -219,3 +219,34 @@ def test_scale_quick(cache: Path, tmp_path):
     assert len(rows) == 2 * 4 and {r["method"] for r in rows} == {"svd"}
     exact = [r for r in rows if r["sigma_mm"] == "0.0" and r["setting"] == "frames"]
     assert all(r["tp"] == "1" and r["fn"] == "0" for r in exact)
+
+
+def test_interrupted_run_resumes_what_is_missing(multicontact: Path, cache: Path, tmp_path):
+    # An interrupted run leaves some equilibria and estimates cached and others not: copy the
+    # session cache and drop one equilibrium and three estimates, as a kill would have.
+    import shutil
+
+    part = tmp_path / "cache"
+    shutil.copytree(cache, part)
+    run0 = json.loads((multicontact / "run.json").read_text())
+    eq = sorted((part / "equilibria").glob("*.npz"))
+    scen_keys = {r["key"] for r in read_rows(multicontact / "scenarios.csv")}
+    victim = next(p for p in eq if p.stem[:12] in scen_keys)
+    victim.unlink()
+    est = sorted((part / "estimates").rglob(f"*-{run0['estimator_fingerprint']}.json"))
+    others = [p for p in est if p.parent.name != victim.stem]
+    for p in others[:3]:
+        p.unlink()
+    out = run_experiment(
+        "multicontact", quick=True, workers=1, out=tmp_path / "out", cache=part, figures=False
+    )
+    run = json.loads((out / "run.json").read_text())
+    if not _same_code(out, multicontact):
+        pytest.skip("estimator or simulator source changed during the test session")
+    assert run["equilibria_from_cache"] == run["scenarios"] - 1
+    # estimates are keyed by the scenario (whose equilibrium is deterministic): the re-simulated
+    # scenario keeps its cached estimates, only the three dropped ones are recomputed
+    assert run["estimates_from_cache"] == run["estimates"] - 3
+    assert without_times(read_rows(out / "rows.csv")) == without_times(
+        read_rows(multicontact / "rows.csv")
+    )
