@@ -234,7 +234,8 @@ def test_interrupted_run_resumes_what_is_missing(multicontact: Path, cache: Path
     victim = next(p for p in eq if p.stem[:12] in scen_keys)
     victim.unlink()
     est = sorted((part / "estimates").rglob(f"*-{run0['estimator_fingerprint']}.json"))
-    others = [p for p in est if p.parent.name != victim.stem]
+    # (the session cache also holds the other studies' scenes)
+    others = [p for p in est if p.parent.name[:12] in scen_keys and p.parent.name != victim.stem]
     for p in others[:3]:
         p.unlink()
     out = run_experiment(
