@@ -62,10 +62,10 @@ import numpy as np
 
 from .metrics import (
     DetectionCounts,
-    TrueContact,
     angle_difference,
     paper_table_row,
     score_estimate,
+    true_contacts,
 )
 from .results import Contact, Estimate, Status
 from .rod import FloatArray, Rod, minimal_rotations
@@ -815,28 +815,6 @@ def observe(gt: Any, ev: EvalSpec, unit_noise: FloatArray) -> tuple[Rod, float]:
     return Rod(nodes, f), elapsed
 
 
-def _true_contacts(gt: Any) -> tuple[list[TrueContact], list[TrueContact]]:
-    nodes = np.asarray(gt.nodes, dtype=np.float64)
-    e = np.diff(nodes, axis=0)
-    t = e / np.linalg.norm(e, axis=1, keepdims=True)
-    loads = [
-        TrueContact(int(p), pt, f, t[int(p)])
-        for p, pt, f in zip(
-            np.atleast_1d(gt.load_pieces),
-            np.reshape(gt.load_points, (-1, 3)),
-            np.reshape(gt.load_forces, (-1, 3)),
-            strict=True,
-        )
-    ]
-    clamps = []
-    for c, f in zip(
-        np.atleast_1d(gt.clamp_pieces), np.reshape(gt.clamp_forces, (-1, 3)), strict=True
-    ):
-        c = int(c)
-        clamps.append(TrueContact(c, 0.5 * (nodes[c] + nodes[c + 1]), f, t[c]))
-    return loads, clamps
-
-
 def _estimate_record(est: Estimate, elapsed: float) -> dict[str, Any]:
     return {
         "success": bool(est.success),
@@ -962,7 +940,7 @@ def evaluate_scenario(task: Task) -> TaskResult:
     t0 = time.perf_counter()
     gt, sim_cached = ground_truth(sc, cache, task.sim_fp)
     res = TaskResult(sc.index, sim_cached=sim_cached, sim_time_s=time.perf_counter() - t0)
-    loads, clamps = _true_contacts(gt)
+    loads, clamps = true_contacts(gt)
     true_nodes = np.asarray(gt.nodes, dtype=np.float64)
     n = true_nodes.shape[0] - 1
     skey = sc.key(task.sim_fp)
