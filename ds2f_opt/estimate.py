@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import dataclasses
 import importlib
 import time
 from collections.abc import Iterable
@@ -238,6 +237,7 @@ def estimate(
     t0 = time.perf_counter()
     result: Estimate = solver.solve(problem, **options)
     elapsed = time.perf_counter() - t0
-    diagnostics = dict(result.diagnostics)
-    diagnostics.setdefault("time_s", elapsed)
-    return dataclasses.replace(result, diagnostics=diagnostics)
+    # The solver's estimate is new and owns its diagnostics dict (Estimate copies the mapping
+    # it is given), so the time is recorded in place rather than by copying the estimate.
+    result.diagnostics.setdefault("time_s", elapsed)  # type: ignore[attr-defined]
+    return result

@@ -30,7 +30,18 @@ def _jsonable(value: Any) -> Any:
     return value
 
 
+def _is_frozen(value: Any, dtype: type = np.float64) -> bool:
+    """A read-only ``dtype`` array that no writable array shares memory with (no copy needed)."""
+    if type(value) is not np.ndarray or value.dtype != dtype or value.flags.writeable:
+        return False
+    base = value.base
+    return base is None or (type(base) is np.ndarray and not base.flags.writeable)
+
+
 def _frozen_array(value: Any, shape: tuple[int, ...] | None = None) -> NDArray[np.float64]:
+    """A read-only float64 copy of ``value`` (``value`` itself when it is already frozen)."""
+    if _is_frozen(value) and (shape is None or value.shape == shape):
+        return value
     arr = np.array(value, dtype=np.float64, copy=True)
     if shape is not None and arr.shape != shape:
         raise ValueError(f"expected shape {shape}, got {arr.shape}")
@@ -185,8 +196,10 @@ class Estimate:
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "contacts", tuple(self.contacts))
-        d = np.array(self.disturbed, dtype=bool, copy=True)
-        d.setflags(write=False)
+        d = self.disturbed
+        if not _is_frozen(d, np.bool_):
+            d = np.array(d, dtype=bool, copy=True)
+            d.setflags(write=False)
         object.__setattr__(self, "disturbed", d)
         object.__setattr__(self, "internal_forces", _frozen_array(self.internal_forces))
         if self.twist_angles is not None:

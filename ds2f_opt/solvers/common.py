@@ -9,6 +9,7 @@ application or couple (the paper's three modes) and the diagnostics.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from itertools import pairwise
@@ -42,6 +43,7 @@ TANGENTIAL_WEAK_RATIO = 0.1
 #: (rounding of a straight rod alone gives ~1e-8; a run with a tangent spread δ gives ~δ):
 #: the force along it is not determined by the shape.
 UNOBSERVABLE_CONDITIONING = 1e-6
+_DIAG = np.arange(3)
 
 
 @dataclass(frozen=True)
@@ -180,9 +182,21 @@ def _merge_rounding_gaps(
     """
     rod = problem.rod
     n = rod.n
-    clamps = set(problem.clamps)
-    tol = fmin * float(rod.lengths.mean())
     before, beyond = boundary_forces(problem.weights)
+    # Jumps across every gap at once (before -> run 0, run k-1 -> run k, last run -> beyond):
+    # when all exceed fmin, which is the rule, nothing can merge.
+    if not runs:
+        return runs
+    seq = np.array([before, *(r.force for r in runs), beyond])
+    d = seq[1:] - seq[:-1]
+    big = np.einsum("ij,ij->i", d, d) > fmin * fmin
+    # The end gaps exist only where the first / last run stops short of the rod's end.
+    big[0] |= runs[0].first == 0
+    big[-1] |= runs[-1].last == n - 1
+    if bool(big.all()):
+        return runs
+    clamps = set(problem.clamps)
+    tol = fmin * float(rod.lengths.sum()) / n
 
     def quiet(first: int, last: int, g_before: FloatArray, g_after: FloatArray) -> bool:
         if clamps & set(range(first, last + 1)):
@@ -227,101 +241,108 @@ def position_mode(position: Any) -> str | FloatArray:
     return pts
 
 
-def _polyline_midpoint(nodes: FloatArray, seg: FloatArray | None = None) -> FloatArray:
-    """Arc-length midpoint of the polyline ``nodes`` (m, 3); ``seg``: its segment lengths."""
+Vec3 = list[float]
+
+# A disturbed section holds a few pieces and a rod a few sections, so the per-section geometry
+# below is plain float arithmetic on 3-lists: for 3-vectors it is several times faster than
+# numpy calls, whose fixed cost dominates at these sizes (the O(n) work stays vectorised).
+
+
+def _sub3(a: Vec3, b: Vec3) -> Vec3:
+    return [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
+
+
+def _dot3(a: Vec3, b: Vec3) -> float:
+    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+
+
+def _cross3(a: Vec3, b: Vec3) -> Vec3:
+    return [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
+
+
+def _polyline_midpoint(nodes: list[Vec3], seg: list[float]) -> Vec3:
+    """Arc-length midpoint of the polyline ``nodes`` (m+1 points) with segment lengths ``seg``."""
     if len(nodes) == 2:  # one piece: its centre (the general formula gives r = 0.5 exactly)
-        return nodes[0] + 0.5 * (nodes[1] - nodes[0])
-    if seg is None:
-        seg = np.linalg.norm(np.diff(nodes, axis=0), axis=1)
-    s = np.concatenate([[0.0], np.cumsum(seg)])
-    half = 0.5 * s[-1]
-    k = int(np.clip(np.searchsorted(s, half) - 1, 0, len(seg) - 1))
-    r = (half - s[k]) / seg[k]
-    return nodes[k] + r * (nodes[k + 1] - nodes[k])
+        p, q = nodes
+        return [p[k] + 0.5 * (q[k] - p[k]) for k in range(3)]
+    cum = [0.0]
+    for length in seg:
+        cum.append(cum[-1] + length)
+    half = 0.5 * cum[-1]
+    k = 0  # the segment k with cum[k] < half <= cum[k + 1]
+    while k < len(seg) - 1 and cum[k + 1] < half:
+        k += 1
+    r = (half - cum[k]) / seg[k]
+    p, q = nodes[k], nodes[k + 1]
+    return [p[j] + r * (q[j] - p[j]) for j in range(3)]
 
 
-def _rowdot(a: FloatArray, b: FloatArray) -> FloatArray:
-    """Row-wise dot products of (m, 3) arrays."""
-    return (a * b).sum(axis=1)
+def _nearest_on_polyline_to_line(nodes: list[Vec3], a: Vec3, u: Vec3) -> Vec3:
+    """Point of the polyline ``nodes`` nearest to the line ``a + t u`` (``u`` unit).
+
+    Per piece ``x_i + s e^i``, ``s`` in [0, 1] minimising the distance to the line (a piece
+    parallel to the line: ``s = 0``); the nearest of the pieces' points (the first on a tie).
+    """
+    best: Vec3 = nodes[0]
+    best_d = math.inf
+    for p, q in pairwise(nodes):
+        d = _sub3(q, p)
+        w0 = _sub3(p, a)
+        aa, bb = _dot3(d, d), _dot3(d, u)
+        den = aa - bb * bb
+        s = (bb * _dot3(u, w0) - _dot3(d, w0)) / den if den > 1e-15 * aa else 0.0
+        s = min(max(s, 0.0), 1.0)
+        x = [p[0] + s * d[0], p[1] + s * d[1], p[2] + s * d[2]]
+        r = _sub3(x, a)
+        ru = _dot3(r, u)
+        v = [r[0] - ru * u[0], r[1] - ru * u[1], r[2] - ru * u[2]]
+        dist = _dot3(v, v)
+        if dist < best_d:
+            best, best_d = x, dist
+    return best
 
 
-def _nearest_on_pieces_to_lines(
-    rod: Rod, pieces: FloatArray, a: FloatArray, u: FloatArray
-) -> tuple[FloatArray, FloatArray]:
-    """Point of each piece nearest to a line ``a + t u`` (``u`` unit), and its distance.
+def _tangential_ratio(w: list[float], v: list[list[float]], u: Vec3) -> float:
+    """:func:`_conditioning_from_eig` for a unit direction ``u``, on plain floats."""
+    wmax = max(w[2], 1e-300)
+    proj = [(v[0][k] * u[0] + v[1][k] * u[1] + v[2][k] * u[2]) ** 2 for k in range(3)]
+    if w[0] <= 1e-14 * wmax and proj[0] > 1e-12:
+        return 0.0
+    inv = proj[0] / max(w[0], 1e-300) + proj[1] / max(w[1], 1e-300) + proj[2] / max(w[2], 1e-300)
+    return 1.0 / math.sqrt(inv * wmax)
 
-    Parameters
-    ----------
-    rod : Rod
-    pieces : ndarray of int, shape (m,)
-    a, u : ndarray, shape (m, 3)
-        A point (m) and the unit direction of the line each piece is compared with.
+
+def _reduce_runs(ufunc: np.ufunc, values: np.ndarray, first: np.ndarray, stop: np.ndarray) -> Any:
+    """``ufunc.reduce`` of ``values`` over each run ``first_k .. stop_k - 1`` (axis 0).
+
+    The runs are non-empty, increasing and disjoint; ``ufunc.reduceat`` on the interleaved
+    bounds, with a final bound equal to ``len(values)`` dropped (the last segment of reduceat
+    runs to the end).
+    """
+    idx = np.empty(2 * first.size, dtype=np.intp)
+    idx[0::2] = first
+    idx[1::2] = stop
+    if idx[-1] >= values.shape[0]:
+        idx = idx[:-1]
+    return ufunc.reduceat(values, idx, axis=0)[::2]
+
+
+def _section_sums(rod: Rod, couples: FloatArray, weights: FloatArray) -> FloatArray:
+    """Prefix sums over pieces of ``c^i``, ``(x̄_i - x_0) × w_i``, ``w_i`` and ``t^i``.
 
     Returns
     -------
-    points : ndarray, shape (m, 3)
-        ``x_i + s e^i`` with ``s`` in [0, 1] minimising ``|x_i + s e^i - a - t u|``.
-    distances : ndarray, shape (m,)
+    ndarray, shape (n+1, 12)
+        Row ``k`` holds the sums over pieces ``0 .. k-1`` (row 0 is zero): columns 0-2
+        couples (N·m), 3-5 weight moments about ``x_0`` (N·m), 6-8 weights (N), 9-11 unit
+        tangents.  The sum over pieces ``a .. b`` is ``row b+1 - row a``.
     """
-    p = rod.nodes[pieces]
-    d = rod.edges[pieces]
-    w0 = p - a
-    aa, bb = _rowdot(d, d), _rowdot(d, u)
-    dd, ee = _rowdot(d, w0), _rowdot(u, w0)
-    den = aa - bb * bb
-    ok = den > 1e-15 * aa  # else parallel to the line: any point, take x_i
-    s = np.zeros_like(aa)
-    s[ok] = (bb[ok] * ee[ok] - dd[ok]) / den[ok]
-    np.clip(s, 0.0, 1.0, out=s)
-    x = p + s[:, None] * d
-    r = x - a
-    v = r - _rowdot(r, u)[:, None] * u
-    return x, np.sqrt(_rowdot(v, v))
-
-
-def _section_moments(
-    rod: Rod,
-    couples: FloatArray,
-    weights: FloatArray,
-    first: np.ndarray,
-    last: np.ndarray,
-    force_beyond: FloatArray,
-) -> FloatArray:
-    """:func:`ds2f_opt.mechanics.section_moment` of many sections at once, shape (m, 3), N·m.
-
-    ``h = -(x_{last+1} - x_s) × (G^{last} + Σ_{j>last} w_j) - Σ_i (x̄_i - x_s) × w_i - Σ_i c^i``
-    over each section's pieces ``i = first .. last`` (inclusive, non-empty), summed per section
-    in piece order (``np.add.reduceat``, the order of ``section_moment``'s sums).
-    """
-    n = rod.n
-    counts = last - first + 1
-    offsets = np.concatenate([[0], np.cumsum(counts)[:-1]])
-    # Every section's pieces in a row, and the first piece of the section each belongs to.
-    start = np.repeat(first, counts)
-    pieces = np.arange(int(counts.sum())) - np.repeat(offsets, counts) + start
-    xs = rod.nodes[first]
-    centres = 0.5 * (rod.nodes[pieces] + rod.nodes[pieces + 1])
-    arms = cross(centres - rod.nodes[start], weights[pieces])
-    # Weights beyond each section: reduceat over [last + 1, n) of weights with a zero row
-    # appended (a section ending at the last piece reads that zero row alone).
-    padded = np.concatenate([weights, np.zeros((1, 3))])
-    beyond = np.stack([last + 1, np.full_like(last, n)], axis=1).ravel()
-    w_after = np.add.reduceat(padded, beyond, axis=0)[::2]
-    h = -cross(rod.nodes[last + 1] - xs, force_beyond + w_after)
-    h -= np.add.reduceat(arms, offsets, axis=0)
-    h -= np.add.reduceat(couples[pieces], offsets, axis=0)
-    return h
-
-
-def _directional_conditioning(w: FloatArray, v: FloatArray, u: FloatArray) -> FloatArray:
-    """:func:`_conditioning_from_eig` with a direction for many runs: (m, 3), (m, 3, 3), (m, 3)."""
-    wmax = np.maximum(w[:, -1], 1e-300)
-    u = u / np.linalg.norm(u, axis=1, keepdims=True)
-    proj = np.einsum("kji,kj->ki", v, u) ** 2  # (vᵀ u)² per run
-    inv = (proj / np.maximum(w, 1e-300)).sum(axis=1)
-    out = 1.0 / np.sqrt(inv * wmax)
-    out[(w[:, 0] <= 1e-14 * wmax) & (proj[:, 0] > 1e-12)] = 0.0
-    return out
+    x = rod.nodes
+    centres = 0.5 * (x[:-1] + x[1:]) - x[0]
+    terms = np.concatenate([couples, cross(centres, weights), weights, rod.tangents], axis=1)
+    prefix = np.zeros((rod.n + 1, 12))
+    np.cumsum(terms, axis=0, out=prefix[1:])
+    return prefix
 
 
 def _assign_points(
@@ -357,6 +378,7 @@ def build_estimate(
     *,
     method: str,
     couples: FloatArray | None = None,
+    rhs: FloatArray | None = None,
     position: str | FloatArray = "zero_torque",
     status: Status | None = None,
     twist_angles: FloatArray | None = None,
@@ -379,6 +401,9 @@ def build_estimate(
     method : str
     couples : ndarray, shape (n, 3), optional
         Couples used by the solver (after a twist solve); default ``problem.couples``.
+    rhs : ndarray, shape (n, 3), optional
+        The folded right-hand sides ``g^i`` of ``couples`` (N·m) when the solver has them;
+        computed otherwise.
     position : {"zero_torque", "midpoint"} or ndarray, shape (m, 3)
         The paper's three modes: zero torque (solve the point on the section's line of
         action), midpoint (force at the arc-length midpoint, solve the couple) or given points
@@ -393,11 +418,9 @@ def build_estimate(
     rod = problem.rod
     n = rod.n
     c = problem.couples if couples is None else couples
-    rhs = problem.rhs_for(c)
-    scale = max(float(np.linalg.norm(rhs, axis=1).max()), 1e-300)
-    tangents = rod.tangents
-    nodes_all = rod.nodes
-    lbar = float(rod.lengths.mean())
+    if rhs is None:
+        rhs = problem.rhs_for(c)
+    scale = max(float(np.sqrt(np.einsum("ij,ij->i", rhs, rhs).max())), 1e-300)
     diag = dict(diagnostics or {})
     runs = sorted(runs, key=lambda r: r.first)
     for a, b in pairwise(runs):
@@ -420,133 +443,150 @@ def build_estimate(
             diagnostics=diag,
         )
 
-    before, beyond = boundary_forces(problem.weights)
-    disturbed = np.ones(n, dtype=bool)
-    internal = np.zeros((n, 3))
-    for r in runs:
-        disturbed[r.first : r.last + 1] = False
-        internal[r.first : r.last + 1] = r.force
-    # Per-run residuals and conditioning for all runs at once (one residual evaluation, one
-    # batched eigen-decomposition of the runs' Σ [t]_×^T [t]_×).
-    res_norm = np.append(np.linalg.norm(balance_residual(rod, internal, rhs), axis=1), 0.0)
-    bounds = np.array([[r.first, r.last + 1] for r in runs]).ravel()  # reduceat: < len
-    run_res = (np.maximum.reduceat(res_norm, bounds)[::2] / scale).tolist()
-    outer = np.concatenate([tangents[:, :, None] * tangents[:, None, :], np.zeros((1, 3, 3))])
-    counts = np.array([r.last - r.first + 1 for r in runs], dtype=np.float64)
-    info = counts[:, None, None] * np.eye(3) - np.add.reduceat(outer, bounds, axis=0)[::2]
-    run_w, run_v = np.linalg.eigh(info)
-    wmax = np.maximum(run_w[:, -1], 1e-300)
-    run_cond = np.sqrt(np.maximum(run_w[:, 0], 0.0) / wmax).tolist()
-
-    # Sections: (first, last, row of G before, row of G after) with rows of `table` (the runs'
-    # forces, then G^{-1} = -W before the first node and G = 0 beyond the last); last = first - 1
-    # for a jump at a node between adjacent runs.
+    tangents = rod.tangents
+    nodes = rod.nodes
+    weights = problem.weights
     nr = len(runs)
-    table = np.array([r.force for r in runs] + [before, beyond])
+    # Rows of `table`: the runs' forces, then G^{-1} = -W before the first node and G = 0
+    # beyond the last.
+    table = np.array([*(r.force for r in runs), -weights.sum(axis=0), np.zeros(3)])
+    # Sections: (first, last, row of G before, row of G after); last = first - 1 for a jump
+    # at a node between adjacent runs.
     spans = [(r.last + 1, q.first - 1, k, k + 1) for k, (r, q) in enumerate(pairwise(runs))]
     if runs[0].first > 0:
         spans.insert(0, (0, runs[0].first - 1, nr, 0))
     if runs[-1].last < n - 1:
         spans.append((runs[-1].last + 1, n - 1, nr - 1, nr + 1))
-    # The undisturbed runs bounding each section (the same one twice at a rod end).
-    bounding = [(a if a < nr else b, b if b < nr else a) for _, _, a, b in spans]
-    sec_res = [max(run_res[a], run_res[b]) for a, b in bounding]
-    sec_cond = [min(run_cond[a], run_cond[b]) for a, b in bounding]
-    in_clamps = [sum(s <= k <= e for k in problem.clamps) for s, e, _, _ in spans]
-    first, last, before_row, after_row = np.array(spans, dtype=np.intp).reshape(-1, 4).T
-    g_after = table[after_row]
-    forces = table[before_row] - g_after
+    ns = len(spans)
+
+    disturbed = np.ones(n, dtype=bool)
+    internal = np.empty((n, 3))
+    for r in runs:
+        disturbed[r.first : r.last + 1] = False
+        internal[r.first : r.last + 1] = r.force
+    # Per-run residuals and conditioning for all runs at once (one residual evaluation, one
+    # batched eigen-decomposition of the runs' Σ [t]_×^T [t]_×).
+    res = balance_residual(rod, internal, rhs)  # on the runs' pieces (the rest: next)
+    res_norm = np.sqrt(np.einsum("ij,ij->i", res, res))
+    run_first = np.array([r.first for r in runs], dtype=np.intp)
+    run_stop = np.array([r.last + 1 for r in runs], dtype=np.intp)
+    run_res = (_reduce_runs(np.maximum, res_norm, run_first, run_stop) / scale).tolist()
+    info = -_reduce_runs(np.add, tangents[:, :, None] * tangents[:, None, :], run_first, run_stop)
+    info[:, _DIAG, _DIAG] += (run_stop - run_first)[:, None]
+    run_w, run_v = np.linalg.eigh(info)
+    run_cond = np.sqrt(np.maximum(run_w[:, 0], 0.0) / np.maximum(run_w[:, -1], 1e-300)).tolist()
     # Forces beyond disturbed pieces: the following run's force.
     for s, e, _, after in spans:
         if e >= s:
             internal[s : e + 1] = table[after]
 
+    # The undisturbed runs bounding each section (the same one twice at a rod end).
+    bounding = [(a if a < nr else b, b if b < nr else a) for _, _, a, b in spans]
+    sec_res = [max(run_res[a], run_res[b]) for a, b in bounding]
+    sec_cond = [min(run_cond[a], run_cond[b]) for a, b in bounding]
+    in_clamps = [sum(s <= k <= e for k in problem.clamps) for s, e, _, _ in spans]
+
     # Points, couples and tangents of the sections: a jump at node x_k acts at x_k; the others
-    # follow the paper's three modes, from each section's moment h.
-    k_wide = [i for i, (s, e, _, _) in enumerate(spans) if e >= s]
-    points = np.empty((len(spans), 3))
-    torques = np.zeros((len(spans), 3))
-    tangent_sums = np.empty((len(spans), 3))
-    for i, (k, e, _, _) in enumerate(spans):
-        if e < k:
-            points[i] = nodes_all[k]
-            tangent_sums[i] = tangents[k - 1] + tangents[k]
-    if k_wide:
-        fw, lw = first[k_wide], last[k_wide]
-        h = _section_moments(rod, c, problem.weights, fw, lw, g_after[k_wide])
-        padded = np.concatenate([tangents, np.zeros((1, 3))])
-        tangent_sums[k_wide] = np.add.reduceat(padded, np.ravel([fw, lw + 1], "F"), axis=0)[::2]
-        f = forces[k_wide]
-        fn2 = _rowdot(f, f)
-        given_points = None if isinstance(position, str) else np.asarray(position)
-        is_clamp = np.array([in_clamps[i] > 0 for i in k_wide])
-        assigned = _assign_points(rod, given_points, fw, lw, is_clamp)
-        tiny = fn2 <= (1e-12 * scale / lbar) ** 2  # no line of action
-        mid_mode = isinstance(position, str) and position == "midpoint"
-        midpoint = (is_clamp | tiny | mid_mode) & (assigned < 0)
-        zero_torque = ~midpoint & (assigned < 0)
-        pts = np.empty((len(k_wide), 3))
-        if given_points is not None:
-            pts[assigned >= 0] = given_points[assigned[assigned >= 0]]
-        for j in np.flatnonzero(midpoint):
-            sl = slice(int(fw[j]), int(lw[j]) + 1)
-            pts[j] = _polyline_midpoint(nodes_all[sl.start : sl.stop + 1], rod.lengths[sl])
-        if zero_torque.any():
-            # The point of the section nearest to its line of action a + t f/|f|, with
-            # a = f × h / |f|² relative to x_s; all pieces of all such sections at once.
-            js = np.flatnonzero(zero_torque)
-            fs, fn2s = f[js], fn2[js]
-            line_a = nodes_all[fw[js]] + cross(fs, h[js]) / fn2s[:, None]
-            line_u = fs / np.sqrt(fn2s)[:, None]
-            counts = lw[js] - fw[js] + 1
-            offsets = np.cumsum(counts) - counts
-            owner = np.repeat(np.arange(js.size), counts)
-            pieces = np.arange(int(counts.sum())) - offsets[owner] + fw[js][owner]
-            near, dist = _nearest_on_pieces_to_lines(rod, pieces, line_a[owner], line_u[owner])
-            for m, j in enumerate(js):
-                o = offsets[m]
-                pts[j] = near[o + int(np.argmin(dist[o : o + counts[m]]))]
-        points[k_wide] = pts
-        torques[k_wide] = h - cross(pts - nodes_all[fw], f)
+    # follow the paper's three modes, from each section's moment h
+    # (mechanics.section_moment, from prefix sums over the pieces).
+    first = np.array([sp[0] for sp in spans], dtype=np.intp)
+    last = np.array([sp[1] for sp in spans], dtype=np.intp)
+    given = None if isinstance(position, str) else np.asarray(position)
+    assigned = [-1] * ns
+    if given is not None:
+        kw = np.flatnonzero(last >= first)
+        is_clamp = np.array([in_clamps[i] > 0 for i in kw], dtype=bool)
+        for i, k in zip(kw, _assign_points(rod, given, first[kw], last[kw], is_clamp), strict=True):
+            assigned[int(i)] = int(k)
+    mid_mode = position == "midpoint" if isinstance(position, str) else False
+    prefix = _section_sums(rod, c, weights)
+    rows = prefix[np.concatenate([first, last + 1])].tolist()
+    ends = nodes[np.concatenate([first, last + 1])].tolist()
+    total_w = prefix[-1, 6:9].tolist()
+    x0 = nodes[0].tolist()
+    forces_l = table.tolist()
+    w_l, v_l = run_w.tolist(), run_v.tolist()
+    lbar = float(rod.lengths.sum()) / n
+    tiny2 = (1e-12 * scale / lbar) ** 2  # |f|² below this: no line of action
+    vectors: list[list[Vec3]] = []
+    weak_all: list[bool] = []
+    for i, (s, e, b_row, a_row) in enumerate(spans):
+        pa, pb = rows[i], rows[ns + i]
+        xs = ends[i]
+        g_after = forces_l[a_row]
+        f = _sub3(forces_l[b_row], g_after)
+        if e < s:  # a jump at node x_s: acts there, the tangent of the two pieces beside it
+            point, torque = xs, [0.0, 0.0, 0.0]
+            tsum = (tangents[s - 1] + tangents[s]).tolist()
+        else:
+            tsum = _sub3(pb[9:12], pa[9:12])
+            # h = -(x_{e+1} - x_s) × (G^e + Σ_{j>e} w_j) - Σ (x̄_i - x_s) × w_i - Σ c^i
+            beyond_f = [g_after[k] + total_w[k] - pb[6 + k] for k in range(3)]
+            m_end = _cross3(_sub3(ends[ns + i], xs), beyond_f)
+            m_w = _cross3(_sub3(xs, x0), _sub3(pb[6:9], pa[6:9]))
+            h = [-m_end[k] - (pb[3 + k] - pa[3 + k] - m_w[k]) - (pb[k] - pa[k]) for k in range(3)]
+            f2 = _dot3(f, f)
+            if assigned[i] >= 0:
+                point = given[assigned[i]].tolist()  # type: ignore[index]
+            elif in_clamps[i] > 0 or f2 <= tiny2 or mid_mode:
+                point = _polyline_midpoint(
+                    nodes[s : e + 2].tolist(), rod.lengths[s : e + 1].tolist()
+                )
+            else:
+                # Zero torque: the point of the section nearest to its line of action
+                # a + t f/|f|, a = x_s + f × h / |f|².
+                fh = _cross3(f, h)
+                fn = math.sqrt(f2)
+                line_a = [xs[k] + fh[k] / f2 for k in range(3)]
+                point = _nearest_on_polyline_to_line(
+                    nodes[s : e + 2].tolist(), line_a, [f[0] / fn, f[1] / fn, f[2] / fn]
+                )
+            arm_f = _cross3(_sub3(point, xs), f)
+            torque = [h[k] - arm_f[k] for k in range(3)]
+        tn = math.sqrt(_dot3(tsum, tsum))
+        if tn > 0:
+            tangent = [tsum[0] / tn, tsum[1] / tn, tsum[2] / tn]
+        else:  # tangents cancel: the first piece's
+            tangent = tangents[min(max(s - 1 if e < s else s, 0), n - 1)].tolist()
+        ra, rb = bounding[i]
+        weak_all.append(
+            min(
+                _tangential_ratio(w_l[ra], v_l[ra], tangent),
+                _tangential_ratio(w_l[rb], v_l[rb], tangent),
+            )
+            < TANGENTIAL_WEAK_RATIO
+        )
+        vectors.append([point, f, torque, tangent])
 
-    tn = np.linalg.norm(tangent_sums, axis=1)
-    unit_tangents = tangent_sums / np.where(tn > 0, tn, 1.0)[:, None]
-    for i in np.flatnonzero(tn == 0):  # tangents cancel: the first piece's
-        k = first[i] - 1 if last[i] < first[i] else first[i]
-        unit_tangents[i] = tangents[min(max(k, 0), n - 1)]
-    # Tangential observability from both bounding runs at once.
-    both = np.array(bounding, dtype=np.intp).T.ravel()
-    ratio = _directional_conditioning(run_w[both], run_v[both], np.tile(unit_tangents, (2, 1)))
-    weak_all = ratio.reshape(2, -1).min(axis=0) < TANGENTIAL_WEAK_RATIO
-
+    # One read-only block holds every contact's vectors (Contact keeps read-only views).
+    block = np.array(vectors, dtype=np.float64)
+    block.setflags(write=False)
     contacts: list[Contact] = []
     for i, (s, e, _, _) in enumerate(spans):
         node = e < s
-        lo, hi = (s - 1, s) if node else (s, e)
-        f = forces[i]
-        tangent = unit_tangents[i]
-        std = None if force_std is None else force_std.get(lo)
-        weak = bool(weak_all[i])
+        lo_i, hi_i = (s - 1, s) if node else (s, e)
+        std = None if force_std is None else force_std.get(lo_i)
+        weak = weak_all[i]
         if std is not None:
-            weak = weak or float(np.abs(std @ tangent)) > 0.25 * max(
-                float(np.linalg.norm(f)), 1e-300
+            weak = weak or float(np.abs(std @ block[i, 3])) > 0.25 * max(
+                float(np.linalg.norm(block[i, 1])), 1e-300
             )
         nc = in_clamps[i]
-        free_pieces = 0 if node else hi - lo + 1 - nc
+        free_pieces = 0 if node else hi_i - lo_i + 1 - nc
         contacts.append(
             Contact(
-                first_piece=lo,
-                last_piece=hi,
-                point=points[i],
-                force=f,
-                torque=torques[i],
-                at_end=(lo <= 0 or hi >= n - 1) and not node,
+                first_piece=lo_i,
+                last_piece=hi_i,
+                point=block[i, 0],
+                force=block[i, 1],
+                torque=block[i, 2],
+                at_end=(lo_i <= 0 or hi_i >= n - 1) and not node,
                 clamp=nc > 0,
                 at_node=node,
                 residual=sec_res[i],
                 conditioning=sec_cond[i],
                 tangential_weak=weak,
-                tangent=tangent,
+                tangent=block[i, 3],
                 force_std=std,
                 # Wider than one load needs: may hold several contacts (Contact.multiple).
                 multiple=free_pieces >= 2 or (nc > 0 and free_pieces >= 1),
@@ -556,10 +596,10 @@ def build_estimate(
     # The whole rod's Σ [t]_×^T [t]_× is at least each run's and at most n I, so its
     # conditioning is at least sqrt(max_k λ_min,k / n): only a rod whose runs are all nearly
     # straight needs the full check (with a tenfold margin for rounding).
-    surely_bent = float(np.max(run_w[:, 0])) / n >= (10.0 * UNOBSERVABLE_CONDITIONING) ** 2
+    surely_bent = float(run_w[:, 0].max()) / n >= (10.0 * UNOBSERVABLE_CONDITIONING) ** 2
     if (
         not straight
-        and len(runs) > 1
+        and nr > 1
         and not surely_bent
         and run_conditioning(rod.edges, 0, n - 1) < (UNOBSERVABLE_CONDITIONING)
     ):
@@ -568,6 +608,8 @@ def build_estimate(
     diag.setdefault("min_run_conditioning", min(run_cond))
     diag.setdefault("unobservable_runs", straight)
     diag.setdefault("torque_scale", scale)
+    disturbed.setflags(write=False)
+    internal.setflags(write=False)
     return Estimate(
         contacts=tuple(contacts),
         disturbed=disturbed,
