@@ -536,33 +536,47 @@ class _System:
 
     def m_triplets(self) -> tuple[np.ndarray, np.ndarray, FloatArray]:
         """Row, column and value arrays of ``M`` (a fixed structure for given ``n``, twist)."""
-        n = self.n
-        sk = skew(self.t) * 0.5  # (n, 3, 3)
-        rows, cols, vals = [], [], []
-        ii, aa, bb = np.meshgrid(np.arange(n), np.arange(3), np.arange(3), indexing="ij")
-        # G^{i-1} (i >= 1) and G^i (i <= n-2), each with [t^i]_× / 2 (no diagonal: zero).
-        for shift, sel in ((-1, (ii >= 1) & (aa != bb)), (0, (ii <= n - 2) & (aa != bb))):
-            i, a, b = ii[sel], aa[sel], bb[sel]
-            rows.append(3 * i + a)
-            cols.append(3 * (i + shift) + b)
-            vals.append(sk[i, a, b])
-        off_u = 3 * (n - 1)
-        i3 = np.arange(3 * n)
-        rows.append(i3)
-        cols.append(off_u + i3)
-        vals.append(np.ones(3 * n))
+        rows, cols, src = _m_pattern(self.n, self.twist)
+        # The values gathered from one flat source array: [t^i]_× / 2, 1 (the U identity),
+        # a_next, -a_prev (the pattern is cached per structure; only this gather is per rod).
+        parts = [skew(self.t).ravel() * 0.5, np.ones(1)]
         if self.twist:
-            off_t = off_u + 3 * n  # T_j, j = 1 .. n-1, at off_t + j - 1
-            i, a = np.meshgrid(np.arange(n), np.arange(3), indexing="ij")
-            sel = i <= n - 2  # T_{i+1}
-            rows.append(3 * i[sel] + a[sel])
-            cols.append(off_t + i[sel])
-            vals.append(self.a_next[i[sel], a[sel]])
-            sel = i >= 1  # T_i
-            rows.append(3 * i[sel] + a[sel])
-            cols.append(off_t + i[sel] - 1)
-            vals.append(-self.a_prev[i[sel], a[sel]])
-        return np.concatenate(rows), np.concatenate(cols), np.concatenate(vals)
+            parts += [self.a_next.ravel(), -self.a_prev.ravel()]
+        return rows, cols, np.concatenate(parts)[src]
+
+
+@functools.lru_cache(maxsize=32)
+def _m_pattern(n: int, twist: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Rows, columns and value sources of :meth:`_System.m_triplets`: the value of entry ``k``
+    is ``flat[src[k]]`` with ``flat = [skew(t)/2 (9n), 1, a_next (3n), -a_prev (3n)]``."""
+    rows, cols, src = [], [], []
+    ii, aa, bb = np.meshgrid(np.arange(n), np.arange(3), np.arange(3), indexing="ij")
+    # G^{i-1} (i >= 1) and G^i (i <= n-2), each with [t^i]_× / 2 (no diagonal: zero).
+    for shift, sel in ((-1, (ii >= 1) & (aa != bb)), (0, (ii <= n - 2) & (aa != bb))):
+        i, a, b = ii[sel], aa[sel], bb[sel]
+        rows.append(3 * i + a)
+        cols.append(3 * (i + shift) + b)
+        src.append(9 * i + 3 * a + b)
+    off_u = 3 * (n - 1)
+    i3 = np.arange(3 * n)
+    rows.append(i3)
+    cols.append(off_u + i3)
+    src.append(np.full(3 * n, 9 * n))
+    if twist:
+        off_t = off_u + 3 * n  # T_j, j = 1 .. n-1, at off_t + j - 1
+        i, a = np.meshgrid(np.arange(n), np.arange(3), indexing="ij")
+        sel = i <= n - 2  # T_{i+1}
+        rows.append(3 * i[sel] + a[sel])
+        cols.append(off_t + i[sel])
+        src.append(9 * n + 1 + 3 * i[sel] + a[sel])
+        sel = i >= 1  # T_i
+        rows.append(3 * i[sel] + a[sel])
+        cols.append(off_t + i[sel] - 1)
+        src.append(12 * n + 1 + 3 * i[sel] + a[sel])
+    out = tuple(np.concatenate(x).astype(np.int64) for x in (rows, cols, src))
+    for arr in out:
+        arr.setflags(write=False)
+    return out  # type: ignore[return-value]
 
 
 def _probe_system(structure: tuple[int, bool, tuple[int, ...]]) -> _System:
@@ -890,12 +904,35 @@ class _ClarabelProgram:
         self._a = sp.csc_matrix((ids, (a_rows, a_cols)), shape=(base, n_x))
         if self._a.nnz != a_rows.size:
             raise RuntimeError("duplicate entries in the conic assembly")
-        self._a_perm = self._a.data.astype(np.int64) - 1
+        perm = self._a.data.astype(np.int64) - 1
+        # Refill template of A.data (CSC order): the constant entries, and where the per-rod
+        # values go (M, -M, the tangents of the no-axial-couple pieces).
+        where = np.empty_like(perm)
+        where[perm] = np.arange(perm.size)
+        self._a_template = np.zeros(perm.size)
+        self._a_slots: dict[str, np.ndarray] = {}
+        start = 0
+        for v, r in zip(vals, rows, strict=True):
+            sl = where[start : start + r.size]
+            if isinstance(v, str):
+                self._a_slots[v] = sl
+            else:
+                self._a_template[sl] = v
+            start += r.size
+        self._a.data[:] = self._a_template
         p_diag = np.zeros(n_x)
         p_diag[off_r : off_r + nr] = 2.0
         self._p = sp.csc_matrix(sp.diags(p_diag))
         self._p.eliminate_zeros()
         self._solver: Any = None
+        self._loaded: _System | None = None  # the system whose A and b the solver holds
+
+    def _q(self, lam_w: FloatArray, mu_w: FloatArray) -> FloatArray:
+        """``q``: the penalty weights on the epigraph variables."""
+        q = np.zeros(self._n_x)
+        for (sl, rep), w in zip(self._q_slices, (lam_w, mu_w), strict=True):
+            q[sl] = w if rep == 1 else np.repeat(w, rep)
+        return q
 
     def _data(
         self, sys: _System, lam_w: FloatArray, mu_w: FloatArray
@@ -904,30 +941,33 @@ class _ClarabelProgram:
         if sys.structure != self.structure:
             raise ValueError(f"rod structure {sys.structure} does not match {self.structure}")
         m = sys.m_values[self._m_keep]
-        q = np.zeros(self._n_x)
-        for (sl, rep), w in zip(self._q_slices, (lam_w, mu_w), strict=True):
-            q[sl] = np.repeat(w, rep)
-        sub = {"M": m, "-M": -m, "T": sys.t[self._non_axial].ravel()}
-        av = np.concatenate([sub[v] if isinstance(v, str) else v for v in self._vals])
-        av = av[self._a_perm]
+        av = self._a_template.copy()
+        av[self._a_slots["M"]] = m
+        if "-M" in self._a_slots:
+            av[self._a_slots["-M"]] = -m
+        na = self._non_axial
+        av[self._a_slots["T"]] = sys.t[na].ravel()
         b = np.zeros(self._n_rows)
         beta = sys.beta.ravel()
-        na = self._non_axial
         b[: na.size] = -np.einsum("ij,ij->i", sys.t[na], sys.beta[na])
-        d0 = np.zeros(3 * self.n)
-        d0[:3] = -sys.W
         if self.penalty == "group":
-            b[self._d0_rows] = d0
+            b[self._d0_rows[:3]] = -sys.W  # d0 = (-W, 0, ..., 0): G^{-1} = -W
             b[self._beta_rows] = beta
         else:
-            b[self._d0_rows[0]] = -d0
-            b[self._d0_rows[1]] = d0
+            b[self._d0_rows[0, :3]] = sys.W
+            b[self._d0_rows[1, :3]] = -sys.W
             b[self._beta_rows[0]] = -beta
             b[self._beta_rows[1]] = beta
-        return q, av, b
+        return self._q(lam_w, mu_w), av, b
 
     def solve(self, sys: _System, lam_w: FloatArray, mu_w: FloatArray) -> _PassResult:
-        q, av, b = self._data(sys, lam_w, mu_w)
+        """One solve.  The reweighted passes of one system (the same object) change only
+        ``q``: ``A`` and ``b`` are then left in the solver (measured: the same iterates)."""
+        same = self._solver is not None and sys is self._loaded
+        if same:
+            q = self._q(lam_w, mu_w)
+        else:
+            q, av, b = self._data(sys, lam_w, mu_w)
         t0 = time.perf_counter()
         try:
             if self._solver is None:
@@ -935,11 +975,14 @@ class _ClarabelProgram:
                 self._solver = self._clarabel.DefaultSolver(
                     self._p, q, self._a, b, self._cones, self.settings
                 )
+            elif same:
+                self._solver.update(q=q)
             else:
                 self._solver.update(q=q, A=av, b=b)
+            self._loaded = sys
             sol = self._solver.solve()
         except Exception as exc:  # Clarabel raises a plain Exception on bad data
-            self._solver = None
+            self._solver, self._loaded = None, None
             return _failed_pass(
                 self.n, f"solver_error: {type(exc).__name__}: {exc}", time.perf_counter() - t0
             )
@@ -947,7 +990,7 @@ class _ClarabelProgram:
         status = str(sol.status)
         accurate = status == "Solved"
         if not (accurate or status == "AlmostSolved"):
-            self._solver = None
+            self._solver, self._loaded = None, None
             return _failed_pass(self.n, status, elapsed)
         x = np.asarray(sol.x)
         n, n_g, n_t = self.n, self._n_g, self._n_t
