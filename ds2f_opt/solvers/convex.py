@@ -137,6 +137,7 @@ import dataclasses
 import functools
 import itertools
 import math
+import re
 import time
 import warnings
 from collections.abc import Iterable, Mapping
@@ -1352,15 +1353,23 @@ def _cleanup(
     quant = _chi2_quantiles(3 * n + 8, _DROP_LEVEL)
     mask = _merge_short_runs(mask)
 
+    # The masks are handled as bytes (b"\x01" disturbed): candidate masks, their runs (regular
+    # expressions over the bytes) and the score cache key are then one object, and a move
+    # costs microseconds (the clean-up of a 32-piece rod scores tens of candidates per move).
+    clamp_count = [0, *itertools.accumulate(int(c) for c in clamps)]  # clamps in [a, b]
+
+    def clamped(a: int, b: int) -> bool:
+        return clamp_count[b + 1] > clamp_count[a]
+
     scores: dict[bytes, tuple[float, int, int]] = {}
 
-    def score(m: np.ndarray) -> tuple[float, int, int]:
-        key = m.tobytes()
+    def score(key: bytes) -> tuple[float, int, int]:
         hit = scores.get(key)
         if hit is not None:
             return hit
         rss, rows, npar = 0.0, 0, 0
-        for k, l in runs_from_mask(~m):
+        for run in _UNDISTURBED_RUN.finditer(key):
+            k, l = run.start(), run.end() - 1
             _, r, p = fitter.fit(k, l)
             rss += r
             rows += l - k + 1
@@ -1368,41 +1377,41 @@ def _cleanup(
         scores[key] = (rss, rows, npar)
         return scores[key]
 
+    current = np.ascontiguousarray(mask, dtype=bool).tobytes()
     drops = 0
     while True:
-        cur = score(mask)
-        sections = runs_from_mask(mask)
-        cands: list[np.ndarray] = []
+        cur = score(current)
+        cands: list[bytes] = []
 
         def add(
-            pieces_off: Iterable[int],
-            pieces_on: Iterable[int] = (),
-            base: np.ndarray = mask,
-            out: list[np.ndarray] = cands,
+            first: int, last: int, on: int = -1, base: bytes = current, out: list[bytes] = cands
         ) -> None:
-            new = base.copy()
-            new[list(pieces_off)] = False
-            new[list(pieces_on)] = True
-            out.append(new)
+            new = bytearray(base)
+            new[first : last + 1] = bytes(last - first + 1)
+            if on >= 0:
+                new[on] = 1
+            out.append(bytes(new))
 
+        sections = [(m.start(), m.end() - 1) for m in _DISTURBED_RUN.finditer(current)]
         for s, e in sections:
             if e > s and not clamps[s]:
-                add([s])
+                add(s, s)
             if e > s and not clamps[e]:
-                add([e])
-            if not clamps[s : e + 1].any():
-                add(range(s, e + 1))
+                add(e, e)
+            if not clamped(s, e):
+                add(s, e)
             for a in range(s + 1, e - 1 if e - s < _MAX_CARVE else s + 1):
                 for b in range(a + 1, e):
-                    if not clamps[a : b + 1].any():
-                        add(range(a, b + 1))
+                    if not clamped(a, b):
+                        add(a, b)
         for (s1, e1), (s2, e2) in itertools.pairwise(sections):
-            if s2 - e1 - 1 <= _MAX_MERGE_GAP and not clamps[s1 : e2 + 1].any():
+            if s2 - e1 - 1 <= _MAX_MERGE_GAP and not clamped(s1, e2):
                 for p in range(s1, e2 + 1):
-                    add(range(s1, e2 + 1), [p])
-        best: tuple[float, np.ndarray] | None = None
+                    add(s1, e2, p)
+        best: tuple[float, bytes] | None = None
         for new in cands:
-            if (new == mask).all() or _merge_short_runs(new).sum() != new.sum():
+            # Skip no-ops and masks with a one-piece interior run (:func:`_merge_short_runs`).
+            if new == current or _SHORT_RUN in new:
                 continue
             rss, rows, npar = score(new)
             df = 3 * (rows - cur[1]) + (cur[2] - npar)
@@ -1412,9 +1421,16 @@ def _cleanup(
             if ratio <= 1.0 and (best is None or ratio < best[0]):
                 best = (ratio, new)
         if best is None:
-            return mask, drops
-        mask = best[1]
+            return np.frombuffer(current, dtype=bool).copy(), drops
+        current = best[1]
         drops += 1
+
+
+#: Runs of a support mask as bytes (``mask.tobytes()``: 1 disturbed, 0 undisturbed), and an
+#: interior undisturbed run of one piece (what :func:`_merge_short_runs` removes).
+_UNDISTURBED_RUN = re.compile(b"\x00+")
+_DISTURBED_RUN = re.compile(b"\x01+")
+_SHORT_RUN = b"\x01\x00\x01"
 
 
 # --------------------------------------------------------------------------------------
