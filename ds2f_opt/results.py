@@ -73,6 +73,20 @@ class Status:
         return {"success": self.success, "code": self.code, "message": self.message}
 
 
+_CONTACT_SCALARS: tuple[tuple[str, type], ...] = (
+    ("first_piece", int),
+    ("last_piece", int),
+    ("at_end", bool),
+    ("clamp", bool),
+    ("at_node", bool),
+    ("tangential_weak", bool),
+    ("multiple", bool),
+    ("residual", float),
+    ("conditioning", float),
+)
+_CONTACT_VECTORS = ("point", "force", "torque", "tangent", "force_std")
+
+
 @dataclass(frozen=True, eq=False)
 class Contact:
     """One disturbed section and the load the world applies to it.
@@ -129,16 +143,19 @@ class Contact:
     multiple: bool = False
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "first_piece", int(self.first_piece))
-        object.__setattr__(self, "last_piece", int(self.last_piece))
-        for name in ("point", "force", "torque", "tangent"):
-            object.__setattr__(self, name, _frozen_array(getattr(self, name), (3,)))
-        if self.force_std is not None:
-            object.__setattr__(self, "force_std", _frozen_array(self.force_std, (3,)))
-        for name in ("at_end", "clamp", "at_node", "tangential_weak", "multiple"):
-            object.__setattr__(self, name, bool(getattr(self, name)))
-        object.__setattr__(self, "residual", float(self.residual))
-        object.__setattr__(self, "conditioning", float(self.conditioning))
+        # Normalise types (ints, bools, floats, read-only float64 3-vectors); values that
+        # already have them are kept as they are (estimators build many contacts per call).
+        put = object.__setattr__
+        for name, kind in _CONTACT_SCALARS:
+            value = getattr(self, name)
+            if type(value) is not kind:
+                put(self, name, kind(value))
+        for name in _CONTACT_VECTORS:
+            value = getattr(self, name)
+            if name == "force_std" and value is None:
+                continue
+            if not (_is_frozen(value) and value.shape == (3,)):
+                put(self, name, _frozen_array(value, (3,)))
 
     @property
     def pieces(self) -> range:

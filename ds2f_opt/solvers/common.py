@@ -30,6 +30,7 @@ __all__ = [
     "check_options",
     "observability_status",
     "position_mode",
+    "reduce_runs",
     "rounding_force",
     "run_conditioning",
     "runs_from_mask",
@@ -312,7 +313,7 @@ def _tangential_ratio(w: list[float], v: list[list[float]], u: Vec3) -> float:
     return 1.0 / math.sqrt(inv * wmax)
 
 
-def _reduce_runs(ufunc: np.ufunc, values: np.ndarray, first: np.ndarray, stop: np.ndarray) -> Any:
+def reduce_runs(ufunc: np.ufunc, values: np.ndarray, first: np.ndarray, stop: np.ndarray) -> Any:
     """``ufunc.reduce`` of ``values`` over each run ``first_k .. stop_k - 1`` (axis 0).
 
     The runs are non-empty, increasing and disjoint; ``ufunc.reduceat`` on the interleaved
@@ -470,8 +471,8 @@ def build_estimate(
     res_norm = np.sqrt(np.einsum("ij,ij->i", res, res))
     run_first = np.array([r.first for r in runs], dtype=np.intp)
     run_stop = np.array([r.last + 1 for r in runs], dtype=np.intp)
-    run_res = (_reduce_runs(np.maximum, res_norm, run_first, run_stop) / scale).tolist()
-    info = -_reduce_runs(np.add, tangents[:, :, None] * tangents[:, None, :], run_first, run_stop)
+    run_res = (reduce_runs(np.maximum, res_norm, run_first, run_stop) / scale).tolist()
+    info = -reduce_runs(np.add, tangents[:, :, None] * tangents[:, None, :], run_first, run_stop)
     info[:, _DIAG, _DIAG] += (run_stop - run_first)[:, None]
     run_w, run_v = np.linalg.eigh(info)
     run_cond = np.sqrt(np.maximum(run_w[:, 0], 0.0) / np.maximum(run_w[:, -1], 1e-300)).tolist()

@@ -101,16 +101,24 @@ max_iter : int
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import numpy as np
 
 from ..estimate import Problem
-from ..mechanics import cross, weight_beyond
+from ..mechanics import cross, folded_rhs
 from ..results import Estimate, Status
 from ..rod import FloatArray
 from . import twist as tw
-from .common import Run, build_estimate, check_options, position_mode, rounding_force
+from .common import (
+    Run,
+    build_estimate,
+    check_options,
+    position_mode,
+    reduce_runs,
+    rounding_force,
+)
 
 __all__ = ["OPTIONS", "classify_windows", "solve", "window_fit"]
 
@@ -145,8 +153,6 @@ _DEFAULTS: dict[str, Any] = {
 #: Window size of condition B (three pieces, the paper).
 WINDOW = 3
 _DIAG = np.arange(3)
-_ZERO33 = np.zeros((1, 3, 3))
-_ZERO3 = np.zeros((1, 3))
 #: z-score of the noise-derived threshold.
 NOISE_Z = 3.0
 #: Largest local baseline of the adaptive threshold, relative to the torque scale ``S``.
@@ -160,7 +166,7 @@ def _positive(name: str, value: Any, *, upper: float | None = None) -> float:
         v = float(value)
     except (TypeError, ValueError) as exc:
         raise ValueError(f"{name} must be a positive number, got {value!r}") from exc
-    if not np.isfinite(v) or v <= 0 or (upper is not None and v >= upper):
+    if not math.isfinite(v) or v <= 0 or (upper is not None and v >= upper):
         bound = f" and < {upper}" if upper is not None else ""
         raise ValueError(f"{name} must be > 0{bound}, got {value!r}")
     return v
@@ -194,17 +200,13 @@ def _options(options: dict[str, Any]) -> dict[str, Any]:
 class _Geometry:
     """Per-call geometry and right-hand sides, computed once and shared by all stages."""
 
-    __slots__ = ("bvec", "cos", "edges", "gravity_term", "lengths", "outer", "rhs", "tangents")
+    __slots__ = ("bvec", "cos", "edges", "lengths", "outer", "rhs", "tangents")
 
     def __init__(self, problem: Problem, couples: FloatArray) -> None:
-        x = problem.rod.nodes
-        e = x[1:] - x[:-1]
-        ell = np.sqrt(np.einsum("ij,ij->i", e, e))
-        t = e / ell[:, None]
-        w = problem.weights
+        rod = problem.rod
+        e, ell, t = rod.edges, rod.lengths, rod.tangents
         self.edges, self.lengths, self.tangents = e, ell, t
-        self.gravity_term = cross(e, weight_beyond(w) + 0.5 * w)
-        self.rhs = -couples - self.gravity_term
+        self.rhs = folded_rhs(rod, couples, problem.weights)
         self.cos = np.einsum("ij,ij->i", t[:-1], t[1:])
         # Row-normalised normal-equation terms per piece: [t]_×^T [t]_× = I - t tᵀ and
         # [t]_×^T (g/ℓ) = (g/ℓ) × t.
@@ -279,13 +281,9 @@ def _window_fit(
     # Tiny ridge: exactly parallel windows are rank 2 (minimum-norm solution along t).
     h[:, _DIAG, _DIAG] += size * (1.0 + 1e-13)
     forces = _solve_sym3(h, s_b)
-    if size == WINDOW:
-        res = np.empty((nw, size, 3))
-        for k in range(size):
-            res[:, k] = cross(edges[k : k + nw], forces) - rhs[k : k + nw]
-    else:
-        idx = np.arange(nw)[:, None] + np.arange(size)[None]
-        res = cross(edges[idx], forces[:, None, :]) - rhs[idx]
+    # Residual rows of every window: pieces w .. w+size-1 against G* of window w.
+    idx = np.arange(nw)[:, None] + np.arange(size)[None]
+    res = cross(edges[idx], forces[:, None, :]) - rhs[idx]
     return forces, res
 
 
@@ -318,7 +316,8 @@ def _threshold(
     h = int(o["tol_neighbours"])
     floor = o["tol_floor"] * scale
     # Never below rounding (a straight, unloaded rod has S itself at rounding level).
-    floor = max(floor, rounding_force(problem) * float(np.mean(problem.rod.lengths)))
+    lbar = float(problem.rod.lengths.sum()) / problem.n
+    floor = max(floor, rounding_force(problem) * lbar)
     if nw < MIN_ADAPTIVE_WINDOWS:
         # Too few windows for some to be undisturbed (a 4-piece rod with a contact has none).
         local = np.zeros(nw)
@@ -337,7 +336,7 @@ def _threshold(
             if nw <= 2 * h:  # both sides cut off
                 mid = slice(nw - h, h)
                 local[mid] = np.minimum(left[mid], right[mid])
-        k = int(np.clip(np.floor(o["tol_percentile"] / 100.0 * (nw - 1)), 0, nw - 1))
+        k = min(max(math.floor(o["tol_percentile"] / 100.0 * (nw - 1)), 0), nw - 1)
         cap = float(np.partition(residuals, k)[k])
         # The baseline is a model misfit, never a contact's residual: at most MAX_BASELINE · S
         # (mismatch measured up to ~1e-2 S is still passed: 20 × 1e-3 S).
@@ -346,9 +345,8 @@ def _threshold(
     tol = np.maximum(local, floor)
     source = "local" if 2 * int(np.count_nonzero(local > floor)) > nw else "floor"
     if problem.noise:
-        ell = float(np.mean(problem.rod.lengths))
-        sigma_c = np.sqrt(12.0) * problem.material.bend_stiffness * problem.noise / ell**2
-        noise = NOISE_Z * np.sqrt(dof) * sigma_c
+        sigma_c = math.sqrt(12.0) * problem.material.bend_stiffness * problem.noise / lbar**2
+        noise = NOISE_Z * math.sqrt(dof) * sigma_c
         if 2 * int(np.count_nonzero(tol < noise)) > nw:
             source = "noise"
         np.maximum(tol, noise, out=tol)
@@ -405,14 +403,11 @@ def _pooled_forces(
     pc: float,
 ) -> FloatArray:
     """Least squares ``G`` over all pieces of each run (row-normalised normal equations)."""
-    bounds = np.array(runs).ravel()
-    bounds[1::2] += 1
-    # reduceat needs indices < len: append a zero row for runs ending at the last piece.
-    outer = np.concatenate([geo.outer, _ZERO33])
-    bvec = np.concatenate([geo.bvec, _ZERO3])
-    s_outer = np.add.reduceat(outer, bounds, axis=0)[::2]
-    s_b = np.add.reduceat(bvec, bounds, axis=0)[::2]
-    counts = (bounds[1::2] - bounds[::2]).astype(np.float64)
+    first = np.array([a for a, _ in runs], dtype=np.intp)
+    stop = np.array([b + 1 for _, b in runs], dtype=np.intp)
+    s_outer = reduce_runs(np.add, geo.outer, first, stop)
+    s_b = reduce_runs(np.add, geo.bvec, first, stop)
+    counts = (stop - first).astype(np.float64)
     h = -s_outer
     h[:, _DIAG, _DIAG] += counts[:, None]
     if not parallel.any():
@@ -606,6 +601,7 @@ def solve(problem: Problem, **options: Any) -> Estimate:
         run_objs,
         method="svd",
         couples=couples,
+        rhs=geo.rhs if couples is None else None,
         position=o["position"],
         status=status,
         twist_angles=angles,
