@@ -474,7 +474,7 @@ class _System:
         b = problem.rhs_for(couples0) / ell[:, None]
         big_w = problem.weights.sum(axis=0)
         beta = b.copy()
-        beta[0] -= 0.5 * np.cross(t[0], -big_w)
+        beta[0] -= 0.5 * _cross3(t[0], -big_w)
         scale = max(float(np.linalg.norm(b, axis=1).max()), float(np.linalg.norm(big_w)))
         if scale <= 0:
             scale = float(problem.material.bend_stiffness / ellbar**2 * 1e-12)
@@ -578,6 +578,13 @@ def _m_pattern(n: int, twist: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]
     for arr in out:
         arr.setflags(write=False)
     return out  # type: ignore[return-value]
+
+
+def _cross3(a: FloatArray, b: FloatArray) -> FloatArray:
+    """``np.cross`` of two 3-vectors (the same products; numpy's general one costs ~15 µs)."""
+    return np.array(
+        [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
+    )
 
 
 def _probe_system(structure: tuple[int, bool, tuple[int, ...]]) -> _System:
@@ -1054,12 +1061,30 @@ def _window_sigma(sys: _System) -> float:
     for k in range(3):
         r = np.einsum("nkp,np->nk", blocks[k : n - 2 + k], x) - sys.b[k : n - 2 + k]
         rss += np.sum(r**2, axis=1)
-    q, q_low = np.percentile(rss, [_WINDOW_PERCENTILE, _LOW_PERCENTILE])
+    q, q_low = _percentiles(rss, (_WINDOW_PERCENTILE, _LOW_PERCENTILE))
     sigma = math.sqrt(max(float(q), 0.0) / _chi2_ppf(_WINDOW_PERCENTILE / 100.0, 9 - p))
     low = math.sqrt(max(float(q_low), 0.0) / _chi2_ppf(_LOW_PERCENTILE / 100.0, 9 - p))
     if low < _CONTAMINATION_RATIO * sigma:
         sigma = low
     return _WINDOW_FACTOR * sigma
+
+
+def _percentiles(values: FloatArray, qs: tuple[float, ...]) -> list[float]:
+    """``np.percentile(values, qs)`` (linear method, the same arithmetic) for a few
+    percentiles of a 1-D array, without numpy's general machinery (~40 µs a call)."""
+    a = np.sort(values)
+    if a.size == 0 or not math.isfinite(float(a[-1])):  # empty or NaN/inf: numpy's answer
+        return [float(v) for v in np.percentile(values, qs)]
+    last = a.size - 1
+    out = []
+    for q in qs:
+        virtual = last * (q / 100.0)
+        prev = math.floor(virtual)
+        gamma = virtual - prev
+        lo, hi = float(a[min(prev, last)]), float(a[min(prev + 1, last)])
+        diff = hi - lo
+        out.append(hi - diff * (1.0 - gamma) if gamma >= 0.5 else lo + diff * gamma)
+    return out
 
 
 def _noise_level(problem: Problem, sys: _System, settings: ConvexSettings) -> tuple[float, str]:
@@ -1580,9 +1605,11 @@ def _run(problem: Problem, settings: ConvexSettings, programs: Any) -> Estimate:
                 mask = _merge_short_runs(mask)
                 tf = _twist_refit(problem, sys, mask, sys.psi0, exact)
                 b_fit, psi_fit = tf.b, tf.angles
+            fitter = None
             if settings.cleanup:
                 tdir = (sys.a_next - sys.a_prev) if positions_only else None
-                mask, drops = _cleanup(mask, _RunFitter(sys, b_fit, tdir), sigma, clamps)
+                fitter = _RunFitter(sys, b_fit, tdir)
+                mask, drops = _cleanup(mask, fitter, sigma, clamps)
                 diag["cleanup_drops"] = diag.get("cleanup_drops", 0) + drops
             else:
                 mask = _merge_short_runs(mask)
@@ -1594,7 +1621,8 @@ def _run(problem: Problem, settings: ConvexSettings, programs: Any) -> Estimate:
                 diag["twist_iterations"] = tf.iterations
                 diag["twist_converged"] = tf.converged
             else:
-                fitter = _RunFitter(sys, sys.b)
+                if fitter is None:  # else the clean-up's (the same rows: b_fit = sys.b)
+                    fitter = _RunFitter(sys, sys.b)
                 forces = [fitter.exact(k, l)[:3] for k, l in pairs]
             runs = [
                 Run(k, l, np.asarray(f, dtype=np.float64))
