@@ -599,6 +599,32 @@ def smooth_bending(
     Returns
     -------
     SmoothResult
+
+    Notes
+    -----
+    Alternatives measured and not adopted (December 2026, ``method="convex"`` on the smoothed
+    nodes, ``noise=σ``, ``clamps=`` given; one-contact clamped 32-piece MuJoCo scenes of
+    ``experiments/convex_noise.py``, σ = 0.25 mm, 8 scenes × 5 draws, recall / F1 / median
+    relative force error on the seed-offset 5000 and 7000 sets):
+
+    ===========================================  =====================  =====================
+    smoother                                     offset 5000            offset 7000
+    ===========================================  =====================  =====================
+    this one (second differences, discrepancy)   0.85 / 0.81 / 26 %     1.00 / 0.98 / 15 %
+    third differences, discrepancy               0.83 / 0.76 / 39 %     1.00 / 0.93 / 24 %
+    fourth differences, discrepancy              0.88 / 0.81 / 41 %     0.98 / 0.89 / 16 %
+    second differences, λ minimising SURE of     0.80 / 0.81 / 24 %     0.95 / 0.93 / 16 %
+    the second-difference (couple) error
+    fourth differences, SURE λ                   0.85 / 0.83 / 33 %     0.95 / 0.92 / 11 %
+    ===========================================  =====================  =====================
+
+    A penalty of order 3 or 4 (whose null space holds the linear-curvature or cubic shapes of
+    an unloaded stretch) found no more contacts here and gave larger force errors.  The one
+    systematic miss of the offset-5000 set (seed 6005: a 0.93 N force within 4–9° of the
+    tangents of the five pieces between it and the clamp) is missed by every smoother above
+    and even on the exact nodes with ``noise=σ``: the convex program's noise floor places the
+    jump 4–5 pieces off, while a best single split of the same smoothed nodes (two runs of
+    constant ``G``, zero twist) finds the contact piece ±1 in 6 of 6 draws.
     """
     y = validate_points(nodes, name="nodes")
     if y.ndim != 2:

@@ -84,14 +84,39 @@ def make_scene(n_contacts: int, seed: int, cache: Path, n_pieces: int = 32) -> G
     raise RuntimeError(f"no admissible scene for seed {seed}")
 
 
-def noisy_nodes(gt: GroundTruth, sigma: float, rng: np.random.Generator) -> np.ndarray:
+def noisy_nodes(
+    gt: GroundTruth, sigma: float, rng: np.random.Generator, smoother: str = "bending"
+) -> np.ndarray:
     """Settled nodes + N(0, σ²) per coordinate, clamp-piece nodes exact, then smoothed."""
     x = np.array(gt.nodes, dtype=np.float64)
     keep = np.zeros(x.shape[0], dtype=bool)
     for c in gt.clamp_pieces:
         keep[c] = keep[c + 1] = True
     y = x + np.where(keep[:, None], 0.0, rng.normal(scale=sigma, size=x.shape))
-    return io.smooth(y, noise=sigma, clamps=tuple(int(c) for c in gt.clamp_pieces))
+    return io.smooth(y, smoother, noise=sigma, clamps=tuple(int(c) for c in gt.clamp_pieces))
+
+
+def tangent_stretch(gt: GroundTruth) -> list[tuple[int, float, int]]:
+    """Per contact: how parallel its force is to the wire between it and the nearest clamp.
+
+    Returns ``(piece, angle, count)``: the smallest angle (degrees) between the contact force
+    and the tangents of the pieces strictly between the contact piece and the nearest clamp
+    piece, and how many of those pieces lie within 10° of the force.  A force nearly along
+    that stretch changes the couples there very little wherever along it it acts, so its
+    location is weakly determined by positions (the scene filter checks only the loaded
+    piece's own tangent).
+    """
+    t = gt.rod(frames=False).tangents
+    clamps = [int(c) for c in gt.clamp_pieces]
+    out = []
+    for p, f in zip(gt.load_pieces, gt.load_forces, strict=True):
+        p = int(p)
+        u = _unit(np.asarray(f, dtype=np.float64))
+        c = min(clamps, key=lambda q: abs(q - p)) if clamps else p
+        lo, hi = (c + 1, p) if c < p else (p + 1, c)
+        angles = [math.degrees(math.acos(min(1.0, abs(float(u @ t[i]))))) for i in range(lo, hi)]
+        out.append((p, min(angles) if angles else math.nan, sum(a < 10.0 for a in angles)))
+    return out
 
 
 def run_method(
@@ -128,6 +153,12 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         default=5000,
         help="scene seeds are offset + 1000 K + s (1000 K + s were used to tune the defaults)",
     )
+    ap.add_argument("--smoother", choices=list(io.SMOOTHERS), default="bending")
+    ap.add_argument(
+        "--per-scene",
+        action="store_true",
+        help="also print contacts found per scene and the force-tangent angle (tangent_stretch)",
+    )
     ap.add_argument("--cache", type=Path, default=Path("/tmp/ds2f_convex_noise"))
     ap.add_argument("--out", type=Path, default=None)
     ap.add_argument("--quick", action="store_true")
@@ -143,14 +174,20 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         for sigma_mm in args.sigmas:
             sigma = sigma_mm * 1e-3
             rng = np.random.default_rng(int(sigma_mm * 1e4) + 7 * k)
-            frames = [(gt, noisy_nodes(gt, sigma, rng)) for gt in scenes for _ in range(args.draws)]
+            frames = [
+                (gt, noisy_nodes(gt, sigma, rng, args.smoother))
+                for gt in scenes
+                for _ in range(args.draws)
+            ]
             for label in args.methods:
                 counts = metrics.DetectionCounts()
                 errors: list[float] = []
                 times: list[float] = []
+                found: dict[int, int] = {}
                 for gt, nodes in frames:
                     score, dt = run_method(label, gt, nodes, sigma)
                     counts = counts + score.contacts
+                    found[id(gt)] = found.get(id(gt), 0) + score.contacts.tp
                     errors += [e.relative for e in score.errors if e is not None]
                     times.append(dt)
                 med = float(np.median(errors)) if errors else math.nan
@@ -171,6 +208,16 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
                     f"{counts.precision:.3f} | {med:.3f} | {row['median_time_ms']:.1f} |",
                     flush=True,
                 )
+                if args.per_scene:
+                    for seed, gt in zip(seeds, scenes, strict=True):
+                        info = ", ".join(
+                            f"piece {p}: {a:.0f}° min, {m} within 10°"
+                            for p, a, m in tangent_stretch(gt)
+                        )
+                        print(
+                            f"|   | seed {seed} | {label} | found {found.get(id(gt), 0)}/"
+                            f"{k * args.draws} | {info} |||||"
+                        )
     if args.out is not None:
         args.out.write_text(json.dumps(results, indent=2))
     return results
