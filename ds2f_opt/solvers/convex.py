@@ -1055,12 +1055,15 @@ def _window_sigma(sys: _System) -> float:
     cw = atb[:-2] + atb[1:-1] + atb[2:]
     # Batched normal equations with a relative ridge of 1e-12 (straight windows are singular
     # along the tangent; the ridge leaves their residual unchanged to ~1e-12).
-    ridge = 1e-12 * np.trace(nw, axis1=1, axis2=2)[:, None, None] * np.eye(p)[None]
-    x = np.linalg.solve(nw + ridge + 1e-300 * np.eye(p)[None], cw[..., None])[..., 0]
-    rss = np.zeros(n - 2)
-    for k in range(3):
-        r = np.einsum("nkp,np->nk", blocks[k : n - 2 + k], x) - sys.b[k : n - 2 + k]
-        rss += np.sum(r**2, axis=1)
+    diag = np.arange(p)
+    nw[:, diag, diag] += 1e-12 * np.trace(nw, axis1=1, axis2=2)[:, None]
+    nw[:, diag, diag] += 1e-300
+    x = np.linalg.solve(nw, cw[..., None])[..., 0]
+    # The residuals of the three pieces of every window at once (windows w, pieces k).
+    win = np.stack([blocks[:-2], blocks[1:-1], blocks[2:]], axis=1)
+    rhs = np.stack([sys.b[:-2], sys.b[1:-1], sys.b[2:]], axis=1)
+    r = np.einsum("nwkp,np->nwk", win, x) - rhs
+    rss = np.einsum("nwk,nwk->n", r, r)
     q, q_low = _percentiles(rss, (_WINDOW_PERCENTILE, _LOW_PERCENTILE))
     sigma = math.sqrt(max(float(q), 0.0) / _chi2_ppf(_WINDOW_PERCENTILE / 100.0, 9 - p))
     low = math.sqrt(max(float(q_low), 0.0) / _chi2_ppf(_LOW_PERCENTILE / 100.0, 9 - p))
@@ -1553,10 +1556,13 @@ def _convex_support(
     return res, mask
 
 
-def _run(problem: Problem, settings: ConvexSettings, programs: Any) -> Estimate:
+def _run(
+    problem: Problem, settings: ConvexSettings, programs: Any, started: float | None = None
+) -> Estimate:
     """The whole method on one problem (module docstring, "Pipeline").
 
-    ``programs(structure)`` returns the (cached) program for a system structure.
+    ``programs(structure)`` returns the (cached) program for a system structure; with
+    ``started`` (a ``time.perf_counter()`` value), ``diagnostics["time_s"]`` is the time since.
     Positions only: ``twist_passes`` stages, each with the couples at the twist found by the
     previous one (the first at zero twist), each ending with the twist refit on its support.
     """
@@ -1597,6 +1603,8 @@ def _run(problem: Problem, settings: ConvexSettings, programs: Any) -> Estimate:
         res, mask = _convex_support(sys, settings, programs(sys.structure), sigma, clamps, diag)
         if not res.ok:
             status = Status(False, "solver_failed", f"{settings.solver}: {res.status}")
+            if started is not None:
+                diag["time_s"] = time.perf_counter() - started
             return build_estimate(problem, [], method="convex", status=status, diagnostics=diag)
         runs = []
         if settings.refit:
@@ -1669,6 +1677,8 @@ def _run(problem: Problem, settings: ConvexSettings, programs: Any) -> Estimate:
         diagnostics=diag,
     )
     extra = {"conditioning": est.diagnostics.get("min_run_conditioning", math.nan)}
+    if started is not None:
+        extra["time_s"] = time.perf_counter() - started
     return dataclasses.replace(est, diagnostics={**est.diagnostics, **extra})
 
 
@@ -1792,7 +1802,4 @@ class ConvexEstimator:
         """
         t0 = time.perf_counter()
         problem = make_problem(rod, self.material, torques=torques, **self._common)
-        est = _run(problem, self.settings, self._program)
-        diagnostics = dict(est.diagnostics)
-        diagnostics["time_s"] = time.perf_counter() - t0
-        return dataclasses.replace(est, diagnostics=diagnostics)
+        return _run(problem, self.settings, self._program, started=t0)
