@@ -1128,6 +1128,7 @@ class _RunFitter:
             self.blocks = np.concatenate([self.blocks, twist_dir[:, :, None]], axis=2)
         self.p = self.blocks.shape[2]
         self._cache: dict[tuple[int, int], tuple[FloatArray, float, int]] = {}
+        self._solved: dict[tuple[int, int], FloatArray] = {}  # from prefetch, not yet fitted
         # Prefix sums of the normal equations: a run's fit in O(1) (the clean-up tries many).
         z = np.zeros((1,))
         self._ata = np.concatenate(
@@ -1161,14 +1162,36 @@ class _RunFitter:
                 x[:3] = -self.sys.W
             elif l < n - 1:
                 npar = self.p
-                try:
-                    x = np.linalg.solve(ata, atb)
-                except np.linalg.LinAlgError:
-                    x = self.exact(k, l)
+                x = self._solved.pop(key, None)
+                if x is None:
+                    try:
+                        x = np.linalg.solve(ata, atb)
+                    except np.linalg.LinAlgError:
+                        x = self.exact(k, l)
             rss = bb - 2.0 * float(x @ atb) + float(x @ ata @ x)
             out = (x[:3], max(rss, 0.0), npar)
         self._cache[key] = out
         return out
+
+    def prefetch(self, pairs: Iterable[tuple[int, int]]) -> None:
+        """Solve the normal equations of the uncached interior runs among ``pairs`` in one
+        batched call (what :meth:`fit` then uses; a singular batch is left to :meth:`fit`)."""
+        n = self.sys.n
+        todo = sorted(
+            {(k, l) for k, l in pairs if 0 < k and l < n - 1}
+            - self._cache.keys()
+            - self._solved.keys()
+        )
+        if not todo:
+            return
+        kl = np.array(todo)
+        ata = self._ata[kl[:, 1] + 1] - self._ata[kl[:, 0]]
+        atb = self._atb[kl[:, 1] + 1] - self._atb[kl[:, 0]]
+        try:
+            x = np.linalg.solve(ata, atb[..., None])[..., 0]
+        except np.linalg.LinAlgError:
+            return
+        self._solved.update(zip(todo, x, strict=True))
 
     def exact(self, k: int, l: int) -> FloatArray:
         """``[G, ...]`` of run ``k .. l`` by an orthogonal least-squares solve (the final
@@ -1391,13 +1414,15 @@ def _cleanup(
 
     scores: dict[bytes, tuple[float, int, int]] = {}
 
+    def runs(key: bytes) -> list[tuple[int, int]]:
+        return [(m.start(), m.end() - 1) for m in _UNDISTURBED_RUN.finditer(key)]
+
     def score(key: bytes) -> tuple[float, int, int]:
         hit = scores.get(key)
         if hit is not None:
             return hit
         rss, rows, npar = 0.0, 0, 0
-        for run in _UNDISTURBED_RUN.finditer(key):
-            k, l = run.start(), run.end() - 1
+        for k, l in runs(key):
             _, r, p = fitter.fit(k, l)
             rss += r
             rows += l - k + 1
@@ -1408,7 +1433,6 @@ def _cleanup(
     current = np.ascontiguousarray(mask, dtype=bool).tobytes()
     drops = 0
     while True:
-        cur = score(current)
         cands: list[bytes] = []
 
         def add(
@@ -1436,11 +1460,12 @@ def _cleanup(
             if s2 - e1 - 1 <= _MAX_MERGE_GAP and not clamped(s1, e2):
                 for p in range(s1, e2 + 1):
                     add(s1, e2, p)
+        # Skip no-ops and masks with a one-piece interior run (:func:`_merge_short_runs`).
+        cands = [new for new in cands if new != current and _SHORT_RUN not in new]
+        fitter.prefetch(run for new in [current, *cands] if new not in scores for run in runs(new))
+        cur = score(current)
         best: tuple[float, bytes] | None = None
         for new in cands:
-            # Skip no-ops and masks with a one-piece interior run (:func:`_merge_short_runs`).
-            if new == current or _SHORT_RUN in new:
-                continue
             rss, rows, npar = score(new)
             df = 3 * (rows - cur[1]) + (cur[2] - npar)
             if not math.isfinite(rss) or df <= 0:
