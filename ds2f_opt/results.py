@@ -107,7 +107,9 @@ class Contact:
         The section contains a piece named in ``clamps=``.
     at_node : bool
         The force was found as a jump between two adjacent undisturbed runs with no disturbed
-        piece between them: it acts at node ``x_{last_piece}`` (``first_piece = last_piece - 1``).
+        piece between them: it acts at node ``x_{last_piece}`` (``first_piece = last_piece - 1``);
+        or at a rod's end node ``x_0`` / ``x_n`` (``at_end``, ``first_piece = last_piece`` the
+        end piece).
     residual : float
         Relative balance residual of the undisturbed sections bounding this one.
     conditioning : float

@@ -124,6 +124,53 @@ def test_force_at_a_node(fraction: float) -> None:
     assert np.linalg.norm(c.force - truth.contact_forces[0]) <= EXACT
 
 
+def test_force_at_an_end_node() -> None:
+    """A force at a free end node (x_0 or x_n) is not absorbed by pinning the end run.
+
+    The run containing the end piece then balances with G = -W - f (x_0) or G = f (x_n), not
+    the pinned boundary value: the load is reported at that node (at_node and at_end).
+    """
+    mat = ds.Material(2e-4, 1.5e-4, mass_per_length=0.4)
+    n = 36
+    contacts = [
+        (0, (0.2, 0.1, 0.3), 0.0),
+        (18, (0.1, -0.3, 0.2), 0.5),
+        (n - 1, (0.0, 0.2, 0.4), 1.0),
+    ]
+    rod, mat, torques, truth = synthetic_case(n, contacts, free_ends=True, material=mat, seed=9)
+    est = estimate(rod, mat, torques, truth)
+    check_truth(est, truth)
+    for piece, node in ((0, 0), (n - 1, n)):
+        c = contact_on(est, piece, 0.0 if node == 0 else 1.0)
+        assert c.at_node and c.at_end
+        assert (c.first_piece, c.last_piece) == (piece, piece)
+        assert np.linalg.norm(c.point - rod.nodes[node]) < 1e-15
+    assert not est.disturbed[0] and not est.disturbed[-1]
+
+
+def test_force_at_the_tip_from_positions_only() -> None:
+    """Positions only (twist solved): a pull at the tip of a cantilever is found at x_n."""
+    from ds2f_opt import forward as fw
+
+    n = 24
+    mat = ds.Material.round(radius=3e-3, youngs_modulus=3e7, shear_modulus=1e7, density=2000)
+    f_tip, f_mid = np.array([0.02, 0.03, 0.04]), np.array([-0.03, 0.05, 0.02])
+    loads = [fw.PointLoad(n - 1, f_tip, 1.0), fw.PointLoad(10, f_mid, 0.5)]
+    eq = fw.equilibrium(np.full(n, 0.4 / n), mat, [fw.ClampPose(0, np.zeros(3), np.eye(3))], loads)
+    assert eq.converged
+    est = ds.estimate(ds.Rod(eq.nodes), mat, gravity=(0, 0, -9.81), clamps=[0])
+    assert est.success, est.status
+    assert [(c.first_piece, c.last_piece, c.at_node) for c in est.external_contacts] == [
+        (10, 10, False),
+        (n - 1, n - 1, True),
+    ]
+    tip = est.external_contacts[1]
+    # The forward model's equilibrium is solved to ~1e-9 of the couples.
+    assert np.linalg.norm(tip.force - f_tip) <= 1e-6 * np.linalg.norm(f_tip)
+    assert np.linalg.norm(est.external_contacts[0].force - f_mid) <= 1e-6 * np.linalg.norm(f_mid)
+    assert np.linalg.norm(tip.point - eq.nodes[-1]) < 1e-15
+
+
 def test_position_modes_and_contact_couple() -> None:
     """A contact with an external couple: known point → couple; midpoint → shifted couple."""
     tau = np.array([0.002, -0.001, 0.003])

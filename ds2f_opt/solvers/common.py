@@ -380,6 +380,7 @@ def build_estimate(
     method: str,
     couples: FloatArray | None = None,
     rhs: FloatArray | None = None,
+    end_nodes: tuple[bool, bool] = (False, False),
     position: str | FloatArray = "zero_torque",
     status: Status | None = None,
     twist_angles: FloatArray | None = None,
@@ -405,6 +406,11 @@ def build_estimate(
     rhs : ndarray, shape (n, 3), optional
         The folded right-hand sides ``g^i`` of ``couples`` (N·m) when the solver has them;
         computed otherwise.
+    end_nodes : (bool, bool)
+        A load acts at the end node ``x_0`` / ``x_n``: the jump between the run containing the
+        end piece and the boundary value (``-W`` before ``x_0``, ``0`` beyond ``x_n``) is
+        reported as a force at that node (``at_node`` and ``at_end``, first and last piece the
+        end piece).  Without it such a run is taken to hold the boundary value.
     position : {"zero_torque", "midpoint"} or ndarray, shape (m, 3)
         The paper's three modes: zero torque (solve the point on the section's line of
         action), midpoint (force at the arc-length midpoint, solve the couple) or given points
@@ -454,9 +460,9 @@ def build_estimate(
     # Sections: (first, last, row of G before, row of G after); last = first - 1 for a jump
     # at a node between adjacent runs.
     spans = [(r.last + 1, q.first - 1, k, k + 1) for k, (r, q) in enumerate(pairwise(runs))]
-    if runs[0].first > 0:
+    if runs[0].first > 0 or end_nodes[0]:  # (0, -1, ...): a load at node x_0
         spans.insert(0, (0, runs[0].first - 1, nr, 0))
-    if runs[-1].last < n - 1:
+    if runs[-1].last < n - 1 or end_nodes[1]:  # (n, n - 1, ...): a load at node x_n
         spans.append((runs[-1].last + 1, n - 1, nr - 1, nr + 1))
     ns = len(spans)
 
@@ -516,9 +522,9 @@ def build_estimate(
         xs = ends[i]
         g_after = forces_l[a_row]
         f = _sub3(forces_l[b_row], g_after)
-        if e < s:  # a jump at node x_s: acts there, the tangent of the two pieces beside it
+        if e < s:  # a jump at node x_s: acts there, the tangent of the pieces beside it
             point, torque = xs, [0.0, 0.0, 0.0]
-            tsum = (tangents[s - 1] + tangents[s]).tolist()
+            tsum = tangents[max(s - 1, 0) : s + 1].sum(axis=0).tolist()
         else:
             tsum = _sub3(pb[9:12], pa[9:12])
             # h = -(x_{e+1} - x_s) × (G^e + Σ_{j>e} w_j) - Σ (x̄_i - x_s) × w_i - Σ c^i
@@ -565,7 +571,7 @@ def build_estimate(
     contacts: list[Contact] = []
     for i, (s, e, _, _) in enumerate(spans):
         node = e < s
-        lo_i, hi_i = (s - 1, s) if node else (s, e)
+        lo_i, hi_i = (min(max(s - 1, 0), n - 1), min(s, n - 1)) if node else (s, e)
         std = None if force_std is None else force_std.get(lo_i)
         weak = weak_all[i]
         if std is not None:
@@ -581,7 +587,7 @@ def build_estimate(
                 point=block[i, 0],
                 force=block[i, 1],
                 torque=block[i, 2],
-                at_end=(lo_i <= 0 or hi_i >= n - 1) and not node,
+                at_end=(lo_i <= 0 or hi_i >= n - 1) and (not node or lo_i == hi_i),
                 clamp=nc > 0,
                 at_node=node,
                 residual=sec_res[i],

@@ -427,16 +427,68 @@ def _pooled_forces(
     return forces
 
 
-def _pin(problem: Problem, runs: list[tuple[int, int]], forces: FloatArray) -> FloatArray:
+def _pin(
+    problem: Problem,
+    runs: list[tuple[int, int]],
+    forces: FloatArray,
+    ends: tuple[bool, bool] = (True, True),
+) -> FloatArray:
+    """Forces with ``G = -W`` for a run containing the first piece and ``G = 0`` for one
+    containing the last (per end: ``ends = (first, last)``); the whole rod is not pinned."""
     n = problem.n
     out = forces.copy()
     for k, (a, b) in enumerate(runs):
         if a == 0 and b == n - 1:
             continue
-        if b == n - 1:
+        if b == n - 1 and ends[1]:
             out[k] = 0.0
-        elif a == 0:
+        elif a == 0 and ends[0]:
             out[k] = -problem.weights.sum(axis=0)
+    return out
+
+
+#: A pinned end run carries a load at its end node when the pinned value misfits it this many
+#: times worse than its own fitted force (and above the detection threshold).
+END_LOAD_RATIO = 10.0
+
+
+def _worst_residual(
+    problem: Problem, first: int, last: int, force: FloatArray, rhs: FloatArray
+) -> float:
+    """Largest piece residual ``|e^i × G - g^i|`` (N·m) of a run for the force ``G``."""
+    res = cross(problem.rod.edges[first : last + 1], force) - rhs[first : last + 1]
+    return math.sqrt(float(np.einsum("ij,ij->i", res, res).max()))
+
+
+def _end_load_candidates(
+    problem: Problem,
+    runs: list[tuple[int, int]],
+    pinned: FloatArray,
+    rhs: FloatArray,
+    tol: FloatArray,
+    parallel: np.ndarray,
+) -> list[tuple[int, int, float]]:
+    """Pinned end runs that misfit their pinned value: ``(end, run, worst residual)``.
+
+    A run containing an end piece has ``G = -W`` (first, ``end = 0``) or ``G = 0`` (last,
+    ``end = 1``) unless a load acts at the end node itself: the node's force then enters ``G``
+    beyond it, every piece of the run still balances and its windows pass, but not with the
+    pinned value.  Candidates misfit it above the largest detection threshold ``tol`` of the
+    run's windows.  A straight (parallel) run keeps its pin: its own force is not determined
+    along it.  The caller accepts a candidate when its own fitted force fits
+    :data:`END_LOAD_RATIO` times better (a model mismatch misfits both alike).
+    """
+    n = problem.n
+    nw = tol.size
+    out = []
+    for k, (a, b) in enumerate(runs):
+        if (a == 0) == (b == n - 1) or parallel[k]:  # not an end run, the whole rod, straight
+            continue
+        worst = _worst_residual(problem, a, b, pinned[k], rhs)
+        lo = min(a, nw - 1)
+        hi = min(max(b - WINDOW + 1, lo), nw - 1)
+        if worst > float(tol[lo : hi + 1].max()):
+            out.append((0 if a == 0 else 1, k, worst))
     return out
 
 
@@ -541,24 +593,47 @@ def solve(problem: Problem, **options: Any) -> Estimate:
     angles = None
     status = Status(True, "ok", "")
     parallel = _parallel_runs(geo.cos, runs, pc)
+    # Ends whose run is pinned (G = -W, G = 0), and ends with a load at the end node.
+    end_loads = (False, False)
     if solve_twist:
         assert jm is not None
-        if o["twist_method"] == "linear":
-            sol = tw.linear_twist(problem, runs, pin_ends=o["pin_ends"], jm=jm)
-        else:
+        start_psi = start_g = None
+        if o["twist_method"] == "exact":
             start_psi = _joint_average(fit.angles, passing, n)
             start_g = _average_forces(wforces, runs)
             if start_g is None:
                 start_g = _pooled_forces(geo, runs, parallel, pc)
-            sol = tw.solve_twist(
+
+        def twist_solution(pins: tw.PinEnds) -> tw.TwistSolution:
+            if o["twist_method"] == "linear":
+                return tw.linear_twist(problem, runs, pin_ends=pins, jm=jm)
+            return tw.solve_twist(
                 problem,
                 runs,
                 start_angles=start_psi,
                 start_forces=start_g,
-                pin_ends=o["pin_ends"],
+                pin_ends=pins,
                 max_iter=o["max_iter"],
                 jm=jm,
             )
+
+        sol = twist_solution(o["pin_ends"])
+        if o["pin_ends"]:
+            rhs_twist = problem.rhs_for(sol.couples)
+            loaded = [False, False]
+            for end, k, worst in _end_load_candidates(
+                problem, runs, sol.forces, rhs_twist, tol, parallel
+            ):
+                # Re-solve with this end free: a load at the end node fits far better.
+                trial = loaded.copy()
+                trial[end] = True
+                alt = twist_solution((not trial[0], not trial[1]))
+                a, b = runs[k]
+                own = _worst_residual(problem, a, b, alt.forces[k], problem.rhs_for(alt.couples))
+                if worst > END_LOAD_RATIO * own:
+                    loaded, sol = trial, alt
+            end_loads = (loaded[0], loaded[1])
+        if o["twist_method"] == "exact":
             if not sol.converged:
                 status = Status(False, "not_converged", "the exact twist solve did not converge")
         couples, angles, forces = sol.couples, sol.angles, sol.forces
@@ -577,14 +652,24 @@ def solve(problem: Problem, **options: Any) -> Estimate:
             forces = _average_forces(wforces, runs)
         if forces is None:
             forces = _pooled_forces(geo, runs, parallel, pc)
-    if o["pin_ends"]:
-        forces = _pin(problem, runs, forces)
+        if o["pin_ends"]:
+            loaded = [False, False]
+            pinned = _pin(problem, runs, forces)
+            for end, k, worst in _end_load_candidates(
+                problem, runs, pinned, geo.rhs, tol, parallel
+            ):
+                a, b = runs[k]
+                if worst > END_LOAD_RATIO * _worst_residual(problem, a, b, forces[k], geo.rhs):
+                    loaded[end] = True
+            end_loads = (loaded[0], loaded[1])
+    pins = (o["pin_ends"] and not end_loads[0], o["pin_ends"] and not end_loads[1])
+    forces = _pin(problem, runs, forces, pins)
     # A parallel run was solved rank-2: its force along the tangent is not determined unless
     # a free end pins it, and the forces of the sections beside it are then not either.
     unpinned = [
         (a, b)
         for k, (a, b) in enumerate(runs)
-        if parallel[k] and not (o["pin_ends"] and (a == 0) != (b == n - 1))
+        if parallel[k] and not ((a == 0 and pins[0]) != (b == n - 1 and pins[1]))
     ]
     if parallel.all() or unpinned:
         where = ", ".join(f"{a}-{b}" for a, b in unpinned) or "all"
@@ -602,6 +687,7 @@ def solve(problem: Problem, **options: Any) -> Estimate:
         method="svd",
         couples=couples,
         rhs=geo.rhs if couples is None else None,
+        end_nodes=end_loads,
         position=o["position"],
         status=status,
         twist_angles=angles,

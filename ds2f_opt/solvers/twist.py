@@ -557,22 +557,27 @@ def _run_arrays(runs: Sequence[tuple[int, int]], n: int) -> tuple[np.ndarray, np
     return pieces, rid
 
 
+PinEnds = bool | tuple[bool, bool]
+
+
 def _pins(
-    problem: Problem, runs: Sequence[tuple[int, int]], pin_ends: bool
+    problem: Problem, runs: Sequence[tuple[int, int]], pin_ends: PinEnds
 ) -> tuple[np.ndarray, FloatArray]:
-    """Runs whose G is known: containing the last piece (G = 0) or the first (G = -W)."""
+    """Runs whose G is known: containing the last piece (G = 0) or the first (G = -W).
+
+    ``pin_ends``: one flag for both ends, or ``(first end, last end)``.
+    """
+    pin_first, pin_last = (pin_ends, pin_ends) if isinstance(pin_ends, bool) else pin_ends
     nr = len(runs)
     pinned = np.zeros(nr, dtype=bool)
     values = np.zeros((nr, 3))
-    if not pin_ends:
-        return pinned, values
     n = problem.n
     for k, (a, b) in enumerate(runs):
         if a == 0 and b == n - 1:
             continue
-        if b == n - 1:
+        if b == n - 1 and pin_last:
             pinned[k] = True
-        elif a == 0:
+        elif a == 0 and pin_first:
             pinned[k] = True
             values[k] = -problem.weights.sum(axis=0)
     return pinned, values
@@ -592,7 +597,7 @@ def linear_twist(
     problem: Problem,
     runs: Sequence[tuple[int, int]],
     *,
-    pin_ends: bool = True,
+    pin_ends: PinEnds = True,
     jm: JointModel | None = None,
 ) -> TwistSolution:
     """Linear twist model per run: ``G`` and one twist moment ``τ`` per undisturbed run.
@@ -602,9 +607,10 @@ def linear_twist(
     problem : Problem
     runs : sequence of (first, last)
         Undisturbed runs (inclusive piece ranges), non-overlapping.
-    pin_ends : bool
+    pin_ends : bool or (bool, bool)
         A run containing the last piece has ``G = 0`` and one containing the first piece
-        ``G = -W`` (nothing acts on those end pieces); use those values instead of fitting.
+        ``G = -W`` (nothing acts on those end pieces); use those values instead of fitting
+        (at both ends, or per end: ``(first, last)``).
     jm : JointModel, optional
 
     Returns
@@ -661,7 +667,7 @@ def solve_twist(
     *,
     start_angles: FloatArray | None = None,
     start_forces: FloatArray | None = None,
-    pin_ends: bool = True,
+    pin_ends: PinEnds = True,
     max_iter: int = 30,
     jm: JointModel | None = None,
 ) -> TwistSolution:
@@ -680,7 +686,7 @@ def solve_twist(
         Initial angles (rad); default from :func:`linear_twist`.
     start_forces : ndarray, shape (R, 3), optional
         Initial run forces (N); default from :func:`linear_twist`.
-    pin_ends : bool
+    pin_ends : bool or (bool, bool)
         See :func:`linear_twist`.
     max_iter : int
     jm : JointModel, optional
