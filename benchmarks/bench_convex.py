@@ -27,10 +27,12 @@ the worst relative force error over the stream (every load must be found, nothin
 
 Run::
 
-    .venv/bin/python benchmarks/bench_convex.py [--quick]
+    .venv/bin/python benchmarks/bench_convex.py [--quick] [--target]
 
 Targets (issue 4): <= 5 ms per frame at n = 32 (Clarabel, group penalty, reweighting
-included) and <= 300 ms at n = 1000.
+included) and <= 300 ms at n = 1000: the ``clarabel`` rows with ``frames`` input.
+``--target`` runs only those rows (n = 32 and 1000) and prints whether each median meets its
+target.
 """
 
 from __future__ import annotations
@@ -46,6 +48,8 @@ from ds2f_opt import forward as fw
 from ds2f_opt.solvers.convex import ConvexEstimator
 
 Frame = tuple[ds.Rod, np.ndarray]  # (rod, load forces (k, 3))
+#: Issue 4's targets: median wall time per frame (s) by n.
+TARGET_S = {32: 5e-3, 1000: 0.3}
 
 
 def cantilever(n: int, scales: list[float]) -> tuple[list[Frame], ds.Material, np.ndarray, list]:
@@ -131,8 +135,13 @@ def stream(
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="n = 32 and 100 only, fewer repeats")
+    ap.add_argument(
+        "--target", action="store_true", help="only the issue's rows (clarabel, frames input)"
+    )
     args = ap.parse_args()
     sizes = [32, 100] if args.quick else [32, 100, 1000]
+    if args.target:
+        sizes = [32] if args.quick else [32, 1000]
     budget = 2.0 if args.quick else 8.0
 
     a = np.ones(3)
@@ -153,7 +162,7 @@ def main() -> None:
     for name, n, build in cases:
         frames, mat, gravity, pieces = build()
         clamps = (0, n - 1) if name == "mujoco-clamped" else (0,)
-        for label in ("frames", "positions"):
+        for label in ("frames",) if args.target else ("frames", "positions"):
             fr = frames if label == "frames" else [(ds.Rod(r.nodes), f) for r, f in frames]
             kw = {"gravity": gravity, "clamps": clamps}
             configs: dict[str, Callable[[], Callable[[ds.Rod], ds.Estimate]]] = {
@@ -169,14 +178,20 @@ def main() -> None:
                 configs["one-shot"] = lambda mat=mat, kw=kw: (
                     lambda rod: ds.estimate(rod, mat, method="convex", **kw)
                 )
-            if label == "positions" and n >= 1000:
+            if (label == "positions" and n >= 1000) or args.target:
                 configs = {"clarabel": configs["clarabel"]}
             for config, make in configs.items():
                 reps = 1 if n >= 1000 else 50
                 first, med, mn, sol, err = stream(make, fr, pieces, reps, budget)
+                verdict = ""
+                if args.target:
+                    limit = TARGET_S.get(n)
+                    if limit is not None:
+                        ok = med <= limit and err < 1e-6
+                        verdict = f"  {'meets' if ok else 'MISSES'} {limit * 1e3:g} ms"
                 print(
                     f"{name:15s} {n:5d} {label:9s} {config:13s} {first * 1e3:9.1f} "
-                    f"{med * 1e3:8.2f} ({mn * 1e3:6.2f}) {sol * 1e3:9.2f} {err:11.1e}",
+                    f"{med * 1e3:8.2f} ({mn * 1e3:6.2f}) {sol * 1e3:9.2f} {err:11.1e}{verdict}",
                     flush=True,
                 )
 
