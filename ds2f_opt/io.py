@@ -619,12 +619,14 @@ def smooth_bending(
     ===========================================  =====================  =====================
 
     A penalty of order 3 or 4 (whose null space holds the linear-curvature or cubic shapes of
-    an unloaded stretch) found no more contacts here and gave larger force errors.  The one
-    systematic miss of the offset-5000 set (seed 6005: a 0.93 N force within 4–9° of the
-    tangents of the five pieces between it and the clamp) is missed by every smoother above
-    and even on the exact nodes with ``noise=σ``: the convex program's noise floor places the
-    jump 4–5 pieces off, while a best single split of the same smoothed nodes (two runs of
-    constant ``G``, zero twist) finds the contact piece ±1 in 6 of 6 draws.
+    an unloaded stretch) found no more contacts over both sets (74 of 80 frames for this one
+    and for fourth differences) and gave larger force errors.  The one systematic miss of the
+    offset-5000 set (seed 6005: a 0.93 N force within 4–9° of the tangents of the five pieces
+    between it and the clamp) is missed by every smoother above and even on the exact nodes
+    with ``noise=σ``: the convex program's noise floor places the jump 4–5 pieces off, while
+    a best single split of the same smoothed nodes (two runs of constant ``G``, zero twist)
+    finds the contact piece ±1 in 6 of 6 draws.  On 24 scenes × 3 draws per set this smoother
+    gives recall 0.93 (offset 5000) and 1.00 (offset 7000), median error 14 % and 13 %.
     """
     y = validate_points(nodes, name="nodes")
     if y.ndim != 2:
