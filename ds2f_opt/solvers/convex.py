@@ -1359,9 +1359,10 @@ def _twist_refit(
 def _merge_short_runs(mask: np.ndarray, min_run: int = 2) -> np.ndarray:
     """Interior undisturbed runs shorter than ``min_run`` join the disturbed pieces around them
     (one piece does not determine its force: ``[e]_×`` has rank 2)."""
-    out = mask.copy()
+    out = np.array(mask, dtype=bool)
     n = out.size
-    for k, l in runs_from_mask(~out):
+    for run in _UNDISTURBED_RUN.finditer(out.tobytes()):
+        k, l = run.start(), run.end() - 1
         if k > 0 and l < n - 1 and l - k + 1 < min_run:
             out[k : l + 1] = True
     return out
