@@ -128,7 +128,9 @@ Failures: a failed or inaccurate solve returns ``success=False`` with the solver
 (``status.code`` ``"solver_failed"`` or ``"inaccurate"``), never an exception.
 
 Streams of frames: :class:`ConvexEstimator` builds the program once per rod structure and
-re-solves it for every frame.
+re-solves it for every frame (direct Clarabel backend: a frame refills ``A`` and ``b``, a
+reweighted pass only ``q``).  Measured per 32-piece frame (``benchmarks/bench_convex.py``):
+about 1 ms per Clarabel pass (2–3 passes) and 1–1.5 ms for the rest of the pipeline.
 """
 
 from __future__ import annotations
@@ -799,7 +801,8 @@ class _ClarabelProgram:
     ``[td_i; d_i]`` and ``[tu_i; U_i]``; ``"l1"``: one non-negative cone ``e ± (d, U) >= 0``;
     the no-axial-couple pieces add zero-cone rows ``t^i·U_i = t^i·r_i + t^i·beta_i = 0``.  The
     sparsity pattern depends only on :attr:`_System.structure` and the penalty: a new rod only
-    refills values (Clarabel's data update, no new symbolic factorisation).  Clarabel is an
+    refills values into a template of ``A.data`` (Clarabel's data update, no new symbolic
+    factorisation), and a reweighted pass of the same rod only ``q``.  Clarabel is an
     interior-point method: no warm start.
     """
 
