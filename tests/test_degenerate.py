@@ -147,10 +147,11 @@ def test_straight_wire_with_given_zero_couples_is_unobservable(method: str) -> N
 def test_nearly_parallel_runs(method: str, max_turn: float) -> None:
     """A nearly straight wire (turning ≤ max_turn rad per joint) with one contact.
 
-    The force across the wire is recovered; the one along it is weakly determined: the contact
-    is flagged ``tangential_weak`` and the conditioning (≈ the tangent spread) is reported.
-    Below the paper's parallel test (|cos| > 0.9999, 0.014 rad) svd drops the tangential
-    direction and says ``unobservable``; convex still solves it (exact data).
+    The force across the wire is recovered; the one along it is weakly determined but, on
+    exact data, still determined: the contact is flagged ``tangential_weak``, the conditioning
+    (≈ the tangent spread) is reported and the whole force comes out.  With the paper's
+    parallel test (svd ``parallel_cos=0.9999``, 0.014 rad) svd drops the tangential direction
+    below it and says ``unobservable``.
     """
     rod, mat, tq, truth = synthetic_case(32, contacts=[(16, F1, 0.5)], max_turn=max_turn)
     est = ds.estimate(rod, mat, method=method, torques=tq, clamps=truth.clamp_pieces)
@@ -160,17 +161,21 @@ def test_nearly_parallel_runs(method: str, max_turn: float) -> None:
     (contact,) = est.external_contacts
     assert contact.first_piece == contact.last_piece == 16
     assert contact.tangential_weak
-    t = contact.tangent
-    normal = contact.force - (contact.force @ t) * t
-    true_normal = np.asarray(F1) - (np.asarray(F1) @ t) * t
-    if method == "svd" and max_turn < 0.014:
-        # The dropped direction is the run's mean tangent, off the local one by ~max_turn.
-        assert est.status.code == "unobservable" and not est.success
-        np.testing.assert_allclose(normal, true_normal, atol=max_turn * np.linalg.norm(F1))
-    else:
-        np.testing.assert_allclose(normal, true_normal, atol=1e-6)
-        assert est.success
-        assert_matches_truth(est, true_loads(truth), rtol=1e-6)
+    assert est.success
+    assert_matches_truth(est, true_loads(truth), rtol=1e-6)
+    if method == "svd":
+        paper = ds.estimate(rod, mat, torques=tq, clamps=truth.clamp_pieces, parallel_cos=0.9999)
+        (contact,) = paper.external_contacts
+        t = contact.tangent
+        normal = contact.force - (contact.force @ t) * t
+        true_normal = np.asarray(F1) - (np.asarray(F1) @ t) * t
+        if max_turn < 0.014:
+            # The dropped direction is the run's mean tangent, off the local one by ~max_turn.
+            assert paper.status.code == "unobservable" and not paper.success
+            np.testing.assert_allclose(normal, true_normal, atol=max_turn * np.linalg.norm(F1))
+        else:
+            assert paper.success
+            assert_matches_truth(paper, true_loads(truth), rtol=1e-6)
 
 
 def _straight_stretch_nodes(n: int, first: int, last: int, turn: float) -> np.ndarray:
@@ -190,15 +195,18 @@ def _straight_stretch_nodes(n: int, first: int, last: int, turn: float) -> np.nd
 def test_straight_stretch_between_contact_and_clamp(method: str, turn: float) -> None:
     """Pieces 14..16 (between a contact on 13 and a clamp on 17) turn by ``turn`` rad: the
     contact's force along them is not determined by them.  Exactly straight: every method
-    says ``unobservable``.  1e-3 rad (below the paper's parallel test): svd drops the
-    direction and says ``unobservable`` (it reported ``ok`` with a 27 % error before); convex
-    still solves it exactly, flagged ``tangential_weak``."""
+    says ``unobservable``.  1e-3 rad: every method solves it exactly, flagged
+    ``tangential_weak``; svd with the paper's parallel test (below it) drops the direction and
+    says ``unobservable``."""
     n = 22
     x = _straight_stretch_nodes(n, 14, 16, turn)
     rod, mat, tq, truth = synthetic_case(n, contacts=[(13, F1, 0.5)], clamps=(4, 17), nodes=x)
     est = ds.estimate(rod, mat, method=method, torques=tq, clamps=truth.clamp_pieces)
     assert_finite(est)
-    if turn == 0.0 or method == "svd":
+    if method == "svd":
+        paper = ds.estimate(rod, mat, torques=tq, clamps=truth.clamp_pieces, parallel_cos=0.9999)
+        assert paper.status.code == "unobservable" and not paper.success
+    if turn == 0.0:
         assert est.status.code == "unobservable" and not est.success
     else:
         assert est.success

@@ -17,8 +17,10 @@ import ds2f_opt as ds
 
 DATA = Path(__file__).parent / "data" / "elastica"
 SCENES = sorted(p.stem for p in DATA.glob("*.npz"))
-# Curved scenes (the paper's U-shaped wire, with and without dangling ends) and a taut wire.
-OBSERVABLE = [s for s in SCENES if not s.startswith("cantilever")]
+# Curved scenes (the paper's U-shaped wire, with and without dangling ends), a taut wire and a
+# nearly straight cantilever (0.35° per joint: below the paper's parallel test, whose forces
+# along the wire are weakly but still determined on exact data).
+OBSERVABLE = SCENES
 
 
 def load(name: str) -> tuple[dict, ds.Material]:
