@@ -18,7 +18,33 @@ Run::
     .venv/bin/python experiments/convex_noise.py --quick          # 3 scenes, 2 draws
     .venv/bin/python experiments/convex_noise.py --sigmas 0.25 --contacts 1 --draws 10
 
-Prints a markdown table and writes ``--out`` (JSON) if given.
+Prints a markdown table and writes ``--out`` (JSON) if given; ``--per-scene`` adds the
+contacts found per scene and :func:`tangent_stretch`; ``--smoother`` picks another method of
+:func:`ds2f_opt.io.smooth`.
+
+Measured (December 2026, default bending smoother; F1 / recall / median relative force error
+of ``convex``; ``svd`` found no contact at any σ on these smoothed frames, F1 0; columns:
+contacts, seed offset, scenes × draws)::
+
+    .venv/bin/python experiments/convex_noise.py --scenes 24 --draws 5 --methods convex svd \
+        --seed-offset 5000                                                      # 3.9 min
+    .venv/bin/python experiments/convex_noise.py --scenes 8 --draws 5 --methods convex svd \
+        --seed-offset 7000                                                      # 2.3 min
+
+| σ mm | K=1, 5000, 24×5 | K=1, 7000, 8×5 | K=2, 5000, 24×5 | K=2, 7000, 8×5 |
+|---|---|---|---|---|
+| 0.1 | 0.94 / 0.97 / 10 % | 0.98 / 1.00 / 9 % | 0.95 / 0.94 / 21 % | 0.99 / 0.99 / 16 % |
+| 0.25 | 0.90 / 0.94 / 20 % | 0.98 / 1.00 / 15 % | 0.86 / 0.85 / 36 % | 0.97 / 1.00 / 27 % |
+| 0.5 | 0.88 / 0.90 / 21 % | 0.96 / 0.98 / 16 % | 0.77 / 0.73 / 49 % | 0.93 / 0.93 / 34 % |
+| 1 | 0.87 / 0.86 / 28 % | 0.99 / 1.00 / 32 % | 0.67 / 0.61 / 51 % | 0.86 / 0.85 / 37 % |
+| 2 | 0.67 / 0.62 / 35 % | 0.85 / 0.80 / 36 % | 0.57 / 0.48 / 54 % | 0.68 / 0.63 / 55 % |
+
+K = 1, σ = 0.25 mm, offset 7000 with 24 scenes × 5 draws: 0.94 / 0.99 / 18 %.  With 8 scenes
+the offset-5000 set gives 0.81 / 0.85 / 26 %: its scene 6005 (a 0.93 N contact on piece 9
+whose force lies within 4–9° of the tangents of the five pieces between it and the clamp,
+``tangent_stretch``) is missed in every draw, and is missed even on the exact nodes with
+``noise=σ`` (the noise floor of the convex program places the jump on piece 4), so no
+smoother can recover it; 8 scenes make one such scene 12.5 % of the recall.
 """
 
 from __future__ import annotations
