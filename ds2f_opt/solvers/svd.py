@@ -415,13 +415,14 @@ def _run_normal_equations(
 
 
 def _parallel_runs(
-    geo: _Geometry, runs: list[tuple[int, int]], pc: float | None
+    geo: _Geometry, runs: list[tuple[int, int]], pc: float | None, h: FloatArray
 ) -> tuple[np.ndarray, float]:
     """Straight runs (their force along the tangent undetermined) and the relative eigenvalue
     of ``Σ [t]_×ᵀ [t]_×`` below which their rank-deficient solve drops a direction.
 
     ``pc``: the paper's parallel test on consecutive pieces; ``None``: conditioning below
-    :data:`~ds2f_opt.solvers.common.UNOBSERVABLE_CONDITIONING`.
+    :data:`~ds2f_opt.solvers.common.UNOBSERVABLE_CONDITIONING`, from the runs' normal
+    matrices ``h`` (:func:`_run_normal_equations`).
     """
     if pc is not None:
         par = np.abs(geo.cos) > pc
@@ -429,25 +430,25 @@ def _parallel_runs(
         for k, (a, b) in enumerate(runs):
             out[k] = bool(par[a:b].all()) if b > a else True
         return out, 1.0 - pc**2
-    h, _, _ = _run_normal_equations(geo, runs)
     w = np.linalg.eigvalsh(h)
     cut = UNOBSERVABLE_CONDITIONING**2
     return w[:, 0] < cut * np.maximum(w[:, -1], 1e-300), cut
 
 
 def _pooled_forces(
-    geo: _Geometry,
-    runs: list[tuple[int, int]],
+    normal: tuple[FloatArray, FloatArray, FloatArray],
     parallel: np.ndarray,
     cut: float,
 ) -> FloatArray:
-    """Least squares ``G`` over all pieces of each run (row-normalised normal equations);
-    straight runs rank-deficient, dropping eigenvalues below ``cut`` times the largest."""
-    h, s_b, counts = _run_normal_equations(geo, runs)
+    """Least squares ``G`` over all pieces of each run from its normal equations
+    (:func:`_run_normal_equations`); straight runs rank-deficient, dropping eigenvalues below
+    ``cut`` times the largest."""
+    h, s_b, counts = normal
     if not parallel.any():
+        h = h.copy()
         h[:, _DIAG, _DIAG] += 1e-13 * counts[:, None]
         return np.linalg.solve(h, s_b[..., None])[..., 0]
-    forces = np.empty((len(runs), 3))
+    forces = np.empty((len(counts), 3))
     ok = ~parallel
     if ok.any():
         hh = h[ok].copy()
@@ -627,7 +628,8 @@ def solve(problem: Problem, **options: Any) -> Estimate:
     couples = None
     angles = None
     status = Status(True, "ok", "")
-    parallel, rank_cut = _parallel_runs(geo, runs, pc)
+    normal = _run_normal_equations(geo, runs)
+    parallel, rank_cut = _parallel_runs(geo, runs, pc, normal[0])
     # Ends whose run is pinned (G = -W, G = 0), and ends with a load at the end node.
     end_loads = (False, False)
     if solve_twist:
@@ -637,7 +639,7 @@ def solve(problem: Problem, **options: Any) -> Estimate:
             start_psi = _joint_average(fit.angles, passing, n)
             start_g = _average_forces(wforces, runs)
             if start_g is None:
-                start_g = _pooled_forces(geo, runs, parallel, rank_cut)
+                start_g = _pooled_forces(normal, parallel, rank_cut)
 
         def twist_solution(pins: tw.PinEnds) -> tw.TwistSolution:
             if o["twist_method"] == "linear":
@@ -686,7 +688,7 @@ def solve(problem: Problem, **options: Any) -> Estimate:
         if o["pooling"] == "average":
             forces = _average_forces(wforces, runs)
         if forces is None:
-            forces = _pooled_forces(geo, runs, parallel, rank_cut)
+            forces = _pooled_forces(normal, parallel, rank_cut)
         if o["pin_ends"]:
             loaded = [False, False]
             pinned = _pin(problem, runs, forces)
