@@ -418,7 +418,8 @@ class _System:
     T_i`` (``a_next_i = ℓ̄ P'_{i+1} / ℓ_i``, ``a_prev_i = -ℓ̄ Q'_i / ℓ_i``), ``axial`` (n,) the
     pieces whose slack may have a tangential component; positions only: ``jm`` the joint model
     of the twist solve, ``psi0`` (n-1,) the twist angles (rad) the couples ``couples0`` (n, 3)
-    and the twist directions are linearised about.
+    and the twist directions are linearised about; ``rhs`` (n, 3) the folded right-hand sides
+    ``g^i`` of ``couples0`` (N·m).
     """
 
     n: int
@@ -437,6 +438,7 @@ class _System:
     psi0: Any = None
     couples0: Any = None
     positions_only: bool = False
+    rhs: Any = None
 
     @classmethod
     def from_problem(
@@ -473,7 +475,8 @@ class _System:
             k = jm.stiffness[:, None]
             a_next[:-1] = ellbar * dp / k / ell[:-1, None]
             a_prev[1:] = -ellbar * dq / k / ell[1:, None]
-        b = problem.rhs_for(couples0) / ell[:, None]
+        rhs = problem.rhs_for(couples0)
+        b = rhs / ell[:, None]
         big_w = problem.weights.sum(axis=0)
         beta = b.copy()
         beta[0] -= 0.5 * _cross3(t[0], -big_w)
@@ -497,6 +500,7 @@ class _System:
             psi0=psi,
             couples0=couples0,
             positions_only=positions_only,
+            rhs=rhs,
         )
 
     @property
@@ -1700,6 +1704,8 @@ def _run(
         runs,
         method="convex",
         couples=couples,
+        # The system's g^i when the couples are its own (frames given: not recomputed).
+        rhs=sys.rhs if couples is sys.couples0 else None,
         position=settings.position,
         status=status,
         twist_angles=twist_angles,
