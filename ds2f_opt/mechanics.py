@@ -85,44 +85,42 @@ def cross(a: ArrayLike, b: ArrayLike) -> NDArray[np.float64]:
     return out
 
 
+_ROT_I = np.array([2, 0, 1])
+_ROT_J = np.array([1, 2, 0])
+
+
 def _rotvec_from_matrix(r: FloatArray) -> FloatArray:
     """Rotation vectors of rotation matrices (m, 3, 3), angle in [0, π] (as scipy's as_rotvec).
 
-    Unit quaternion by Shepperd's method (the largest of ``1 + tr`` and ``1 + 2 r_kk - tr``
-    as pivot), ``w >= 0``, then ``θ = 2 atan2(|v|, w)`` and ``ω = θ v / |v|`` (series for small
-    ``|v|``).
+    For angles up to π/2 (``1 + tr`` the largest pivot, the rule for the joints of a rod):
+    ``R - Rᵀ = 2 sin θ [a]_×`` gives ``v = 2 sin θ a`` and ``θ = atan2(|v|, tr - 1)``, so
+    ``ω = θ v / |v|`` (``atan2`` is exact for small ``|v|``; ``ω = 0`` for ``v = 0``).  Larger
+    angles: the unit quaternion by Shepperd's method (the largest of ``1 + 2 r_kk - tr`` as
+    pivot), ``w >= 0``, then ``θ = 2 atan2(|q_v|, w)``.
     """
-    r00, r11, r22 = r[:, 0, 0], r[:, 1, 1], r[:, 2, 2]
-    tr = r00 + r11 + r22
-    q = np.empty((r.shape[0], 4))  # x, y, z, w (unnormalised, pivot w)
-    q[:, 0] = r[:, 2, 1] - r[:, 1, 2]
-    q[:, 1] = r[:, 0, 2] - r[:, 2, 0]
-    q[:, 2] = r[:, 1, 0] - r[:, 0, 1]
-    q[:, 3] = 1.0 + tr
-    diag = np.stack([r00, r11, r22], axis=1)
-    other = diag.max(axis=1) > tr  # a diagonal pivot is better conditioned (angle > ~π/2)
+    v = r[:, _ROT_I, _ROT_J] - r[:, _ROT_J, _ROT_I]  # (r21 - r12, r02 - r20, r10 - r01)
+    diag = np.einsum("nii->ni", r)
+    tr = diag.sum(axis=1)
+    s = np.sqrt(np.einsum("ij,ij->i", v, v))
+    ratio = np.divide(np.arctan2(s, tr - 1.0), s, out=np.full_like(s, 0.5), where=s > 0)
+    out = v * ratio[:, None]
+    other = diag.max(axis=1) > tr  # a diagonal pivot is better conditioned (angle > π/2)
     if np.any(other):
         ro, d, t_o = r[other], diag[other], tr[other]
         k = np.argmax(d, axis=1)
         i, j, l = k, (k + 1) % 3, (k + 2) % 3
         rows = np.arange(ro.shape[0])
-        qo = np.empty((ro.shape[0], 4))
-        qo[rows, i] = 1.0 + 2.0 * d[rows, k] - t_o
-        qo[rows, j] = ro[rows, j, i] + ro[rows, i, j]
-        qo[rows, l] = ro[rows, l, i] + ro[rows, i, l]
-        qo[:, 3] = ro[rows, l, j] - ro[rows, j, l]
-        q[other] = qo
-    q /= np.linalg.norm(q, axis=1, keepdims=True)
-    q *= np.where(q[:, 3] < 0, -1.0, 1.0)[:, None]
-    v, w = q[:, :3], q[:, 3]
-    s = np.sqrt(np.einsum("ij,ij->i", v, v))
-    small = s < 1e-3
-    ratio = np.where(
-        small,
-        2.0 / w * (1.0 - (s / w) ** 2 / 3.0 + (s / w) ** 4 / 5.0),
-        2.0 * np.arctan2(s, w) / np.where(small, 1.0, s),
-    )
-    return v * ratio[:, None]
+        q = np.empty((ro.shape[0], 4))  # x, y, z, w
+        q[rows, i] = 1.0 + 2.0 * d[rows, k] - t_o
+        q[rows, j] = ro[rows, j, i] + ro[rows, i, j]
+        q[rows, l] = ro[rows, l, i] + ro[rows, i, l]
+        q[:, 3] = ro[rows, l, j] - ro[rows, j, l]
+        q /= np.linalg.norm(q, axis=1, keepdims=True)
+        q *= np.where(q[:, 3] < 0, -1.0, 1.0)[:, None]
+        qv, w = q[:, :3], q[:, 3]
+        sq = np.sqrt(np.einsum("ij,ij->i", qv, qv))  # > 1/√2 here: no small-angle series
+        out[other] = qv * (2.0 * np.arctan2(sq, w) / sq)[:, None]
+    return out
 
 
 def joint_rotation_vectors(frames: FloatArray) -> FloatArray:
