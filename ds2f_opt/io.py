@@ -619,7 +619,7 @@ def smooth_bending(
 
     A penalty of order 3 or 4 (whose null space holds the linear-curvature or cubic shapes of
     an unloaded stretch) wins two cells of eight but loses the others, at σ = 1 mm by up to
-    0.12, and raises the force error by 60–100 %; the SURE rule smooths less and misses more.
+    0.12, and raises the force error by 60–100 %; the SURE rule finds fewer contacts.
     The systematic miss of the offset-5000 set (seed 6005: a 0.93 N force within 4–9° of the
     tangents of the five pieces between it and the clamp) is missed by every smoother above
     and even on the exact nodes with ``noise=σ``: the convex program's noise floor places the
