@@ -159,6 +159,44 @@ class Contact:
             if not (_is_frozen(value) and value.shape == (3,)):
                 put(self, name, _frozen_array(value, (3,)))
 
+    @classmethod
+    def _from_block(
+        cls,
+        block: NDArray[np.float64],
+        *,
+        first_piece: int,
+        last_piece: int,
+        at_end: bool,
+        clamp: bool,
+        at_node: bool,
+        residual: float,
+        conditioning: float,
+        tangential_weak: bool,
+        force_std: NDArray[np.float64] | None,
+        multiple: bool,
+    ) -> Contact:
+        """A contact whose point, force, torque and tangent are the rows of ``block`` (4, 3),
+        a read-only view of an estimator's own read-only array (no copies, no checks of the
+        arrays: the estimators' fast path; the scalars are converted as in ``__init__``)."""
+        obj = object.__new__(cls)
+        obj.__dict__.update(
+            first_piece=int(first_piece),
+            last_piece=int(last_piece),
+            point=block[0],
+            force=block[1],
+            torque=block[2],
+            at_end=bool(at_end),
+            clamp=bool(clamp),
+            at_node=bool(at_node),
+            residual=float(residual),
+            conditioning=float(conditioning),
+            tangential_weak=bool(tangential_weak),
+            tangent=block[3],
+            force_std=None if force_std is None else _frozen_array(force_std, (3,)),
+            multiple=bool(multiple),
+        )
+        return obj
+
     @property
     def pieces(self) -> range:
         """The pieces of the section."""

@@ -581,19 +581,16 @@ def build_estimate(
         nc = in_clamps[i]
         free_pieces = 0 if node else hi_i - lo_i + 1 - nc
         contacts.append(
-            Contact(
+            Contact._from_block(
+                block[i],
                 first_piece=lo_i,
                 last_piece=hi_i,
-                point=block[i, 0],
-                force=block[i, 1],
-                torque=block[i, 2],
                 at_end=(lo_i <= 0 or hi_i >= n - 1) and (not node or lo_i == hi_i),
                 clamp=nc > 0,
                 at_node=node,
                 residual=sec_res[i],
                 conditioning=sec_cond[i],
                 tangential_weak=weak,
-                tangent=block[i, 3],
                 force_std=std,
                 # Wider than one load needs: may hold several contacts (Contact.multiple).
                 multiple=free_pieces >= 2 or (nc > 0 and free_pieces >= 1),
