@@ -129,8 +129,9 @@ Failures: a failed or inaccurate solve returns ``success=False`` with the solver
 
 Streams of frames: :class:`ConvexEstimator` builds the program once per rod structure and
 re-solves it for every frame (direct Clarabel backend: a frame refills ``A`` and ``b``, a
-reweighted pass only ``q``).  Measured per 32-piece frame (``benchmarks/bench_convex.py``):
-about 1 ms per Clarabel pass (2–3 passes) and 1–1.5 ms for the rest of the pipeline.
+reweighted pass only ``q``).  Measured per 32-piece frame (``benchmarks/bench_convex.py``,
+fastest frames on the shared machine): about 0.9 ms per Clarabel pass (2–3 passes) and
+1.5 ms for the rest of the pipeline (0.5 ms of it in ``make_problem`` and ``build_estimate``).
 """
 
 from __future__ import annotations
