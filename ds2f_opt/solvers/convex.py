@@ -1067,11 +1067,10 @@ def _window_sigma(sys: _System) -> float:
     nw[:, diag, diag] += 1e-12 * np.trace(nw, axis1=1, axis2=2)[:, None]
     nw[:, diag, diag] += 1e-300
     x = np.linalg.solve(nw, cw[..., None])[..., 0]
-    # The residuals of the three pieces of every window at once (windows w, pieces k).
-    win = np.stack([blocks[:-2], blocks[1:-1], blocks[2:]], axis=1)
-    rhs = np.stack([sys.b[:-2], sys.b[1:-1], sys.b[2:]], axis=1)
-    r = np.einsum("nwkp,np->nwk", win, x) - rhs
-    rss = np.einsum("nwk,nwk->n", r, r)
+    rss = np.zeros(n - 2)
+    for k in range(3):
+        r = np.einsum("nkp,np->nk", blocks[k : n - 2 + k], x) - sys.b[k : n - 2 + k]
+        rss += np.sum(r**2, axis=1)
     q, q_low = _percentiles(rss, (_WINDOW_PERCENTILE, _LOW_PERCENTILE))
     sigma = math.sqrt(max(float(q), 0.0) / _chi2_ppf(_WINDOW_PERCENTILE / 100.0, 9 - p))
     low = math.sqrt(max(float(q_low), 0.0) / _chi2_ppf(_LOW_PERCENTILE / 100.0, 9 - p))
@@ -1136,7 +1135,8 @@ class _RunFitter:
             self.blocks = np.concatenate([self.blocks, twist_dir[:, :, None]], axis=2)
         self.p = self.blocks.shape[2]
         self._cache: dict[tuple[int, int], tuple[FloatArray, float, int]] = {}
-        self._solved: dict[tuple[int, int], FloatArray] = {}  # from prefetch, not yet fitted
+        # From prefetch, not yet fitted: (AᵀA, Aᵀb, bᵀb, x) of interior runs.
+        self._solved: dict[tuple[int, int], tuple[FloatArray, FloatArray, float, FloatArray]] = {}
         # Prefix sums of the normal equations: a run's fit in O(1) (the clean-up tries many).
         z = np.zeros((1,))
         self._ata = np.concatenate(
@@ -1161,17 +1161,20 @@ class _RunFitter:
         if k == 0 and l == n - 1:
             out = (np.zeros(3), math.inf, 0)
         else:
-            ata = self._ata[l + 1] - self._ata[k]
-            atb = self._atb[l + 1] - self._atb[k]
-            bb = float(self._bb[l + 1] - self._bb[k])
-            npar = 0
-            x = np.zeros(self.p)
-            if k == 0:
-                x[:3] = -self.sys.W
-            elif l < n - 1:
+            pre = self._solved.pop(key, None)
+            if pre is not None:  # interior run, from prefetch (the same values)
+                ata, atb, bb, x = pre
                 npar = self.p
-                x = self._solved.pop(key, None)
-                if x is None:
+            else:
+                ata = self._ata[l + 1] - self._ata[k]
+                atb = self._atb[l + 1] - self._atb[k]
+                bb = float(self._bb[l + 1] - self._bb[k])
+                npar = 0
+                x = np.zeros(self.p)
+                if k == 0:
+                    x[:3] = -self.sys.W
+                elif l < n - 1:
+                    npar = self.p
                     try:
                         x = np.linalg.solve(ata, atb)
                     except np.linalg.LinAlgError:
@@ -1195,11 +1198,12 @@ class _RunFitter:
         kl = np.array(todo)
         ata = self._ata[kl[:, 1] + 1] - self._ata[kl[:, 0]]
         atb = self._atb[kl[:, 1] + 1] - self._atb[kl[:, 0]]
+        bb = (self._bb[kl[:, 1] + 1] - self._bb[kl[:, 0]]).tolist()
         try:
             x = np.linalg.solve(ata, atb[..., None])[..., 0]
         except np.linalg.LinAlgError:
             return
-        self._solved.update(zip(todo, x, strict=True))
+        self._solved.update(zip(todo, zip(ata, atb, bb, x, strict=True), strict=True))
 
     def exact(self, k: int, l: int) -> FloatArray:
         """``[G, ...]`` of run ``k .. l`` by an orthogonal least-squares solve (the final
