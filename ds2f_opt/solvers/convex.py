@@ -22,12 +22,23 @@ special case.  Pieces named in ``clamps=`` are not penalised.
 Twist (positions only, ``problem.twist == "solve"``).  The couples are those of the elastic
 model with a twist angle ``ψ_j`` at every joint (:mod:`ds2f_opt.solvers.twist`), found in
 ``twist_passes`` stages (default 2): each stage solves the program with the couples at the
-previous stage's twist (the first at the twist of the well-fitting exact three-piece window
-fits on clean data, ``initial_twist="auto"``, else at zero twist) and ends with the twist
-refit on its support.  The twist moment of a rod changes only where a piece takes an external
-couple about its tangent; a contact force exerts none, so with ``axial_couples="clamps"`` (the
-default for positions-only input with known clamps) only the clamp pieces' slacks may have a
-tangential component, and the twist refit carries the twist moment through the contacts.
+previous stage's twist (the first, on clean data, at the twist of the svd method's exact twist
+solve of its undisturbed runs, ``initial_twist="auto"``, or of the well-fitting exact
+three-piece window fits, ``"windows"``; else at zero twist) and ends with the twist refit on
+its support.  On clean data (noise level below ``1e-4`` of the force scale) the lasso's
+support is cleaned up (step 4, one twist moment per run) before its one-piece undisturbed
+runs are merged into the sections beside them for the twist refit (which needs runs of two
+pieces).  Measured on the multicontact study's scenes (n <= 50, positions only, noise-free):
+without these two steps the support between two clamps (2.4 rad of twist, three contacts)
+had single undisturbed pieces that the merge joined into one section from clamp to clamp,
+and 11 of 340 contacts were missed with status ``ok``; with them all are found, at the same
+errors (tests/test_convex_dangling.py); noisy shapes are not affected (the same F1, recall
+and errors on experiments/convex_noise.py frames at σ = 0.1, 0.25 and 1 mm).
+
+The twist moment of a rod changes only where a piece takes an external couple about its
+tangent; a contact force exerts none, so with ``axial_couples="clamps"`` (the default for
+positions-only input with known clamps) only the clamp pieces' slacks may have a tangential
+component, and the twist refit carries the twist moment through the contacts.
 ``twist_in_program=True`` instead makes the joint twist moments ``τ_j`` unknowns of the
 program (rows ``+ P'_{i+1} τ_{i+1} + Q'_i τ_i``, the linearisation of the couples, cable:
 ``P' ≈ t^{j-1} ≈ -Q'``, DESIGN.md §4's ``g^i <- g^i - τ(t^i - t^{i-1})``), the convex twin of the
@@ -112,8 +123,9 @@ twist_method : {"exact", "linear"}
 twist_passes : int
     Positions only: stages of program + twist refit (default 2).
 initial_twist : {"auto", "windows", "zero"}
-    Positions only: the twist of the first stage (default "auto": the window fits when the
-    data are clean, zero on noisy shapes, where window fits give wild angles).
+    Positions only: the twist of the first stage (default "auto": the svd method's exact twist
+    solve when the data are clean, falling back to the window fits when it fails; zero on
+    noisy shapes, where window fits give wild angles; "windows": the window fits).
 twist_in_program : bool
     Positions only: joint twist moments as unknowns of the program (default False).
 axial_couples : {"auto", "clamps", "any"}
@@ -367,10 +379,12 @@ def _axial_pieces(problem: Problem, mode: str) -> np.ndarray:
     return out
 
 
-def _initial_twist(problem: Problem, jm: Any) -> FloatArray:
+def _initial_twist(problem: Problem, jm: Any, runs_solve: bool = True) -> FloatArray:
     """Twist angles (rad, (n-1,)) for the first positions-only stage.
 
-    The exact three-piece window fits (:func:`ds2f_opt.solvers.twist.exact_window_fit`); the
+    With ``runs_solve``: the svd method's exact twist solve (window fits, then all undisturbed
+    runs jointly, :mod:`ds2f_opt.solvers.twist`) when it succeeds.  Otherwise the exact
+    three-piece window fits (:func:`ds2f_opt.solvers.twist.exact_window_fit`); the
     windows that fit (residual within ``_CLEAN_WINDOW`` times the lower quartile) give the
     twist moment ``k_j ψ_j`` of their two inner joints, averaged per joint; joints without a
     clean window take the moment interpolated along the rod (it changes only at couples).
@@ -382,6 +396,12 @@ def _initial_twist(problem: Problem, jm: Any) -> FloatArray:
     n = problem.n
     if n < 5:
         return np.zeros(n - 1)
+    if runs_solve:
+        from . import svd
+
+        est = svd.solve(problem)
+        if est.success and est.twist_angles is not None:
+            return np.array(est.twist_angles, dtype=np.float64)
     fit = exact_window_fit(problem, 3, jm=jm)
     res = np.where(np.isfinite(fit.residuals), fit.residuals, np.inf)
     finite = res[np.isfinite(res)]
@@ -1623,7 +1643,7 @@ def _run(
             _window_sigma(zero) < _CLEAN_DATA * zero.force_scale
         )
         if use:
-            psi = _initial_twist(problem, zero.jm)
+            psi = _initial_twist(problem, zero.jm, settings.initial_twist == "auto")
     couples = problem.couples
     twist_angles = None
     runs: list[Run] = []
@@ -1648,6 +1668,12 @@ def _run(
         if settings.refit:
             b_fit, psi_fit = sys.b, sys.psi0
             if positions_only:
+                if settings.cleanup and sigma < _CLEAN_DATA * sys.force_scale:
+                    # Clean data: clean the lasso's support up before one-piece runs are
+                    # merged away (module docstring, "Twist").
+                    tdir0 = sys.a_next - sys.a_prev
+                    mask, drops = _cleanup(mask, _RunFitter(sys, sys.b, tdir0), sigma, clamps)
+                    diag["cleanup_drops"] = diag.get("cleanup_drops", 0) + drops
                 mask = _merge_short_runs(mask)
                 tf = _twist_refit(problem, sys, mask, sys.psi0, exact)
                 b_fit, psi_fit = tf.b, tf.angles
