@@ -517,9 +517,11 @@ def _estimate_kwargs(
             if truth is not None
             else (0.0, 0.0, -9.81)
         )
-    # After smoothing, the nodes no longer carry the raw noise σ: the window methods would set
-    # their thresholds from it and find nothing.  The fit method models the raw noise itself.
-    noise = args.noise if (args.smooth == "none" or args.method == "fit") else None
+    # After smoothing, the nodes no longer carry the raw noise σ: the window method would set
+    # its threshold from it and find nothing.  The convex method's noise rule is made for
+    # smoothed nodes (σ only floors its own estimate; measured on experiments/convex_noise.py
+    # frames at σ = 1 mm: F1 0.80 with it, 0.63 without), and the fit models the raw noise.
+    noise = args.noise if (args.smooth == "none" or args.method in ("fit", "convex")) else None
     kw: dict[str, Any] = {
         "method": args.method,
         "gravity": gravity,

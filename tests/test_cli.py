@@ -137,6 +137,30 @@ def test_resample_and_smooth_pipeline_runs(simulated: tuple[Path, Path, Path]) -
             assert {0, 23} & set(range(c["first_piece"], c["last_piece"] + 1)), c
 
 
+@pytest.mark.parametrize(("method", "passed"), [("svd", False), ("convex", True)])
+def test_noise_after_smoothing_goes_to_convex_not_svd(
+    simulated: tuple[Path, Path, Path], monkeypatch: pytest.MonkeyPatch, method: str, passed: bool
+) -> None:
+    """After --smooth the window method must not get the raw σ (its threshold would pass every
+    window); the convex method's noise rule is made for smoothed nodes and gets it."""
+    gt, _, noisy = simulated
+    seen: dict = {}
+    real = cli.estimate
+
+    def spy(rod, material, **kw):  # type: ignore[no-untyped-def]
+        seen.update(kw)
+        return real(rod, material, **kw)
+
+    monkeypatch.setattr(cli, "estimate", spy)
+    code, _ = _run(
+        ["estimate", str(noisy), "--units", "mm", "--truth", str(gt), "--method", method,
+         "--smooth", "bending", "--noise", str(SIGMA), "--json"]
+    )  # fmt: skip
+    assert code in (0, 1)
+    assert seen["method"] == method
+    assert seen["noise"] == (SIGMA if passed else None)
+
+
 def test_sequence_json_lines_and_plot(tmp_path: Path, simulated: tuple[Path, Path, Path]) -> None:
     gt, pts, _ = simulated
     nodes = dio.load_points(pts, units="mm")
