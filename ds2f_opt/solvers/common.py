@@ -188,13 +188,15 @@ def _merge_rounding_gaps(
     # when all exceed fmin, which is the rule, nothing can merge.
     if not runs:
         return runs
-    seq = np.array([before, *(r.force for r in runs), beyond])
-    d = seq[1:] - seq[:-1]
-    big = np.einsum("ij,ij->i", d, d) > fmin * fmin
+    seq = [before.tolist(), *(r.force.tolist() for r in runs), beyond.tolist()]
+    f2 = fmin * fmin
+    big = [
+        (a[0] - b[0]) ** 2 + (a[1] - b[1]) ** 2 + (a[2] - b[2]) ** 2 > f2 for a, b in pairwise(seq)
+    ]
     # The end gaps exist only where the first / last run stops short of the rod's end.
-    big[0] |= runs[0].first == 0
-    big[-1] |= runs[-1].last == n - 1
-    if bool(big.all()):
+    big[0] = big[0] or runs[0].first == 0
+    big[-1] = big[-1] or runs[-1].last == n - 1
+    if all(big):
         return runs
     clamps = set(problem.clamps)
     tol = fmin * float(rod.lengths.sum()) / n
@@ -381,6 +383,8 @@ def build_estimate(
     couples: FloatArray | None = None,
     rhs: FloatArray | None = None,
     end_nodes: tuple[bool, bool] = (False, False),
+    rounding: float | None = None,
+    run_eigen: tuple[FloatArray, FloatArray] | None = None,
     position: str | FloatArray = "zero_torque",
     status: Status | None = None,
     twist_angles: FloatArray | None = None,
@@ -411,6 +415,11 @@ def build_estimate(
         end piece and the boundary value (``-W`` before ``x_0``, ``0`` beyond ``x_n``) is
         reported as a force at that node (``at_node`` and ``at_end``, first and last piece the
         end piece).  Without it such a run is taken to hold the boundary value.
+    rounding : float, optional
+        :func:`rounding_force` of the problem when the solver has it (N).
+    run_eigen : (ndarray (R, 3), ndarray (R, 3, 3)), optional
+        ``numpy.linalg.eigh`` of each run's ``Σ [t]_×^T [t]_×`` when the solver has it (used
+        only when no runs are merged).
     position : {"zero_torque", "midpoint"} or ndarray, shape (m, 3)
         The paper's three modes: zero torque (solve the point on the section's line of
         action), midpoint (force at the arc-length midpoint, solve the couple) or given points
@@ -435,7 +444,9 @@ def build_estimate(
             raise RuntimeError(
                 f"overlapping undisturbed runs {a.first}-{a.last} and {b.first}-{b.last}"
             )
-    runs = _merge_rounding_gaps(problem, runs, rhs, rounding_force(problem))
+    n_runs = len(runs)
+    fmin = rounding_force(problem) if rounding is None else rounding
+    runs = _merge_rounding_gaps(problem, runs, rhs, fmin)
 
     if not runs:
         return Estimate(
@@ -478,9 +489,14 @@ def build_estimate(
     run_first = np.array([r.first for r in runs], dtype=np.intp)
     run_stop = np.array([r.last + 1 for r in runs], dtype=np.intp)
     run_res = (reduce_runs(np.maximum, res_norm, run_first, run_stop) / scale).tolist()
-    info = -reduce_runs(np.add, tangents[:, :, None] * tangents[:, None, :], run_first, run_stop)
-    info[:, _DIAG, _DIAG] += (run_stop - run_first)[:, None]
-    run_w, run_v = np.linalg.eigh(info)
+    if run_eigen is not None and len(runs) == n_runs:
+        run_w, run_v = run_eigen
+    else:
+        info = -reduce_runs(
+            np.add, tangents[:, :, None] * tangents[:, None, :], run_first, run_stop
+        )
+        info[:, _DIAG, _DIAG] += (run_stop - run_first)[:, None]
+        run_w, run_v = np.linalg.eigh(info)
     run_cond = np.sqrt(np.maximum(run_w[:, 0], 0.0) / np.maximum(run_w[:, -1], 1e-300)).tolist()
     # Forces beyond disturbed pieces: the following run's force.
     for s, e, _, after in spans:
@@ -556,13 +572,10 @@ def build_estimate(
         else:  # tangents cancel: the first piece's
             tangent = tangents[min(max(s - 1 if e < s else s, 0), n - 1)].tolist()
         ra, rb = bounding[i]
-        weak_all.append(
-            min(
-                _tangential_ratio(w_l[ra], v_l[ra], tangent),
-                _tangential_ratio(w_l[rb], v_l[rb], tangent),
-            )
-            < TANGENTIAL_WEAK_RATIO
-        )
+        ratio = _tangential_ratio(w_l[ra], v_l[ra], tangent)
+        if rb != ra:
+            ratio = min(ratio, _tangential_ratio(w_l[rb], v_l[rb], tangent))
+        weak_all.append(ratio < TANGENTIAL_WEAK_RATIO)
         vectors.append([point, f, torque, tangent])
 
     # One read-only block holds every contact's vectors (Contact keeps read-only views).

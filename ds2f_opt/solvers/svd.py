@@ -111,6 +111,7 @@ max_iter : int
 from __future__ import annotations
 
 import math
+import re
 from typing import Any
 
 import numpy as np
@@ -183,6 +184,12 @@ def _positive(name: str, value: Any, *, upper: float | None = None) -> float:
 
 
 def _options(options: dict[str, Any]) -> dict[str, Any]:
+    if not options:
+        return dict(_VALID_DEFAULTS)
+    return _validated(options)
+
+
+def _validated(options: dict[str, Any]) -> dict[str, Any]:
     check_options("svd", options, OPTIONS)
     o = {**_DEFAULTS, **options}
     for name in ("tol_c2", "tol_c3"):
@@ -206,6 +213,10 @@ def _options(options: dict[str, Any]) -> dict[str, Any]:
         raise ValueError(f"max_iter must be a positive integer, got {mi!r}")
     o["pin_ends"] = bool(o["pin_ends"])
     return o
+
+
+#: The defaults, validated once (a call without options copies them).
+_VALID_DEFAULTS: dict[str, Any] = _validated({})
 
 
 class _Geometry:
@@ -317,10 +328,16 @@ def _condition_a(
 
 
 def _threshold(
-    residuals: FloatArray, scale: float, problem: Problem, o: dict[str, Any], dof: int
+    residuals: FloatArray,
+    scale: float,
+    problem: Problem,
+    o: dict[str, Any],
+    dof: int,
+    fmin: float,
 ) -> tuple[FloatArray, str]:
     """Per-window detection thresholds on the window residuals (N·m), and the rule that set
-    most of them ("absolute", "floor", "local" or "noise"); see the module docstring."""
+    most of them ("absolute", "floor", "local" or "noise"); see the module docstring.
+    ``fmin``: :func:`~ds2f_opt.solvers.common.rounding_force` of the problem (N)."""
     nw = residuals.size
     if o["tol_c3"] is not None:
         return np.full(nw, float(o["tol_c3"])), "absolute"
@@ -328,7 +345,7 @@ def _threshold(
     floor = o["tol_floor"] * scale
     # Never below rounding (a straight, unloaded rod has S itself at rounding level).
     lbar = float(problem.rod.lengths.sum()) / problem.n
-    floor = max(floor, rounding_force(problem) * lbar)
+    floor = max(floor, fmin * lbar)
     if nw < MIN_ADAPTIVE_WINDOWS:
         # Too few windows for some to be undisturbed (a 4-piece rod with a contact has none).
         local = np.zeros(nw)
@@ -383,13 +400,9 @@ def classify_windows(passing: np.ndarray, n: int, size: int = WINDOW) -> list[tu
     list of (first, last)
         Inclusive, increasing, non-overlapping piece ranges.
     """
-    idx = np.flatnonzero(passing)
-    if idx.size == 0:
-        return []
-    breaks = np.flatnonzero(np.diff(idx) > 1)
-    starts = np.concatenate([[idx[0]], idx[breaks + 1]])
-    ends = np.concatenate([idx[breaks], [idx[-1]]])
-    runs = [[int(a), int(b) + size - 1] for a, b in zip(starts, ends, strict=True)]
+    # Chains of passing windows: runs of 1-bytes in the mask's bytes.
+    chains = re.finditer(b"\x01+", np.ascontiguousarray(passing, dtype=np.bool_).tobytes())
+    runs = [[m.start(), m.end() - 1 + size - 1] for m in chains]
     for k in range(len(runs) - 1):
         left, right = runs[k], runs[k + 1]
         if right[0] <= left[1]:
@@ -416,9 +429,10 @@ def _run_normal_equations(
 
 def _parallel_runs(
     geo: _Geometry, runs: list[tuple[int, int]], pc: float | None, h: FloatArray
-) -> tuple[np.ndarray, float]:
-    """Straight runs (their force along the tangent undetermined) and the relative eigenvalue
-    of ``Σ [t]_×ᵀ [t]_×`` below which their rank-deficient solve drops a direction.
+) -> tuple[np.ndarray, float, tuple[FloatArray, FloatArray] | None]:
+    """Straight runs (their force along the tangent undetermined), the relative eigenvalue of
+    ``Σ [t]_×ᵀ [t]_×`` below which their rank-deficient solve drops a direction, and the
+    eigen-decomposition of ``h`` when it was computed (for ``build_estimate``).
 
     ``pc``: the paper's parallel test on consecutive pieces; ``None``: conditioning below
     :data:`~ds2f_opt.solvers.common.UNOBSERVABLE_CONDITIONING`, from the runs' normal
@@ -429,10 +443,10 @@ def _parallel_runs(
         out = np.zeros(len(runs), dtype=bool)
         for k, (a, b) in enumerate(runs):
             out[k] = bool(par[a:b].all()) if b > a else True
-        return out, 1.0 - pc**2
-    w = np.linalg.eigvalsh(h)
+        return out, 1.0 - pc**2, None
+    w, v = np.linalg.eigh(h)
     cut = UNOBSERVABLE_CONDITIONING**2
-    return w[:, 0] < cut * np.maximum(w[:, -1], 1e-300), cut
+    return w[:, 0] < cut * np.maximum(w[:, -1], 1e-300), cut, (w, v)
 
 
 def _pooled_forces(
@@ -590,7 +604,8 @@ def solve(problem: Problem, **options: Any) -> Estimate:
         wres = np.sqrt(np.einsum("wkc,wkc->w", rows, rows))
         dof = 3 * WINDOW - 3
 
-    tol, source = _threshold(wres, scale, problem, o, dof)
+    fmin = rounding_force(problem)
+    tol, source = _threshold(wres, scale, problem, o, dof, fmin)
     passing = wres <= tol
     if o["tol_c2"] is not None:
         assert rows is not None
@@ -629,7 +644,7 @@ def solve(problem: Problem, **options: Any) -> Estimate:
     angles = None
     status = Status(True, "ok", "")
     normal = _run_normal_equations(geo, runs)
-    parallel, rank_cut = _parallel_runs(geo, runs, pc, normal[0])
+    parallel, rank_cut, run_eigen = _parallel_runs(geo, runs, pc, normal[0])
     # Ends whose run is pinned (G = -W, G = 0), and ends with a load at the end node.
     end_loads = (False, False)
     if solve_twist:
@@ -725,6 +740,8 @@ def solve(problem: Problem, **options: Any) -> Estimate:
         couples=couples,
         rhs=geo.rhs if couples is None else None,
         end_nodes=end_loads,
+        rounding=fmin,
+        run_eigen=run_eigen,
         position=o["position"],
         status=status,
         twist_angles=angles,
