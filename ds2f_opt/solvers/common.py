@@ -33,6 +33,8 @@ __all__ = [
     "reduce_runs",
     "rounding_force",
     "run_conditioning",
+    "run_information",
+    "run_residual",
     "runs_from_mask",
     "unobservable_runs",
 ]
@@ -91,21 +93,35 @@ def run_conditioning(
     t = t / np.linalg.norm(t, axis=1, keepdims=True)
     info = t.shape[0] * np.eye(3) - t.T @ t  # Σ [t]_×^T [t]_×
     w, v = np.linalg.eigh(info)
-    return _conditioning_from_eig(w, v, direction)
-
-
-def _conditioning_from_eig(w: FloatArray, v: FloatArray, direction: FloatArray | None) -> float:
-    """:func:`run_conditioning` from the eigen-decomposition of a run's ``Σ [t]_×^T [t]_×``."""
-    wmax = max(float(w[-1]), 1e-300)
     if direction is None:
-        return float(np.sqrt(max(w[0], 0.0) / wmax))
+        return float(np.sqrt(max(w[0], 0.0) / max(float(w[-1]), 1e-300)))
     u = np.asarray(direction, dtype=np.float64)
-    u = u / np.linalg.norm(u)
-    proj = (v.T @ u) ** 2
-    if w[0] <= 1e-14 * wmax and proj[0] > 1e-12:
-        return 0.0
-    inv = float(np.sum(proj / np.maximum(w, 1e-300)))
-    return float(1.0 / np.sqrt(inv * wmax))
+    return _tangential_ratio(w.tolist(), v.tolist(), (u / np.linalg.norm(u)).tolist())
+
+
+def run_information(outer: FloatArray, first: np.ndarray, stop: np.ndarray) -> FloatArray:
+    """``Σ [t^i]_×^T [t^i]_× = Σ (I - t^i t^iᵀ)`` over each run ``first_k .. stop_k - 1``.
+
+    Parameters
+    ----------
+    outer : ndarray, shape (n, 3, 3)
+        ``t^i t^iᵀ`` of every piece.
+    first, stop : ndarray of int, shape (R,)
+        Runs (non-empty, increasing, disjoint; ``stop`` exclusive).
+
+    Returns
+    -------
+    ndarray, shape (R, 3, 3)
+    """
+    info = -reduce_runs(np.add, outer, first, stop)
+    info[:, _DIAG, _DIAG] += (stop - first)[:, None]
+    return info
+
+
+def run_residual(rod: Rod, first: int, last: int, force: FloatArray, rhs: FloatArray) -> float:
+    """Largest piece residual ``|e^i × G - g^i|`` (N·m) of pieces ``first .. last`` for ``G``."""
+    res = cross(rod.edges[first : last + 1], force) - rhs[first : last + 1]
+    return math.sqrt(float(np.einsum("ij,ij->i", res, res).max()))
 
 
 def unobservable_runs(
@@ -208,8 +224,7 @@ def _merge_rounding_gaps(
             return False
         if last < first:
             return True
-        res = cross(rod.edges[first : last + 1], g_after) - rhs[first : last + 1]
-        return float(np.linalg.norm(res, axis=1).max()) <= tol
+        return run_residual(rod, first, last, g_after, rhs) <= tol
 
     out: list[Run] = []
     for r in runs:
@@ -306,7 +321,9 @@ def _nearest_on_polyline_to_line(nodes: list[Vec3], a: Vec3, u: Vec3) -> Vec3:
 
 
 def _tangential_ratio(w: list[float], v: list[list[float]], u: Vec3) -> float:
-    """:func:`_conditioning_from_eig` for a unit direction ``u``, on plain floats."""
+    """Conditioning of a run along the unit direction ``u`` (:func:`run_conditioning`), from
+    the eigenvalues ``w`` (increasing) and eigenvectors (columns of ``v``) of its
+    ``Σ [t]_×^T [t]_×``: ``1 / sqrt(u^T (A^T A)^{-1} u) / σ_max``, 0 when singular along ``u``."""
     wmax = max(w[2], 1e-300)
     proj = [(v[0][k] * u[0] + v[1][k] * u[1] + v[2][k] * u[2]) ** 2 for k in range(3)]
     if w[0] <= 1e-14 * wmax and proj[0] > 1e-12:
@@ -467,7 +484,7 @@ def build_estimate(
     nr = len(runs)
     # Rows of `table`: the runs' forces, then G^{-1} = -W before the first node and G = 0
     # beyond the last.
-    table = np.array([*(r.force for r in runs), -weights.sum(axis=0), np.zeros(3)])
+    table = np.array([*(r.force for r in runs), *boundary_forces(weights)])
     # Sections: (first, last, row of G before, row of G after); last = first - 1 for a jump
     # at a node between adjacent runs.
     spans = [(r.last + 1, q.first - 1, k, k + 1) for k, (r, q) in enumerate(pairwise(runs))]
@@ -492,11 +509,8 @@ def build_estimate(
     if run_eigen is not None and len(runs) == n_runs:
         run_w, run_v = run_eigen
     else:
-        info = -reduce_runs(
-            np.add, tangents[:, :, None] * tangents[:, None, :], run_first, run_stop
-        )
-        info[:, _DIAG, _DIAG] += (run_stop - run_first)[:, None]
-        run_w, run_v = np.linalg.eigh(info)
+        outer = tangents[:, :, None] * tangents[:, None, :]
+        run_w, run_v = np.linalg.eigh(run_information(outer, run_first, run_stop))
     run_cond = np.sqrt(np.maximum(run_w[:, 0], 0.0) / np.maximum(run_w[:, -1], 1e-300)).tolist()
     # Forces beyond disturbed pieces: the following run's force.
     for s, e, _, after in spans:

@@ -1667,19 +1667,18 @@ def _run(
         runs = []
         if settings.refit:
             b_fit, psi_fit = sys.b, sys.psi0
+            tdir = (sys.a_next - sys.a_prev) if positions_only else None
             if positions_only:
                 if settings.cleanup and sigma < _CLEAN_DATA * sys.force_scale:
                     # Clean data: clean the lasso's support up before one-piece runs are
                     # merged away (module docstring, "Twist").
-                    tdir0 = sys.a_next - sys.a_prev
-                    mask, drops = _cleanup(mask, _RunFitter(sys, sys.b, tdir0), sigma, clamps)
+                    mask, drops = _cleanup(mask, _RunFitter(sys, sys.b, tdir), sigma, clamps)
                     diag["cleanup_drops"] = diag.get("cleanup_drops", 0) + drops
                 mask = _merge_short_runs(mask)
                 tf = _twist_refit(problem, sys, mask, sys.psi0, exact)
                 b_fit, psi_fit = tf.b, tf.angles
             fitter = None
             if settings.cleanup:
-                tdir = (sys.a_next - sys.a_prev) if positions_only else None
                 fitter = _RunFitter(sys, b_fit, tdir)
                 mask, drops = _cleanup(mask, fitter, sigma, clamps)
                 diag["cleanup_drops"] = diag.get("cleanup_drops", 0) + drops

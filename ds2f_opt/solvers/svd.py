@@ -117,7 +117,7 @@ from typing import Any
 import numpy as np
 
 from ..estimate import Problem
-from ..mechanics import cross, folded_rhs
+from ..mechanics import boundary_forces, cross, folded_rhs
 from ..results import Estimate, Status
 from ..rod import FloatArray
 from . import twist as tw
@@ -129,6 +129,8 @@ from .common import (
     position_mode,
     reduce_runs,
     rounding_force,
+    run_information,
+    run_residual,
 )
 
 __all__ = ["OPTIONS", "classify_windows", "solve", "window_fit"]
@@ -422,8 +424,7 @@ def _run_normal_equations(
     first = np.array([a for a, _ in runs], dtype=np.intp)
     stop = np.array([b + 1 for _, b in runs], dtype=np.intp)
     counts = (stop - first).astype(np.float64)
-    h = -reduce_runs(np.add, geo.outer, first, stop)
-    h[:, _DIAG, _DIAG] += counts[:, None]
+    h = run_information(geo.outer, first, stop)
     return h, reduce_runs(np.add, geo.bvec, first, stop), counts
 
 
@@ -492,21 +493,13 @@ def _pin(
         if b == n - 1 and ends[1]:
             out[k] = 0.0
         elif a == 0 and ends[0]:
-            out[k] = -problem.weights.sum(axis=0)
+            out[k] = boundary_forces(problem.weights)[0]
     return out
 
 
 #: A pinned end run carries a load at its end node when the pinned value misfits it this many
 #: times worse than its own fitted force (and above the detection threshold).
 END_LOAD_RATIO = 10.0
-
-
-def _worst_residual(
-    problem: Problem, first: int, last: int, force: FloatArray, rhs: FloatArray
-) -> float:
-    """Largest piece residual ``|e^i × G - g^i|`` (N·m) of a run for the force ``G``."""
-    res = cross(problem.rod.edges[first : last + 1], force) - rhs[first : last + 1]
-    return math.sqrt(float(np.einsum("ij,ij->i", res, res).max()))
 
 
 def _end_load_candidates(
@@ -533,7 +526,7 @@ def _end_load_candidates(
     for k, (a, b) in enumerate(runs):
         if (a == 0) == (b == n - 1) or parallel[k]:  # not an end run, the whole rod, straight
             continue
-        worst = _worst_residual(problem, a, b, pinned[k], rhs)
+        worst = run_residual(problem.rod, a, b, pinned[k], rhs)
         lo = min(a, nw - 1)
         hi = min(max(b - WINDOW + 1, lo), nw - 1)
         if worst > float(tol[lo : hi + 1].max()):
@@ -681,7 +674,7 @@ def solve(problem: Problem, **options: Any) -> Estimate:
                 trial[end] = True
                 alt = twist_solution((not trial[0], not trial[1]))
                 a, b = runs[k]
-                own = _worst_residual(problem, a, b, alt.forces[k], problem.rhs_for(alt.couples))
+                own = run_residual(problem.rod, a, b, alt.forces[k], problem.rhs_for(alt.couples))
                 if worst > END_LOAD_RATIO * own:
                     loaded, sol = trial, alt
             end_loads = (loaded[0], loaded[1])
@@ -711,7 +704,7 @@ def solve(problem: Problem, **options: Any) -> Estimate:
                 problem, runs, pinned, geo.rhs, tol, parallel
             ):
                 a, b = runs[k]
-                if worst > END_LOAD_RATIO * _worst_residual(problem, a, b, forces[k], geo.rhs):
+                if worst > END_LOAD_RATIO * run_residual(problem.rod, a, b, forces[k], geo.rhs):
                     loaded[end] = True
             end_loads = (loaded[0], loaded[1])
     pins = (o["pin_ends"] and not end_loads[0], o["pin_ends"] and not end_loads[1])

@@ -48,7 +48,7 @@ import numpy as np
 from scipy.linalg import get_lapack_funcs
 
 from ..estimate import Problem
-from ..mechanics import cross, weight_beyond
+from ..mechanics import boundary_forces, cross, weight_beyond
 from ..rod import FloatArray
 
 __all__ = [
@@ -579,7 +579,7 @@ def _pins(
             pinned[k] = True
         elif a == 0 and pin_first:
             pinned[k] = True
-            values[k] = -problem.weights.sum(axis=0)
+            values[k] = boundary_forces(problem.weights)[0]
     return pinned, values
 
 
