@@ -42,6 +42,7 @@ import time
 from collections.abc import Callable
 
 import numpy as np
+from bench_common import worst_load_error
 
 import ds2f_opt as ds
 from ds2f_opt import forward as fw
@@ -91,20 +92,6 @@ def mujoco_clamped(scales: list[float]) -> tuple[list[Frame], ds.Material, np.nd
     return frames, gt.material, np.asarray(gt.gravity), [12, 18]
 
 
-def worst_error(est: ds.Estimate, pieces: list[int], forces: np.ndarray) -> float:
-    """Largest relative force error over the loads (inf if a load is missed or spurious)."""
-    ext = est.external_contacts
-    if not est.success or len(ext) != len(pieces):
-        return float("inf")
-    worst = 0.0
-    for p, f in zip(pieces, forces, strict=True):
-        hit = [c for c in ext if c.first_piece <= p <= c.last_piece]
-        if len(hit) != 1:
-            return float("inf")
-        worst = max(worst, float(np.linalg.norm(hit[0].force - f) / np.linalg.norm(f)))
-    return worst
-
-
 def stream(
     make: Callable[[], Callable[[ds.Rod], ds.Estimate]],
     frames: list[Frame],
@@ -118,7 +105,7 @@ def stream(
     est = run(frames[0][0])
     first = time.perf_counter() - t0
     times, solver = [], []
-    worst = worst_error(est, pieces, frames[0][1])
+    worst = worst_load_error(est, pieces, frames[0][1], require_success=True)
     start = time.perf_counter()
     for _ in range(repeats):
         for rod, forces in frames:
@@ -126,7 +113,7 @@ def stream(
             est = run(rod)
             times.append(time.perf_counter() - t0)
             solver.append(est.diagnostics.get("solve_time_s", float("nan")))
-            worst = max(worst, worst_error(est, pieces, forces))
+            worst = max(worst, worst_load_error(est, pieces, forces, require_success=True))
         if time.perf_counter() - start > budget and len(times) >= 3:
             break
     return first, float(np.median(times)), float(np.min(times)), float(np.median(solver)), worst

@@ -31,6 +31,7 @@ import time
 from collections.abc import Callable
 
 import numpy as np
+from bench_common import worst_load_error
 
 import ds2f_opt as ds
 from ds2f_opt import forward as fw
@@ -76,20 +77,6 @@ def mujoco_clamped() -> tuple[ds.Rod, ds.Material, np.ndarray, list[int], np.nda
     return gt.rod(), gt.material, np.asarray(gt.gravity), [12, 18], gt.load_forces
 
 
-def found(est: ds.Estimate, pieces: list[int], forces: np.ndarray) -> float:
-    """Largest relative force error over the loads (inf if a load is missed or spurious)."""
-    ext = est.external_contacts
-    if len(ext) != len(pieces):
-        return float("inf")
-    worst = 0.0
-    for p, f in zip(pieces, forces, strict=True):
-        hit = [c for c in ext if c.first_piece <= p <= c.last_piece]
-        if len(hit) != 1:
-            return float("inf")
-        worst = max(worst, float(np.linalg.norm(hit[0].force - f) / np.linalg.norm(f)))
-    return worst
-
-
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="n = 32 and 100 only, fewer repeats")
@@ -125,7 +112,7 @@ def main() -> None:
             t_solve = median_time(lambda prob=prob: svd.solve(prob), n_rep)
             it = est.diagnostics.get("window_iterations", "")
             it = f"{it}+{est.diagnostics.get('twist_iterations', '')}" if it != "" else "-"
-            err = found(est, pieces, forces)
+            err = worst_load_error(est, pieces, forces)
             print(
                 f"{name:16s} {n:5d} {label:10s} {t_est[0] * 1e3:9.3f} ({t_est[1] * 1e3:6.3f})"
                 f" {t_solve[0] * 1e3:8.3f} ({t_solve[1] * 1e3:6.3f}) {it:>6s} {err:12.2e}"
