@@ -19,11 +19,13 @@ before the first node, ``W`` the rod's total weight.
 
 from __future__ import annotations
 
+import math
 from typing import Literal
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from ._jit import kernel
 from .rod import MAX_MAGNITUDE, FloatArray, Material, Rod, _as_float_array
 
 __all__ = [
@@ -85,41 +87,50 @@ def cross(a: ArrayLike, b: ArrayLike) -> NDArray[np.float64]:
     return out
 
 
-_ROT_I = np.array([2, 0, 1])
-_ROT_J = np.array([1, 2, 0])
-
-
-def _rotvec_from_matrix(r: FloatArray) -> FloatArray:
-    """Rotation vectors of rotation matrices (m, 3, 3), angle in [0, π] (as scipy's as_rotvec).
+@kernel
+def _joint_rotvecs(frames: FloatArray) -> FloatArray:
+    """Rotation vectors ``Log(R_{j-1}^T R_j)`` (n-1, 3) of frames (n, 3, 3), angle in [0, π].
 
     For angles up to π/2 (``1 + tr`` the largest pivot, the rule for the joints of a rod):
     ``R - Rᵀ = 2 sin θ [a]_×`` gives ``v = 2 sin θ a`` and ``θ = atan2(|v|, tr - 1)``, so
     ``ω = θ v / |v|`` (``atan2`` is exact for small ``|v|``; ``ω = 0`` for ``v = 0``).  Larger
     angles: the unit quaternion by Shepperd's method (the largest of ``1 + 2 r_kk - tr`` as
-    pivot), ``w >= 0``, then ``θ = 2 atan2(|q_v|, w)``.
+    pivot), ``w >= 0``, then ``θ = 2 atan2(|q_v|, w)`` (as scipy's ``as_rotvec``).
     """
-    v = r[:, _ROT_I, _ROT_J] - r[:, _ROT_J, _ROT_I]  # (r21 - r12, r02 - r20, r10 - r01)
-    diag = np.einsum("nii->ni", r)
-    tr = diag.sum(axis=1)
-    s = np.sqrt(np.einsum("ij,ij->i", v, v))
-    ratio = np.divide(np.arctan2(s, tr - 1.0), s, out=np.full_like(s, 0.5), where=s > 0)
-    out = v * ratio[:, None]
-    other = diag.max(axis=1) > tr  # a diagonal pivot is better conditioned (angle > π/2)
-    if np.any(other):
-        ro, d, t_o = r[other], diag[other], tr[other]
-        k = np.argmax(d, axis=1)
-        i, j, l = k, (k + 1) % 3, (k + 2) % 3
-        rows = np.arange(ro.shape[0])
-        q = np.empty((ro.shape[0], 4))  # x, y, z, w
-        q[rows, i] = 1.0 + 2.0 * d[rows, k] - t_o
-        q[rows, j] = ro[rows, j, i] + ro[rows, i, j]
-        q[rows, l] = ro[rows, l, i] + ro[rows, i, l]
-        q[:, 3] = ro[rows, l, j] - ro[rows, j, l]
-        q /= np.linalg.norm(q, axis=1, keepdims=True)
-        q *= np.where(q[:, 3] < 0, -1.0, 1.0)[:, None]
-        qv, w = q[:, :3], q[:, 3]
-        sq = np.sqrt(np.einsum("ij,ij->i", qv, qv))  # > 1/√2 here: no small-angle series
-        out[other] = qv * (2.0 * np.arctan2(sq, w) / sq)[:, None]
+    m = frames.shape[0] - 1
+    out = np.empty((m, 3))
+    r = np.empty((3, 3))
+    q = np.empty(4)
+    for j in range(m):
+        a, b = frames[j], frames[j + 1]
+        for i in range(3):
+            for k in range(3):
+                r[i, k] = a[0, i] * b[0, k] + a[1, i] * b[1, k] + a[2, i] * b[2, k]
+        tr = r[0, 0] + r[1, 1] + r[2, 2]
+        big = 0
+        if r[1, 1] > r[big, big]:
+            big = 1
+        if r[2, 2] > r[big, big]:
+            big = 2
+        if r[big, big] <= tr:
+            v0, v1, v2 = r[2, 1] - r[1, 2], r[0, 2] - r[2, 0], r[1, 0] - r[0, 1]
+            s = math.sqrt(v0 * v0 + v1 * v1 + v2 * v2)
+            ratio = math.atan2(s, tr - 1.0) / s if s > 0 else 0.5
+            out[j, 0], out[j, 1], out[j, 2] = v0 * ratio, v1 * ratio, v2 * ratio
+        else:  # a diagonal pivot is better conditioned (angle > π/2)
+            i, k, l = big, (big + 1) % 3, (big + 2) % 3
+            q[i] = 1.0 + 2.0 * r[i, i] - tr
+            q[k] = r[k, i] + r[i, k]
+            q[l] = r[l, i] + r[i, l]
+            q[3] = r[l, k] - r[k, l]
+            qn = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
+            if q[3] < 0:
+                qn = -qn
+            for c in range(4):
+                q[c] /= qn
+            sq = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2])  # > 1/√2 here
+            ratio = 2.0 * math.atan2(sq, q[3]) / sq
+            out[j, 0], out[j, 1], out[j, 2] = q[0] * ratio, q[1] * ratio, q[2] * ratio
     return out
 
 
@@ -135,20 +146,37 @@ def joint_rotation_vectors(frames: FloatArray) -> FloatArray:
     ndarray, shape (n-1, 3)
         Component 0 is twist, components 1 and 2 bending (rad), angle wrapped to ``(-π, π]``.
     """
-    rel = np.einsum("nki,nkj->nij", frames[:-1], frames[1:])
-    return _rotvec_from_matrix(rel)
+    return _joint_rotvecs(np.ascontiguousarray(frames, dtype=np.float64))
+
+
+@kernel
+def _couples_from_rotvecs(
+    frames: FloatArray, omega: FloatArray, lengths: FloatArray, twist: float, bend: float
+) -> FloatArray:
+    """Cable couples ``c`` (n, 3): the joint moments ``R_{j-1} (K ω_j / l_{j-1})`` (world),
+    ``+`` on piece ``j-1`` and ``-`` on piece ``j``."""
+    n = frames.shape[0]
+    c = np.zeros((n, 3))
+    for j in range(n - 1):
+        inv = 1.0 / lengths[j]
+        l0, l1, l2 = twist * omega[j, 0] * inv, bend * omega[j, 1] * inv, bend * omega[j, 2] * inv
+        f = frames[j]
+        for k in range(3):
+            m = f[k, 0] * l0 + f[k, 1] * l1 + f[k, 2] * l2
+            c[j, k] += m
+            c[j + 1, k] -= m
+    return c
 
 
 def _cable_couples(rod: Rod, material: Material) -> FloatArray:
     """MuJoCo cable-plugin couples (straight rest shape), DESIGN.md section 3."""
-    omega = joint_rotation_vectors(rod.frames)
-    stiff = np.array([material.twist_stiffness, material.bend_stiffness, material.bend_stiffness])
-    local = omega * stiff / rod.lengths[:-1, None]
-    m = np.einsum("nij,nj->ni", rod.frames[:-1], local)  # world moment at joints 1..n-1
-    c = np.zeros((rod.n, 3))
-    c[:-1] += m
-    c[1:] -= m
-    return c
+    return _couples_from_rotvecs(
+        rod.frames,
+        joint_rotation_vectors(rod.frames),
+        rod.lengths,
+        float(material.twist_stiffness),
+        float(material.bend_stiffness),
+    )
 
 
 def _curvature_binormals(edges: FloatArray) -> tuple[FloatArray, FloatArray]:
@@ -290,7 +318,26 @@ def folded_rhs(rod: Rod, couples: FloatArray, weights: FloatArray) -> FloatArray
     ndarray, shape (n, 3)
         N·m.
     """
-    return -couples - cross(rod.edges, weight_beyond(weights) + 0.5 * weights)
+    return _folded_rhs(rod.edges, np.asarray(couples, np.float64), np.asarray(weights, np.float64))
+
+
+@kernel
+def _folded_rhs(edges: FloatArray, couples: FloatArray, weights: FloatArray) -> FloatArray:
+    n = edges.shape[0]
+    out = np.empty((n, 3))
+    b0 = b1 = b2 = 0.0  # Σ_{j>i} w_j
+    for i in range(n - 1, -1, -1):
+        a0 = b0 + 0.5 * weights[i, 0]
+        a1 = b1 + 0.5 * weights[i, 1]
+        a2 = b2 + 0.5 * weights[i, 2]
+        e0, e1, e2 = edges[i, 0], edges[i, 1], edges[i, 2]
+        out[i, 0] = -couples[i, 0] - (e1 * a2 - e2 * a1)
+        out[i, 1] = -couples[i, 1] - (e2 * a0 - e0 * a2)
+        out[i, 2] = -couples[i, 2] - (e0 * a1 - e1 * a0)
+        b0 += weights[i, 0]
+        b1 += weights[i, 1]
+        b2 += weights[i, 2]
+    return out
 
 
 def balance_residual(rod: Rod, internal_forces: FloatArray, rhs: FloatArray) -> FloatArray:

@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike
 
+from .._jit import kernel
 from ..estimate import Problem
 from ..mechanics import balance_residual, boundary_forces, cross
 from ..results import Contact, Estimate, Status
@@ -35,6 +36,7 @@ __all__ = [
     "run_conditioning",
     "run_information",
     "run_residual",
+    "run_sums",
     "runs_from_mask",
     "unobservable_runs",
 ]
@@ -47,6 +49,7 @@ TANGENTIAL_WEAK_RATIO = 0.1
 #: the force along it is not determined by the shape.
 UNOBSERVABLE_CONDITIONING = 1e-6
 _DIAG = np.arange(3)
+EPS = float(np.finfo(np.float64).eps)
 
 
 @dataclass(frozen=True)
@@ -90,38 +93,133 @@ def run_conditioning(
     singular along ``u``).
     """
     t = edges[first : last + 1]
-    t = t / np.linalg.norm(t, axis=1, keepdims=True)
-    info = t.shape[0] * np.eye(3) - t.T @ t  # Σ [t]_×^T [t]_×
-    w, v = np.linalg.eigh(info)
+    t = np.ascontiguousarray(t / np.linalg.norm(t, axis=1, keepdims=True))
+    _, _, ws, vs = run_sums(t, t, np.array([0]), np.array([t.shape[0]]))
+    w, v = ws[0], vs[0]
     if direction is None:
         return float(np.sqrt(max(w[0], 0.0) / max(float(w[-1]), 1e-300)))
     u = np.asarray(direction, dtype=np.float64)
     return _tangential_ratio(w.tolist(), v.tolist(), (u / np.linalg.norm(u)).tolist())
 
 
-def run_information(outer: FloatArray, first: np.ndarray, stop: np.ndarray) -> FloatArray:
+def run_information(tangents: FloatArray, first: np.ndarray, stop: np.ndarray) -> FloatArray:
     """``Σ [t^i]_×^T [t^i]_× = Σ (I - t^i t^iᵀ)`` over each run ``first_k .. stop_k - 1``.
 
     Parameters
     ----------
-    outer : ndarray, shape (n, 3, 3)
-        ``t^i t^iᵀ`` of every piece.
+    tangents : ndarray, shape (n, 3)
+        Unit tangents ``t^i``.
     first, stop : ndarray of int, shape (R,)
-        Runs (non-empty, increasing, disjoint; ``stop`` exclusive).
+        Runs (``stop`` exclusive).
 
     Returns
     -------
     ndarray, shape (R, 3, 3)
     """
-    info = -reduce_runs(np.add, outer, first, stop)
-    info[:, _DIAG, _DIAG] += (stop - first)[:, None]
-    return info
+    return run_sums(tangents, tangents, first, stop)[0]
+
+
+def run_sums(
+    tangents: FloatArray, values: FloatArray, first: np.ndarray, stop: np.ndarray
+) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+    """:func:`run_information` of each run, its eigen-decomposition, and the sums of
+    ``values`` (n, 3) over each run.
+
+    Returns
+    -------
+    info : ndarray, shape (R, 3, 3)
+    sums : ndarray, shape (R, 3)
+    eigenvalues : ndarray, shape (R, 3)
+        Increasing.
+    eigenvectors : ndarray, shape (R, 3, 3)
+        Orthonormal columns, ``info = V diag(λ) Vᵀ`` (as ``numpy.linalg.eigh``).
+    """
+    return _run_sums(
+        tangents,
+        values,
+        np.asarray(first, dtype=np.intp),
+        np.asarray(stop, dtype=np.intp),
+    )
+
+
+@kernel
+def _run_sums(
+    tangents: FloatArray, values: FloatArray, first: np.ndarray, stop: np.ndarray
+) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+    nr = first.size
+    info = np.zeros((nr, 3, 3))
+    sums = np.zeros((nr, 3))
+    eigval = np.empty((nr, 3))
+    eigvec = np.empty((nr, 3, 3))
+    a = np.empty((3, 3))
+    v = np.empty((3, 3))
+    for r in range(nr):
+        for i in range(first[r], stop[r]):
+            for p in range(3):
+                sums[r, p] += values[i, p]
+                for q in range(3):
+                    info[r, p, q] -= tangents[i, p] * tangents[i, q]
+        for p in range(3):
+            info[r, p, p] += stop[r] - first[r]
+        # Cyclic Jacobi rotations: accurate eigenvectors also for the (nearly) equal
+        # eigenvalues of a straight run, λ = (≈0, m, m).
+        for p in range(3):
+            for q in range(3):
+                a[p, q] = info[r, p, q]
+                v[p, q] = 1.0 if p == q else 0.0
+        for _ in range(60):
+            off = a[0, 1] ** 2 + a[0, 2] ** 2 + a[1, 2] ** 2
+            diag = a[0, 0] ** 2 + a[1, 1] ** 2 + a[2, 2] ** 2
+            if off <= 1e-36 * diag or off == 0.0:
+                break
+            for p, q in ((0, 1), (0, 2), (1, 2)):
+                apq = a[p, q]
+                if apq == 0.0:
+                    continue
+                theta = (a[q, q] - a[p, p]) / (2.0 * apq)
+                if abs(theta) > 1e150:
+                    t = 0.5 / theta
+                else:
+                    t = 1.0 / (abs(theta) + math.sqrt(theta * theta + 1.0))
+                    if theta < 0:
+                        t = -t
+                c = 1.0 / math.sqrt(t * t + 1.0)
+                s = t * c
+                for k in range(3):
+                    akp, akq = a[k, p], a[k, q]
+                    a[k, p], a[k, q] = c * akp - s * akq, s * akp + c * akq
+                for k in range(3):
+                    apk, aqk = a[p, k], a[q, k]
+                    a[p, k], a[q, k] = c * apk - s * aqk, s * apk + c * aqk
+                for k in range(3):
+                    vkp, vkq = v[k, p], v[k, q]
+                    v[k, p], v[k, q] = c * vkp - s * vkq, s * vkp + c * vkq
+        order = np.argsort(np.array([a[0, 0], a[1, 1], a[2, 2]]))
+        for j in range(3):
+            eigval[r, j] = a[order[j], order[j]]
+            for k in range(3):
+                eigvec[r, k, j] = v[k, order[j]]
+    return info, sums, eigval, eigvec
 
 
 def run_residual(rod: Rod, first: int, last: int, force: FloatArray, rhs: FloatArray) -> float:
     """Largest piece residual ``|e^i × G - g^i|`` (N·m) of pieces ``first .. last`` for ``G``."""
-    res = cross(rod.edges[first : last + 1], force) - rhs[first : last + 1]
-    return math.sqrt(float(np.einsum("ij,ij->i", res, res).max()))
+    return _run_residual(rod.edges, rhs, first, last, np.asarray(force, dtype=np.float64))
+
+
+@kernel
+def _run_residual(
+    edges: FloatArray, rhs: FloatArray, first: int, last: int, force: FloatArray
+) -> float:
+    g0, g1, g2 = force[0], force[1], force[2]
+    worst = 0.0
+    for i in range(first, last + 1):
+        e0, e1, e2 = edges[i, 0], edges[i, 1], edges[i, 2]
+        r0 = e1 * g2 - e2 * g1 - rhs[i, 0]
+        r1 = e2 * g0 - e0 * g2 - rhs[i, 1]
+        r2 = e0 * g1 - e1 * g0 - rhs[i, 2]
+        worst = max(worst, r0 * r0 + r1 * r1 + r2 * r2)
+    return math.sqrt(worst)
 
 
 def unobservable_runs(
@@ -179,12 +277,26 @@ def rounding_force(problem: Problem) -> float:
     """
     rod = problem.rod
     mat = problem.material
-    ell = rod.lengths
-    lbar, lmin = float(ell.mean()), float(ell.min())
-    ext = 1.0 + float(np.abs(rod.nodes).max()) / lmin
-    f0 = max(mat.bend_stiffness, mat.twist_stiffness) / (lbar * lmin)
-    f0 += float(np.abs(problem.weights).sum())
-    return 1e3 * float(np.finfo(np.float64).eps) * ext * f0
+    lbar, lmin, extent, weight = _rounding_terms(rod.nodes, rod.lengths, problem.weights)
+    ext = 1.0 + extent / lmin
+    f0 = max(mat.bend_stiffness, mat.twist_stiffness) / (lbar * lmin) + weight
+    return 1e3 * EPS * ext * f0
+
+
+@kernel
+def _rounding_terms(
+    nodes: FloatArray, lengths: FloatArray, weights: FloatArray
+) -> tuple[float, float, float, float]:
+    """Mean and shortest piece length, largest ``|x|`` coordinate and ``Σ |w|`` components."""
+    extent = 0.0
+    for i in range(nodes.shape[0]):
+        for k in range(3):
+            extent = max(extent, abs(nodes[i, k]))
+    weight = 0.0
+    for i in range(weights.shape[0]):
+        for k in range(3):
+            weight += abs(weights[i, k])
+    return lengths.mean(), lengths.min(), extent, weight
 
 
 def _merge_rounding_gaps(
@@ -509,8 +621,7 @@ def build_estimate(
     if run_eigen is not None and len(runs) == n_runs:
         run_w, run_v = run_eigen
     else:
-        outer = tangents[:, :, None] * tangents[:, None, :]
-        run_w, run_v = np.linalg.eigh(run_information(outer, run_first, run_stop))
+        _, _, run_w, run_v = run_sums(tangents, tangents, run_first, run_stop)
     run_cond = np.sqrt(np.maximum(run_w[:, 0], 0.0) / np.maximum(run_w[:, -1], 1e-300)).tolist()
     # Forces beyond disturbed pieces: the following run's force.
     for s, e, _, after in spans:

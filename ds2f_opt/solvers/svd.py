@@ -116,8 +116,9 @@ from typing import Any
 
 import numpy as np
 
+from .._jit import kernel
 from ..estimate import Problem
-from ..mechanics import boundary_forces, cross, folded_rhs
+from ..mechanics import boundary_forces, folded_rhs
 from ..results import Estimate, Status
 from ..rod import FloatArray
 from . import twist as tw
@@ -127,10 +128,9 @@ from .common import (
     build_estimate,
     check_options,
     position_mode,
-    reduce_runs,
     rounding_force,
-    run_information,
     run_residual,
+    run_sums,
 )
 
 __all__ = ["OPTIONS", "classify_windows", "solve", "window_fit"]
@@ -224,43 +224,38 @@ _VALID_DEFAULTS: dict[str, Any] = _validated({})
 class _Geometry:
     """Per-call geometry and right-hand sides, computed once and shared by all stages."""
 
-    __slots__ = ("bvec", "cos", "edges", "lengths", "outer", "rhs", "tangents")
+    __slots__ = ("cos", "edges", "lengths", "q", "rhs", "scale", "tangents")
 
     def __init__(self, problem: Problem, couples: FloatArray) -> None:
         rod = problem.rod
-        e, ell, t = rod.edges, rod.lengths, rod.tangents
-        self.edges, self.lengths, self.tangents = e, ell, t
+        self.edges, self.lengths, self.tangents = rod.edges, rod.lengths, rod.tangents
         self.rhs = folded_rhs(rod, couples, problem.weights)
-        self.cos = np.einsum("ij,ij->i", t[:-1], t[1:])
-        # Row-normalised normal-equation terms per piece: [t]_×^T [t]_× = I - t tᵀ and
-        # [t]_×^T (g/ℓ) = (g/ℓ) × t.
-        self.outer = t[:, :, None] * t[:, None, :]
-        self.bvec = cross(self.rhs / ell[:, None], t)
+        # Row-normalised normal-equation terms per piece: [t]_×^T (g/ℓ) = (g/ℓ) × t;
+        # t^i·t^{i+1} of consecutive pieces; the torque scale S = max |g^i| (never zero).
+        self.q, self.cos, scale = _piece_terms(self.tangents, self.lengths, self.rhs)
+        self.scale = max(scale, 1e-300)
 
 
-def _solve_sym3(h: FloatArray, b: FloatArray) -> FloatArray:
-    """Solve many symmetric 3×3 systems ``h x = b`` (m, 3, 3), (m, 3).
-
-    LAPACK per matrix for few systems; for many, the closed-form inverse (adjugate over the
-    determinant), ~10× faster at m = 1000 and as accurate for these positive definite matrices.
-    """
-    if h.shape[0] < 200:
-        return np.linalg.solve(h, b[..., None])[..., 0]
-    a, bb, c = h[:, 0, 0], h[:, 1, 1], h[:, 2, 2]
-    d, e, f = h[:, 0, 1], h[:, 1, 2], h[:, 0, 2]
-    c00 = bb * c - e * e
-    c01 = f * e - d * c
-    c02 = d * e - f * bb
-    c11 = a * c - f * f
-    c12 = d * f - a * e
-    c22 = a * bb - d * d
-    det = a * c00 + d * c01 + f * c02
-    x0, x1, x2 = b[:, 0], b[:, 1], b[:, 2]
-    out = np.empty_like(b)
-    out[:, 0] = (c00 * x0 + c01 * x1 + c02 * x2) / det
-    out[:, 1] = (c01 * x0 + c11 * x1 + c12 * x2) / det
-    out[:, 2] = (c02 * x0 + c12 * x1 + c22 * x2) / det
-    return out
+@kernel
+def _piece_terms(
+    tangents: FloatArray, lengths: FloatArray, rhs: FloatArray
+) -> tuple[FloatArray, FloatArray, float]:
+    """``(g^i / l_i) × t^i`` (n, 3), ``t^i · t^{i+1}`` (n-1,) and ``max |g^i|``."""
+    n = tangents.shape[0]
+    q = np.empty((n, 3))
+    cos = np.empty(max(n - 1, 0))
+    big = 0.0
+    for i in range(n):
+        big = max(big, rhs[i, 0] ** 2 + rhs[i, 1] ** 2 + rhs[i, 2] ** 2)
+        t0, t1, t2 = tangents[i, 0], tangents[i, 1], tangents[i, 2]
+        inv = 1.0 / lengths[i]
+        g0, g1, g2 = rhs[i, 0] * inv, rhs[i, 1] * inv, rhs[i, 2] * inv
+        q[i, 0] = g1 * t2 - g2 * t1
+        q[i, 1] = g2 * t0 - g0 * t2
+        q[i, 2] = g0 * t1 - g1 * t0
+        if i + 1 < n:
+            cos[i] = t0 * tangents[i + 1, 0] + t1 * tangents[i + 1, 1] + t2 * tangents[i + 1, 2]
+    return q, cos, math.sqrt(big)
 
 
 def window_fit(
@@ -283,32 +278,85 @@ def window_fit(
     residuals : ndarray, shape (W, size, 3)
         ``e^i × G* - g^i`` of each window's pieces (N·m).
     """
+    edges = np.ascontiguousarray(edges, dtype=np.float64)
+    rhs = np.ascontiguousarray(rhs, dtype=np.float64)
     ell = np.sqrt(np.einsum("ij,ij->i", edges, edges))
-    t = edges / ell[:, None]
-    outer = t[:, :, None] * t[:, None, :]
-    bvec = cross(rhs / ell[:, None], t)
-    return _window_fit(edges, rhs, outer, bvec, size)
+    q, _, _ = _piece_terms(edges / ell[:, None], ell, rhs)
+    forces, rows, _ = _window_fit(edges, ell, rhs, q, size)
+    return forces, rows
 
 
+@kernel
 def _window_fit(
-    edges: FloatArray, rhs: FloatArray, outer: FloatArray, bvec: FloatArray, size: int
-) -> tuple[FloatArray, FloatArray]:
+    edges: FloatArray, lengths: FloatArray, rhs: FloatArray, q: FloatArray, size: int
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Window forces ``G*`` (W, 3), residual rows (W, size, 3) and their norms (W,).
+
+    ``G*`` solves the row-normalised normal equations ``Σ (I - t tᵀ) G = Σ (g/ℓ) × t`` of the
+    window (``[t]_×^T [t]_× = I - t tᵀ``).  A tiny ridge (1e-13 of the trace scale) keeps
+    exactly parallel windows solvable (rank 2; the component along ``t`` does not change the
+    residual).
+    """
     n = edges.shape[0]
     nw = n - size + 1
-    # Σ [t]_×^T [t]_× = Σ (I - t tᵀ) and Σ [t]_×^T q = Σ q × t over each window.
-    s_outer = outer[:nw] + outer[1 : nw + 1]
-    s_b = bvec[:nw] + bvec[1 : nw + 1]
-    for k in range(2, size):
-        s_outer += outer[k : k + nw]
-        s_b += bvec[k : k + nw]
-    h = -s_outer
-    # Tiny ridge: exactly parallel windows are rank 2 (minimum-norm solution along t).
-    h[:, _DIAG, _DIAG] += size * (1.0 + 1e-13)
-    forces = _solve_sym3(h, s_b)
-    # Residual rows of every window: pieces w .. w+size-1 against G* of window w.
-    idx = np.arange(nw)[:, None] + np.arange(size)[None]
-    res = cross(edges[idx], forces[:, None, :]) - rhs[idx]
-    return forces, res
+    forces = np.empty((nw, 3))
+    rows = np.empty((nw, size, 3))
+    res = np.empty(nw)
+    m = np.empty((3, 3))
+    rhs3 = np.empty(3)
+    ridge = size * (1.0 + 1e-13)
+    for w in range(nw):
+        s00 = s11 = s22 = s01 = s12 = s02 = 0.0
+        b0 = b1 = b2 = 0.0
+        for j in range(w, w + size):
+            inv = 1.0 / lengths[j]
+            t0, t1, t2 = edges[j, 0] * inv, edges[j, 1] * inv, edges[j, 2] * inv
+            s00 += t0 * t0
+            s11 += t1 * t1
+            s22 += t2 * t2
+            s01 += t0 * t1
+            s12 += t1 * t2
+            s02 += t0 * t2
+            b0 += q[j, 0]
+            b1 += q[j, 1]
+            b2 += q[j, 2]
+        m[0, 0], m[1, 1], m[2, 2] = ridge - s00, ridge - s11, ridge - s22
+        m[0, 1] = m[1, 0] = -s01
+        m[1, 2] = m[2, 1] = -s12
+        m[0, 2] = m[2, 0] = -s02
+        rhs3[0], rhs3[1], rhs3[2] = b0, b1, b2
+        # Gaussian elimination with partial pivoting (LAPACK's gesv for 3×3): backward
+        # stable also for a (nearly) parallel window, whose exact matrix is singular; a
+        # closed-form inverse loses its residual there (the determinant cancels).
+        for col in range(2):
+            piv = col
+            for r in range(col + 1, 3):
+                if abs(m[r, col]) > abs(m[piv, col]):
+                    piv = r
+            if piv != col:
+                for k in range(3):
+                    m[col, k], m[piv, k] = m[piv, k], m[col, k]
+                rhs3[col], rhs3[piv] = rhs3[piv], rhs3[col]
+            for r in range(col + 1, 3):
+                fac = m[r, col] / m[col, col]
+                for k in range(col, 3):
+                    m[r, k] -= fac * m[col, k]
+                rhs3[r] -= fac * rhs3[col]
+        x2 = rhs3[2] / m[2, 2]
+        x1 = (rhs3[1] - m[1, 2] * x2) / m[1, 1]
+        x0 = (rhs3[0] - m[0, 1] * x1 - m[0, 2] * x2) / m[0, 0]
+        forces[w, 0], forces[w, 1], forces[w, 2] = x0, x1, x2
+        total = 0.0
+        for k in range(size):
+            j = w + k
+            e0, e1, e2 = edges[j, 0], edges[j, 1], edges[j, 2]
+            r0 = e1 * x2 - e2 * x1 - rhs[j, 0]
+            r1 = e2 * x0 - e0 * x2 - rhs[j, 1]
+            r2 = e0 * x1 - e1 * x0 - rhs[j, 2]
+            rows[w, k, 0], rows[w, k, 1], rows[w, k, 2] = r0, r1, r2
+            total += r0 * r0 + r1 * r1 + r2 * r2
+        res[w] = math.sqrt(total)
+    return forces, rows, res
 
 
 def _condition_a(
@@ -348,32 +396,13 @@ def _threshold(
     # Never below rounding (a straight, unloaded rod has S itself at rounding level).
     lbar = float(problem.rod.lengths.sum()) / problem.n
     floor = max(floor, fmin * lbar)
-    if nw < MIN_ADAPTIVE_WINDOWS:
-        # Too few windows for some to be undisturbed (a 4-piece rod with a contact has none).
-        local = np.zeros(nw)
-    else:
-        # One-sided minima over w-h..w and w..w+h; the larger of the two follows a misfit that
-        # grows or decays along the rod, and each side still reaches past a contact's three
-        # failing windows to an undisturbed one.  A side cut off by the rod end is ignored.
-        left, right = residuals.copy(), residuals.copy()
-        for k in range(1, h + 1):
-            np.minimum(left[k:], residuals[:-k], out=left[k:])
-            np.minimum(right[:-k], residuals[k:], out=right[:-k])
-        local = np.maximum(left, right)
-        if h > 0:
-            local[:h] = right[:h]
-            local[nw - h :] = left[nw - h :]
-            if nw <= 2 * h:  # both sides cut off
-                mid = slice(nw - h, h)
-                local[mid] = np.minimum(left[mid], right[mid])
-        k = min(max(math.floor(o["tol_percentile"] / 100.0 * (nw - 1)), 0), nw - 1)
-        cap = float(np.partition(residuals, k)[k])
-        # The baseline is a model misfit, never a contact's residual: at most MAX_BASELINE · S
-        # (mismatch measured up to ~1e-2 S is still passed: 20 × 1e-3 S).
-        np.minimum(local, min(cap, MAX_BASELINE * scale), out=local)
-        local *= o["tol_multiple"]
-    tol = np.maximum(local, floor)
-    source = "local" if 2 * int(np.count_nonzero(local > floor)) > nw else "floor"
+    # Too few windows for some to be undisturbed (a 4-piece rod with a contact has none).
+    adaptive = nw >= MIN_ADAPTIVE_WINDOWS
+    k = min(max(math.floor(o["tol_percentile"] / 100.0 * (nw - 1)), 0), nw - 1)
+    tol, above = _adaptive_tol(
+        residuals, h, k, MAX_BASELINE * scale, float(o["tol_multiple"]), floor, adaptive
+    )
+    source = "local" if 2 * above > nw else "floor"
     if problem.noise:
         sigma_c = math.sqrt(12.0) * problem.material.bend_stiffness * problem.noise / lbar**2
         noise = NOISE_Z * math.sqrt(dof) * sigma_c
@@ -381,6 +410,87 @@ def _threshold(
             source = "noise"
         np.maximum(tol, noise, out=tol)
     return tol, source
+
+
+@kernel
+def _adaptive_tol(
+    residuals: FloatArray,
+    h: int,
+    k: int,
+    max_baseline: float,
+    multiple: float,
+    floor: float,
+    adaptive: bool,
+) -> tuple[FloatArray, int]:
+    """The default rule's ``max(floor, multiple · b_w)`` per window (module docstring), and
+    the number of windows where the local term exceeds the floor.
+
+    ``b_w``: the larger of the one-sided minima over ``w-h .. w`` and ``w .. w+h`` (a side cut
+    off by the rod end ignored, both cut off: the smaller), capped at the ``k``-th smallest
+    residual and ``max_baseline``.  ``adaptive=False``: the floor alone.
+    """
+    nw = residuals.size
+    tol = np.empty(nw)
+    if not adaptive:
+        tol[:] = floor
+        return tol, 0
+    cap = min(np.sort(residuals)[k], max_baseline)
+    above = 0
+    for w in range(nw):
+        left = residuals[w]
+        for j in range(max(w - h, 0), w):
+            left = min(left, residuals[j])
+        right = residuals[w]
+        for j in range(w + 1, min(w + h, nw - 1) + 1):
+            right = min(right, residuals[j])
+        cut_left, cut_right = w < h, w >= nw - h
+        if cut_left and cut_right:
+            local = min(left, right)
+        elif cut_left:
+            local = right
+        elif cut_right:
+            local = left
+        else:
+            local = max(left, right)
+        local = min(local, cap) * multiple
+        if local > floor:
+            above += 1
+            tol[w] = local
+        else:
+            tol[w] = floor
+    return tol, above
+
+
+@kernel
+def _window_summary(
+    residuals: FloatArray, tol: FloatArray, passing: np.ndarray, cos: FloatArray, cos_cut: float
+) -> tuple[float, float, float, int, int, float, float]:
+    """Diagnostics of the windows: median, smallest and largest threshold, passing windows,
+    windows of three parallel pieces (``|cos| > cos_cut`` at both joints), largest passing
+    and smallest failing residual (NaN when there is none)."""
+    nw = residuals.size
+    n_pass = 0
+    n_par = 0
+    max_pass = -1.0
+    min_fail = math.inf
+    for w in range(nw):
+        if passing[w]:
+            n_pass += 1
+            max_pass = max(max_pass, residuals[w])
+        else:
+            min_fail = min(min_fail, residuals[w])
+        if abs(cos[w]) > cos_cut and abs(cos[w + 1]) > cos_cut:
+            n_par += 1
+    med = np.sort(tol)[nw // 2]
+    return (
+        med,
+        tol.min(),
+        tol.max(),
+        n_pass,
+        n_par,
+        max_pass if n_pass > 0 else math.nan,
+        min_fail if n_pass < nw else math.nan,
+    )
 
 
 def classify_windows(passing: np.ndarray, n: int, size: int = WINDOW) -> list[tuple[int, int]]:
@@ -416,65 +526,77 @@ def classify_windows(passing: np.ndarray, n: int, size: int = WINDOW) -> list[tu
 
 def _run_normal_equations(
     geo: _Geometry, runs: list[tuple[int, int]]
-) -> tuple[FloatArray, FloatArray, FloatArray]:
+) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray]:
     """Row-normalised normal equations ``Σ [t]_×ᵀ [t]_× G = Σ (g/ℓ) × t`` of each run.
 
-    Returns ``h`` (R, 3, 3), ``b`` (R, 3) and the piece counts (R,).
+    Returns ``h`` (R, 3, 3), ``b`` (R, 3), the piece counts (R,) and the eigenvalues (R, 3,
+    increasing) and eigenvectors (R, 3, 3, columns) of ``h``.
     """
     first = np.array([a for a, _ in runs], dtype=np.intp)
     stop = np.array([b + 1 for _, b in runs], dtype=np.intp)
-    counts = (stop - first).astype(np.float64)
-    h = run_information(geo.outer, first, stop)
-    return h, reduce_runs(np.add, geo.bvec, first, stop), counts
+    h, s_b, w, v = run_sums(geo.tangents, geo.q, first, stop)
+    return h, s_b, (stop - first).astype(np.float64), w, v
 
 
 def _parallel_runs(
-    geo: _Geometry, runs: list[tuple[int, int]], pc: float | None, h: FloatArray
-) -> tuple[np.ndarray, float, tuple[FloatArray, FloatArray] | None]:
-    """Straight runs (their force along the tangent undetermined), the relative eigenvalue of
-    ``Σ [t]_×ᵀ [t]_×`` below which their rank-deficient solve drops a direction, and the
-    eigen-decomposition of ``h`` when it was computed (for ``build_estimate``).
+    geo: _Geometry, runs: list[tuple[int, int]], pc: float | None, w: FloatArray
+) -> tuple[np.ndarray, float]:
+    """Straight runs (their force along the tangent undetermined) and the relative eigenvalue
+    of ``Σ [t]_×ᵀ [t]_×`` below which their rank-deficient solve drops a direction.
 
     ``pc``: the paper's parallel test on consecutive pieces; ``None``: conditioning below
-    :data:`~ds2f_opt.solvers.common.UNOBSERVABLE_CONDITIONING`, from the runs' normal
-    matrices ``h`` (:func:`_run_normal_equations`).
+    :data:`~ds2f_opt.solvers.common.UNOBSERVABLE_CONDITIONING`, from the eigenvalues ``w``
+    (R, 3) of the runs' normal matrices (:func:`_run_normal_equations`).
     """
     if pc is not None:
         par = np.abs(geo.cos) > pc
         out = np.zeros(len(runs), dtype=bool)
         for k, (a, b) in enumerate(runs):
             out[k] = bool(par[a:b].all()) if b > a else True
-        return out, 1.0 - pc**2, None
-    w, v = np.linalg.eigh(h)
+        return out, 1.0 - pc**2
     cut = UNOBSERVABLE_CONDITIONING**2
-    return w[:, 0] < cut * np.maximum(w[:, -1], 1e-300), cut, (w, v)
+    return w[:, 0] < cut * np.maximum(w[:, -1], 1e-300), cut
 
 
 def _pooled_forces(
-    normal: tuple[FloatArray, FloatArray, FloatArray],
+    normal: tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray],
     parallel: np.ndarray,
     cut: float,
 ) -> FloatArray:
     """Least squares ``G`` over all pieces of each run from its normal equations
     (:func:`_run_normal_equations`); straight runs rank-deficient, dropping eigenvalues below
     ``cut`` times the largest."""
-    h, s_b, counts = normal
-    if not parallel.any():
-        h = h.copy()
-        h[:, _DIAG, _DIAG] += 1e-13 * counts[:, None]
-        return np.linalg.solve(h, s_b[..., None])[..., 0]
-    forces = np.empty((len(counts), 3))
-    ok = ~parallel
-    if ok.any():
-        hh = h[ok].copy()
-        hh[:, _DIAG, _DIAG] += 1e-13 * counts[ok, None]
-        forces[ok] = np.linalg.solve(hh, s_b[ok][..., None])[..., 0]
-    for k in np.flatnonzero(parallel):
-        # Rank-2: drop directions whose curvature spread is below the parallel test.
-        w, v = np.linalg.eigh(h[k])
-        keep = w > cut * max(float(w[-1]), 1e-300)
-        forces[k] = v[:, keep] @ ((v[:, keep].T @ s_b[k]) / w[keep])
-    return forces
+    _, s_b, counts, w, v = normal
+    return _solve_by_eigen(w, v, s_b, counts, parallel, cut)
+
+
+@kernel
+def _solve_by_eigen(
+    w: FloatArray,
+    v: FloatArray,
+    b: FloatArray,
+    counts: FloatArray,
+    parallel: np.ndarray,
+    cut: float,
+) -> FloatArray:
+    """``G = Σ_j v_j (v_j · b) / λ_j`` per run from ``h = V diag(λ) Vᵀ``: a tiny ridge
+    (1e-13 per piece) on a full-rank run, only ``λ_j > cut · λ_max`` on a straight one."""
+    nr = w.shape[0]
+    out = np.zeros((nr, 3))
+    for r in range(nr):
+        wmax = max(w[r, 2], 1e-300)
+        for j in range(3):
+            if parallel[r]:
+                if not w[r, j] > cut * wmax:
+                    continue
+                d = w[r, j]
+            else:
+                d = w[r, j] + 1e-13 * counts[r]
+            c = (v[r, 0, j] * b[r, 0] + v[r, 1, j] * b[r, 1] + v[r, 2, j] * b[r, 2]) / d
+            out[r, 0] += c * v[r, 0, j]
+            out[r, 1] += c * v[r, 1, j]
+            out[r, 2] += c * v[r, 2, j]
+    return out
 
 
 def _pin(
@@ -573,7 +695,7 @@ def solve(problem: Problem, **options: Any) -> Estimate:
     n = problem.n
     solve_twist = problem.twist == "solve"
     geo = _Geometry(problem, problem.couples)
-    scale = max(float(np.sqrt(np.einsum("ij,ij->i", geo.rhs, geo.rhs)).max()), 1e-300)
+    scale = geo.scale
     diag: dict[str, Any] = {}
 
     jm = None
@@ -593,8 +715,7 @@ def solve(problem: Problem, **options: Any) -> Estimate:
         dof = 3 * WINDOW - (3 + WINDOW + 1) if o["twist_method"] == "exact" else 3 * WINDOW - 4
         diag["window_iterations"] = fit.iterations
     else:
-        wforces, rows = _window_fit(geo.edges, geo.rhs, geo.outer, geo.bvec, WINDOW)
-        wres = np.sqrt(np.einsum("wkc,wkc->w", rows, rows))
+        wforces, rows, wres = _window_fit(geo.edges, geo.lengths, geo.rhs, geo.q, WINDOW)
         dof = 3 * WINDOW - 3
 
     fmin = rounding_force(problem)
@@ -608,20 +729,21 @@ def solve(problem: Problem, **options: Any) -> Estimate:
         for c in problem.clamps:
             passing[max(c - WINDOW + 1, 0) : c + 1] = False
     pc = o["parallel_cos"]
-    # Windows of three parallel pieces (diagnostic; by default turns below 1e-6 rad).
-    par_pairs = np.abs(geo.cos) > (math.cos(UNOBSERVABLE_CONDITIONING) if pc is None else pc)
-    par_windows = par_pairs[:-1] & par_pairs[1:]
     runs = classify_windows(passing, n, WINDOW)
-
+    # Windows of three parallel pieces (diagnostic; by default turns below 1e-6 rad).
+    cos_cut = math.cos(UNOBSERVABLE_CONDITIONING) if pc is None else pc
+    med, lo, hi, n_pass, n_par, max_pass, min_fail = _window_summary(
+        wres, tol, passing, geo.cos, cos_cut
+    )
     diag.update(
-        threshold=float(np.partition(tol, tol.size // 2)[tol.size // 2]),
-        threshold_range=(float(tol.min()), float(tol.max())),
+        threshold=med,
+        threshold_range=(lo, hi),
         threshold_rule=source,
         windows=int(wres.size),
-        windows_passing=int(passing.sum()),
-        parallel_windows=int(par_windows.sum()),
-        max_passing_residual=float(wres[passing].max()) if passing.any() else float("nan"),
-        min_failing_residual=float(wres[~passing].min()) if (~passing).any() else float("nan"),
+        windows_passing=n_pass,
+        parallel_windows=n_par,
+        max_passing_residual=max_pass,
+        min_failing_residual=min_fail,
     )
     if not runs:
         return build_estimate(
@@ -637,7 +759,7 @@ def solve(problem: Problem, **options: Any) -> Estimate:
     angles = None
     status = Status(True, "ok", "")
     normal = _run_normal_equations(geo, runs)
-    parallel, rank_cut, run_eigen = _parallel_runs(geo, runs, pc, normal[0])
+    parallel, rank_cut = _parallel_runs(geo, runs, pc, normal[3])
     # Ends whose run is pinned (G = -W, G = 0), and ends with a load at the end node.
     end_loads = (False, False)
     if solve_twist:
@@ -734,7 +856,7 @@ def solve(problem: Problem, **options: Any) -> Estimate:
         rhs=geo.rhs if couples is None else None,
         end_nodes=end_loads,
         rounding=fmin,
-        run_eigen=run_eigen,
+        run_eigen=(normal[3], normal[4]),
         position=o["position"],
         status=status,
         twist_angles=angles,
