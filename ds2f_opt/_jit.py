@@ -8,14 +8,13 @@ cached on disk (``cache=True``: next to the module, or numba's user cache direct
 the first call after an install or a change of the module pays the compilation (~1 s per
 kernel).
 
-A kernel is self-contained (it calls no other kernel): the lazy wrapper is not visible to
-numba's compiler.  ``kernel.py_func`` is the plain Python function, for tests of the compiled
-code against it.
+A kernel may call other kernels of its own module (they are compiled first and bound in its
+globals); ``kernel.py_func`` is the plain Python function.
 """
 
 from __future__ import annotations
 
-import functools
+import types
 from collections.abc import Callable
 from typing import Any, TypeVar
 
@@ -24,32 +23,62 @@ __all__ = ["kernel"]
 F = TypeVar("F", bound=Callable[..., Any])
 
 
+class _Kernel:
+    """A function compiled by ``numba.njit`` on its first call (see the module docstring)."""
+
+    def __init__(self, fn: Callable[..., Any]) -> None:
+        self.py_func = fn
+        self.__wrapped__ = fn
+        self.__name__ = fn.__name__
+        self.__qualname__ = fn.__qualname__
+        self.__doc__ = fn.__doc__
+        self._compiled: Callable[..., Any] | None = None
+
+    def compiled(self) -> Callable[..., Any]:
+        """The numba dispatcher (compiling this kernel and the kernels it calls)."""
+        if self._compiled is None:
+            import numba
+
+            fn = self.py_func
+            deps = {
+                name: fn.__globals__[name].compiled()
+                for name in fn.__code__.co_names
+                if isinstance(fn.__globals__.get(name), _Kernel)
+            }
+            if deps:
+                # The same code with the dispatchers of the kernels it calls in its globals.
+                glob = {**fn.__globals__, **deps}
+                bound = types.FunctionType(
+                    fn.__code__, glob, fn.__name__, fn.__defaults__, fn.__closure__
+                )
+                bound.__qualname__, bound.__module__ = fn.__qualname__, fn.__module__
+                bound.__doc__ = fn.__doc__
+                fn = bound
+            try:
+                self._compiled = numba.njit(cache=True, nogil=True)(fn)
+            except RuntimeError:  # no writable cache location: compile for this process
+                self._compiled = numba.njit(nogil=True)(fn)
+        return self._compiled
+
+    def __call__(self, *args: Any) -> Any:
+        compiled = self._compiled
+        if compiled is None:
+            compiled = self.compiled()
+        return compiled(*args)
+
+
 def kernel(fn: F) -> F:
     """Compile ``fn`` with ``numba.njit(cache=True)`` on its first call.
 
     Parameters
     ----------
     fn : callable
-        Arrays and scalars in, arrays and scalars out, in numba's nopython subset.
+        Arrays and scalars in, arrays and scalars out, in numba's nopython subset; it may call
+        other kernels of its module.
 
     Returns
     -------
     callable
         Same signature; ``.py_func`` is ``fn`` itself.
     """
-    compiled: Callable[..., Any] | None = None
-
-    @functools.wraps(fn)
-    def call(*args: Any) -> Any:
-        nonlocal compiled
-        if compiled is None:
-            import numba
-
-            try:
-                compiled = numba.njit(cache=True, nogil=True)(fn)
-            except RuntimeError:  # no writable cache location: compile for this process
-                compiled = numba.njit(nogil=True)(fn)
-        return compiled(*args)
-
-    call.py_func = fn  # type: ignore[attr-defined]
-    return call  # type: ignore[return-value]
+    return _Kernel(fn)  # type: ignore[return-value]

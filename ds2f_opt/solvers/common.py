@@ -20,7 +20,7 @@ from numpy.typing import ArrayLike
 
 from .._jit import kernel
 from ..estimate import Problem
-from ..mechanics import balance_residual, boundary_forces, cross
+from ..mechanics import boundary_forces
 from ..results import Contact, Estimate, Status
 from ..rod import FloatArray, Rod
 
@@ -31,7 +31,6 @@ __all__ = [
     "check_options",
     "observability_status",
     "position_mode",
-    "reduce_runs",
     "rounding_force",
     "run_conditioning",
     "run_information",
@@ -99,7 +98,7 @@ def run_conditioning(
     if direction is None:
         return float(np.sqrt(max(w[0], 0.0) / max(float(w[-1]), 1e-300)))
     u = np.asarray(direction, dtype=np.float64)
-    return _tangential_ratio(w.tolist(), v.tolist(), (u / np.linalg.norm(u)).tolist())
+    return float(_tangential_ratio(w, v, u / np.linalg.norm(u)))
 
 
 def run_information(tangents: FloatArray, first: np.ndarray, stop: np.ndarray) -> FloatArray:
@@ -371,110 +370,207 @@ def position_mode(position: Any) -> str | FloatArray:
     return pts
 
 
-Vec3 = list[float]
-
-# A disturbed section holds a few pieces and a rod a few sections, so the per-section geometry
-# below is plain float arithmetic on 3-lists: for 3-vectors it is several times faster than
-# numpy calls, whose fixed cost dominates at these sizes (the O(n) work stays vectorised).
-
-
-def _sub3(a: Vec3, b: Vec3) -> Vec3:
-    return [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
-
-
-def _dot3(a: Vec3, b: Vec3) -> float:
-    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
-
-
-def _cross3(a: Vec3, b: Vec3) -> Vec3:
-    return [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
+@kernel
+def _tangential_ratio(w: FloatArray, v: FloatArray, u: FloatArray) -> float:
+    """Conditioning of a run along the unit direction ``u`` (3,) (:func:`run_conditioning`),
+    from the eigenvalues ``w`` (3,), increasing, and eigenvectors (columns of ``v``, (3, 3))
+    of its ``Σ [t]_×^T [t]_×``: ``1 / sqrt(u^T (A^T A)^{-1} u) / σ_max``, 0 when singular
+    along ``u``."""
+    wmax = max(w[2], 1e-300)
+    inv = 0.0
+    for k in range(3):
+        proj = (v[0, k] * u[0] + v[1, k] * u[1] + v[2, k] * u[2]) ** 2
+        if k == 0 and w[0] <= 1e-14 * wmax and proj > 1e-12:
+            return 0.0
+        inv += proj / max(w[k], 1e-300)
+    return 1.0 / math.sqrt(inv * wmax)
 
 
-def _polyline_midpoint(nodes: list[Vec3], seg: list[float]) -> Vec3:
-    """Arc-length midpoint of the polyline ``nodes`` (m+1 points) with segment lengths ``seg``."""
-    if len(nodes) == 2:  # one piece: its centre (the general formula gives r = 0.5 exactly)
-        p, q = nodes
-        return [p[k] + 0.5 * (q[k] - p[k]) for k in range(3)]
-    cum = [0.0]
-    for length in seg:
-        cum.append(cum[-1] + length)
-    half = 0.5 * cum[-1]
-    k = 0  # the segment k with cum[k] < half <= cum[k + 1]
-    while k < len(seg) - 1 and cum[k + 1] < half:
+@kernel
+def _cross(a: FloatArray, b: FloatArray) -> FloatArray:
+    """``a × b`` of two 3-vectors."""
+    return np.array(
+        [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
+    )
+
+
+@kernel
+def _polyline_midpoint(nodes: FloatArray, lengths: FloatArray, s: int, e: int) -> FloatArray:
+    """Arc-length midpoint (3,) of pieces ``s .. e`` (nodes ``x_s .. x_{e+1}``)."""
+    if e == s:  # one piece: its centre (the general formula gives r = 0.5 exactly)
+        return nodes[s] + 0.5 * (nodes[s + 1] - nodes[s])
+    half = 0.5 * lengths[s : e + 1].sum()
+    k = s  # the piece k with cum_k < half <= cum_{k+1}
+    cum = 0.0
+    while k < e and cum + lengths[k] < half:
+        cum += lengths[k]
         k += 1
-    r = (half - cum[k]) / seg[k]
-    p, q = nodes[k], nodes[k + 1]
-    return [p[j] + r * (q[j] - p[j]) for j in range(3)]
+    r = (half - cum) / lengths[k]
+    return nodes[k] + r * (nodes[k + 1] - nodes[k])
 
 
-def _nearest_on_polyline_to_line(nodes: list[Vec3], a: Vec3, u: Vec3) -> Vec3:
-    """Point of the polyline ``nodes`` nearest to the line ``a + t u`` (``u`` unit).
+@kernel
+def _nearest_on_polyline_to_line(
+    nodes: FloatArray, s: int, e: int, a: FloatArray, u: FloatArray
+) -> FloatArray:
+    """Point (3,) of pieces ``s .. e`` nearest to the line ``a + t u`` (``u`` unit).
 
-    Per piece ``x_i + s e^i``, ``s`` in [0, 1] minimising the distance to the line (a piece
-    parallel to the line: ``s = 0``); the nearest of the pieces' points (the first on a tie).
+    Per piece ``x_i + σ e^i``, ``σ`` in [0, 1] minimising the distance to the line (a piece
+    parallel to the line: ``σ = 0``); the nearest of the pieces' points (the first on a tie).
     """
-    best: Vec3 = nodes[0]
+    best = nodes[s].copy()
     best_d = math.inf
-    for p, q in pairwise(nodes):
-        d = _sub3(q, p)
-        w0 = _sub3(p, a)
-        aa, bb = _dot3(d, d), _dot3(d, u)
+    for i in range(s, e + 1):
+        d = nodes[i + 1] - nodes[i]
+        w0 = nodes[i] - a
+        aa, bb = np.dot(d, d), np.dot(d, u)
         den = aa - bb * bb
-        s = (bb * _dot3(u, w0) - _dot3(d, w0)) / den if den > 1e-15 * aa else 0.0
-        s = min(max(s, 0.0), 1.0)
-        x = [p[0] + s * d[0], p[1] + s * d[1], p[2] + s * d[2]]
-        r = _sub3(x, a)
-        ru = _dot3(r, u)
-        v = [r[0] - ru * u[0], r[1] - ru * u[1], r[2] - ru * u[2]]
-        dist = _dot3(v, v)
+        sig = (bb * np.dot(u, w0) - np.dot(d, w0)) / den if den > 1e-15 * aa else 0.0
+        sig = min(max(sig, 0.0), 1.0)
+        x = nodes[i] + sig * d
+        r = x - a
+        v = r - np.dot(r, u) * u
+        dist = np.dot(v, v)
         if dist < best_d:
             best, best_d = x, dist
     return best
 
 
-def _tangential_ratio(w: list[float], v: list[list[float]], u: Vec3) -> float:
-    """Conditioning of a run along the unit direction ``u`` (:func:`run_conditioning`), from
-    the eigenvalues ``w`` (increasing) and eigenvectors (columns of ``v``) of its
-    ``Σ [t]_×^T [t]_×``: ``1 / sqrt(u^T (A^T A)^{-1} u) / σ_max``, 0 when singular along ``u``."""
-    wmax = max(w[2], 1e-300)
-    proj = [(v[0][k] * u[0] + v[1][k] * u[1] + v[2][k] * u[2]) ** 2 for k in range(3)]
-    if w[0] <= 1e-14 * wmax and proj[0] > 1e-12:
-        return 0.0
-    inv = proj[0] / max(w[0], 1e-300) + proj[1] / max(w[1], 1e-300) + proj[2] / max(w[2], 1e-300)
-    return 1.0 / math.sqrt(inv * wmax)
+@kernel
+def _run_fields(
+    edges: FloatArray,
+    rhs: FloatArray,
+    run_first: np.ndarray,
+    run_last: np.ndarray,
+    table: FloatArray,
+    spans: np.ndarray,
+) -> tuple[FloatArray, np.ndarray, FloatArray]:
+    """Internal forces ``G`` (n, 3) of every piece (a run's force on its pieces, the force
+    after a disturbed section on its pieces), the disturbed mask (n,) and each run's largest
+    piece residual ``|e^i × G - g^i|`` (R,), N·m; ``table`` and ``spans`` as in
+    :func:`_section_vectors`."""
+    n = edges.shape[0]
+    internal = np.empty((n, 3))
+    disturbed = np.ones(n, dtype=np.bool_)
+    worst = np.zeros(run_first.size)
+    for r in range(run_first.size):
+        g = table[r]
+        for i in range(run_first[r], run_last[r] + 1):
+            internal[i] = g
+            disturbed[i] = False
+            r0 = edges[i, 1] * g[2] - edges[i, 2] * g[1] - rhs[i, 0]
+            r1 = edges[i, 2] * g[0] - edges[i, 0] * g[2] - rhs[i, 1]
+            r2 = edges[i, 0] * g[1] - edges[i, 1] * g[0] - rhs[i, 2]
+            worst[r] = max(worst[r], r0 * r0 + r1 * r1 + r2 * r2)
+    for k in range(spans.shape[0]):
+        for i in range(spans[k, 0], spans[k, 1] + 1):
+            internal[i] = table[spans[k, 3]]
+    return internal, disturbed, np.sqrt(worst)
 
 
-def reduce_runs(ufunc: np.ufunc, values: np.ndarray, first: np.ndarray, stop: np.ndarray) -> Any:
-    """``ufunc.reduce`` of ``values`` over each run ``first_k .. stop_k - 1`` (axis 0).
-
-    The runs are non-empty, increasing and disjoint; ``ufunc.reduceat`` on the interleaved
-    bounds, with a final bound equal to ``len(values)`` dropped (the last segment of reduceat
-    runs to the end).
-    """
-    idx = np.empty(2 * first.size, dtype=np.intp)
-    idx[0::2] = first
-    idx[1::2] = stop
-    if idx[-1] >= values.shape[0]:
-        idx = idx[:-1]
-    return ufunc.reduceat(values, idx, axis=0)[::2]
+#: Point modes of :func:`_section_vectors`.
+_ZERO_TORQUE, _MIDPOINT, _GIVEN = 0, 1, 2
 
 
-def _section_sums(rod: Rod, couples: FloatArray, weights: FloatArray) -> FloatArray:
-    """Prefix sums over pieces of ``c^i``, ``(x̄_i - x_0) × w_i``, ``w_i`` and ``t^i``.
+@kernel
+def _section_vectors(
+    nodes: FloatArray,
+    lengths: FloatArray,
+    tangents: FloatArray,
+    couples: FloatArray,
+    weights: FloatArray,
+    spans: np.ndarray,
+    table: FloatArray,
+    modes: np.ndarray,
+    points: FloatArray,
+    run_w: FloatArray,
+    run_v: FloatArray,
+    bounding: np.ndarray,
+    tiny2: float,
+) -> tuple[FloatArray, FloatArray]:
+    """Point, force, couple and tangent of every disturbed section, and its tangential ratio.
+
+    Parameters
+    ----------
+    nodes, lengths, tangents : ndarray, shape (n+1, 3), (n,), (n, 3)
+    couples, weights : ndarray, shape (n, 3)
+        ``c^i`` (N·m), ``w_i`` (N).
+    spans : ndarray of int, shape (S, 4)
+        ``(first, last, row of G before, row of G after)``; ``last = first - 1`` for a jump
+        at node ``x_first``.
+    table : ndarray, shape (R + 2, 3)
+        Internal forces (N): the runs', then ``-W`` before the first node and 0 beyond the
+        last.
+    modes : ndarray of int, shape (S,)
+        ``_ZERO_TORQUE``, ``_MIDPOINT`` or ``_GIVEN`` (the point ``points[i]``).
+    points : ndarray, shape (S, 3)
+        m.
+    run_w, run_v : ndarray, shape (R, 3), (R, 3, 3)
+        Eigen-decompositions of the runs' ``Σ [t]_×^T [t]_×``.
+    bounding : ndarray of int, shape (S, 2)
+        The runs bounding each section (the same one twice at a rod end).
+    tiny2 : float
+        ``|f|²`` below which a force has no line of action (midpoint instead), N².
 
     Returns
     -------
-    ndarray, shape (n+1, 12)
-        Row ``k`` holds the sums over pieces ``0 .. k-1`` (row 0 is zero): columns 0-2
-        couples (N·m), 3-5 weight moments about ``x_0`` (N·m), 6-8 weights (N), 9-11 unit
-        tangents.  The sum over pieces ``a .. b`` is ``row b+1 - row a``.
+    vectors : ndarray, shape (S, 4, 3)
+        Point (m), force ``f = G_before - G_after`` (N), couple (N·m) and unit tangent.
+    ratio : ndarray, shape (S,)
+        Smallest :func:`_tangential_ratio` of the bounding runs along the tangent.
+
+    Notes
+    -----
+    The moment the section's loads supply about ``x_s``
+    (:func:`ds2f_opt.mechanics.section_moment`, the paper's equation for ``τ_{D_j}``)::
+
+        h = -(x_{e+1} - x_s) × (G^e + Σ_{j>e} w_j) - Σ_{i=s..e} ((x̄_i - x_s) × w_i + c^i)
+
+    Zero torque: the point of the section nearest to the line of action
+    ``x_s + f × h / |f|² + t f``; then the couple ``τ = h - (p - x_s) × f``.
     """
-    x = rod.nodes
-    centres = 0.5 * (x[:-1] + x[1:]) - x[0]
-    terms = np.concatenate([couples, cross(centres, weights), weights, rod.tangents], axis=1)
-    prefix = np.zeros((rod.n + 1, 12))
-    np.cumsum(terms, axis=0, out=prefix[1:])
-    return prefix
+    n = tangents.shape[0]
+    ns = spans.shape[0]
+    out = np.zeros((ns, 4, 3))
+    ratio = np.empty(ns)
+    for i in range(ns):
+        s, e, before, after = spans[i, 0], spans[i, 1], spans[i, 2], spans[i, 3]
+        f = table[before] - table[after]
+        out[i, 1] = f
+        xs = nodes[s]
+        tsum = np.zeros(3)
+        if e < s:  # a jump at node x_s: acts there, the tangent of the pieces beside it
+            out[i, 0] = xs
+            for k in range(max(s - 1, 0), min(s, n - 1) + 1):
+                tsum += tangents[k]
+        else:
+            beyond = table[after].copy()
+            for k in range(e + 1, n):
+                beyond += weights[k]
+            h = -_cross(nodes[e + 1] - xs, beyond)
+            for k in range(s, e + 1):
+                h -= _cross(0.5 * (nodes[k] + nodes[k + 1]) - xs, weights[k]) + couples[k]
+                tsum += tangents[k]
+            f2 = np.dot(f, f)
+            if modes[i] == _GIVEN:
+                point = points[i].copy()
+            elif modes[i] == _MIDPOINT or f2 <= tiny2:
+                point = _polyline_midpoint(nodes, lengths, s, e)
+            else:
+                line_a = xs + _cross(f, h) / f2
+                point = _nearest_on_polyline_to_line(nodes, s, e, line_a, f / math.sqrt(f2))
+            out[i, 0] = point
+            out[i, 2] = h - _cross(point - xs, f)
+        tn = math.sqrt(np.dot(tsum, tsum))
+        if tn > 0:
+            out[i, 3] = tsum / tn
+        else:  # tangents cancel: the first piece's
+            out[i, 3] = tangents[min(max(s - 1 if e < s else s, 0), n - 1)]
+        ra, rb = bounding[i, 0], bounding[i, 1]
+        ratio[i] = _tangential_ratio(run_w[ra], run_v[ra], out[i, 3])
+        if rb != ra:
+            ratio[i] = min(ratio[i], _tangential_ratio(run_w[rb], run_v[rb], out[i, 3]))
+    return out, ratio
 
 
 def _assign_points(
@@ -591,7 +687,6 @@ def build_estimate(
         )
 
     tangents = rod.tangents
-    nodes = rod.nodes
     weights = problem.weights
     nr = len(runs)
     # Rows of `table`: the runs' forces, then G^{-1} = -W before the first node and G = 0
@@ -605,28 +700,19 @@ def build_estimate(
     if runs[-1].last < n - 1 or end_nodes[1]:  # (n, n - 1, ...): a load at node x_n
         spans.append((runs[-1].last + 1, n - 1, nr - 1, nr + 1))
     ns = len(spans)
+    span_arr = np.array(spans, dtype=np.intp).reshape(ns, 4)
 
-    disturbed = np.ones(n, dtype=bool)
-    internal = np.empty((n, 3))
-    for r in runs:
-        disturbed[r.first : r.last + 1] = False
-        internal[r.first : r.last + 1] = r.force
-    # Per-run residuals and conditioning for all runs at once (one residual evaluation, one
-    # batched eigen-decomposition of the runs' Σ [t]_×^T [t]_×).
-    res = balance_residual(rod, internal, rhs)  # on the runs' pieces (the rest: next)
-    res_norm = np.sqrt(np.einsum("ij,ij->i", res, res))
+    # Internal forces, the disturbed mask and per-run residuals in one pass; the runs'
+    # conditioning from their Σ [t]_×^T [t]_× (the solver's eigen-decomposition if it has it).
     run_first = np.array([r.first for r in runs], dtype=np.intp)
-    run_stop = np.array([r.last + 1 for r in runs], dtype=np.intp)
-    run_res = (reduce_runs(np.maximum, res_norm, run_first, run_stop) / scale).tolist()
+    run_last = np.array([r.last for r in runs], dtype=np.intp)
+    internal, disturbed, run_max = _run_fields(rod.edges, rhs, run_first, run_last, table, span_arr)
+    run_res = (run_max / scale).tolist()
     if run_eigen is not None and len(runs) == n_runs:
         run_w, run_v = run_eigen
     else:
-        _, _, run_w, run_v = run_sums(tangents, tangents, run_first, run_stop)
+        _, _, run_w, run_v = run_sums(tangents, tangents, run_first, run_last + 1)
     run_cond = np.sqrt(np.maximum(run_w[:, 0], 0.0) / np.maximum(run_w[:, -1], 1e-300)).tolist()
-    # Forces beyond disturbed pieces: the following run's force.
-    for s, e, _, after in spans:
-        if e >= s:
-            internal[s : e + 1] = table[after]
 
     # The undisturbed runs bounding each section (the same one twice at a rod end).
     bounding = [(a if a < nr else b, b if b < nr else a) for _, _, a, b in spans]
@@ -635,76 +721,39 @@ def build_estimate(
     in_clamps = [sum(s <= k <= e for k in problem.clamps) for s, e, _, _ in spans]
 
     # Points, couples and tangents of the sections: a jump at node x_k acts at x_k; the others
-    # follow the paper's three modes, from each section's moment h
-    # (mechanics.section_moment, from prefix sums over the pieces).
-    first = np.array([sp[0] for sp in spans], dtype=np.intp)
-    last = np.array([sp[1] for sp in spans], dtype=np.intp)
-    given = None if isinstance(position, str) else np.asarray(position)
-    assigned = [-1] * ns
-    if given is not None:
+    # follow the paper's three modes (clamp sections: the midpoint).
+    mid_mode = isinstance(position, str) and position == "midpoint"
+    modes = np.array(
+        [_MIDPOINT if (mid_mode or k > 0) else _ZERO_TORQUE for k in in_clamps], dtype=np.intp
+    )
+    points = np.zeros((ns, 3))
+    if not isinstance(position, str):
+        given = np.asarray(position, dtype=np.float64)
+        first, last = span_arr[:, 0], span_arr[:, 1]
         kw = np.flatnonzero(last >= first)
         is_clamp = np.array([in_clamps[i] > 0 for i in kw], dtype=bool)
         for i, k in zip(kw, _assign_points(rod, given, first[kw], last[kw], is_clamp), strict=True):
-            assigned[int(i)] = int(k)
-    mid_mode = position == "midpoint" if isinstance(position, str) else False
-    prefix = _section_sums(rod, c, weights)
-    rows = prefix[np.concatenate([first, last + 1])].tolist()
-    ends = nodes[np.concatenate([first, last + 1])].tolist()
-    total_w = prefix[-1, 6:9].tolist()
-    x0 = nodes[0].tolist()
-    forces_l = table.tolist()
-    w_l, v_l = run_w.tolist(), run_v.tolist()
+            if k >= 0:
+                modes[i], points[i] = _GIVEN, given[k]
     lbar = float(rod.lengths.sum()) / n
     tiny2 = (1e-12 * scale / lbar) ** 2  # |f|² below this: no line of action
-    vectors: list[list[Vec3]] = []
-    weak_all: list[bool] = []
-    for i, (s, e, b_row, a_row) in enumerate(spans):
-        pa, pb = rows[i], rows[ns + i]
-        xs = ends[i]
-        g_after = forces_l[a_row]
-        f = _sub3(forces_l[b_row], g_after)
-        if e < s:  # a jump at node x_s: acts there, the tangent of the pieces beside it
-            point, torque = xs, [0.0, 0.0, 0.0]
-            tsum = tangents[max(s - 1, 0) : s + 1].sum(axis=0).tolist()
-        else:
-            tsum = _sub3(pb[9:12], pa[9:12])
-            # h = -(x_{e+1} - x_s) × (G^e + Σ_{j>e} w_j) - Σ (x̄_i - x_s) × w_i - Σ c^i
-            beyond_f = [g_after[k] + total_w[k] - pb[6 + k] for k in range(3)]
-            m_end = _cross3(_sub3(ends[ns + i], xs), beyond_f)
-            m_w = _cross3(_sub3(xs, x0), _sub3(pb[6:9], pa[6:9]))
-            h = [-m_end[k] - (pb[3 + k] - pa[3 + k] - m_w[k]) - (pb[k] - pa[k]) for k in range(3)]
-            f2 = _dot3(f, f)
-            if assigned[i] >= 0:
-                point = given[assigned[i]].tolist()  # type: ignore[index]
-            elif in_clamps[i] > 0 or f2 <= tiny2 or mid_mode:
-                point = _polyline_midpoint(
-                    nodes[s : e + 2].tolist(), rod.lengths[s : e + 1].tolist()
-                )
-            else:
-                # Zero torque: the point of the section nearest to its line of action
-                # a + t f/|f|, a = x_s + f × h / |f|².
-                fh = _cross3(f, h)
-                fn = math.sqrt(f2)
-                line_a = [xs[k] + fh[k] / f2 for k in range(3)]
-                point = _nearest_on_polyline_to_line(
-                    nodes[s : e + 2].tolist(), line_a, [f[0] / fn, f[1] / fn, f[2] / fn]
-                )
-            arm_f = _cross3(_sub3(point, xs), f)
-            torque = [h[k] - arm_f[k] for k in range(3)]
-        tn = math.sqrt(_dot3(tsum, tsum))
-        if tn > 0:
-            tangent = [tsum[0] / tn, tsum[1] / tn, tsum[2] / tn]
-        else:  # tangents cancel: the first piece's
-            tangent = tangents[min(max(s - 1 if e < s else s, 0), n - 1)].tolist()
-        ra, rb = bounding[i]
-        ratio = _tangential_ratio(w_l[ra], v_l[ra], tangent)
-        if rb != ra:
-            ratio = min(ratio, _tangential_ratio(w_l[rb], v_l[rb], tangent))
-        weak_all.append(ratio < TANGENTIAL_WEAK_RATIO)
-        vectors.append([point, f, torque, tangent])
-
+    block, ratio = _section_vectors(
+        rod.nodes,
+        rod.lengths,
+        tangents,
+        np.asarray(c, dtype=np.float64),
+        weights,
+        span_arr,
+        table,
+        modes,
+        points,
+        run_w,
+        run_v,
+        np.array(bounding, dtype=np.intp).reshape(ns, 2),
+        tiny2,
+    )
+    weak_all = (ratio < TANGENTIAL_WEAK_RATIO).tolist()
     # One read-only block holds every contact's vectors (Contact keeps read-only views).
-    block = np.array(vectors, dtype=np.float64)
     block.setflags(write=False)
     contacts: list[Contact] = []
     for i, (s, e, _, _) in enumerate(spans):
