@@ -98,7 +98,7 @@ def run_conditioning(
     if direction is None:
         return float(np.sqrt(max(w[0], 0.0) / max(float(w[-1]), 1e-300)))
     u = np.asarray(direction, dtype=np.float64)
-    return float(_tangential_ratio(w, v, u / np.linalg.norm(u)))
+    return float(_tangential_ratio(w, v, tuple((u / np.linalg.norm(u)).tolist())))
 
 
 def run_information(tangents: FloatArray, first: np.ndarray, stop: np.ndarray) -> FloatArray:
@@ -193,11 +193,18 @@ def _run_sums(
                 for k in range(3):
                     vkp, vkq = v[k, p], v[k, q]
                     v[k, p], v[k, q] = c * vkp - s * vkq, s * vkp + c * vkq
-        order = np.argsort(np.array([a[0, 0], a[1, 1], a[2, 2]]))
-        for j in range(3):
-            eigval[r, j] = a[order[j], order[j]]
+        # Increasing order (three comparisons).
+        i0, i1, i2 = 0, 1, 2
+        if a[i1, i1] < a[i0, i0]:
+            i0, i1 = i1, i0
+        if a[i2, i2] < a[i1, i1]:
+            i1, i2 = i2, i1
+        if a[i1, i1] < a[i0, i0]:
+            i0, i1 = i1, i0
+        for j, src in enumerate((i0, i1, i2)):
+            eigval[r, j] = a[src, src]
             for k in range(3):
-                eigvec[r, k, j] = v[k, order[j]]
+                eigvec[r, k, j] = v[k, src]
     return info, sums, eigval, eigvec
 
 
@@ -292,10 +299,14 @@ def _rounding_terms(
         for k in range(3):
             extent = max(extent, abs(nodes[i, k]))
     weight = 0.0
+    total = 0.0
+    shortest = math.inf
     for i in range(weights.shape[0]):
+        total += lengths[i]
+        shortest = min(shortest, lengths[i])
         for k in range(3):
             weight += abs(weights[i, k])
-    return lengths.mean(), lengths.min(), extent, weight
+    return total / lengths.size, shortest, extent, weight
 
 
 def _merge_rounding_gaps(
@@ -370,12 +381,15 @@ def position_mode(position: Any) -> str | FloatArray:
     return pts
 
 
+Vec3 = tuple[float, float, float]
+
+
 @kernel
-def _tangential_ratio(w: FloatArray, v: FloatArray, u: FloatArray) -> float:
-    """Conditioning of a run along the unit direction ``u`` (3,) (:func:`run_conditioning`),
-    from the eigenvalues ``w`` (3,), increasing, and eigenvectors (columns of ``v``, (3, 3))
-    of its ``Σ [t]_×^T [t]_×``: ``1 / sqrt(u^T (A^T A)^{-1} u) / σ_max``, 0 when singular
-    along ``u``."""
+def _tangential_ratio(w: FloatArray, v: FloatArray, u: Vec3) -> float:
+    """Conditioning of a run along the unit direction ``u`` (:func:`run_conditioning`), from
+    the eigenvalues ``w`` (3,), increasing, and eigenvectors (columns of ``v``, (3, 3)) of its
+    ``Σ [t]_×^T [t]_×``: ``1 / sqrt(u^T (A^T A)^{-1} u) / σ_max``, 0 when singular along
+    ``u``."""
     wmax = max(w[2], 1e-300)
     inv = 0.0
     for k in range(3):
@@ -386,51 +400,80 @@ def _tangential_ratio(w: FloatArray, v: FloatArray, u: FloatArray) -> float:
     return 1.0 / math.sqrt(inv * wmax)
 
 
-@kernel
-def _cross(a: FloatArray, b: FloatArray) -> FloatArray:
-    """``a × b`` of two 3-vectors."""
-    return np.array(
-        [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
-    )
+# 3-vectors inside the kernels are tuples: scalar code, no small arrays (which cost an
+# allocation each at run time and shape checks at compile time).
 
 
 @kernel
-def _polyline_midpoint(nodes: FloatArray, lengths: FloatArray, s: int, e: int) -> FloatArray:
-    """Arc-length midpoint (3,) of pieces ``s .. e`` (nodes ``x_s .. x_{e+1}``)."""
+def _row(a: FloatArray, i: int) -> Vec3:
+    return (a[i, 0], a[i, 1], a[i, 2])
+
+
+@kernel
+def _sub(a: Vec3, b: Vec3) -> Vec3:
+    return (a[0] - b[0], a[1] - b[1], a[2] - b[2])
+
+
+@kernel
+def _dot(a: Vec3, b: Vec3) -> float:
+    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+
+
+@kernel
+def _cross(a: Vec3, b: Vec3) -> Vec3:
+    return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
+
+
+@kernel
+def _scale(s: float, x: Vec3) -> Vec3:
+    return (s * x[0], s * x[1], s * x[2])
+
+
+@kernel
+def _axpy(s: float, x: Vec3, y: Vec3) -> Vec3:
+    """``y + s x``."""
+    return (y[0] + s * x[0], y[1] + s * x[1], y[2] + s * x[2])
+
+
+@kernel
+def _polyline_midpoint(nodes: FloatArray, lengths: FloatArray, s: int, e: int) -> Vec3:
+    """Arc-length midpoint of pieces ``s .. e`` (nodes ``x_s .. x_{e+1}``)."""
     if e == s:  # one piece: its centre (the general formula gives r = 0.5 exactly)
-        return nodes[s] + 0.5 * (nodes[s + 1] - nodes[s])
-    half = 0.5 * lengths[s : e + 1].sum()
+        p = _row(nodes, s)
+        return _axpy(0.5, _sub(_row(nodes, s + 1), p), p)
+    half = 0.0
+    for k in range(s, e + 1):
+        half += lengths[k]
+    half *= 0.5
     k = s  # the piece k with cum_k < half <= cum_{k+1}
     cum = 0.0
     while k < e and cum + lengths[k] < half:
         cum += lengths[k]
         k += 1
-    r = (half - cum) / lengths[k]
-    return nodes[k] + r * (nodes[k + 1] - nodes[k])
+    p = _row(nodes, k)
+    return _axpy((half - cum) / lengths[k], _sub(_row(nodes, k + 1), p), p)
 
 
 @kernel
-def _nearest_on_polyline_to_line(
-    nodes: FloatArray, s: int, e: int, a: FloatArray, u: FloatArray
-) -> FloatArray:
-    """Point (3,) of pieces ``s .. e`` nearest to the line ``a + t u`` (``u`` unit).
+def _nearest_on_polyline_to_line(nodes: FloatArray, s: int, e: int, a: Vec3, u: Vec3) -> Vec3:
+    """Point of pieces ``s .. e`` nearest to the line ``a + t u`` (``u`` unit).
 
     Per piece ``x_i + σ e^i``, ``σ`` in [0, 1] minimising the distance to the line (a piece
     parallel to the line: ``σ = 0``); the nearest of the pieces' points (the first on a tie).
     """
-    best = nodes[s].copy()
+    best = _row(nodes, s)
     best_d = math.inf
     for i in range(s, e + 1):
-        d = nodes[i + 1] - nodes[i]
-        w0 = nodes[i] - a
-        aa, bb = np.dot(d, d), np.dot(d, u)
+        p = _row(nodes, i)
+        d = _sub(_row(nodes, i + 1), p)
+        w0 = _sub(p, a)
+        aa, bb = _dot(d, d), _dot(d, u)
         den = aa - bb * bb
-        sig = (bb * np.dot(u, w0) - np.dot(d, w0)) / den if den > 1e-15 * aa else 0.0
-        sig = min(max(sig, 0.0), 1.0)
-        x = nodes[i] + sig * d
-        r = x - a
-        v = r - np.dot(r, u) * u
-        dist = np.dot(v, v)
+        sig = (bb * _dot(u, w0) - _dot(d, w0)) / den if den > 1e-15 * aa else 0.0
+        x = _axpy(min(max(sig, 0.0), 1.0), d, p)
+        r = _sub(x, a)
+        v = _axpy(-_dot(r, u), u, r)
+        dist = _dot(v, v)
         if dist < best_d:
             best, best_d = x, dist
     return best
@@ -444,28 +487,31 @@ def _run_fields(
     run_last: np.ndarray,
     table: FloatArray,
     spans: np.ndarray,
-) -> tuple[FloatArray, np.ndarray, FloatArray]:
+) -> tuple[FloatArray, np.ndarray, FloatArray, float]:
     """Internal forces ``G`` (n, 3) of every piece (a run's force on its pieces, the force
-    after a disturbed section on its pieces), the disturbed mask (n,) and each run's largest
-    piece residual ``|e^i × G - g^i|`` (R,), N·m; ``table`` and ``spans`` as in
-    :func:`_section_vectors`."""
+    after a disturbed section on its pieces), the disturbed mask (n,), each run's largest
+    piece residual ``|e^i × G - g^i|`` (R,) and the torque scale ``max |g^i|``, N·m;
+    ``table`` and ``spans`` as in :func:`_section_vectors`."""
     n = edges.shape[0]
     internal = np.empty((n, 3))
     disturbed = np.ones(n, dtype=np.bool_)
     worst = np.zeros(run_first.size)
+    scale = 0.0
+    for i in range(n):
+        scale = max(scale, _dot(_row(rhs, i), _row(rhs, i)))
     for r in range(run_first.size):
-        g = table[r]
+        g = _row(table, r)
         for i in range(run_first[r], run_last[r] + 1):
-            internal[i] = g
+            internal[i, 0], internal[i, 1], internal[i, 2] = g
             disturbed[i] = False
-            r0 = edges[i, 1] * g[2] - edges[i, 2] * g[1] - rhs[i, 0]
-            r1 = edges[i, 2] * g[0] - edges[i, 0] * g[2] - rhs[i, 1]
-            r2 = edges[i, 0] * g[1] - edges[i, 1] * g[0] - rhs[i, 2]
-            worst[r] = max(worst[r], r0 * r0 + r1 * r1 + r2 * r2)
+            res = _sub(_cross(_row(edges, i), g), _row(rhs, i))
+            worst[r] = max(worst[r], _dot(res, res))
+        worst[r] = math.sqrt(worst[r])
     for k in range(spans.shape[0]):
+        g = _row(table, spans[k, 3])
         for i in range(spans[k, 0], spans[k, 1] + 1):
-            internal[i] = table[spans[k, 3]]
-    return internal, disturbed, np.sqrt(worst)
+            internal[i, 0], internal[i, 1], internal[i, 2] = g
+    return internal, disturbed, worst, math.sqrt(scale)
 
 
 #: Point modes of :func:`_section_vectors`.
@@ -535,41 +581,50 @@ def _section_vectors(
     ratio = np.empty(ns)
     for i in range(ns):
         s, e, before, after = spans[i, 0], spans[i, 1], spans[i, 2], spans[i, 3]
-        f = table[before] - table[after]
-        out[i, 1] = f
-        xs = nodes[s]
-        tsum = np.zeros(3)
+        f = _sub(_row(table, before), _row(table, after))
+        xs = _row(nodes, s)
+        tsum = (0.0, 0.0, 0.0)
+        torque = (0.0, 0.0, 0.0)
         if e < s:  # a jump at node x_s: acts there, the tangent of the pieces beside it
-            out[i, 0] = xs
+            point = xs
             for k in range(max(s - 1, 0), min(s, n - 1) + 1):
-                tsum += tangents[k]
+                tsum = _axpy(1.0, _row(tangents, k), tsum)
         else:
-            beyond = table[after].copy()
+            beyond = _row(table, after)
             for k in range(e + 1, n):
-                beyond += weights[k]
-            h = -_cross(nodes[e + 1] - xs, beyond)
+                beyond = _axpy(1.0, _row(weights, k), beyond)
+            h = _cross(beyond, _sub(_row(nodes, e + 1), xs))
             for k in range(s, e + 1):
-                h -= _cross(0.5 * (nodes[k] + nodes[k + 1]) - xs, weights[k]) + couples[k]
-                tsum += tangents[k]
-            f2 = np.dot(f, f)
+                centre = _axpy(0.5, _sub(_row(nodes, k + 1), _row(nodes, k)), _row(nodes, k))
+                h = _axpy(1.0, _cross(_row(weights, k), _sub(centre, xs)), h)
+                h = _sub(h, _row(couples, k))
+                tsum = _axpy(1.0, _row(tangents, k), tsum)
+            f2 = _dot(f, f)
             if modes[i] == _GIVEN:
-                point = points[i].copy()
+                point = _row(points, i)
             elif modes[i] == _MIDPOINT or f2 <= tiny2:
                 point = _polyline_midpoint(nodes, lengths, s, e)
             else:
-                line_a = xs + _cross(f, h) / f2
-                point = _nearest_on_polyline_to_line(nodes, s, e, line_a, f / math.sqrt(f2))
-            out[i, 0] = point
-            out[i, 2] = h - _cross(point - xs, f)
-        tn = math.sqrt(np.dot(tsum, tsum))
+                line_a = _axpy(1.0 / f2, _cross(f, h), xs)
+                unit = _scale(1.0 / math.sqrt(f2), f)
+                point = _nearest_on_polyline_to_line(nodes, s, e, line_a, unit)
+            torque = _sub(h, _cross(_sub(point, xs), f))
+        tn = math.sqrt(_dot(tsum, tsum))
         if tn > 0:
-            out[i, 3] = tsum / tn
+            tangent = _scale(1.0 / tn, tsum)
         else:  # tangents cancel: the first piece's
-            out[i, 3] = tangents[min(max(s - 1 if e < s else s, 0), n - 1)]
+            tangent = _row(tangents, min(max(s - 1 if e < s else s, 0), n - 1))
+        for j in range(3):
+            out[i, 0, j], out[i, 1, j], out[i, 2, j], out[i, 3, j] = (
+                point[j],
+                f[j],
+                torque[j],
+                tangent[j],
+            )
         ra, rb = bounding[i, 0], bounding[i, 1]
-        ratio[i] = _tangential_ratio(run_w[ra], run_v[ra], out[i, 3])
+        ratio[i] = _tangential_ratio(run_w[ra], run_v[ra], tangent)
         if rb != ra:
-            ratio[i] = min(ratio[i], _tangential_ratio(run_w[rb], run_v[rb], out[i, 3]))
+            ratio[i] = min(ratio[i], _tangential_ratio(run_w[rb], run_v[rb], tangent))
     return out, ratio
 
 
@@ -661,7 +716,6 @@ def build_estimate(
     c = problem.couples if couples is None else couples
     if rhs is None:
         rhs = problem.rhs_for(c)
-    scale = max(float(np.sqrt(np.einsum("ij,ij->i", rhs, rhs).max())), 1e-300)
     diag = dict(diagnostics or {})
     runs = sorted(runs, key=lambda r: r.first)
     for a, b in pairwise(runs):
@@ -706,7 +760,10 @@ def build_estimate(
     # conditioning from their Σ [t]_×^T [t]_× (the solver's eigen-decomposition if it has it).
     run_first = np.array([r.first for r in runs], dtype=np.intp)
     run_last = np.array([r.last for r in runs], dtype=np.intp)
-    internal, disturbed, run_max = _run_fields(rod.edges, rhs, run_first, run_last, table, span_arr)
+    internal, disturbed, run_max, scale = _run_fields(
+        rod.edges, rhs, run_first, run_last, table, span_arr
+    )
+    scale = max(scale, 1e-300)
     run_res = (run_max / scale).tolist()
     if run_eigen is not None and len(runs) == n_runs:
         run_w, run_v = run_eigen

@@ -399,9 +399,10 @@ def _threshold(
     # Too few windows for some to be undisturbed (a 4-piece rod with a contact has none).
     adaptive = nw >= MIN_ADAPTIVE_WINDOWS
     k = min(max(math.floor(o["tol_percentile"] / 100.0 * (nw - 1)), 0), nw - 1)
-    tol, above = _adaptive_tol(
-        residuals, h, k, MAX_BASELINE * scale, float(o["tol_multiple"]), floor, adaptive
-    )
+    # The baseline is a model misfit, never a contact's residual: at most the median and
+    # MAX_BASELINE · S (mismatch measured up to ~1e-2 S is still passed: 20 × 1e-3 S).
+    cap = min(float(np.partition(residuals, k)[k]), MAX_BASELINE * scale) if adaptive else 0.0
+    tol, above = _adaptive_tol(residuals, h, cap, float(o["tol_multiple"]), floor, adaptive)
     source = "local" if 2 * above > nw else "floor"
     if problem.noise:
         sigma_c = math.sqrt(12.0) * problem.material.bend_stiffness * problem.noise / lbar**2
@@ -416,8 +417,7 @@ def _threshold(
 def _adaptive_tol(
     residuals: FloatArray,
     h: int,
-    k: int,
-    max_baseline: float,
+    cap: float,
     multiple: float,
     floor: float,
     adaptive: bool,
@@ -426,15 +426,13 @@ def _adaptive_tol(
     the number of windows where the local term exceeds the floor.
 
     ``b_w``: the larger of the one-sided minima over ``w-h .. w`` and ``w .. w+h`` (a side cut
-    off by the rod end ignored, both cut off: the smaller), capped at the ``k``-th smallest
-    residual and ``max_baseline``.  ``adaptive=False``: the floor alone.
+    off by the rod end ignored, both cut off: the smaller), at most ``cap``.
+    ``adaptive=False``: the floor alone.
     """
     nw = residuals.size
-    tol = np.empty(nw)
+    tol = np.full(nw, floor)
     if not adaptive:
-        tol[:] = floor
         return tol, 0
-    cap = min(np.sort(residuals)[k], max_baseline)
     above = 0
     for w in range(nw):
         left = residuals[w]
@@ -456,16 +454,14 @@ def _adaptive_tol(
         if local > floor:
             above += 1
             tol[w] = local
-        else:
-            tol[w] = floor
     return tol, above
 
 
 @kernel
 def _window_summary(
     residuals: FloatArray, tol: FloatArray, passing: np.ndarray, cos: FloatArray, cos_cut: float
-) -> tuple[float, float, float, int, int, float, float]:
-    """Diagnostics of the windows: median, smallest and largest threshold, passing windows,
+) -> tuple[float, float, int, int, float, float]:
+    """Diagnostics of the windows: smallest and largest threshold, passing windows,
     windows of three parallel pieces (``|cos| > cos_cut`` at both joints), largest passing
     and smallest failing residual (NaN when there is none)."""
     nw = residuals.size
@@ -481,11 +477,12 @@ def _window_summary(
             min_fail = min(min_fail, residuals[w])
         if abs(cos[w]) > cos_cut and abs(cos[w + 1]) > cos_cut:
             n_par += 1
-    med = np.sort(tol)[nw // 2]
+    lo, hi = math.inf, -math.inf
+    for w in range(nw):
+        lo, hi = min(lo, tol[w]), max(hi, tol[w])
     return (
-        med,
-        tol.min(),
-        tol.max(),
+        lo,
+        hi,
         n_pass,
         n_par,
         max_pass if n_pass > 0 else math.nan,
@@ -732,11 +729,11 @@ def solve(problem: Problem, **options: Any) -> Estimate:
     runs = classify_windows(passing, n, WINDOW)
     # Windows of three parallel pieces (diagnostic; by default turns below 1e-6 rad).
     cos_cut = math.cos(UNOBSERVABLE_CONDITIONING) if pc is None else pc
-    med, lo, hi, n_pass, n_par, max_pass, min_fail = _window_summary(
+    lo, hi, n_pass, n_par, max_pass, min_fail = _window_summary(
         wres, tol, passing, geo.cos, cos_cut
     )
     diag.update(
-        threshold=med,
+        threshold=float(np.partition(tol, tol.size // 2)[tol.size // 2]),
         threshold_range=(lo, hi),
         threshold_rule=source,
         windows=int(wres.size),
