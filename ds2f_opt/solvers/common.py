@@ -310,32 +310,24 @@ def _rounding_terms(
 
 
 def _merge_rounding_gaps(
-    problem: Problem, runs: list[Run], rhs: FloatArray, fmin: float
+    problem: Problem, runs: list[Run], rhs: FloatArray, fmin: float, table: FloatArray
 ) -> list[Run]:
     """Merge runs (and extend end runs) across gaps whose load is rounding.
 
     A gap between two runs (or between a run and a rod end) that holds no clamp piece, across
     which ``G`` jumps by less than ``fmin`` and on whose pieces the balance holds to
     ``fmin · l̄`` with the run's force, carries no load: reporting it would invent a contact
-    out of rounding (e.g. a solver splitting a straight, unloaded rod).
+    out of rounding (e.g. a solver splitting a straight, unloaded rod).  ``table``: the runs'
+    forces, then ``-W`` and 0 (:func:`_section_vectors`).
     """
     rod = problem.rod
     n = rod.n
-    before, beyond = boundary_forces(problem.weights)
-    # Jumps across every gap at once (before -> run 0, run k-1 -> run k, last run -> beyond):
-    # when all exceed fmin, which is the rule, nothing can merge.
     if not runs:
         return runs
-    seq = [before.tolist(), *(r.force.tolist() for r in runs), beyond.tolist()]
-    f2 = fmin * fmin
-    big = [
-        (a[0] - b[0]) ** 2 + (a[1] - b[1]) ** 2 + (a[2] - b[2]) ** 2 > f2 for a, b in pairwise(seq)
-    ]
-    # The end gaps exist only where the first / last run stops short of the rod's end.
-    big[0] = big[0] or runs[0].first == 0
-    big[-1] = big[-1] or runs[-1].last == n - 1
-    if all(big):
+    # Jumps across every gap at once: when all exceed fmin, which is the rule, nothing merges.
+    if _all_gaps_loaded(table, fmin * fmin, runs[0].first == 0, runs[-1].last == n - 1):
         return runs
+    before, beyond = table[-2], table[-1]
     clamps = set(problem.clamps)
     tol = fmin * float(rod.lengths.sum()) / n
 
@@ -360,6 +352,27 @@ def _merge_rounding_gaps(
     if out and out[-1].last < n - 1 and quiet(out[-1].last + 1, n - 1, out[-1].force, beyond):
         out[-1] = Run(out[-1].first, n - 1, out[-1].force)
     return out
+
+
+@kernel
+def _all_gaps_loaded(table: FloatArray, f2: float, no_first_gap: bool, no_last_gap: bool) -> bool:
+    """Whether ``G`` jumps by more than ``sqrt(f2)`` across every gap: before the first run
+    (``table[R]`` to ``table[0]``, unless the first run starts at piece 0), between runs and
+    after the last (``table[R-1]`` to ``table[R+1]``, unless it ends at the last piece)."""
+    nr = table.shape[0] - 2
+    if not no_first_gap:
+        d = _sub(_row(table, nr), _row(table, 0))
+        if _dot(d, d) <= f2:
+            return False
+    for k in range(nr - 1):
+        d = _sub(_row(table, k), _row(table, k + 1))
+        if _dot(d, d) <= f2:
+            return False
+    if not no_last_gap:
+        d = _sub(_row(table, nr - 1), _row(table, nr + 1))
+        if _dot(d, d) <= f2:
+            return False
+    return True
 
 
 def position_mode(position: Any) -> str | FloatArray:
@@ -723,9 +736,16 @@ def build_estimate(
             raise RuntimeError(
                 f"overlapping undisturbed runs {a.first}-{a.last} and {b.first}-{b.last}"
             )
-    n_runs = len(runs)
     fmin = rounding_force(problem) if rounding is None else rounding
-    runs = _merge_rounding_gaps(problem, runs, rhs, fmin)
+    weights = problem.weights
+    # Rows of `table`: the runs' forces, then G^{-1} = -W before the first node and G = 0
+    # beyond the last.
+    table = np.array([*(r.force for r in runs), *boundary_forces(weights)])
+    merged = _merge_rounding_gaps(problem, runs, rhs, fmin, table)
+    changed = merged is not runs  # the same list when every gap is loaded (the rule)
+    if changed:
+        runs = merged
+        table = np.array([*(r.force for r in runs), *boundary_forces(weights)])
 
     if not runs:
         return Estimate(
@@ -741,11 +761,7 @@ def build_estimate(
         )
 
     tangents = rod.tangents
-    weights = problem.weights
     nr = len(runs)
-    # Rows of `table`: the runs' forces, then G^{-1} = -W before the first node and G = 0
-    # beyond the last.
-    table = np.array([*(r.force for r in runs), *boundary_forces(weights)])
     # Sections: (first, last, row of G before, row of G after); last = first - 1 for a jump
     # at a node between adjacent runs.
     spans = [(r.last + 1, q.first - 1, k, k + 1) for k, (r, q) in enumerate(pairwise(runs))]
@@ -765,7 +781,7 @@ def build_estimate(
     )
     scale = max(scale, 1e-300)
     run_res = (run_max / scale).tolist()
-    if run_eigen is not None and len(runs) == n_runs:
+    if run_eigen is not None and not changed:
         run_w, run_v = run_eigen
     else:
         _, _, run_w, run_v = run_sums(tangents, tangents, run_first, run_last + 1)
