@@ -16,9 +16,13 @@ solve).  ``estimate ms`` is the public ``ds.estimate(...)`` call (validation, co
 prints ``a+b µs``: the time of one tiny numpy addition, a yardstick for the per-call overhead
 at the time of the run.
 
+``--first-call`` times instead the first ``ds.estimate`` call of a new process (import of
+numba and of the compiled kernels, ``ds2f_opt/_jit.py``): with an empty kernel cache (the
+compilation after an install) and with the cache it leaves.
+
 Run::
 
-    .venv/bin/python benchmarks/bench_svd.py [--quick]
+    .venv/bin/python benchmarks/bench_svd.py [--quick] [--first-call]
 
 Targets (issue 3, one core): with frames <= 0.3 ms at n = 32 and <= 3 ms at n = 1000;
 positions only (exact twist) <= 10 ms at n = 32.
@@ -27,6 +31,10 @@ positions only (exact twist) <= 10 ms at n = 32.
 from __future__ import annotations
 
 import argparse
+import os
+import subprocess
+import sys
+import tempfile
 import time
 from collections.abc import Callable
 
@@ -77,10 +85,51 @@ def mujoco_clamped() -> tuple[ds.Rod, ds.Material, np.ndarray, list[int], np.nda
     return gt.rod(), gt.material, np.asarray(gt.gravity), [12, 18], gt.load_forces
 
 
+_FIRST_CALL = """
+import time
+t0 = time.perf_counter()
+import numpy as np
+import ds2f_opt as ds
+from bench_svd import cantilever
+rod, mat, gravity, _, _ = cantilever(32)
+t1 = time.perf_counter()
+ds.estimate(rod, mat, gravity=gravity)
+t2 = time.perf_counter()
+ds.estimate(ds.Rod(rod.nodes), mat, gravity=gravity)
+t3 = time.perf_counter()
+print(f"{t1 - t0:.2f} {t2 - t1:.2f} {t3 - t2:.2f}")
+"""
+
+
+def first_call() -> None:
+    """First calls in new processes, kernel cache empty and then filled (NUMBA_CACHE_DIR)."""
+    here = os.path.dirname(os.path.abspath(__file__))
+    print("first ds.estimate of a new process, n = 32 (s):")
+    print(f"{'kernel cache':14s} {'import+rod':>10s} {'frames':>8s} {'positions':>10s}")
+    with tempfile.TemporaryDirectory() as cache:
+        env = {**os.environ, "NUMBA_CACHE_DIR": cache}
+        for label in ("empty", "filled"):
+            out = subprocess.run(
+                [sys.executable, "-c", _FIRST_CALL],
+                cwd=here,
+                env=env,
+                check=True,
+                capture_output=True,
+                text=True,
+            ).stdout.split()
+            print(f"{label:14s} {out[0]:>10s} {out[1]:>8s} {out[2]:>10s}")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="n = 32 and 100 only, fewer repeats")
+    ap.add_argument(
+        "--first-call", action="store_true", help="time the first call of a new process"
+    )
     args = ap.parse_args()
+    if args.first_call:
+        first_call()
+        return
     sizes = [32, 100] if args.quick else [32, 100, 1000]
     reps = 50 if args.quick else 200
 
