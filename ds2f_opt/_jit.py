@@ -10,6 +10,10 @@ kernel).
 
 A kernel may call other kernels of its own module (they are compiled first and bound in its
 globals); ``kernel.py_func`` is the plain Python function.
+
+numba keys its disk cache on the kernel's code and its module file's time stamp, not on the
+compile options below: after changing those, delete the ``*.nbi``/``*.nbc`` files in
+``__pycache__`` (an installed new version has new files, so users never see stale code).
 """
 
 from __future__ import annotations
@@ -54,10 +58,14 @@ class _Kernel:
                 bound.__qualname__, bound.__module__ = fn.__qualname__, fn.__module__
                 bound.__doc__ = fn.__doc__
                 fn = bound
+            # error_model="numpy": a division by zero gives inf/NaN as in numpy (the callers'
+            # checks see it) instead of raising from inside the loop; IEEE arithmetic as
+            # written (no fastmath).
+            options = {"nogil": True, "error_model": "numpy"}
             try:
-                self._compiled = numba.njit(cache=True, nogil=True)(fn)
+                self._compiled = numba.njit(cache=True, **options)(fn)
             except RuntimeError:  # no writable cache location: compile for this process
-                self._compiled = numba.njit(nogil=True)(fn)
+                self._compiled = numba.njit(**options)(fn)
         return self._compiled
 
     def __call__(self, *args: Any) -> Any:
