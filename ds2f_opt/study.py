@@ -93,7 +93,15 @@ __all__ = [
 _PACKAGE_DIR = Path(__file__).resolve().parent
 _REPO_DIR = _PACKAGE_DIR.parent
 #: Source of the estimators: a change invalidates cached estimates.
-_ESTIMATOR_SOURCES = ("estimate.py", "mechanics.py", "rod.py", "results.py", "io.py", "solvers")
+_ESTIMATOR_SOURCES = (
+    "estimate.py",
+    "mechanics.py",
+    "rod.py",
+    "results.py",
+    "io.py",
+    "_jit.py",
+    "solvers",
+)
 #: Source of the simulator: a change invalidates cached equilibria.
 _SIM_SOURCES = ("sim",)
 _INPUTS = ("frames", "positions")
