@@ -121,3 +121,33 @@ def test_kernel_without_a_cache_location_still_compiles() -> None:
     twice = kernel(namespace["twice"])  # type: ignore[arg-type]
     assert twice(1.5) == 3.0
     assert twice.py_func is namespace["twice"]  # type: ignore[attr-defined]
+
+
+def _runs_by_definition(passing: np.ndarray, n: int, size: int) -> list[tuple[int, int]]:
+    """Pieces covered by exactly one chain of passing windows, grouped by chain."""
+    chains, w = [], 0
+    while w < passing.size:
+        if passing[w]:
+            start = w
+            while w < passing.size and passing[w]:
+                w += 1
+            chains.append(set(range(start, w - 1 + size)))
+        else:
+            w += 1
+    out = []
+    for k, chain in enumerate(chains):
+        others = set().union(*(c for j, c in enumerate(chains) if j != k))
+        own = sorted(chain - others)
+        if own:
+            out.append((own[0], own[-1]))
+    return out
+
+
+@pytest.mark.parametrize("size", [3, 4])
+def test_classify_windows_matches_its_definition(size: int) -> None:
+    """2000 random window masks (every density): runs are the pieces of one chain only."""
+    rng = np.random.default_rng(8)
+    for _ in range(2000):
+        n = int(rng.integers(size, 40))
+        passing = rng.random(n - size + 1) < rng.random()
+        assert svd.classify_windows(passing, n, size) == _runs_by_definition(passing, n, size)

@@ -532,6 +532,63 @@ _ZERO_TORQUE, _MIDPOINT, _GIVEN = 0, 1, 2
 
 
 @kernel
+def _spans(
+    run_first: np.ndarray, run_last: np.ndarray, n: int, end_first: bool, end_last: bool
+) -> np.ndarray:
+    """Disturbed sections between and beyond the runs (R >= 1), shape (S, 4).
+
+    Rows ``(first, last, row of G before, row of G after)`` into the table of the runs'
+    forces followed by ``-W`` (row R) and 0 (row R + 1); ``last = first - 1`` for a jump at
+    node ``x_first`` (adjacent runs, or a load at an end node: ``end_first`` / ``end_last``).
+    """
+    nr = run_first.size
+    head = run_first[0] > 0 or end_first
+    tail = run_last[nr - 1] < n - 1 or end_last
+    out = np.empty((nr - 1 + int(head) + int(tail), 4), dtype=np.intp)
+    i = 0
+    if head:  # (0, -1, ...): a load at node x_0
+        out[0, 0], out[0, 1], out[0, 2], out[0, 3] = 0, run_first[0] - 1, nr, 0
+        i = 1
+    for k in range(nr - 1):
+        out[i, 0], out[i, 1], out[i, 2], out[i, 3] = run_last[k] + 1, run_first[k + 1] - 1, k, k + 1
+        i += 1
+    if tail:  # (n, n - 1, ...): a load at node x_n
+        out[i, 0], out[i, 1], out[i, 2], out[i, 3] = run_last[nr - 1] + 1, n - 1, nr - 1, nr + 1
+    return out
+
+
+@kernel
+def _section_table(
+    spans: np.ndarray, run_res: FloatArray, run_w: FloatArray, clamps: np.ndarray, mid_mode: bool
+) -> tuple[np.ndarray, FloatArray, FloatArray, np.ndarray, np.ndarray, FloatArray, FloatArray]:
+    """Per section: the bounding runs (S, 2; the same one twice at a rod end), the larger of
+    their residuals ``run_res`` (R,) and the smaller of their conditionings, the number of
+    clamped pieces and the point mode (midpoint for clamp sections and ``mid_mode``, else zero
+    torque); and the runs' residuals and conditioning ``sqrt(λ_min / λ_max)`` of ``run_w``."""
+    nr = run_w.shape[0]
+    run_cond = np.empty(nr)
+    for r in range(nr):
+        run_cond[r] = math.sqrt(max(run_w[r, 0], 0.0) / max(run_w[r, 2], 1e-300))
+    ns = spans.shape[0]
+    bounding = np.empty((ns, 2), dtype=np.intp)
+    sec_res = np.empty(ns)
+    sec_cond = np.empty(ns)
+    in_clamps = np.zeros(ns, dtype=np.intp)
+    modes = np.empty(ns, dtype=np.intp)
+    for i in range(ns):
+        a, b = spans[i, 2], spans[i, 3]
+        ra, rb = (a if a < nr else b), (b if b < nr else a)
+        bounding[i, 0], bounding[i, 1] = ra, rb
+        sec_res[i] = max(run_res[ra], run_res[rb])
+        sec_cond[i] = min(run_cond[ra], run_cond[rb])
+        for c in clamps:
+            if spans[i, 0] <= c <= spans[i, 1]:
+                in_clamps[i] += 1
+        modes[i] = _MIDPOINT if (mid_mode or in_clamps[i] > 0) else _ZERO_TORQUE
+    return bounding, sec_res, sec_cond, in_clamps, modes, run_res, run_cond
+
+
+@kernel
 def _section_vectors(
     nodes: FloatArray,
     lengths: FloatArray,
@@ -761,50 +818,34 @@ def build_estimate(
         )
 
     tangents = rod.tangents
-    nr = len(runs)
-    # Sections: (first, last, row of G before, row of G after); last = first - 1 for a jump
-    # at a node between adjacent runs.
-    spans = [(r.last + 1, q.first - 1, k, k + 1) for k, (r, q) in enumerate(pairwise(runs))]
-    if runs[0].first > 0 or end_nodes[0]:  # (0, -1, ...): a load at node x_0
-        spans.insert(0, (0, runs[0].first - 1, nr, 0))
-    if runs[-1].last < n - 1 or end_nodes[1]:  # (n, n - 1, ...): a load at node x_n
-        spans.append((runs[-1].last + 1, n - 1, nr - 1, nr + 1))
-    ns = len(spans)
-    span_arr = np.array(spans, dtype=np.intp).reshape(ns, 4)
-
     # Internal forces, the disturbed mask and per-run residuals in one pass; the runs'
     # conditioning from their Σ [t]_×^T [t]_× (the solver's eigen-decomposition if it has it).
     run_first = np.array([r.first for r in runs], dtype=np.intp)
     run_last = np.array([r.last for r in runs], dtype=np.intp)
+    span_arr = _spans(run_first, run_last, n, bool(end_nodes[0]), bool(end_nodes[1]))
+    ns = span_arr.shape[0]
     internal, disturbed, run_max, scale = _run_fields(
         rod.edges, rhs, run_first, run_last, table, span_arr
     )
     scale = max(scale, 1e-300)
-    run_res = (run_max / scale).tolist()
     if run_eigen is not None and not changed:
         run_w, run_v = run_eigen
     else:
         _, _, run_w, run_v = run_sums(tangents, tangents, run_first, run_last + 1)
-    run_cond = np.sqrt(np.maximum(run_w[:, 0], 0.0) / np.maximum(run_w[:, -1], 1e-300)).tolist()
-
-    # The undisturbed runs bounding each section (the same one twice at a rod end).
-    bounding = [(a if a < nr else b, b if b < nr else a) for _, _, a, b in spans]
-    sec_res = [max(run_res[a], run_res[b]) for a, b in bounding]
-    sec_cond = [min(run_cond[a], run_cond[b]) for a, b in bounding]
-    in_clamps = [sum(s <= k <= e for k in problem.clamps) for s, e, _, _ in spans]
+    mid_mode = isinstance(position, str) and position == "midpoint"
+    clamp_arr = np.array(problem.clamps, dtype=np.intp)
+    bounding, sec_res, sec_cond, in_clamps, modes, run_res, run_cond = _section_table(
+        span_arr, run_max / scale, run_w, clamp_arr, mid_mode
+    )
 
     # Points, couples and tangents of the sections: a jump at node x_k acts at x_k; the others
     # follow the paper's three modes (clamp sections: the midpoint).
-    mid_mode = isinstance(position, str) and position == "midpoint"
-    modes = np.array(
-        [_MIDPOINT if (mid_mode or k > 0) else _ZERO_TORQUE for k in in_clamps], dtype=np.intp
-    )
     points = np.zeros((ns, 3))
     if not isinstance(position, str):
         given = np.asarray(position, dtype=np.float64)
         first, last = span_arr[:, 0], span_arr[:, 1]
         kw = np.flatnonzero(last >= first)
-        is_clamp = np.array([in_clamps[i] > 0 for i in kw], dtype=bool)
+        is_clamp = in_clamps[kw] > 0
         for i, k in zip(kw, _assign_points(rod, given, first[kw], last[kw], is_clamp), strict=True):
             if k >= 0:
                 modes[i], points[i] = _GIVEN, given[k]
@@ -822,10 +863,13 @@ def build_estimate(
         points,
         run_w,
         run_v,
-        np.array(bounding, dtype=np.intp).reshape(ns, 2),
+        bounding,
         tiny2,
     )
     weak_all = (ratio < TANGENTIAL_WEAK_RATIO).tolist()
+    spans = span_arr.tolist()
+    sec_res, sec_cond, in_clamps = sec_res.tolist(), sec_cond.tolist(), in_clamps.tolist()
+    run_res, run_cond = run_res.tolist(), run_cond.tolist()
     # One read-only block holds every contact's vectors (Contact keeps read-only views).
     block.setflags(write=False)
     contacts: list[Contact] = []
@@ -863,7 +907,7 @@ def build_estimate(
     surely_bent = float(run_w[:, 0].max()) / n >= (10.0 * UNOBSERVABLE_CONDITIONING) ** 2
     if (
         not straight
-        and nr > 1
+        and len(runs) > 1
         and not surely_bent
         and run_conditioning(rod.edges, 0, n - 1) < (UNOBSERVABLE_CONDITIONING)
     ):

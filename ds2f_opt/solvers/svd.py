@@ -111,7 +111,6 @@ max_iter : int
 from __future__ import annotations
 
 import math
-import re
 from typing import Any
 
 import numpy as np
@@ -509,28 +508,52 @@ def classify_windows(passing: np.ndarray, n: int, size: int = WINDOW) -> list[tu
     list of (first, last)
         Inclusive, increasing, non-overlapping piece ranges.
     """
-    # Chains of passing windows: runs of 1-bytes in the mask's bytes.
-    chains = re.finditer(b"\x01+", np.ascontiguousarray(passing, dtype=np.bool_).tobytes())
-    runs = [[m.start(), m.end() - 1 + size - 1] for m in chains]
-    for k in range(len(runs) - 1):
-        left, right = runs[k], runs[k + 1]
-        if right[0] <= left[1]:
-            overlap_first, overlap_last = right[0], left[1]
-            left[1] = overlap_first - 1
-            right[0] = overlap_last + 1
-    return [(a, b) for a, b in runs if b >= a]
+    return [(a, b) for a, b in _classify(np.asarray(passing, dtype=np.bool_), size).tolist()]
+
+
+@kernel
+def _classify(passing: np.ndarray, size: int) -> np.ndarray:
+    """:func:`classify_windows` as an array of inclusive ``(first, last)`` rows (R, 2)."""
+    nw = passing.size
+    out = np.empty((nw // 2 + 1, 2), dtype=np.intp)
+    nr = 0
+    w = 0
+    while w < nw:
+        if not passing[w]:
+            w += 1
+            continue
+        start = w
+        while w < nw and passing[w]:
+            w += 1
+        first, last = start, w - 1 + size - 1
+        if nr > 0 and first <= out[nr - 1, 1]:
+            # A piece covered by both chains: consistent with both forces, in neither run.
+            overlap_last = out[nr - 1, 1]
+            out[nr - 1, 1] = first - 1
+            first = overlap_last + 1
+            if out[nr - 1, 1] < out[nr - 1, 0]:  # the previous run vanished
+                nr -= 1
+        out[nr, 0], out[nr, 1] = first, last
+        nr += 1
+    keep = 0
+    for r in range(nr):
+        if out[r, 1] >= out[r, 0]:
+            out[keep, 0], out[keep, 1] = out[r, 0], out[r, 1]
+            keep += 1
+    return out[:keep].copy()
 
 
 def _run_normal_equations(
-    geo: _Geometry, runs: list[tuple[int, int]]
+    geo: _Geometry, runs: np.ndarray
 ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray]:
-    """Row-normalised normal equations ``Σ [t]_×ᵀ [t]_× G = Σ (g/ℓ) × t`` of each run.
+    """Row-normalised normal equations ``Σ [t]_×ᵀ [t]_× G = Σ (g/ℓ) × t`` of each run
+    (``runs``: inclusive ``(first, last)`` rows, (R, 2)).
 
     Returns ``h`` (R, 3, 3), ``b`` (R, 3), the piece counts (R,) and the eigenvalues (R, 3,
     increasing) and eigenvectors (R, 3, 3, columns) of ``h``.
     """
-    first = np.array([a for a, _ in runs], dtype=np.intp)
-    stop = np.array([b + 1 for _, b in runs], dtype=np.intp)
+    first = runs[:, 0].copy()
+    stop = runs[:, 1] + 1
     h, s_b, w, v = run_sums(geo.tangents, geo.q, first, stop)
     return h, s_b, (stop - first).astype(np.float64), w, v
 
@@ -726,7 +749,8 @@ def solve(problem: Problem, **options: Any) -> Estimate:
         for c in problem.clamps:
             passing[max(c - WINDOW + 1, 0) : c + 1] = False
     pc = o["parallel_cos"]
-    runs = classify_windows(passing, n, WINDOW)
+    run_rows = _classify(passing, WINDOW)
+    runs = [(a, b) for a, b in run_rows.tolist()]  # as classify_windows
     # Windows of three parallel pieces (diagnostic; by default turns below 1e-6 rad).
     cos_cut = math.cos(UNOBSERVABLE_CONDITIONING) if pc is None else pc
     lo, hi, n_pass, n_par, max_pass, min_fail = _window_summary(
@@ -755,7 +779,7 @@ def solve(problem: Problem, **options: Any) -> Estimate:
     couples = None
     angles = None
     status = Status(True, "ok", "")
-    normal = _run_normal_equations(geo, runs)
+    normal = _run_normal_equations(geo, run_rows)
     parallel, rank_cut = _parallel_runs(geo, runs, pc, normal[3])
     # Ends whose run is pinned (G = -W, G = 0), and ends with a load at the end node.
     end_loads = (False, False)
