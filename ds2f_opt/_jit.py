@@ -9,7 +9,9 @@ the first call after an install or a change of the module pays the compilation (
 kernel).
 
 A kernel may call other kernels of its own module (they are compiled first and bound in its
-globals); ``kernel.py_func`` is the plain Python function.
+globals); ``kernel.py_func`` is the plain Python function.  Once compiled, a kernel's module
+name is bound to numba's dispatcher itself (a lazy initialisation: the same function, without
+the wrapper's call), which also has ``py_func``.
 
 numba keys its disk cache on the kernel's code and its module file's time stamp, not on the
 compile options below: after changing those, delete the ``*.nbi``/``*.nbc`` files in
@@ -66,6 +68,11 @@ class _Kernel:
                 self._compiled = numba.njit(cache=True, **options)(fn)
             except RuntimeError:  # no writable cache location: compile for this process
                 self._compiled = numba.njit(**options)(fn)
+            # Calls from the kernel's module go to the dispatcher directly from now on (its
+            # name is looked up per call); the dispatcher is the same function, compiled.
+            module = self.py_func.__globals__
+            if module.get(self.__name__) is self:
+                module[self.__name__] = self._compiled
         return self._compiled
 
     def __call__(self, *args: Any) -> Any:
