@@ -48,7 +48,7 @@ import numpy as np
 from scipy.linalg import get_lapack_funcs
 
 from ..estimate import Problem
-from ..mechanics import boundary_forces, cross, weight_beyond
+from ..mechanics import boundary_forces, cross, folded_rhs
 from ..rod import FloatArray
 
 __all__ = [
@@ -150,7 +150,7 @@ def joint_model(problem: Problem) -> JointModel:
     ch, sh = np.cos(0.5 * phi), np.sin(0.5 * phi)
     ei, gj = problem.material.bend_stiffness, problem.material.twist_stiffness
     w = problem.weights
-    grav = cross(e, weight_beyond(w) + 0.5 * w)
+    grav = -folded_rhs(rod, np.zeros((rod.n, 3)), w)  # e^i × (Σ_{j>i} w_j + w_i / 2)
     n = rod.n
     if problem.model == "cable":
         inv_len = 1.0 / ell[:-1]
