@@ -282,7 +282,7 @@ def test_condition_a_is_implied_by_condition_b() -> None:
 
 
 def test_window_fit_matches_pseudo_inverse() -> None:
-    """The closed-form normal equations equal the paper's SVD pseudo-inverse G* = A⁺C."""
+    """The windows' normal equations equal the paper's SVD pseudo-inverse G* = A⁺C."""
     rod, mat, torques, truth = synthetic_case(20, [(8, (0.3, 0.5, -0.3), 0.5)], seed=17)
     p = make_problem(rod, mat, torques=torques, gravity=truth.gravity)
     forces, rows = svd.window_fit(rod.edges, p.rhs)

@@ -33,7 +33,6 @@ __all__ = [
     "position_mode",
     "rounding_force",
     "run_conditioning",
-    "run_information",
     "run_residual",
     "run_sums",
     "runs_from_mask",
@@ -47,7 +46,6 @@ TANGENTIAL_WEAK_RATIO = 0.1
 #: (rounding of a straight rod alone gives ~1e-8; a run with a tangent spread δ gives ~δ):
 #: the force along it is not determined by the shape.
 UNOBSERVABLE_CONDITIONING = 1e-6
-_DIAG = np.arange(3)
 EPS = float(np.finfo(np.float64).eps)
 
 
@@ -101,27 +99,11 @@ def run_conditioning(
     return float(_tangential_ratio(w, v, tuple((u / np.linalg.norm(u)).tolist())))
 
 
-def run_information(tangents: FloatArray, first: np.ndarray, stop: np.ndarray) -> FloatArray:
-    """``Σ [t^i]_×^T [t^i]_× = Σ (I - t^i t^iᵀ)`` over each run ``first_k .. stop_k - 1``.
-
-    Parameters
-    ----------
-    tangents : ndarray, shape (n, 3)
-        Unit tangents ``t^i``.
-    first, stop : ndarray of int, shape (R,)
-        Runs (``stop`` exclusive).
-
-    Returns
-    -------
-    ndarray, shape (R, 3, 3)
-    """
-    return run_sums(tangents, tangents, first, stop)[0]
-
-
 def run_sums(
     tangents: FloatArray, values: FloatArray, first: np.ndarray, stop: np.ndarray
 ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
-    """:func:`run_information` of each run, its eigen-decomposition, and the sums of
+    """``Σ [t^i]_×^T [t^i]_× = Σ (I - t^i t^iᵀ)`` over each run ``first_k .. stop_k - 1``
+    (``stop`` exclusive; ``tangents`` (n, 3) unit), its eigen-decomposition, and the sums of
     ``values`` (n, 3) over each run.
 
     Returns
@@ -508,7 +490,7 @@ def _run_fields(
     n = edges.shape[0]
     internal = np.empty((n, 3))
     disturbed = np.ones(n, dtype=np.bool_)
-    worst = np.zeros(run_first.size)
+    worst = np.empty(run_first.size)
     scale = 0.0
     for i in range(n):
         scale = max(scale, _dot(_row(rhs, i), _row(rhs, i)))
@@ -517,9 +499,7 @@ def _run_fields(
         for i in range(run_first[r], run_last[r] + 1):
             internal[i, 0], internal[i, 1], internal[i, 2] = g
             disturbed[i] = False
-            res = _sub(_cross(_row(edges, i), g), _row(rhs, i))
-            worst[r] = max(worst[r], _dot(res, res))
-        worst[r] = math.sqrt(worst[r])
+        worst[r] = _run_residual(edges, rhs, run_first[r], run_last[r], table[r])
     for k in range(spans.shape[0]):
         g = _row(table, spans[k, 3])
         for i in range(spans[k, 0], spans[k, 1] + 1):
@@ -560,11 +540,11 @@ def _spans(
 @kernel
 def _section_table(
     spans: np.ndarray, run_res: FloatArray, run_w: FloatArray, clamps: np.ndarray, mid_mode: bool
-) -> tuple[np.ndarray, FloatArray, FloatArray, np.ndarray, np.ndarray, FloatArray, FloatArray]:
+) -> tuple[np.ndarray, FloatArray, FloatArray, np.ndarray, np.ndarray, FloatArray]:
     """Per section: the bounding runs (S, 2; the same one twice at a rod end), the larger of
     their residuals ``run_res`` (R,) and the smaller of their conditionings, the number of
     clamped pieces and the point mode (midpoint for clamp sections and ``mid_mode``, else zero
-    torque); and the runs' residuals and conditioning ``sqrt(λ_min / λ_max)`` of ``run_w``."""
+    torque); and the runs' conditioning ``sqrt(λ_min / λ_max)`` of ``run_w``."""
     nr = run_w.shape[0]
     run_cond = np.empty(nr)
     for r in range(nr):
@@ -585,7 +565,7 @@ def _section_table(
             if spans[i, 0] <= c <= spans[i, 1]:
                 in_clamps[i] += 1
         modes[i] = _MIDPOINT if (mid_mode or in_clamps[i] > 0) else _ZERO_TORQUE
-    return bounding, sec_res, sec_cond, in_clamps, modes, run_res, run_cond
+    return bounding, sec_res, sec_cond, in_clamps, modes, run_cond
 
 
 @kernel
@@ -768,8 +748,8 @@ def build_estimate(
     rounding : float, optional
         :func:`rounding_force` of the problem when the solver has it (N).
     run_eigen : (ndarray (R, 3), ndarray (R, 3, 3)), optional
-        ``numpy.linalg.eigh`` of each run's ``Σ [t]_×^T [t]_×`` when the solver has it (used
-        only when no runs are merged).
+        Eigenvalues and eigenvectors of each run's ``Σ [t]_×^T [t]_×`` (:func:`run_sums`) when
+        the solver has them (used only when no run is merged or extended).
     position : {"zero_torque", "midpoint"} or ndarray, shape (m, 3)
         The paper's three modes: zero torque (solve the point on the section's line of
         action), midpoint (force at the arc-length midpoint, solve the couple) or given points
@@ -834,8 +814,9 @@ def build_estimate(
         _, _, run_w, run_v = run_sums(tangents, tangents, run_first, run_last + 1)
     mid_mode = isinstance(position, str) and position == "midpoint"
     clamp_arr = np.array(problem.clamps, dtype=np.intp)
-    bounding, sec_res, sec_cond, in_clamps, modes, run_res, run_cond = _section_table(
-        span_arr, run_max / scale, run_w, clamp_arr, mid_mode
+    run_res = run_max / scale
+    bounding, sec_res, sec_cond, in_clamps, modes, run_cond = _section_table(
+        span_arr, run_res, run_w, clamp_arr, mid_mode
     )
 
     # Points, couples and tangents of the sections: a jump at node x_k acts at x_k; the others

@@ -6,9 +6,10 @@ External Disturbances"; DESIGN.md sections 4-5), vectorised over all windows at 
 1. Right-hand sides ``g^i = -c^i - e^i × (Σ_{j>i} w_j + w_i/2)`` (gravity folded, any
    direction, per-piece weights).
 2. Every window of three pieces ``i, i+1, i+2``: condition B, ``G* = A⁺ C`` for
-   ``A = [[e^i]_×; [e^{i+1}]_×; [e^{i+2}]_×]``, ``C = [g^i; g^{i+1}; g^{i+2}]``, by closed-form
-   3×3 normal equations of the row-normalised system (``[t^i]_× G = g^i / ℓ_i``; the same as the
-   paper's for equal pieces), and its residual ``|A G* - C|`` (N·m).  Condition A,
+   ``A = [[e^i]_×; [e^{i+1}]_×; [e^{i+2}]_×]``, ``C = [g^i; g^{i+1}; g^{i+2}]``, by the 3×3
+   normal equations of the row-normalised system (``[t^i]_× G = g^i / ℓ_i``; the same as the
+   paper's for equal pieces; Gaussian elimination with partial pivoting), and its residual
+   ``|A G* - C|`` (N·m).  Condition A,
    ``(e^i·g^{i+1} + e^{i+1}·g^i) / ℓ̄`` (N·m), for both pairs of the window.
 3. A window passes when its residual is at most ``tol_c3`` and condition A at most
    ``tol_c2`` and it holds no piece of ``problem.clamps`` (a clamped piece is disturbed).
@@ -164,7 +165,6 @@ _DEFAULTS: dict[str, Any] = {
 }
 #: Window size of condition B (three pieces, the paper).
 WINDOW = 3
-_DIAG = np.arange(3)
 #: z-score of the noise-derived threshold.
 NOISE_Z = 3.0
 #: Largest local baseline of the adaptive threshold, relative to the torque scale ``S``.
@@ -260,7 +260,7 @@ def _piece_terms(
 def window_fit(
     edges: FloatArray, rhs: FloatArray, size: int = WINDOW
 ) -> tuple[FloatArray, FloatArray]:
-    """Condition B on every window of ``size`` pieces, all at once (closed form).
+    """Condition B on every window of ``size`` pieces, all at once (3×3 normal equations).
 
     Parameters
     ----------
@@ -468,6 +468,7 @@ def _window_summary(
     n_par = 0
     max_pass = -1.0
     min_fail = math.inf
+    lo, hi = math.inf, -math.inf
     for w in range(nw):
         if passing[w]:
             n_pass += 1
@@ -476,8 +477,6 @@ def _window_summary(
             min_fail = min(min_fail, residuals[w])
         if abs(cos[w]) > cos_cut and abs(cos[w + 1]) > cos_cut:
             n_par += 1
-    lo, hi = math.inf, -math.inf
-    for w in range(nw):
         lo, hi = min(lo, tol[w]), max(hi, tol[w])
     return (
         lo,
@@ -531,8 +530,6 @@ def _classify(passing: np.ndarray, size: int) -> np.ndarray:
             overlap_last = out[nr - 1, 1]
             out[nr - 1, 1] = first - 1
             first = overlap_last + 1
-            if out[nr - 1, 1] < out[nr - 1, 0]:  # the previous run vanished
-                nr -= 1
         out[nr, 0], out[nr, 1] = first, last
         nr += 1
     keep = 0
@@ -545,17 +542,17 @@ def _classify(passing: np.ndarray, size: int) -> np.ndarray:
 
 def _run_normal_equations(
     geo: _Geometry, runs: np.ndarray
-) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray]:
+) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
     """Row-normalised normal equations ``Σ [t]_×ᵀ [t]_× G = Σ (g/ℓ) × t`` of each run
     (``runs``: inclusive ``(first, last)`` rows, (R, 2)).
 
-    Returns ``h`` (R, 3, 3), ``b`` (R, 3), the piece counts (R,) and the eigenvalues (R, 3,
-    increasing) and eigenvectors (R, 3, 3, columns) of ``h``.
+    Returns the right-hand sides ``b`` (R, 3), the piece counts (R,) and the eigenvalues
+    (R, 3, increasing) and eigenvectors (R, 3, 3, columns) of ``Σ [t]_×ᵀ [t]_×``.
     """
     first = runs[:, 0].copy()
     stop = runs[:, 1] + 1
-    h, s_b, w, v = run_sums(geo.tangents, geo.q, first, stop)
-    return h, s_b, (stop - first).astype(np.float64), w, v
+    _, s_b, w, v = run_sums(geo.tangents, geo.q, first, stop)
+    return s_b, (stop - first).astype(np.float64), w, v
 
 
 def _parallel_runs(
@@ -578,29 +575,19 @@ def _parallel_runs(
     return w[:, 0] < cut * np.maximum(w[:, -1], 1e-300), cut
 
 
+@kernel
 def _pooled_forces(
-    normal: tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray],
+    b: FloatArray,
+    counts: FloatArray,
+    w: FloatArray,
+    v: FloatArray,
     parallel: np.ndarray,
     cut: float,
 ) -> FloatArray:
     """Least squares ``G`` over all pieces of each run from its normal equations
-    (:func:`_run_normal_equations`); straight runs rank-deficient, dropping eigenvalues below
-    ``cut`` times the largest."""
-    _, s_b, counts, w, v = normal
-    return _solve_by_eigen(w, v, s_b, counts, parallel, cut)
-
-
-@kernel
-def _solve_by_eigen(
-    w: FloatArray,
-    v: FloatArray,
-    b: FloatArray,
-    counts: FloatArray,
-    parallel: np.ndarray,
-    cut: float,
-) -> FloatArray:
-    """``G = Σ_j v_j (v_j · b) / λ_j`` per run from ``h = V diag(λ) Vᵀ``: a tiny ridge
-    (1e-13 per piece) on a full-rank run, only ``λ_j > cut · λ_max`` on a straight one."""
+    (:func:`_run_normal_equations`: ``b``, piece counts, ``h = V diag(λ) Vᵀ``):
+    ``G = Σ_j v_j (v_j · b) / λ_j`` with a tiny ridge (1e-13 per piece) on a full-rank run,
+    only ``λ_j > cut · λ_max`` on a straight one."""
     nr = w.shape[0]
     out = np.zeros((nr, 3))
     for r in range(nr):
@@ -779,8 +766,8 @@ def solve(problem: Problem, **options: Any) -> Estimate:
     couples = None
     angles = None
     status = Status(True, "ok", "")
-    normal = _run_normal_equations(geo, run_rows)
-    parallel, rank_cut = _parallel_runs(geo, runs, pc, normal[3])
+    run_b, run_counts, run_w, run_v = _run_normal_equations(geo, run_rows)
+    parallel, rank_cut = _parallel_runs(geo, runs, pc, run_w)
     # Ends whose run is pinned (G = -W, G = 0), and ends with a load at the end node.
     end_loads = (False, False)
     if solve_twist:
@@ -790,7 +777,7 @@ def solve(problem: Problem, **options: Any) -> Estimate:
             start_psi = _joint_average(fit.angles, passing, n)
             start_g = _average_forces(wforces, runs)
             if start_g is None:
-                start_g = _pooled_forces(normal, parallel, rank_cut)
+                start_g = _pooled_forces(run_b, run_counts, run_w, run_v, parallel, rank_cut)
 
         def twist_solution(pins: tw.PinEnds) -> tw.TwistSolution:
             if o["twist_method"] == "linear":
@@ -839,7 +826,7 @@ def solve(problem: Problem, **options: Any) -> Estimate:
         if o["pooling"] == "average":
             forces = _average_forces(wforces, runs)
         if forces is None:
-            forces = _pooled_forces(normal, parallel, rank_cut)
+            forces = _pooled_forces(run_b, run_counts, run_w, run_v, parallel, rank_cut)
         if o["pin_ends"]:
             loaded = [False, False]
             pinned = _pin(problem, runs, forces)
@@ -877,7 +864,7 @@ def solve(problem: Problem, **options: Any) -> Estimate:
         rhs=geo.rhs if couples is None else None,
         end_nodes=end_loads,
         rounding=fmin,
-        run_eigen=(normal[3], normal[4]),
+        run_eigen=(run_w, run_v),
         position=o["position"],
         status=status,
         twist_angles=angles,
