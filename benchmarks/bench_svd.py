@@ -43,7 +43,7 @@ from bench_common import worst_load_error
 
 import ds2f_opt as ds
 from ds2f_opt import forward as fw
-from ds2f_opt.estimate import make_problem
+from ds2f_opt.problem import make_problem
 from ds2f_opt.solvers import svd
 
 

@@ -26,7 +26,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from ._jit import kernel
-from .rod import MAX_MAGNITUDE, FloatArray, Material, Rod, _as_float_array
+from .rod import MAX_MAGNITUDE, FloatArray, Material, Rod, as_float_array
 
 __all__ = [
     "ElasticModel",
@@ -275,7 +275,7 @@ def elastic_torques(rod: Rod, material: Material, model: ElasticModel = "cable")
 
 def _gravity_vector(gravity: ArrayLike) -> FloatArray:
     try:
-        g = _as_float_array(gravity, "gravity")
+        g = as_float_array(gravity, "gravity")
     except ValueError as exc:
         raise ValueError(f"gravity must be a finite 3-vector in m/s²: {exc}") from exc
     if g.shape != (3,):

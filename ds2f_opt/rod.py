@@ -43,7 +43,7 @@ MIN_PIECE_LENGTH = 1e-12
 MAX_MAGNITUDE = 1e50
 
 
-def _as_float_array(value: ArrayLike, name: str) -> FloatArray:
+def as_float_array(value: ArrayLike, name: str) -> FloatArray:
     try:
         raw = np.asarray(value)
         complex_input = raw.dtype.kind == "c"
@@ -264,7 +264,7 @@ def frames_from_quaternions(quats: ArrayLike) -> FloatArray:
     -------
     ndarray, shape (n, 3, 3)
     """
-    q = _as_float_array(quats, "quats")
+    q = as_float_array(quats, "quats")
     if q.ndim != 2 or q.shape[1] != 4:
         raise ValueError(f"quats must have shape (n, 4), got {q.shape}")
     # Scale by the largest component first so that huge or tiny quaternions do not overflow.
@@ -289,7 +289,7 @@ def frames_from_quaternions(quats: ArrayLike) -> FloatArray:
 
 def _validated_frames(frames: ArrayLike, tangents: FloatArray) -> FloatArray:
     n = tangents.shape[0]
-    f = _as_float_array(frames, "frames")
+    f = as_float_array(frames, "frames")
     if f.shape != (n, 3, 3):
         raise ValueError(f"frames must have shape ({n}, 3, 3) for {n} pieces, got {f.shape}")
     gram = np.einsum("nki,nkj->nij", f, f)
@@ -345,7 +345,7 @@ class Rod:
     frames_given: bool = False
 
     def __init__(self, nodes: ArrayLike, frames: ArrayLike | None = None) -> None:
-        x = _as_float_array(nodes, "nodes")
+        x = as_float_array(nodes, "nodes")
         if x.ndim != 2 or x.shape[1] != 3:
             raise ValueError(f"nodes must have shape (n+1, 3), got {x.shape}")
         if x.shape[0] < 4:
@@ -446,8 +446,8 @@ class Rod:
 
     def transformed(self, rotation: ArrayLike, translation: ArrayLike = (0.0, 0.0, 0.0)) -> Rod:
         """The rod moved rigidly: ``x -> R x + p`` (frames rotate with it)."""
-        r = _as_float_array(rotation, "rotation")
-        p = _as_float_array(translation, "translation")
+        r = as_float_array(rotation, "rotation")
+        p = as_float_array(translation, "translation")
         if r.shape != (3, 3) or p.shape != (3,):
             raise ValueError(
                 f"rotation must be (3, 3) and translation (3,), got {r.shape}, {p.shape}"

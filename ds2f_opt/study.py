@@ -95,6 +95,7 @@ _REPO_DIR = _PACKAGE_DIR.parent
 #: Source of the estimators: a change invalidates cached estimates.
 _ESTIMATOR_SOURCES = (
     "estimate.py",
+    "problem.py",
     "mechanics.py",
     "rod.py",
     "results.py",

@@ -17,7 +17,7 @@ from synthetic import synthetic_case
 from test_convex_cases import match_contacts, rel_err
 
 import ds2f_opt as ds
-from ds2f_opt.estimate import make_problem
+from ds2f_opt.problem import make_problem
 from ds2f_opt.solvers import convex as cv
 
 cp = pytest.importorskip("cvxpy")

@@ -12,7 +12,7 @@ import pytest
 from synthetic import synthetic_case
 
 import ds2f_opt as ds
-from ds2f_opt.estimate import make_problem
+from ds2f_opt.problem import make_problem
 from ds2f_opt.solvers import svd
 
 #: Relative force tolerance on exact data (rounding of 3×3 normal equations, cond ≲ 1e3).

@@ -111,8 +111,8 @@ def test_mujoco_positions_only_exact_twist() -> None:
 
 def test_twist_solve_from_known_runs() -> None:
     """solve_twist(problem, runs) alone: the simulator's twist and internal forces."""
-    from ds2f_opt.estimate import make_problem
     from ds2f_opt.mechanics import weight_beyond
+    from ds2f_opt.problem import make_problem
     from ds2f_opt.solvers import common, twist
 
     gt = two_contacts()

@@ -7,7 +7,7 @@ import pytest
 from synthetic import DEFAULT_MATERIAL, smooth_nodes
 
 import ds2f_opt as ds
-from ds2f_opt.estimate import make_problem
+from ds2f_opt.problem import make_problem
 from ds2f_opt.solvers import twist as tw
 
 

@@ -19,8 +19,8 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from .._jit import kernel
-from ..estimate import Problem
 from ..mechanics import boundary_forces
+from ..problem import Problem
 from ..results import Contact, Estimate, Status
 from ..rod import FloatArray, Rod
 

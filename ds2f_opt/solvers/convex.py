@@ -162,8 +162,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike
 
-from ..estimate import Problem, make_problem
 from ..mechanics import ElasticModel, skew
+from ..problem import Problem, make_problem
 from ..results import Estimate, Status
 from ..rod import FloatArray, Material, Rod
 from .common import (
@@ -1756,7 +1756,7 @@ def solve(problem: Problem, **options: Any) -> Estimate:
     Parameters
     ----------
     problem : Problem
-        From :func:`ds2f_opt.estimate.make_problem` (``noise``, ``clamps`` and ``twist`` are
+        From :func:`ds2f_opt.problem.make_problem` (``noise``, ``clamps`` and ``twist`` are
         read from it).
     **options
         See the module docstring (``penalty``, ``solver``, ``solver_options``, ``lam``,

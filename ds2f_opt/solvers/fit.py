@@ -125,9 +125,9 @@ from typing import Any
 import numpy as np
 from scipy.optimize import least_squares
 
-from ..estimate import Problem
 from ..forward import ClampPose, StaticRod, _Loads, exp_so3
 from ..mechanics import balance_residual, elastic_torques, folded_rhs, section_moment
+from ..problem import Problem
 from ..results import Contact, Estimate, Status
 from ..rod import FloatArray, Rod, zero_twist_frames
 from .common import (

@@ -117,8 +117,8 @@ from typing import Any
 import numpy as np
 
 from .._jit import kernel
-from ..estimate import Problem
 from ..mechanics import boundary_forces, folded_rhs
+from ..problem import Problem
 from ..results import Estimate, Status
 from ..rod import FloatArray
 from . import twist as tw
@@ -688,7 +688,7 @@ def solve(problem: Problem, **options: Any) -> Estimate:
     Parameters
     ----------
     problem : Problem
-        From :func:`ds2f_opt.estimate.make_problem`.
+        From :func:`ds2f_opt.problem.make_problem`.
     **options
         ``tol_c2``, ``tol_c3``, ``parallel_cos``, ``tol_floor``, ``tol_multiple``,
         ``tol_neighbours``, ``tol_percentile``, ``pooling``, ``position``, ``pin_ends``,

@@ -47,8 +47,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.linalg import get_lapack_funcs
 
-from ..estimate import Problem
 from ..mechanics import boundary_forces, cross, folded_rhs
+from ..problem import Problem
 from ..rod import FloatArray
 
 __all__ = [
