@@ -154,7 +154,7 @@ def main() -> None:
         for label, inp in inputs.items():
             r, tq = inp["rod"], inp["torques"]
             kw = dict(gravity=gravity, torques=tq, clamps=clamps)
-            prob = make_problem(r, mat, **kw)
+            prob = make_problem(r, mat, method=svd.METHOD, **kw)
             est = ds.estimate(r, mat, **kw)
             n_rep = reps if (label != "positions" or n <= 100) else max(reps // 10, 5)
             t_est = median_time(lambda r=r, m=mat, kw=kw: ds.estimate(r, m, **kw), n_rep)

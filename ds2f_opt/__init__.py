@@ -7,30 +7,42 @@ The public API (DESIGN.md section 6)::
     rod = ds.Rod(nodes, frames=None)
     c = ds.elastic_torques(rod, mat, model="cable")
     est = ds.estimate(rod, mat, method="svd", gravity=(0, 0, -9.81))
+    ds.methods()      # the registered methods: capabilities and options
 
 ``import ds2f_opt`` is light: MuJoCo is imported only by :mod:`ds2f_opt.sim`, CVXPY only when
 the convex method runs.
 """
 
-from .estimate import METHODS, estimate
+from .estimate import estimate
 from .mechanics import elastic_torques, folded_rhs, piece_weights
-from .results import Contact, Estimate, Status
+from .registry import methods
+from .results import (
+    Contact,
+    Estimate,
+    EstimationWarning,
+    Status,
+    StatusCode,
+    WeakEstimateWarning,
+)
 from .rod import Material, Rod, frames_from_quaternions, zero_twist_frames
 
 __version__ = "0.1.0"
 
 __all__ = [
-    "METHODS",
     "Contact",
     "Estimate",
+    "EstimationWarning",
     "Material",
     "Rod",
     "Status",
+    "StatusCode",
+    "WeakEstimateWarning",
     "__version__",
     "elastic_torques",
     "estimate",
     "folded_rhs",
     "frames_from_quaternions",
+    "methods",
     "piece_weights",
     "zero_twist_frames",
 ]

@@ -27,7 +27,8 @@ from typing import Any, NoReturn, TextIO
 import numpy as np
 
 from . import io as dio
-from .estimate import METHODS, estimate
+from .estimate import estimate
+from .registry import names as method_names
 from .results import Estimate
 from .rod import Material, Rod
 
@@ -101,7 +102,7 @@ def _add_material(p: argparse.ArgumentParser) -> None:
 
 def _add_estimator(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("estimator")
-    g.add_argument("--method", choices=sorted(METHODS), default="svd")
+    g.add_argument("--method", choices=method_names(), default="svd")
     g.add_argument(
         "--model",
         choices=("cable", "der"),
@@ -340,7 +341,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--scene", choices=("clamped", "dangling"), default="clamped")
     p.add_argument("--pieces", type=_positive_int, default=32, metavar="N")
-    p.add_argument("--method", choices=sorted(METHODS), default="svd")
+    p.add_argument("--method", choices=method_names(), default="svd")
     p.add_argument(
         "--frames-given",
         action="store_true",

@@ -2,32 +2,20 @@
 
 from __future__ import annotations
 
-import importlib
 import time
+import warnings
 from collections.abc import Iterable
 from typing import Any
 
 from numpy.typing import ArrayLike
 
+from . import registry
 from .mechanics import ElasticModel
 from .problem import make_problem
-from .results import Estimate
+from .results import Estimate, EstimationWarning, WeakEstimateWarning
 from .rod import Material, Rod
 
-__all__ = ["METHODS", "estimate"]
-
-#: Estimation methods and the solver module implementing each (``solve(problem, **options)``).
-METHODS: dict[str, str] = {
-    "svd": "ds2f_opt.solvers.svd",
-    "convex": "ds2f_opt.solvers.convex",
-    "fit": "ds2f_opt.solvers.fit",
-}
-
-
-def _solver(method: str) -> Any:
-    if method not in METHODS:
-        raise ValueError(f"method must be one of {sorted(METHODS)}, got {method!r}")
-    return importlib.import_module(METHODS[method])
+__all__ = ["estimate", "warn_if_weak"]
 
 
 def estimate(
@@ -53,7 +41,8 @@ def estimate(
     method : {"svd", "convex", "fit"}
         ``"svd"``: the paper's consistency conditions and least squares; ``"convex"``: the
         balance as a group-sparse convex program (CVXPY); ``"fit"``: fit of the static
-        equilibrium shape to the (noisy) nodes.
+        equilibrium shape to the (noisy) nodes.  :func:`ds2f_opt.methods` lists them with
+        their capabilities and options.
     gravity : array_like, shape (3,)
         Gravitational acceleration in m/s².
     torques : array_like, shape (n, 3), optional
@@ -68,18 +57,27 @@ def estimate(
     clamps : iterable of int, optional
         Pieces held by clamps or grippers with known poses.
     **options
-        Method options, documented in each solver module (``ds2f_opt.solvers.svd`` ...).
+        Method options, declared by each method (``ds2f_opt.methods()[name].options``).
 
     Returns
     -------
     Estimate
 
+    Warns
+    -----
+    EstimationWarning
+        The estimate is not a success (``est.status`` says why).
+    WeakEstimateWarning
+        A contact force is only weakly determined along the wire.
+
     Raises
     ------
+    TypeError
+        An argument of the wrong type, or an option the method does not declare.
     ValueError
-        On malformed input or unknown method or options.
+        A malformed value (shape, range, unknown method).
     """
-    solver = _solver(method)
+    m = registry.get(method)
     problem = make_problem(
         rod,
         material,
@@ -89,11 +87,36 @@ def estimate(
         twist=twist,
         noise=noise,
         clamps=clamps,
+        method=m,
+        options=options,
     )
     t0 = time.perf_counter()
-    result: Estimate = solver.solve(problem, **options)
+    result: Estimate = m.solve(problem)
     elapsed = time.perf_counter() - t0
     # The solver's estimate is new and owns its diagnostics dict (Estimate copies the mapping
     # it is given), so the time is recorded in place rather than by copying the estimate.
     result.diagnostics.setdefault("time_s", elapsed)  # type: ignore[attr-defined]
+    warn_if_weak(result, stacklevel=3)
     return result
+
+
+def warn_if_weak(est: Estimate, *, stacklevel: int = 2) -> None:
+    """Raise an :class:`~ds2f_opt.results.EstimationWarning` for an estimate that is not a
+    success, a :class:`~ds2f_opt.results.WeakEstimateWarning` for a successful one with a
+    weakly determined contact force (its component along a nearly straight run)."""
+    if not est.success:
+        warnings.warn(
+            f"{est.method}: {est.status.code.value}: {est.status.message}",
+            EstimationWarning,
+            stacklevel=stacklevel,
+        )
+        return
+    weak = [c for c in est.external_contacts if c.tangential_weak]
+    if weak:
+        where = ", ".join(f"{c.first_piece}-{c.last_piece}" for c in weak)
+        warnings.warn(
+            f"{est.method}: the force along the wire is weakly determined at section(s) {where} "
+            "(nearly straight neighbouring runs); see Contact.tangential_weak",
+            WeakEstimateWarning,
+            stacklevel=stacklevel,
+        )

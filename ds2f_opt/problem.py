@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
-from collections.abc import Iterable
-from dataclasses import dataclass
+import dataclasses
+import time
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -14,7 +17,16 @@ from .mechanics import (
     folded_rhs,
     piece_weights,
 )
-from .rod import MAX_MAGNITUDE, FloatArray, Material, Rod, as_float_array, zero_twist_frames
+from .registry import Method, Options, choice, number
+from .rod import (
+    MAX_MAGNITUDE,
+    FloatArray,
+    Material,
+    Rod,
+    as_float_array,
+    minimal_rotations,
+    zero_twist_frames,
+)
 
 __all__ = ["Problem", "make_problem"]
 
@@ -45,6 +57,10 @@ class Problem:
     noise : float or None
         Node position noise σ (m), where known.
     torques_given : bool
+    method : str
+        The method that solves the problem (empty before one is chosen).
+    options : Options
+        That method's validated options (:meth:`ds2f_opt.registry.Method.parse_options`).
     """
 
     rod: Rod
@@ -57,6 +73,8 @@ class Problem:
     clamps: tuple[int, ...]
     noise: float | None
     torques_given: bool = False
+    method: str = ""
+    options: Options = field(default_factory=lambda: Options({}))
 
     @property
     def n(self) -> int:
@@ -71,19 +89,32 @@ class Problem:
         """Folded right-hand sides for other couples (e.g. after a twist solve)."""
         return folded_rhs(self.rod, couples, self.weights)
 
+    def with_nodes(self, nodes: FloatArray, *, noise: float | None) -> Problem:
+        """The same problem for other nodes of the same pieces (e.g. smoothed ones).
+
+        Given frames are turned onto the new tangents by the minimal rotation (their twist
+        about the tangent is kept); couples and weights are recomputed.  Not for a problem
+        whose couples were given (``torques=``).
+        """
+        if self.torques_given:
+            raise ValueError("the couples were given (torques=): the nodes cannot change")
+        rod = self.rod
+        if rod.frames_given:
+            e = np.diff(nodes, axis=0)
+            t = e / np.linalg.norm(e, axis=1, keepdims=True)
+            rod = Rod(nodes, minimal_rotations(rod.frames[:, :, 0], t) @ rod.frames)
+        else:
+            rod = Rod(nodes)
+        weights = piece_weights(rod, self.material, self.gravity)
+        weights.setflags(write=False)
+        couples = elastic_torques(rod, self.material, self.model)
+        couples.setflags(write=False)
+        return dataclasses.replace(self, rod=rod, weights=weights, couples=couples, noise=noise)
+
     def couples_with_twist(self, twist_angles: ArrayLike) -> FloatArray:
         """Model couples of the rod's nodes with the given joint twist angles (rad, (n-1,))."""
         frames = zero_twist_frames(self.rod.nodes, twist=twist_angles)
         return elastic_torques(Rod(self.rod.nodes, frames), self.material, self.model)
-
-    @property
-    def torque_scale(self) -> float:
-        """A scale of the balance equations (N·m): the largest ``|g^i|``, never zero."""
-        g = np.linalg.norm(self.rhs, axis=1)
-        scale = float(g.max()) if g.size else 0.0
-        if scale > 0:
-            return scale
-        return float(self.material.bend_stiffness / self.rod.lengths.mean() * 1e-12)
 
 
 def _validate_clamps(clamps: Iterable[int] | None, n: int) -> tuple[int, ...]:
@@ -109,14 +140,34 @@ def make_problem(
     twist: str | None = None,
     noise: float | None = None,
     clamps: Iterable[int] | None = None,
+    method: Method | None = None,
+    options: Mapping[str, Any] | None = None,
 ) -> Problem:
-    """Validate the inputs of :func:`estimate` and assemble a :class:`Problem`."""
+    """Validate the inputs of :func:`estimate` and assemble a :class:`Problem`.
+
+    With ``method``, its capabilities are checked (``torques=``, ``model=``, ``clamps=``) and
+    ``options`` validated by :meth:`~ds2f_opt.registry.Method.parse_options`.
+
+    Raises
+    ------
+    TypeError
+        ``rod``/``material`` of the wrong type, or an option the method does not declare or
+        of the wrong type.
+    ValueError
+        A malformed value, or an input the method cannot use.
+    """
     if not isinstance(rod, Rod):
-        raise ValueError(f"rod must be a ds2f_opt.Rod, got {type(rod).__name__}")
+        raise TypeError(f"rod must be a ds2f_opt.Rod, got {type(rod).__name__}")
     if not isinstance(material, Material):
-        raise ValueError(f"material must be a ds2f_opt.Material, got {type(material).__name__}")
+        raise TypeError(f"material must be a ds2f_opt.Material, got {type(material).__name__}")
     if model not in ("cable", "der"):
         raise ValueError(f"model must be 'cable' or 'der', got {model!r}")
+    parsed = Options({})
+    if method is not None:
+        _check_capabilities(method, model, torques is not None, clamps)
+        parsed = method.parse_options(options or {})
+    elif options:
+        raise TypeError(f"options {sorted(options)} need a method")
     weights = piece_weights(rod, material, gravity)
     g = np.asarray(gravity, dtype=np.float64)
     if twist is not None and twist not in _TWIST_MODES:
@@ -155,4 +206,92 @@ def make_problem(
         clamps=_validate_clamps(clamps, rod.n),
         noise=noise,
         torques_given=torques is not None,
+        method="" if method is None else method.name,
+        options=parsed,
     )
+
+
+def _check_capabilities(
+    method: Method, model: str, torques_given: bool, clamps: Iterable[int] | None
+) -> None:
+    caps = method.capabilities
+    if model not in caps.models:
+        raise ValueError(
+            f"method {method.name!r} supports model {' or '.join(map(repr, caps.models))}, "
+            f"got model={model!r}"
+        )
+    if torques_given and not caps.torques:
+        raise ValueError(
+            f"method {method.name!r} computes the couples from its own model; do not pass "
+            "torques= (methods that take them: svd, convex)"
+        )
+    if caps.needs_clamps and (clamps is None or len(np.atleast_1d(np.asarray(clamps))) == 0):
+        raise ValueError(
+            f"method {method.name!r} needs clamps= (pieces whose poses are known: the fitted "
+            "rod is held there)"
+        )
+
+
+#: The ``smooth`` option of the methods that differentiate the shape (:func:`smooth_input`).
+SMOOTH = choice(
+    "smooth",
+    "auto",
+    ("auto", "bending", "energy", "none"),
+    "smoothing of measured nodes first (auto: the bending fit when noise= is given)",
+)
+#: The positions-only twist solve of the balance-equation methods (:mod:`ds2f_opt.solvers.twist`).
+TWIST_METHOD = choice(
+    "twist_method",
+    "exact",
+    ("exact", "linear"),
+    "positions-only twist solve: exact joint angles or one linear twist moment per run",
+)
+#: The smoother's weight (``λ`` for bending, ``m_p`` in N for energy); default its own rule.
+SMOOTH_WEIGHT = number(
+    "smooth_weight",
+    None,
+    "the smoother's weight (bending λ, energy m_p in N)",
+    low=0,
+    low_open=True,
+)
+
+
+def smooth_input(
+    problem: Problem, how: str, weight: float | None = None
+) -> tuple[Problem, str, float]:
+    """Smooth the problem's nodes for a method that differentiates the shape.
+
+    ``how="auto"`` smooths by the bending fit when the node noise is known and positive
+    (``noise=σ``, :func:`ds2f_opt.io.smooth_bending` with the discrepancy rule) and the
+    couples are not given; ``"bending"``/``"energy"`` smooth whenever the couples are not
+    given (noise estimated from the nodes when unknown); ``"none"`` never.  The nodes of
+    ``problem.clamps`` are held.
+
+    Parameters
+    ----------
+    problem : Problem
+    how : {"auto", "bending", "energy", "none"}
+    weight : float, optional
+        The smoother's weight (``λ`` for bending, ``m_p`` in N for energy); default: its
+        own rule.
+
+    Returns
+    -------
+    problem : Problem
+        The problem of the smoothed nodes (``noise`` unchanged), or ``problem`` itself.
+    smoother : str
+        The smoother used (``"none"`` when the nodes were kept).
+    seconds : float
+        Time spent smoothing.
+    """
+    if how == "auto":
+        noisy = problem.noise is not None and problem.noise > 0
+        how = "bending" if noisy and not problem.torques_given else "none"
+    if how == "none" or problem.torques_given:
+        return problem, "none", 0.0
+    from . import io
+
+    t0 = time.perf_counter()
+    opts = {} if weight is None else {"weight": weight}
+    nodes = io.smooth(problem.rod.nodes, how, noise=problem.noise, clamps=problem.clamps, **opts)
+    return problem.with_nodes(nodes, noise=problem.noise), how, time.perf_counter() - t0

@@ -1,16 +1,64 @@
-"""Result types shared by ``estimate()`` and every solver (frozen dataclasses)."""
+"""Result types shared by ``estimate()`` and every method: frozen dataclasses, status, warnings.
+
+An :class:`Estimate` holds every disturbed section as a :class:`Contact` (clamps included), the
+internal forces and a :class:`Status`.  ``status.success`` means one thing for every method:
+the estimate can be used (``status.code`` is :attr:`StatusCode.OK`).  :func:`ds2f_opt.estimate`
+raises an :class:`EstimationWarning` for an estimate that is not a success and a
+:class:`WeakEstimateWarning` for a successful one with weakly determined parts, so that a
+script notices without inspecting the status.
+
+Units: SI throughout (m, N, N·m, rad, s); :meth:`Estimate.to_dict` states them under
+``"units"`` and :meth:`Estimate.from_dict` reads that dictionary back.
+"""
 
 from __future__ import annotations
 
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field, fields
+from enum import StrEnum
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["Contact", "Estimate", "Status"]
+__all__ = [
+    "Contact",
+    "Estimate",
+    "EstimationWarning",
+    "Status",
+    "StatusCode",
+    "WeakEstimateWarning",
+    "format_vector",
+]
+
+
+class EstimationWarning(UserWarning):
+    """An estimate that is not a success (``status.success`` is False): read its status."""
+
+
+class WeakEstimateWarning(EstimationWarning):
+    """A successful estimate with weakly determined parts (e.g. forces along a nearly
+    straight run, which the shape hardly shows)."""
+
+
+class StatusCode(StrEnum):
+    """Outcome of an estimation, shared by every method (compares equal to its string)."""
+
+    #: The estimate can be used.
+    OK = "ok"
+    #: The shape does not determine the forces (e.g. a straight taut wire).
+    UNOBSERVABLE = "unobservable"
+    #: The solver reported an inaccurate solution, or the data do not fit the stated noise.
+    INACCURATE = "inaccurate"
+    #: An iterative solve or search did not converge.
+    NOT_CONVERGED = "not_converged"
+    #: The numerical solver failed.
+    SOLVER_FAILED = "solver_failed"
+    #: No undisturbed section was found, so no force follows from the balance equations.
+    NO_UNDISTURBED_SECTION = "no_undisturbed_section"
+    #: The method raised (recorded by the experiment runner, never returned by a method).
+    EXCEPTION = "exception"
 
 
 def _jsonable(value: Any) -> Any:
@@ -55,22 +103,37 @@ class Status:
 
     Attributes
     ----------
-    success : bool
-        Whether the estimate can be used.
-    code : str
-        Machine-readable outcome: ``"ok"``, ``"unobservable"`` (the shape does not determine
-        the forces, e.g. a straight taut wire), ``"solver_failed"``, ``"inaccurate"``,
-        ``"not_converged"`` or ``"no_undisturbed_section"``.
+    code : StatusCode
+        Machine-readable outcome (a string is converted; an unknown one is a ``ValueError``).
     message : str
         Human-readable detail.
     """
 
-    success: bool
-    code: str = "ok"
+    code: StatusCode = StatusCode.OK
     message: str = ""
 
+    def __post_init__(self) -> None:
+        if type(self.code) is not StatusCode:
+            try:
+                object.__setattr__(self, "code", StatusCode(self.code))
+            except ValueError:
+                codes = [c.value for c in StatusCode]
+                raise ValueError(f"status code must be one of {codes}, got {self.code!r}") from None
+        if not isinstance(self.message, str):
+            raise TypeError(f"status message must be a str, got {type(self.message).__name__}")
+
+    @property
+    def success(self) -> bool:
+        """Whether the estimate can be used: ``code`` is :attr:`StatusCode.OK`."""
+        return self.code is StatusCode.OK
+
     def to_dict(self) -> dict[str, Any]:
-        return {"success": self.success, "code": self.code, "message": self.message}
+        return {"success": self.success, "code": self.code.value, "message": self.message}
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> Status:
+        """The status of :meth:`to_dict` (``success`` follows from the code)."""
+        return cls(d["code"], d.get("message", ""))
 
 
 _CONTACT_SCALARS: tuple[tuple[str, type], ...] = (
@@ -160,7 +223,7 @@ class Contact:
                 put(self, name, _frozen_array(value, (3,)))
 
     @classmethod
-    def _from_block(
+    def from_block(
         cls,
         block: NDArray[np.float64],
         *,
@@ -212,10 +275,36 @@ class Contact:
         """Component of the force along the local tangent (N)."""
         return float(self.force @ self.tangent)
 
+    @property
+    def kind(self) -> str:
+        """``"clamp"``, ``"node"`` (a force at a node), ``"end"`` (at a rod end) or
+        ``"contact"``."""
+        if self.clamp:
+            return "clamp"
+        return "node" if self.at_node else ("end" if self.at_end else "contact")
+
+    def __repr__(self) -> str:
+        f = ", ".join(f"{x:+.4g}" for x in self.force)
+        return (
+            f"Contact({self.kind}, pieces {self.first_piece}-{self.last_piece}, "
+            f"force ({f}) N, |f| {self.magnitude:.4g} N)"
+        )
+
     def to_dict(self) -> dict[str, Any]:
+        """A JSON-serialisable dictionary (SI units: m, N, N·m) with ``magnitude`` added."""
         out = {f.name: _jsonable(getattr(self, f.name)) for f in fields(self)}
         out["magnitude"] = self.magnitude
         return out
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> Contact:
+        """The contact of :meth:`to_dict` (derived entries such as ``magnitude`` ignored)."""
+        names = {f.name for f in fields(cls)}
+        kw = {k: v for k, v in d.items() if k in names}
+        for k in ("residual", "conditioning"):  # non-finite floats were written as null
+            if k in kw and kw[k] is None:
+                kw[k] = math.nan
+        return cls(**kw)
 
 
 @dataclass(frozen=True, eq=False)
@@ -273,8 +362,46 @@ class Estimate:
         """Contacts that are not clamps."""
         return tuple(c for c in self.contacts if not c.clamp)
 
+    @property
+    def n(self) -> int:
+        """Number of pieces of the rod."""
+        return int(self.disturbed.shape[0])
+
+    def __repr__(self) -> str:
+        ext = len(self.external_contacts)
+        status = self.status.code.value
+        if not self.success and self.status.message:
+            status += f": {self.status.message[:60]}"
+        return (
+            f"Estimate(method={self.method!r}, pieces={self.n}, twist={self.twist!r}, "
+            f"status={status!r}, {len(self.contacts)} sections ({ext} external))"
+        )
+
+    def summary(self) -> str:
+        """A readable table: method, status and every section's point, force and couple."""
+        status = "yes" if self.success else f"NO ({self.status.code.value}: {self.status.message})"
+        head = f"method {self.method}   pieces {self.n}   twist {self.twist}   success {status}"
+        t = self.diagnostics.get("time_s")
+        if isinstance(t, float):
+            head += f"   time {t * 1e3:.2f} ms"
+        lines = [head]
+        if self.contacts:
+            lines.append(
+                f"  {'section':>9}  {'kind':<8}  {'point (m)':<30}  {'force (N)':<30}"
+                f"  {'|f| (N)':>8}  torque (N·m)"
+            )
+        for c in self.contacts:
+            sec = f"{c.first_piece}-{c.last_piece}"
+            flag = "  (weak along tangent)" if c.tangential_weak and not c.clamp else ""
+            point, force = format_vector(c.point), format_vector(c.force)
+            lines.append(
+                f"  {sec:>9}  {c.kind:<8}  {point:<30}  {force:<30}"
+                f"  {c.magnitude:8.4f}  {format_vector(c.torque, '{:+.2e}')}{flag}"
+            )
+        return "\n".join(lines)
+
     def to_dict(self) -> dict[str, Any]:
-        """A JSON-serialisable dictionary of the whole estimate."""
+        """A JSON-serialisable dictionary of the whole estimate, with its ``units``."""
         return {
             "method": self.method,
             "success": self.success,
@@ -285,4 +412,47 @@ class Estimate:
             "internal_forces": _jsonable(self.internal_forces),
             "twist_angles": _jsonable(self.twist_angles),
             "diagnostics": _jsonable(self.diagnostics),
+            "units": dict(UNITS),
         }
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> Estimate:
+        """The estimate of :meth:`to_dict` (e.g. read back from JSON).
+
+        Raises
+        ------
+        ValueError
+            ``d`` states units other than this package's SI units.
+        """
+        units = d.get("units", UNITS)
+        if dict(units) != UNITS:
+            raise ValueError(f"expected the units {UNITS}, got {dict(units)}")
+        angles = d.get("twist_angles")
+        return cls(
+            contacts=tuple(Contact.from_dict(c) for c in d["contacts"]),
+            disturbed=np.asarray(d["disturbed"], dtype=bool),
+            internal_forces=np.asarray(d["internal_forces"], dtype=np.float64).reshape(-1, 3),
+            status=Status.from_dict(d["status"]),
+            method=str(d["method"]),
+            twist=str(d.get("twist", "given")),
+            twist_angles=None if angles is None else np.asarray(angles, dtype=np.float64),
+            diagnostics=dict(d.get("diagnostics", {})),
+        )
+
+
+#: Units of the quantities in :meth:`Estimate.to_dict` (every length, force and couple is SI).
+UNITS: dict[str, str] = {
+    "point": "m",
+    "force": "N",
+    "torque": "N·m",
+    "force_std": "N",
+    "tangent": "1",
+    "internal_forces": "N",
+    "twist_angles": "rad",
+    "time_s": "s",
+}
+
+
+def format_vector(v: Any, fmt: str = "{:+.4f}") -> str:
+    """``(x, y, z)`` with each component formatted by ``fmt``."""
+    return "(" + ", ".join(fmt.format(float(x)) for x in np.asarray(v).ravel()) + ")"

@@ -343,23 +343,15 @@ class MethodSpec:
 
     def validate(self) -> None:
         """Raise ``ValueError`` for an unknown method, option or smoother (before a study runs)."""
-        import importlib
+        from . import registry
 
-        from .estimate import METHODS
-
-        if self.method not in METHODS:
+        method = registry.get(self.method)
+        bad = sorted(set(self.kwargs) - {*method.option_names, "model"})
+        if bad:
             raise ValueError(
-                f"method {self.method!r} of {self.label!r} is not one of {sorted(METHODS)}"
+                f"{self.label!r}: unknown option(s) {bad} for method {self.method!r}; "
+                f"expected some of {sorted(method.option_names)}"
             )
-        allowed = getattr(importlib.import_module(METHODS[self.method]), "OPTIONS", None)
-        if allowed is not None:
-            allowed = (*allowed, "model")  # estimate()'s own keyword: the elastic model
-            bad = sorted(set(self.kwargs) - set(allowed))
-            if bad:
-                raise ValueError(
-                    f"{self.label!r}: unknown option(s) {bad} for method {self.method!r}; "
-                    f"expected some of {sorted(allowed)}"
-                )
         if self.smooth not in (None, "bending", "energy"):
             raise ValueError(
                 f"{self.label!r}: smooth must be 'bending' or 'energy', got {self.smooth!r}"
@@ -867,7 +859,7 @@ def _estimate_from_record(rec: Mapping[str, Any], n: int) -> Estimate:
         contacts=tuple(contacts),
         disturbed=np.zeros(n, dtype=bool),
         internal_forces=np.zeros((n, 3)),
-        status=Status(rec["success"], rec["status"], rec["message"]),
+        status=Status(rec["status"], rec["message"]),
         method="cached",
     )
 

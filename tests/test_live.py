@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from ds2f_opt import live
-from ds2f_opt.results import Contact, Estimate, Status
+from ds2f_opt.results import Contact, Estimate, Status, StatusCode
 
 pytest.importorskip("mujoco")
 
@@ -40,10 +40,10 @@ def test_arrows_from_estimate_colours() -> None:
         Contact(10, 11, z, np.array([0.5, 0.0, 0.0]), z),
         Contact(20, 20, z, np.array([1e-6, 0.0, 0.0]), z),  # below min_force
     )
-    est = Estimate(contacts, np.zeros(30, bool), np.zeros((30, 3)), Status(True), "svd")
+    est = Estimate(contacts, np.zeros(30, bool), np.zeros((30, 3)), Status(), "svd")
     arrows = live.arrows_from_estimate(est)
     assert [a.rgba for a in arrows] == [live.CLAMP_RGBA, live.EXTERNAL_RGBA]
-    failed = Estimate(contacts, np.zeros(30, bool), np.zeros((30, 3)), Status(False), "svd")
+    failed = Estimate(contacts, np.zeros(30, bool), np.zeros((30, 3)), Status(StatusCode.SOLVER_FAILED), "svd")
     assert live.arrows_from_estimate(failed) == []
 
 

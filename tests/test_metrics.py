@@ -26,7 +26,7 @@ from ds2f_opt.metrics import (
     tangential_split,
     time_summary,
 )
-from ds2f_opt.results import Contact, Estimate, Status
+from ds2f_opt.results import Contact, Estimate, Status, StatusCode
 
 # A straight rod of 10 pieces of 10 mm along x.
 NODES = np.column_stack([np.linspace(0.0, 0.1, 11), np.zeros(11), np.zeros(11)])
@@ -45,7 +45,7 @@ def estimate(contacts, success=True):
         contacts=tuple(contacts),
         disturbed=np.zeros(n, dtype=bool),
         internal_forces=np.zeros((n, 3)),
-        status=Status(success, "ok" if success else "solver_failed"),
+        status=Status(StatusCode.OK if success else StatusCode.SOLVER_FAILED),
         method="test",
     )
 

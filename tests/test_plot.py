@@ -9,7 +9,7 @@ import pytest
 from matplotlib.colors import to_rgba
 
 from ds2f_opt import plot
-from ds2f_opt.results import Contact, Estimate, Status
+from ds2f_opt.results import Contact, Estimate, Status, StatusCode
 
 
 def _scene() -> tuple[np.ndarray, Estimate, np.ndarray, np.ndarray]:
@@ -21,7 +21,7 @@ def _scene() -> tuple[np.ndarray, Estimate, np.ndarray, np.ndarray]:
         Contact(8, 8, nodes[8], np.array([0.0, 0.5, -0.3]), z),
         Contact(15, 15, nodes[16], np.array([0.0, 0.0, 0.3]), z, at_end=True, clamp=True),
     )
-    est = Estimate(contacts, np.zeros(16, bool), np.zeros((16, 3)), Status(True), "svd")
+    est = Estimate(contacts, np.zeros(16, bool), np.zeros((16, 3)), Status(), "svd")
     return nodes, est, nodes[8][None], np.array([[0.0, 0.5, -0.3]])
 
 

@@ -128,7 +128,7 @@ def rods(draw: st.DrawFn) -> ds.Rod:
 
 #: Valid and invalid values of each argument of estimate(); an example breaks at most one.
 ARGUMENTS = {
-    "method": (st.sampled_from(sorted(ds.METHODS)), st.sampled_from(["SVD", "paper", 3])),
+    "method": (st.sampled_from(sorted(ds.methods())), st.sampled_from(["SVD", "paper", 3])),
     "torques": (st.none(), any_array),
     "gravity": (
         st.sampled_from([(0.0, 0.0, -9.81), (0.0, 0.0, 0.0), (1.0, 2.0, -3.0)]),

@@ -320,10 +320,18 @@ def test_classify_windows() -> None:
     assert svd.classify_windows(np.zeros(7, dtype=bool), 9) == []
 
 
+def test_unknown_option_is_a_type_error() -> None:
+    # As Python's own error for an unexpected keyword argument.
+    rod, mat, torques, truth = synthetic_case(20, [(8, (0.3, 0.5, -0.3), 0.5)], seed=18)
+    with pytest.raises(TypeError, match="unknown option"):
+        estimate(rod, mat, torques, truth, tol=1.0)
+    with pytest.raises(TypeError, match="pin_ends"):
+        estimate(rod, mat, torques, truth, pin_ends="yes")
+
+
 @pytest.mark.parametrize(
     ("options", "match"),
     [
-        ({"tol": 1.0}, "unknown option"),
         ({"pooling": "mean"}, "pooling"),
         ({"parallel_cos": 1.5}, "parallel_cos"),
         ({"tol_c3": -1.0}, "tol_c3"),

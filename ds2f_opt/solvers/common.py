@@ -21,7 +21,8 @@ from numpy.typing import ArrayLike
 from .._jit import kernel
 from ..mechanics import boundary_forces
 from ..problem import Problem
-from ..results import Contact, Estimate, Status
+from ..registry import value
+from ..results import Contact, Estimate, Status, StatusCode
 from ..rod import FloatArray, Rod
 
 __all__ = [
@@ -248,8 +249,7 @@ def observability_status(status: Status, unobservable: Sequence[tuple[int, int]]
         return status
     ranges = ", ".join(f"{a}-{b}" for a, b in unobservable)
     return Status(
-        False,
-        "unobservable",
+        StatusCode.UNOBSERVABLE,
         f"straight undisturbed run(s) {ranges}: the shape does not determine the force along "
         "them (the tension of a taut wire)",
     )
@@ -375,6 +375,15 @@ def position_mode(position: Any) -> str | FloatArray:
         )
     return pts
 
+
+#: The ``position=`` option of the methods whose sections' points follow the paper's modes.
+POSITION = value(
+    "position",
+    "zero_torque",
+    "the paper's modes for each section's point/couple: 'zero_torque', 'midpoint' or points (m, 3)",
+    kinds=("str", "array"),
+    convert=position_mode,
+)
 
 Vec3 = tuple[float, float, float]
 
@@ -790,7 +799,7 @@ def build_estimate(
             disturbed=np.ones(n, dtype=bool),
             internal_forces=np.full((n, 3), np.nan),
             status=status
-            or Status(False, "no_undisturbed_section", "no undisturbed run of pieces was found"),
+            or Status(StatusCode.NO_UNDISTURBED_SECTION, "no undisturbed run of pieces was found"),
             method=method,
             twist=problem.twist,
             twist_angles=twist_angles,
@@ -866,7 +875,7 @@ def build_estimate(
         nc = in_clamps[i]
         free_pieces = 0 if node else hi_i - lo_i + 1 - nc
         contacts.append(
-            Contact._from_block(
+            Contact.from_block(
                 block[i],
                 first_piece=lo_i,
                 last_piece=hi_i,
@@ -903,7 +912,7 @@ def build_estimate(
         contacts=tuple(contacts),
         disturbed=disturbed,
         internal_forces=internal,
-        status=observability_status(status or Status(True, "ok", ""), straight),
+        status=observability_status(status or Status(), straight),
         method=method,
         twist=problem.twist,
         twist_angles=twist_angles,

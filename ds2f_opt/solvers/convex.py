@@ -164,7 +164,7 @@ from numpy.typing import ArrayLike
 
 from ..mechanics import ElasticModel, skew
 from ..problem import Problem, make_problem
-from ..results import Estimate, Status
+from ..results import Estimate, Status, StatusCode
 from ..rod import FloatArray, Material, Rod
 from .common import (
     Run,
@@ -1660,7 +1660,7 @@ def _run(
         diag.update(sigma=sigma, sigma_source=source, force_scale=sys.force_scale, stages=stage + 1)
         res, mask = _convex_support(sys, settings, programs(sys.structure), sigma, clamps, diag)
         if not res.ok:
-            status = Status(False, "solver_failed", f"{settings.solver}: {res.status}")
+            status = Status(StatusCode.SOLVER_FAILED, f"{settings.solver}: {res.status}")
             if started is not None:
                 diag["time_s"] = time.perf_counter() - started
             return build_estimate(problem, [], method="convex", status=status, diagnostics=diag)
@@ -1719,13 +1719,12 @@ def _run(
     diag["support_final"] = int(mask.sum())
     status = None
     if not res.accurate:
-        status = Status(False, "inaccurate", f"{settings.solver}: {res.status}")
+        status = Status(StatusCode.INACCURATE, f"{settings.solver}: {res.status}")
     elif source == "data" and sigma > _MAX_DATA_SIGMA * max(
         sys.force_scale, rounding_force(problem)
     ):
         status = Status(
-            False,
-            "inaccurate",
+            StatusCode.INACCURATE,
             f"the noise level estimated from the data is {sigma / sys.force_scale:.2g} of the "
             "force scale: most windows are disturbed or the shape is noisy (pass noise=)",
         )

@@ -128,7 +128,7 @@ from scipy.optimize import least_squares
 from ..forward import ClampPose, StaticRod, _Loads, exp_so3
 from ..mechanics import balance_residual, elastic_torques, folded_rhs, section_moment
 from ..problem import Problem
-from ..results import Contact, Estimate, Status
+from ..results import Contact, Estimate, Status, StatusCode
 from ..rod import FloatArray, Rod, zero_twist_frames
 from .common import (
     check_options,
@@ -1594,14 +1594,15 @@ def solve(problem: Problem, **options: Any) -> Estimate:
     chi2_dof = best.chi2 / max(fitter.m - fitter.n_params(k), 1)
     if not ok:
         status = Status(
-            False, "not_converged", f"least squares or forward solve failed: {best.message}"
+            StatusCode.NOT_CONVERGED, f"least squares or forward solve failed: {best.message}"
         )
     elif problem.noise is not None and problem.noise > 0 and chi2_dof > _CHI2_INACCURATE:
         status = Status(
-            True, "inaccurate", f"chi2/dof = {chi2_dof:.3g} > {_CHI2_INACCURATE} at the given noise"
+            StatusCode.INACCURATE,
+            f"chi2/dof = {chi2_dof:.3g} > {_CHI2_INACCURATE} at the given noise",
         )
     else:
-        status = Status(True, "ok", "")
+        status = Status()
     diag.update(
         {
             "n_fits": search.n_fits,

@@ -111,58 +111,32 @@ max_iter : int
 
 from __future__ import annotations
 
+import dataclasses
 import math
+from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
 
 from .._jit import kernel
 from ..mechanics import boundary_forces, folded_rhs
-from ..problem import Problem
-from ..results import Estimate, Status
+from ..problem import SMOOTH, SMOOTH_WEIGHT, TWIST_METHOD, Problem, smooth_input
+from ..registry import Capabilities, Method, choice, flag, integer, number
+from ..results import Estimate, Status, StatusCode
 from ..rod import FloatArray
 from . import twist as tw
 from .common import (
+    POSITION,
     UNOBSERVABLE_CONDITIONING,
     Run,
     build_estimate,
-    check_options,
-    position_mode,
     rounding_force,
     run_residual,
     run_sums,
 )
 
-__all__ = ["OPTIONS", "classify_windows", "solve", "window_fit"]
+__all__ = ["METHOD", "classify_windows", "solve", "window_fit"]
 
-OPTIONS = (
-    "tol_c2",
-    "tol_c3",
-    "parallel_cos",
-    "tol_floor",
-    "tol_multiple",
-    "tol_neighbours",
-    "tol_percentile",
-    "pooling",
-    "position",
-    "pin_ends",
-    "twist_method",
-    "max_iter",
-)
-_DEFAULTS: dict[str, Any] = {
-    "tol_c2": None,
-    "tol_c3": None,
-    "parallel_cos": None,
-    "tol_floor": 1e-5,
-    "tol_multiple": 20.0,
-    "tol_neighbours": 3,
-    "tol_percentile": 50.0,
-    "pooling": "pooled",
-    "position": "zero_torque",
-    "pin_ends": True,
-    "twist_method": "exact",
-    "max_iter": 30,
-}
 #: Window size of condition B (three pieces, the paper).
 WINDOW = 3
 #: z-score of the noise-derived threshold.
@@ -171,53 +145,6 @@ NOISE_Z = 3.0
 MAX_BASELINE = 1e-3
 #: Fewer windows than this: no adaptive baseline (floor and noise rules only).
 MIN_ADAPTIVE_WINDOWS = 10
-
-
-def _positive(name: str, value: Any, *, upper: float | None = None) -> float:
-    try:
-        v = float(value)
-    except (TypeError, ValueError) as exc:
-        raise ValueError(f"{name} must be a positive number, got {value!r}") from exc
-    if not math.isfinite(v) or v <= 0 or (upper is not None and v >= upper):
-        bound = f" and < {upper}" if upper is not None else ""
-        raise ValueError(f"{name} must be > 0{bound}, got {value!r}")
-    return v
-
-
-def _options(options: dict[str, Any]) -> dict[str, Any]:
-    if not options:
-        return dict(_VALID_DEFAULTS)
-    return _validated(options)
-
-
-def _validated(options: dict[str, Any]) -> dict[str, Any]:
-    check_options("svd", options, OPTIONS)
-    o = {**_DEFAULTS, **options}
-    for name in ("tol_c2", "tol_c3"):
-        if o[name] is not None:
-            o[name] = _positive(name, o[name])
-    if o["parallel_cos"] is not None:
-        o["parallel_cos"] = _positive("parallel_cos", o["parallel_cos"], upper=1.0)
-    o["tol_floor"] = _positive("tol_floor", o["tol_floor"])
-    o["tol_multiple"] = _positive("tol_multiple", o["tol_multiple"])
-    o["tol_percentile"] = _positive("tol_percentile", o["tol_percentile"], upper=100.0)
-    nb = o["tol_neighbours"]
-    if isinstance(nb, bool) or not isinstance(nb, int | np.integer) or nb < 0:
-        raise ValueError(f"tol_neighbours must be a non-negative integer, got {nb!r}")
-    if o["pooling"] not in ("pooled", "average"):
-        raise ValueError(f"pooling must be 'pooled' or 'average', got {o['pooling']!r}")
-    if o["twist_method"] not in ("exact", "linear"):
-        raise ValueError(f"twist_method must be 'exact' or 'linear', got {o['twist_method']!r}")
-    o["position"] = position_mode(o["position"])
-    mi = o["max_iter"]
-    if isinstance(mi, bool) or not isinstance(mi, int | np.integer) or mi < 1:
-        raise ValueError(f"max_iter must be a positive integer, got {mi!r}")
-    o["pin_ends"] = bool(o["pin_ends"])
-    return o
-
-
-#: The defaults, validated once (a call without options copies them).
-_VALID_DEFAULTS: dict[str, Any] = _validated({})
 
 
 class _Geometry:
@@ -380,7 +307,7 @@ def _threshold(
     residuals: FloatArray,
     scale: float,
     problem: Problem,
-    o: dict[str, Any],
+    o: Mapping[str, Any],
     dof: int,
     fmin: float,
 ) -> tuple[FloatArray, str]:
@@ -682,28 +609,30 @@ def _joint_average(angles: FloatArray, passing: np.ndarray, n: int) -> FloatArra
     return np.where(count > 0, total / np.maximum(count, 1), 0.0)
 
 
-def solve(problem: Problem, **options: Any) -> Estimate:
+def solve(problem: Problem) -> Estimate:
     """The paper's pipeline; see the module docstring for the steps, options and threshold.
 
     Parameters
     ----------
     problem : Problem
-        From :func:`ds2f_opt.problem.make_problem`.
-    **options
-        ``tol_c2``, ``tol_c3``, ``parallel_cos``, ``tol_floor``, ``tol_multiple``,
-        ``tol_neighbours``, ``tol_percentile``, ``pooling``, ``position``, ``pin_ends``,
-        ``twist_method``, ``max_iter``.
+        From :func:`ds2f_opt.problem.make_problem`, with this method's options.
 
     Returns
     -------
     Estimate
     """
-    o = _options(options)
+    o = problem.options
+    problem, smoother, smooth_s = smooth_input(problem, o["smooth"], o["smooth_weight"])
+    if smoother != "none":
+        # The threshold's noise rule is for raw nodes: smoothed ones carry far less noise.
+        problem = dataclasses.replace(problem, noise=None)
     n = problem.n
     solve_twist = problem.twist == "solve"
     geo = _Geometry(problem, problem.couples)
     scale = geo.scale
     diag: dict[str, Any] = {}
+    if smoother != "none":
+        diag.update(smooth=smoother, smooth_time_s=smooth_s)
 
     jm = None
     if solve_twist:
@@ -760,12 +689,12 @@ def solve(problem: Problem, **options: Any) -> Estimate:
             method="svd",
             position=o["position"],
             diagnostics=diag,
-            status=Status(False, "no_undisturbed_section", "no window of three pieces passed"),
+            status=Status(StatusCode.NO_UNDISTURBED_SECTION, "no window of three pieces passed"),
         )
 
     couples = None
     angles = None
-    status = Status(True, "ok", "")
+    status = Status()
     run_b, run_counts, run_w, run_v = _run_normal_equations(geo, run_rows)
     parallel, rank_cut = _parallel_runs(geo, runs, pc, run_w)
     # Ends whose run is pinned (G = -W, G = 0), and ends with a load at the end node.
@@ -810,7 +739,7 @@ def solve(problem: Problem, **options: Any) -> Estimate:
             end_loads = (loaded[0], loaded[1])
         if o["twist_method"] == "exact":
             if not sol.converged:
-                status = Status(False, "not_converged", "the exact twist solve did not converge")
+                status = Status(StatusCode.NOT_CONVERGED, "the exact twist solve did not converge")
         couples, angles, forces = sol.couples, sol.angles, sol.forces
         if o["pooling"] == "average":
             avg = _average_forces(wforces, runs)
@@ -849,8 +778,7 @@ def solve(problem: Problem, **options: Any) -> Estimate:
     if parallel.all() or unpinned:
         where = ", ".join(f"{a}-{b}" for a, b in unpinned) or "all"
         status = Status(
-            False,
-            "unobservable",
+            StatusCode.UNOBSERVABLE,
             f"undisturbed run(s) {where} straight (parallel pieces): the force along them is "
             "not determined",
         )
@@ -878,3 +806,73 @@ def _window_rows_twist(problem: Problem, jm: tw.JointModel, fit: tw.WindowFit) -
     pieces, joints, valid = tw._window_index(n, WINDOW)
     r, _, _ = tw._window_residuals(jm, pieces, joints, valid, fit.forces, fit.angles)
     return r * jm.lengths[pieces][..., None]
+
+
+_POSITIVE = {"low": 0.0, "low_open": True}
+
+METHOD = Method(
+    name="svd",
+    summary="the paper's consistency conditions on windows of three pieces and least squares",
+    options=(
+        number(
+            "tol_c3",
+            None,
+            "absolute threshold on the window residual (N·m); default: the adaptive rule",
+            **_POSITIVE,
+        ),
+        number(
+            "tol_c2",
+            None,
+            "absolute threshold on condition A (N·m); default: not applied",
+            **_POSITIVE,
+        ),
+        number(
+            "parallel_cos",
+            None,
+            "the paper's parallel-pieces test on |cos| (authors: 0.9999); default: conditioning",
+            low=0.0,
+            high=1.0,
+            low_open=True,
+            high_open=True,
+        ),
+        number(
+            "tol_floor",
+            1e-5,
+            "adaptive threshold's floor, relative to the torque scale",
+            **_POSITIVE,
+        ),
+        number("tol_multiple", 20.0, "multiple of the local residual baseline", **_POSITIVE),
+        integer("tol_neighbours", 3, "half-width of the baseline neighbourhood (windows)", low=0),
+        number(
+            "tol_percentile",
+            50.0,
+            "percentile of the window residuals capping the baseline",
+            low=0.0,
+            high=100.0,
+            low_open=True,
+            high_open=True,
+        ),
+        choice(
+            "pooling",
+            "pooled",
+            ("pooled", "average"),
+            "run forces by least squares over all its pieces, or the paper's mean of windows",
+        ),
+        POSITION,
+        flag("pin_ends", True, "G = 0 / G = -W for runs containing the last / first piece"),
+        TWIST_METHOD,
+        integer("max_iter", 30, "iteration limit of the exact twist solves", low=1),
+        SMOOTH,
+        SMOOTH_WEIGHT,
+    ),
+    capabilities=Capabilities(
+        torques=True,
+        frames=True,
+        needs_clamps=False,
+        models=("cable", "der"),
+        noisy_input="smooths",
+        multiple_contacts=False,
+        uncertainty=False,
+    ),
+    solve=solve,
+)
