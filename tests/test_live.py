@@ -43,7 +43,9 @@ def test_arrows_from_estimate_colours() -> None:
     est = Estimate(contacts, np.zeros(30, bool), np.zeros((30, 3)), Status(), "svd")
     arrows = live.arrows_from_estimate(est)
     assert [a.rgba for a in arrows] == [live.CLAMP_RGBA, live.EXTERNAL_RGBA]
-    failed = Estimate(contacts, np.zeros(30, bool), np.zeros((30, 3)), Status(StatusCode.SOLVER_FAILED), "svd")
+    failed = Estimate(
+        contacts, np.zeros(30, bool), np.zeros((30, 3)), Status(StatusCode.SOLVER_FAILED), "svd"
+    )
     assert live.arrows_from_estimate(failed) == []
 
 

@@ -9,7 +9,7 @@ import pytest
 from matplotlib.colors import to_rgba
 
 from ds2f_opt import plot
-from ds2f_opt.results import Contact, Estimate, Status, StatusCode
+from ds2f_opt.results import Contact, Estimate, Status
 
 
 def _scene() -> tuple[np.ndarray, Estimate, np.ndarray, np.ndarray]:
