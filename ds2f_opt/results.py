@@ -329,6 +329,9 @@ class Estimate:
         Solved twist angle at each joint (rad), positions-only ``twist="solve"``.
     diagnostics : Mapping
         Method-specific scalars (residuals, solver status, solve time, iterations, ...).
+    warm_start : Any
+        Method-specific state from which the next frame of the same wire can start (e.g. the
+        fit's :class:`~ds2f_opt.solvers.fit.FitState`); not serialised by :meth:`to_dict`.
     """
 
     contacts: tuple[Contact, ...]
@@ -339,6 +342,7 @@ class Estimate:
     twist: str = "given"
     twist_angles: NDArray[np.float64] | None = None
     diagnostics: Mapping[str, Any] = field(default_factory=dict)
+    warm_start: Any = None
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "contacts", tuple(self.contacts))
