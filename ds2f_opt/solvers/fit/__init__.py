@@ -1,0 +1,229 @@
+"""``method="fit"``: contact forces from noisy measured shapes by fitting a static rod.
+
+Smooth-then-differentiate estimators take second differences of the measured nodes (the
+couples), which amplifies node noise by ``~1/ℓ²`` (DESIGN.md section 7).  This method never
+differentiates the data: it fits the static equilibrium shape of the discrete cable rod
+(:mod:`ds2f_opt.forward`) to the measured nodes, with the contact forces as parameters
+(DESIGN.md section 5, ``fit``; the balance of the paper's section "Formulation" solved forward).
+
+Model (:mod:`.model`)
+    The clamp pieces (``clamps=``, required) are held at their known poses (their nodes are
+    exact); contact ``k`` is a dead point force ``f_k`` on piece ``p_k`` at fraction ``r_k``
+    along it; for positions-only input without ``clamp_frames=`` one roll per clamp run after
+    the first (the twist between the clamps); optionally one length of the free pieces.
+Fit (:mod:`.model`)
+    Weighted least squares of the free nodes, ``χ²(θ) = Σ_k |x_k(θ) - y_k|² / σ²``, ``σ`` from
+    ``noise=`` or estimated from third differences (:func:`ds2f_opt.io.estimate_noise`), with
+    exact derivatives through the forward model.  The measured shape is smoothed only to start
+    Newton and the initial estimate (:mod:`.start`).
+Criterion (:mod:`.search`)
+    Contacts are placed by a score test and forward selection with pruning and local moves,
+    from the initial estimate (``init=``, ``initial=``) and from the contact-free model; their
+    number minimises ``BIC = χ² + penalty · K · q · ln(m)``.
+Uncertainty (:mod:`.result`)
+    ``Cov(θ) = (Jᵀ J)^{-1}``: ``Contact.force_std`` of contacts and clamp reactions,
+    ``tangential_weak`` flags, ``chi2_dof`` in the diagnostics.  ``χ²/dof`` above
+    :data:`CHI2_INACCURATE` at a given σ is the status ``inaccurate`` (not a success).
+
+Options (``ds2f_opt.methods()["fit"].describe()``; declared in :mod:`.options`):
+``max_contacts`` (4), ``pieces`` (fixed contact pieces), ``fraction`` (``"fit"``,
+``"midpoint"`` or a number), ``lengths`` (``"auto"``: the data's for ``noise=0``, else the
+clamps' when they agree with the smoothed free pieces, else fitted), ``penalty`` (1),
+``init`` (``"auto"``: svd, else convex), ``initial`` (a previous fit: ``Estimate.warm_start``),
+``min_separation`` (2), ``max_moves`` (8), ``max_nfev`` (60), ``max_fits`` (40), ``smooth``
+(``"auto"`` = ``"bending"``), ``clamp_frames`` and ``max_force``.  Measurements behind the
+defaults: docs/method.md, "Implementation history: fit method".
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from typing import Any
+
+import numpy as np
+
+from ...problem import Problem
+from ...registry import Capabilities, Method, Options
+from ...results import Estimate, Status, StatusCode
+from ...rod import FloatArray
+from .model import FitResult, Fitter
+from .options import OPTIONS, check_problem
+from .result import TANGENTIAL_STD_RATIO, fit_estimate
+from .search import Search, Start
+from .start import FitState, auto_lengths, initial_guess, warm_start
+
+__all__ = ["CHI2_INACCURATE", "METHOD", "TANGENTIAL_STD_RATIO", "FitState", "solve"]
+
+#: Start-twist offsets (rad) tried when a fit with an unknown twist cannot explain the data.
+ROLL_OFFSETS = (math.pi / 2, -math.pi / 2, math.pi)
+#: Relative floor of σ (times the mean piece length) for noise-free input.
+SIGMA_FLOOR = 1e-7
+#: χ²/dof above this (with a given σ) marks the fit "inaccurate" (model or noise mismatch).
+CHI2_INACCURATE = 4.0
+
+
+def solve(problem: Problem) -> Estimate:
+    """Fit the static equilibrium shape of the rod to the measured nodes (module docstring).
+
+    Parameters
+    ----------
+    problem : Problem
+        ``problem.rod`` holds the measured nodes (m); ``problem.clamps`` the pieces whose
+        poses are known (required); ``problem.noise`` the node noise σ (m), estimated if None;
+        ``problem.options`` the method's options.
+
+    Returns
+    -------
+    Estimate
+        Contacts (clamps included) with ``force_std``; ``warm_start`` a :class:`FitState`;
+        diagnostics ``chi2``, ``chi2_dof``, ``noise``, ``n_contacts``, ``fit_pieces``,
+        ``fit_fractions``, ``fit_rolls``, ``fit_length_scale``, ``n_fits``, ``evaluations``,
+        ``time_s`` ...
+
+    Raises
+    ------
+    ValueError
+        Options that do not fit the problem (:func:`.options.check_problem`), or strongly
+        unequal pieces with a shared length.
+    """
+    t0 = time.perf_counter()
+    opts = check_problem(problem)
+    sigma_data, sigma, smoothed = _noise_and_start_shape(problem, opts.smooth)
+    diag: dict[str, Any] = {}
+    starts, roll0, scale0, diag["init"] = _starts(problem, opts, smoothed, sigma_data)
+    if opts.lengths == "auto":
+        mode = "data" if problem.noise == 0 else auto_lengths(problem, smoothed)
+        opts = opts.replace(lengths=mode)
+    diag["lengths"] = opts.lengths
+    fitter = Fitter(problem, sigma, smoothed, opts, roll0=roll0, scale0=scale0)
+    search = _search(fitter, opts)
+    if opts.pieces is not None:
+        forces = starts[0].forces if starts else {}
+        best = search.fit(opts.pieces, None, {p: forces.get(p, np.zeros(3)) for p in opts.pieces})
+    else:
+        best = search.run(starts, from_empty=opts.initial is None)
+        if fitter.n_roll and _misfit(fitter, best, problem.noise is not None):
+            fitter, best = _twist_restarts(problem, fitter, search, best, starts, diag)
+    diag.update(
+        {
+            "n_fits": search.n_fits,
+            "n_screening_fits": search.n_quick,
+            "evaluations": fitter.evaluations,
+            "newton_iterations": fitter.newton_iterations,
+            "predicted_starts": fitter.predicted,
+            "homotopy_halvings": fitter.homotopy_steps,
+        }
+    )
+    diag["time_s"] = time.perf_counter() - t0
+    return fit_estimate(problem, fitter, best, diag, _status(problem, fitter, best))
+
+
+def _noise_and_start_shape(problem: Problem, smooth: str) -> tuple[float, float, FloatArray]:
+    """The data's noise σ (given or estimated, m), the σ weighting the fit (floored) and the
+    start shape: the nodes smoothed by ``smooth`` (``"auto"`` = ``"bending"``) when noisy."""
+    from ... import io
+
+    rod = problem.rod
+    ell = float(rod.lengths.mean())
+    if problem.noise is not None:
+        sigma_data = float(problem.noise)
+    else:
+        sigma_data = float(io.estimate_noise(rod.nodes))
+    sigma = max(sigma_data, SIGMA_FLOOR * ell)
+    how = "bending" if smooth == "auto" else smooth
+    if sigma_data > 0 and how != "none":
+        smoothed = io.smooth(rod.nodes, how, noise=sigma_data, clamps=problem.clamps)
+    else:
+        smoothed = np.array(rod.nodes)
+    return sigma_data, sigma, smoothed
+
+
+def _starts(
+    problem: Problem, opts: Options, smoothed: FloatArray, sigma_data: float
+) -> tuple[list[Start], FloatArray | None, float, str]:
+    """Starts of the search, start rolls (rad; None: zero), length scale and their source:
+    a previous fit's state (``initial=``) or another method's estimate (``init=``)."""
+    if opts.initial is not None:
+        start, rolls, scale = warm_start(opts.initial.warm_start)
+        return ([start] if start.pieces else []), rolls, scale, "initial"
+    starts, twist0, used = initial_guess(problem, smoothed, sigma_data, opts.init)
+    roll0 = None
+    if not problem.rod.frames_given and len(problem.clamps) >= 2 and twist0 != 0.0:
+        roll0 = np.array([twist0])
+    return starts, roll0, 1.0, used
+
+
+def _search(fitter: Fitter, opts: Options) -> Search:
+    return Search(
+        fitter,
+        max_contacts=opts.max_contacts,
+        min_separation=opts.min_separation,
+        max_moves=opts.max_moves,
+        max_fits=opts.max_fits,
+    )
+
+
+def _misfit(fitter: Fitter, r: FitResult, noise_given: bool) -> bool:
+    """Whether a fit leaves χ²/dof above :data:`CHI2_INACCURATE` (with a given σ)."""
+    return noise_given and r.chi2 / fitter.dof(len(r.pieces)) > CHI2_INACCURATE
+
+
+def _twist_restarts(
+    problem: Problem,
+    fitter: Fitter,
+    search: Search,
+    best: FitResult,
+    starts: list[Start],
+    diag: dict[str, Any],
+) -> tuple[Fitter, FitResult]:
+    """A fit that cannot explain the data with an unknown twist may sit in a wrong twist
+    basin: search again from other start twists (:data:`ROLL_OFFSETS`), keep the best by the
+    criterion.  The searches' fit counts go to ``search``."""
+    for offset in ROLL_OFFSETS:
+        alt_f = Fitter(
+            problem, fitter.sigma, fitter.smoothed, fitter.opts, roll0=fitter.roll0 + offset
+        )
+        alt_s = _search(alt_f, fitter.opts)
+        alt = alt_s.run(starts, from_empty=True)
+        search.n_fits += alt_s.n_fits
+        search.n_quick += alt_s.n_quick
+        diag["twist_restarts"] = diag.get("twist_restarts", 0) + 1
+        if alt.success and alt.crit < best.crit:
+            fitter, best = alt_f, alt
+        if not _misfit(fitter, best, problem.noise is not None):
+            break
+    return fitter, best
+
+
+def _status(problem: Problem, fitter: Fitter, best: FitResult) -> Status:
+    """Not converged, inaccurate (χ²/dof above :data:`CHI2_INACCURATE` at a given σ > 0), or
+    ok."""
+    chi2_dof = best.chi2 / fitter.dof(len(best.pieces))
+    if not best.success:
+        return Status(
+            StatusCode.NOT_CONVERGED, f"least squares or forward solve failed: {best.message}"
+        )
+    if problem.noise is not None and problem.noise > 0 and chi2_dof > CHI2_INACCURATE:
+        return Status(
+            StatusCode.INACCURATE,
+            f"chi2/dof = {chi2_dof:.3g} > {CHI2_INACCURATE} at the given noise",
+        )
+    return Status()
+
+
+METHOD = Method(
+    name="fit",
+    summary="fit of the static equilibrium shape to noisy nodes, contacts chosen by BIC",
+    options=OPTIONS,
+    capabilities=Capabilities(
+        torques=False,
+        frames=True,
+        needs_clamps=True,
+        models=("cable",),
+        noisy_input="models",
+        multiple_contacts=True,
+        uncertainty=True,
+    ),
+    solve=solve,
+)

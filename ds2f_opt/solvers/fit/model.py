@@ -1,0 +1,595 @@
+"""The fitted model of ``method="fit"``: parameters, residuals and Jacobians of the shape fit.
+
+The model (DESIGN.md section 5, ``fit``) is the static equilibrium of the discrete cable rod
+(:class:`ds2f_opt.forward.StaticRod`) with the clamp pieces held at their known poses and the
+parameters ``θ = (f_1, r_1, ..., f_K, r_K, ψ, s)``:
+
+- ``f_k`` (N), a dead point force on contact piece ``p_k`` at ``x_{p_k} + r_k e^{p_k}``, each
+  component bounded by ``max_force``; ``r_k`` in [0, 1] only with ``fraction="fit"``;
+- ``ψ`` (rad), one roll of every clamp run after the first about its own tangent, for
+  positions-only input without clamp orientations (the uniform roll of every frame is a
+  symmetry of the round rod, so the first clamp keeps the zero-twist frame of the start shape);
+  bounded within π of the start twist;
+- ``s``, the free pieces' length relative to their base length, only with ``lengths="fit"``.
+
+The residuals are the free nodes' misfit ``(x_k(θ) - y_k) / σ``, so ``χ² = |r|²`` is the
+weighted least-squares criterion.  ``x(θ)`` is the forward equilibrium (collocation and
+Newton), started from a first-order prediction along the previous state's parameter
+sensitivity, with continuation when Newton fails; ``∂x/∂θ`` follows from the forward Jacobian
+by the implicit function theorem, so scipy's trust-region least squares (``trf``) gets exact
+derivatives.  The data are never differentiated.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from scipy.optimize import least_squares
+
+from ...forward import ClampPose, StaticRod, _Loads, exp_so3
+from ...problem import Problem
+from ...registry import Options
+from ...rod import FloatArray, zero_twist_frames
+
+__all__ = [
+    "FORCE_TYPICAL",
+    "MAX_FORCE_FACTOR",
+    "UNEQUAL_LENGTHS",
+    "FitResult",
+    "Fitter",
+    "State",
+    "base_lengths",
+    "reference_frames",
+]
+
+#: Typical contact force (N): the unit of the force variables inside the least squares.
+FORCE_TYPICAL = 0.1
+#: Default bound of each force component: this many times ``EI / L²`` (L the rod length),
+#: about ten times the force that bends a clamped rod by its own length.
+MAX_FORCE_FACTOR = 1000.0
+#: Free pieces whose smoothed lengths differ from their mean by more than this fraction are
+#: rejected with ``lengths="fit"`` or ``"uniform"`` (one shared length cannot describe them).
+UNEQUAL_LENGTHS = 0.25
+
+
+@dataclass
+class State:
+    """A forward equilibrium of the model: frames, run forces, loads and its parameters."""
+
+    frames: FloatArray
+    run_forces: FloatArray
+    loads: _Loads
+    rod: StaticRod
+    rolls: FloatArray
+    scale: float
+    solver: Any = None  # factorised forward Jacobian at this state, once computed
+    params: FloatArray | None = None  # fit parameters of this state ...
+    pieces: tuple[int, ...] | None = None  # ... for these contact pieces
+    dz_dp: FloatArray | None = None  # sensitivity of the Newton unknowns to the parameters
+
+
+@dataclass
+class FitResult:
+    """One least-squares fit of a contact set: parameters, χ², residuals and Jacobian."""
+
+    pieces: tuple[int, ...]
+    params: FloatArray
+    chi2: float
+    residual: FloatArray
+    jac: FloatArray
+    state: State
+    success: bool
+    nfev: int
+    message: str = ""
+    crit: float = math.inf
+    extra: dict[str, Any] = field(default_factory=dict)
+
+
+def base_lengths(problem: Problem, smoothed: FloatArray, mode: str) -> FloatArray:
+    """Piece lengths of the model at length scale 1 (m), shape (n,).
+
+    ``mode`` (option ``lengths``, resolved): ``"data"`` the rod's own lengths; ``"clamps"`` the
+    clamp pieces' mean length; ``"fit"``/``"uniform"`` the smoothed free pieces' mean length.
+    The clamp pieces always keep their (exact) data lengths.
+
+    Raises
+    ------
+    ValueError
+        ``"fit"``/``"uniform"`` with smoothed free pieces further than
+        :data:`UNEQUAL_LENGTHS` from their mean.
+    """
+    n = problem.n
+    data_len = problem.rod.lengths
+    is_clamp = np.zeros(n, dtype=bool)
+    is_clamp[list(problem.clamps)] = True
+    if mode == "data":
+        base = data_len.copy()
+    elif mode == "clamps":
+        base = np.full(n, float(data_len[is_clamp].mean()))
+    else:
+        sm_len = np.linalg.norm(np.diff(smoothed, axis=0), axis=1)
+        free_mean = float(sm_len[~is_clamp].mean())
+        # One shared length (and the smoother) assume near-equal pieces; strongly unequal
+        # ones would bend the fitted shape wrongly and invent forces.
+        spread = float(np.abs(sm_len[~is_clamp] / free_mean - 1.0).max())
+        if spread > UNEQUAL_LENGTHS:
+            raise ValueError(
+                f"method='fit' with lengths={mode!r} needs near-equal pieces "
+                f"(within {UNEQUAL_LENGTHS:.0%} of their mean), got a spread of {spread:.0%}"
+                "; resample the shape (ds2f_opt.io.resample) or pass lengths='data'"
+            )
+        base = np.where(is_clamp, data_len, free_mean)
+    base[is_clamp] = data_len[is_clamp]
+    return base
+
+
+def reference_frames(
+    problem: Problem, smoothed: FloatArray, clamp_frames: dict[int, FloatArray] | None
+) -> FloatArray:
+    """Reference frames (n, 3, 3) whose clamp pieces' frames hold the model's clamps.
+
+    The given rod frames, else the zero-twist frames of the smoothed shape; the frames of
+    ``clamp_frames`` (option, checked) replace those of their clamp pieces.
+    """
+    rod = problem.rod
+    ref = rod.frames if rod.frames_given else zero_twist_frames(smoothed)
+    if clamp_frames is not None:
+        ref = ref.copy()
+        for c, f in clamp_frames.items():
+            ref[c] = f
+    return ref
+
+
+class Fitter:
+    """Residuals, Jacobians and fits of the equilibrium model against one measured shape.
+
+    Parameters
+    ----------
+    problem : Problem
+        The measured nodes (``problem.rod``), material, gravity and clamps.
+    sigma : float
+        Node noise σ (m) weighting the residuals.
+    smoothed : ndarray, shape (n+1, 3)
+        The smoothed shape (m): Newton's start and the reference of zero twist.
+    opts : Options
+        The checked options (:func:`~ds2f_opt.solvers.fit.options.check_problem`) with
+        ``lengths`` resolved (not ``"auto"``).
+    roll0 : ndarray, optional
+        Start roll of each clamp run after the first (rad); default (or of another size) zero.
+    scale0 : float
+        Start length scale.
+    """
+
+    def __init__(
+        self,
+        problem: Problem,
+        sigma: float,
+        smoothed: FloatArray,
+        opts: Options,
+        roll0: FloatArray | None = None,
+        scale0: float = 1.0,
+    ) -> None:
+        rod = problem.rod
+        self.problem = problem
+        self.n = rod.n
+        self.opts = opts
+        self.sigma = sigma
+        self.y = rod.nodes
+        self.base_lengths = base_lengths(problem, smoothed, opts.lengths)
+        self.fit_scale = opts.lengths == "fit"
+        # Force components are bounded (a weakly determined component must not run away).
+        total = float(rod.lengths.sum())
+        self.max_force = (
+            float(opts.max_force)
+            if opts.max_force is not None
+            else MAX_FORCE_FACTOR * problem.material.bend_stiffness / total**2
+        )
+        self.fit_fraction = opts.fraction == "fit"
+        self.fixed_fraction = 0.5 if self.fit_fraction else float(opts.fraction)
+        # Reference clamp frames: given frames, or the zero-twist frames of the smoothed shape
+        # (then every clamp run after the first gets a roll parameter), or clamp_frames=.
+        self.frames_known = rod.frames_given or opts.clamp_frames is not None
+        ref = reference_frames(problem, smoothed, opts.clamp_frames)
+        self.ref_frames = ref
+        self.clamp_pieces = tuple(problem.clamps)
+        template = StaticRod(
+            self.base_lengths,
+            problem.material,
+            [ClampPose(c, self.y[c], ref[c]) for c in problem.clamps],
+            problem.gravity,
+        )
+        self.template = template
+        # twist="zero" (the paper's literal mode): the clamps' frames are the zero-twist ones.
+        fixed_roll = self.frames_known or problem.twist == "zero"
+        self.n_roll = 0 if fixed_roll else len(template.clamp_runs) - 1
+        # A start roll of another size (another clamp layout, or frames now known) is dropped.
+        known = roll0 is not None and np.size(roll0) == self.n_roll
+        self.roll0 = np.asarray(roll0, float) if known else np.zeros(self.n_roll)
+        self.scale0 = float(scale0)
+        free_nodes = np.flatnonzero(~template.fixed_nodes)
+        self.free_nodes = free_nodes
+        self.rows = (3 * free_nodes[:, None] + np.arange(3)[None]).ravel()
+        self.m = self.rows.size
+        self.smoothed = smoothed
+        # Forward tolerance (scaled residual ~ rotation error, rad): node errors ~ tol · L stay
+        # three orders below σ, between 1e-12 and 1e-8.
+        self.tol = float(np.clip(1e-3 * sigma / total, 1e-12, 1e-8))
+        self._cache: dict[bytes, tuple[State, bool]] = {}
+        self.homotopy_steps = 0
+        self.evaluations = 0
+        self.newton_iterations = 0
+        self.predicted = 0
+        self.anchor: State | None = None
+        self.last = self._initial_state()
+        self.start_state = self.last
+
+    def _initial_state(self) -> State:
+        """An equilibrium without contacts to start from: Newton from the smoothed shape,
+        else from a guessed shape with gravity continuation (:meth:`StaticRod.solve`)."""
+        model = self.rod_for(self.roll0, self.scale0)
+        zero = model.load_arrays(())
+        frames0 = model.initial_frames(self.smoothed)
+        frames, rf, ok, it, _ = model.newton(zero, frames0, None, tol=self.tol, max_iter=25)
+        self.newton_iterations += it
+        if not ok:
+            frames, rf, ok, it, _ = model.solve(zero, model.initial_frames(), tol=self.tol)
+            self.newton_iterations += it
+        self.start_ok = ok
+        return State(frames, rf, zero, model, self.roll0.copy(), self.scale0)
+
+    # ---------------------------------------------------------------- parameters
+    def n_params(self, k: int) -> int:
+        """Number of parameters of a model with ``k`` contacts."""
+        return 3 * k + (k if self.fit_fraction else 0) + self.n_roll + (1 if self.fit_scale else 0)
+
+    def per_contact(self) -> int:
+        """Parameters per contact: force and, when fitted, fraction."""
+        return 4 if self.fit_fraction else 3
+
+    def dof(self, k: int) -> int:
+        """Residual degrees of freedom of a model with ``k`` contacts (at least 1)."""
+        return max(self.m - self.n_params(k), 1)
+
+    def unpack(self, p: FloatArray, k: int) -> tuple[FloatArray, FloatArray, FloatArray, float]:
+        """Forces (k, 3) in N, fractions (k,), rolls (n_roll,) in rad and length scale."""
+        forces = p[: 3 * k].reshape(k, 3)
+        i = 3 * k
+        if self.fit_fraction:
+            fr = p[i : i + k]
+            i += k
+        else:
+            fr = np.full(k, self.fixed_fraction)
+        rolls = p[i : i + self.n_roll]
+        i += self.n_roll
+        scale = float(p[i]) if self.fit_scale else 1.0
+        return forces, fr, rolls, scale
+
+    def pack(
+        self, forces: FloatArray, fractions: FloatArray, rolls: FloatArray, scale: float
+    ) -> FloatArray:
+        """The parameter vector of :meth:`unpack`'s parts."""
+        parts = [np.asarray(forces, float).reshape(-1)]
+        if self.fit_fraction:
+            parts.append(np.asarray(fractions, float).reshape(-1))
+        parts.append(np.asarray(rolls, float).reshape(-1))
+        if self.fit_scale:
+            parts.append(np.array([scale]))
+        return np.concatenate(parts)
+
+    def bounds(self, k: int) -> tuple[FloatArray, FloatArray]:
+        """Lower and upper bounds of the parameters of a model with ``k`` contacts."""
+        q = self.n_params(k)
+        lo, hi = np.full(q, -np.inf), np.full(q, np.inf)
+        lo[: 3 * k], hi[: 3 * k] = -self.max_force, self.max_force
+        i = 3 * k
+        if self.fit_fraction:
+            lo[i : i + k], hi[i : i + k] = 0.0, 1.0
+            i += k
+        # Rolls stay within π of the initial twist (beyond, joints wrap and the solution
+        # branch of the forward model is lost).
+        lo[i : i + self.n_roll] = self.roll0 - math.pi
+        hi[i : i + self.n_roll] = self.roll0 + math.pi
+        i += self.n_roll
+        if self.fit_scale:
+            lo[i], hi[i] = 0.8, 1.2
+        return lo, hi
+
+    def rod_for(self, rolls: FloatArray, scale: float) -> StaticRod:
+        """The forward model with these clamp rolls (rad) and length scale."""
+        t = self.template
+        lengths = np.where(t.is_clamp, self.base_lengths, scale * self.base_lengths)
+        frames = None
+        if self.n_roll:
+            frames = self.template.clamp_frames.copy()
+            k = 0
+            for r, (s, e) in enumerate(t.clamp_runs):
+                for _c in range(s, e + 1):
+                    if r > 0:
+                        frames[k] = frames[k] @ exp_so3(np.array([rolls[r - 1], 0.0, 0.0]))[0]
+                    k += 1
+        return t.variant(lengths, frames)
+
+    # ---------------------------------------------------------------- evaluation
+    def evaluate(self, p: FloatArray, pieces: tuple[int, ...]) -> tuple[State, bool]:
+        """The equilibrium at parameters ``p`` for contact ``pieces`` (cached) and whether the
+        forward solve converged."""
+        key = np.asarray(p, float).tobytes() + np.asarray(pieces, np.int64).tobytes()
+        hit = self._cache.get(key)
+        if hit is not None:
+            return hit
+        k = len(pieces)
+        if not np.all(np.isfinite(p)):
+            return self.last, False
+        forces, fr, rolls, scale = self.unpack(np.asarray(p, float), k)
+        la = _Loads(np.zeros((self.n, 3)), np.zeros((self.n, 3)), np.zeros((self.n, 3)))
+        for j, piece in enumerate(pieces):
+            la.f[piece] += forces[j]
+            la.rf[piece] += fr[j] * forces[j]
+        rolls = np.asarray(rolls, float)
+        state, ok = self._predicted(p, pieces, la, rolls, scale)
+        if state is None:
+            state, ok = self._homotopy(self.last, la, rolls, scale)
+        state.params = np.array(p, dtype=np.float64)
+        state.pieces = tuple(pieces)
+        if ok:
+            self.last = state
+        if len(self._cache) > 256:
+            self._cache.clear()
+        self._cache[key] = (state, ok)
+        return state, ok
+
+    def _predicted(
+        self, p: FloatArray, pieces: tuple[int, ...], la: _Loads, rolls: FloatArray, scale: float
+    ) -> tuple[State | None, bool]:
+        """Newton from the first-order step of the anchor state along its parameter
+        sensitivity (same pieces only); ``(None, False)`` when not possible or not converged."""
+        last = self.anchor
+        if (
+            last is None
+            or last.dz_dp is None
+            or last.pieces != tuple(pieces)
+            or last.params is None
+        ):
+            return None, False
+        model = self.rod_for(rolls, scale)
+        frames, rf = model._apply(last.frames, last.run_forces, last.dz_dp @ (p - last.params))
+        frames, rf, ok, it, _res = model.newton(
+            la, frames, rf, tol=self.tol, max_iter=12, solver=last.solver
+        )
+        self.newton_iterations += it
+        self.evaluations += 1
+        self.predicted += 1
+        if not ok:
+            return None, False
+        return State(frames, rf, la, model, rolls, scale), True
+
+    def _homotopy(
+        self, start: State, la: _Loads, rolls: FloatArray, scale: float
+    ) -> tuple[State, bool]:
+        """Equilibrium at (loads, rolls, scale) by Newton from ``start``, else by continuation
+        along the straight line from the start's parameters (steps halved on failure)."""
+
+        def at(s: float) -> tuple[StaticRod, _Loads, FloatArray, float]:
+            r_s = start.rolls + s * (rolls - start.rolls)
+            sc = start.scale + s * (scale - start.scale)
+            l_s = _Loads(
+                start.loads.f + s * (la.f - start.loads.f),
+                start.loads.rf + s * (la.rf - start.loads.rf),
+                start.loads.tau + s * (la.tau - start.loads.tau),
+            )
+            return self.rod_for(r_s, sc), l_s, r_s, sc
+
+        cur = start
+        s_done, ds = 0.0, 1.0
+        while s_done < 1.0:
+            s_try = min(1.0, s_done + ds)
+            model, l_s, r_s, sc = at(s_try)
+            frames, rf, ok, it, _res = model.newton(
+                l_s, cur.frames, cur.run_forces, tol=self.tol, max_iter=25, solver=cur.solver
+            )
+            self.evaluations += s_try == 1.0
+            self.newton_iterations += it
+            if ok:
+                cur = State(frames, rf, l_s, model, r_s, sc)
+                s_done = s_try
+                ds = min(2.0 * ds, 1.0 - s_done) if s_done < 1.0 else ds
+            else:
+                ds *= 0.5
+                self.homotopy_steps += 1
+                if ds < 1.0 / 16.0:
+                    model, l_s, r_s, sc = at(1.0)
+                    return State(frames, rf, l_s, model, r_s, sc), False
+        return cur, True
+
+    def residual(self, p: FloatArray, pieces: tuple[int, ...]) -> FloatArray:
+        """Weighted residuals ``(x_k(θ) - y_k) / σ`` of the free nodes, shape (m,)."""
+        state, ok = self.evaluate(p, pieces)
+        if not ok:
+            return np.full(self.m, 1e6 / max(self.m, 1))
+        x = state.rod.nodes(state.frames)
+        return ((x - self.y).ravel()[self.rows]) / self.sigma
+
+    def forward_parameter_jacobian(
+        self, state: State, p: FloatArray, pieces: tuple[int, ...]
+    ) -> tuple[FloatArray, FloatArray]:
+        """∂(forward residual)/∂θ (size, q) and the direct ∂x/∂θ (3(n+1), q)."""
+        model = state.rod
+        k = len(pieces)
+        forces, fr, _rolls, _scale = self.unpack(p, k)
+        q = self.n_params(k)
+        jp = np.zeros((model.size, q))
+        direct = np.zeros((3 * (self.n + 1), q))
+        if k:
+            jp[:, : 3 * k] = model.load_jacobian(state.frames, pieces, fr)
+        i = 3 * k
+        if self.fit_fraction:
+            if k:
+                jp[:, i : i + k] = model.fraction_jacobian(state.frames, pieces, forces)
+            i += k
+        for r in range(self.n_roll):
+            jp[:, i + r] = model.roll_jacobian(state.frames, r + 1)
+        i += self.n_roll
+        if self.fit_scale:
+            dres, dx = model.scale_jacobian(
+                state.frames, state.run_forces, state.loads, self.base_lengths
+            )
+            jp[:, i] = dres
+            direct[:, i] = dx.ravel()
+        return jp, direct
+
+    def jacobian(self, p: FloatArray, pieces: tuple[int, ...]) -> FloatArray:
+        """∂(residual)/∂θ, shape (m, q), by the implicit function theorem; the state becomes
+        the anchor of the next prediction."""
+        state, ok = self.evaluate(p, pieces)
+        q = self.n_params(len(pieces))
+        if not ok:
+            return np.zeros((self.m, q))
+        lu, nj = self.factor(state)
+        jp, direct = self.forward_parameter_jacobian(state, np.asarray(p, float), pieces)
+        dz = -lu.solve(jp)
+        state.dz_dp = dz
+        self.anchor = state
+        dx = nj @ dz + direct
+        return dx[self.rows] / self.sigma
+
+    def factor(self, state: State) -> tuple[Any, FloatArray]:
+        """The factorised forward Jacobian of ``state`` (cached on it) and ∂x/∂z."""
+        model = state.rod
+        if state.solver is None:
+            state.solver = model.factor(state.frames, state.run_forces, state.loads)
+        nj = model.node_jacobian(state.frames)
+        return state.solver, nj
+
+    # ---------------------------------------------------------------- fits
+    def typical(self, k: int) -> FloatArray:
+        """Typical size of each parameter: the least-squares variables are ``(θ - θ0) / typ``."""
+        parts = [np.full(3 * k, FORCE_TYPICAL)]
+        if self.fit_fraction:
+            parts.append(np.full(k, 0.25))
+        parts.append(np.full(self.n_roll, 0.25))
+        if self.fit_scale:
+            parts.append(np.array([1e-3]))
+        return np.concatenate(parts)
+
+    def fit(
+        self, pieces: tuple[int, ...], p0: FloatArray, max_nfev: int | None = None
+    ) -> FitResult:
+        """Least-squares fit of the contact set ``pieces`` from parameters ``p0``."""
+        pieces = tuple(int(p) for p in pieces)
+        k = len(pieces)
+        lo, hi = self.bounds(k)
+        p0 = np.asarray(p0, float).copy()
+        width = hi - lo
+        margin = np.where(np.isfinite(width), 1e-9 * width, 0.0)
+        p0 = np.clip(p0, lo + margin, hi - margin)
+        typ = self.typical(k)
+        center = p0.copy()
+        center[: 3 * k] = 0.0
+
+        def to_p(u: FloatArray) -> FloatArray:
+            return center + typ * u
+
+        def fun(u: FloatArray) -> FloatArray:
+            return self.residual(to_p(u), pieces)
+
+        def jac(u: FloatArray) -> FloatArray:
+            return self.jacobian(to_p(u), pieces) * typ[None, :]
+
+        u0 = (p0 - center) / typ
+        try:
+            sol = least_squares(
+                fun,
+                u0,
+                jac=jac,
+                bounds=((lo - center) / typ, (hi - center) / typ),
+                method="trf",
+                x_scale=1.0,
+                max_nfev=self.opts.max_nfev if max_nfev is None else max_nfev,
+                xtol=1e-8,
+                ftol=1e-8,
+                gtol=1e-8,
+            )
+            p, ok_ls, msg, nfev = to_p(sol.x), sol.status > 0, str(sol.message), int(sol.nfev)
+        except (ValueError, np.linalg.LinAlgError) as exc:
+            p, ok_ls, msg, nfev = p0, False, f"{type(exc).__name__}: {exc}", 0
+        state, ok = self.evaluate(p, pieces)
+        res = self.residual(p, pieces)
+        jac_p = self.jacobian(p, pieces)
+        chi2 = float(res @ res) if ok else math.inf
+        return FitResult(pieces, p, chi2, res, jac_p, state, bool(ok and ok_ls), nfev, msg)
+
+    def penalty_per_contact(self) -> float:
+        """BIC penalty of one contact: ``penalty · q · ln(m)``."""
+        return self.opts.penalty * self.per_contact() * math.log(max(self.m, 2))
+
+    def criterion(self, result: FitResult) -> float:
+        """``BIC = χ² + K · penalty_per_contact``."""
+        return result.chi2 + len(result.pieces) * self.penalty_per_contact()
+
+    # ---------------------------------------------------------------- score test
+    def scores(self, result: FitResult, candidates: list[int]) -> tuple[FloatArray, FloatArray]:
+        """Predicted χ² drop and linearised force for a new contact on each candidate piece.
+
+        The score (Lagrange-multiplier) statistic ``S_j = g_jᵀ (A_jᵀ P A_j)^{-1} g_j`` with
+        ``A_j`` the residuals' sensitivity to a force on piece ``j``, ``P`` the projector
+        orthogonal to the current parameters and ``g_j = A_jᵀ r``, for all candidates from one
+        factorisation.
+        """
+        if not candidates:
+            return np.zeros(0), np.zeros((0, 3))
+        state = result.state
+        lu, nj = self.factor(state)
+        lj = state.rod.load_jacobian(state.frames, candidates, 0.5)
+        a = -(nj @ lu.solve(lj))[self.rows] / self.sigma  # (m, 3C)
+        j = result.jac
+        if j.size:
+            jtj = j.T @ j
+            jtj += np.eye(jtj.shape[0]) * 1e-12 * max(float(np.trace(jtj)), 1e-300)
+            a = a - j @ np.linalg.solve(jtj, j.T @ a)
+        a = a.reshape(self.m, len(candidates), 3)
+        mtm = np.einsum("mci,mcj->cij", a, a)
+        g = np.einsum("mci,m->ci", a, result.residual)
+        mtm += np.eye(3)[None] * 1e-12 * np.trace(mtm, axis1=1, axis2=2)[:, None, None]
+        try:
+            sol = np.linalg.solve(mtm, g[:, :, None])[:, :, 0]
+        except np.linalg.LinAlgError:
+            sol = np.stack(
+                [np.linalg.lstsq(mm, gg, rcond=None)[0] for mm, gg in zip(mtm, g, strict=True)]
+            )
+        s = np.einsum("ci,ci->c", g, sol)
+        bad = ~np.isfinite(s)
+        s[bad] = 0.0
+        sol[bad] = 0.0
+        return s, -sol
+
+    # ---------------------------------------------------------------- start vectors
+    def start_params(
+        self,
+        base: FitResult | None,
+        pieces: tuple[int, ...],
+        forces: dict[int, FloatArray],
+        fractions: dict[int, float] | None = None,
+    ) -> FloatArray:
+        """Parameters for ``pieces``: forces from ``forces`` (else zero), the rest from ``base``."""
+        k = len(pieces)
+        f = np.array([forces.get(p, np.zeros(3)) for p in pieces]).reshape(k, 3)
+        fr = np.array([(fractions or {}).get(p, 0.5) for p in pieces])
+        if base is not None:
+            _, _, rolls, scale = self.unpack(base.params, len(base.pieces))
+            if not base.pieces and np.any(np.abs(rolls - self.roll0) > math.pi - 1e-6):
+                # The contact-free fit's roll is unconstrained (here it sits on a bound).
+                rolls = self.roll0
+        else:
+            rolls, scale = self.roll0, self.scale0
+        return self.pack(f, fr, rolls, scale)
+
+    def contact_forces(self, r: FitResult) -> tuple[dict[int, FloatArray], dict[int, float]]:
+        """Forces (N) and fractions of a fit's contacts by piece."""
+        forces, fr, _, _ = self.unpack(r.params, len(r.pieces))
+        return (
+            {p: forces[i] for i, p in enumerate(r.pieces)},
+            {p: float(fr[i]) for i, p in enumerate(r.pieces)},
+        )

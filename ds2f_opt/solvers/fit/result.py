@@ -1,0 +1,315 @@
+"""The estimate of a shape fit: contacts, clamp reactions, standard errors and diagnostics.
+
+``Cov(θ) = (Jᵀ J)^{-1}`` of the weighted residual Jacobian at the optimum (times ``χ²/dof``
+when σ was estimated).  Each contact's per-component standard errors go into
+``Contact.force_std``; the clamp reactions get theirs by the chain rule through the forward
+state.  ``tangential_weak`` is set when the standard error of the force along the local tangent
+exceeds a quarter of the force magnitude (the rule of
+:func:`~ds2f_opt.solvers.common.build_estimate`), or when that component is at least
+:data:`TANGENTIAL_STD_RATIO` times worse determined than the normal ones.  Straight runs
+between disturbances are reported as unobservable (:func:`~ds2f_opt.solvers.common.
+unobservable_runs`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from ...forward import Equilibrium, _Loads
+from ...mechanics import balance_residual, elastic_torques, folded_rhs, section_moment
+from ...problem import Problem
+from ...results import Contact, Estimate, Status
+from ...rod import FloatArray, Rod, minimal_rotations
+from ..common import (
+    observability_status,
+    run_conditioning,
+    runs_from_mask,
+    unobservable_runs,
+)
+from .model import FitResult, Fitter
+from .start import FitState
+
+__all__ = ["TANGENTIAL_STD_RATIO", "clamp_force_std", "fit_estimate", "twist_angles"]
+
+#: A force whose tangential standard error is this many times its smallest normal one is
+#: flagged ``tangential_weak`` (nearly straight neighbourhood or a force along the wire).
+TANGENTIAL_STD_RATIO = 10.0
+
+
+def fit_estimate(
+    problem: Problem, fitter: Fitter, r: FitResult, diag: dict[str, Any], status: Status
+) -> Estimate:
+    """The :class:`~ds2f_opt.results.Estimate` of the fit ``r`` (its ``warm_start`` a
+    :class:`FitState`); ``diag`` is completed in place."""
+    n = problem.n
+    state = r.state
+    model = state.rod
+    disturbed = np.zeros(n, dtype=bool)
+    disturbed[list(r.pieces)] = True
+    disturbed[list(problem.clamps)] = True
+    shape = _FittedShape.of(r, problem, disturbed)
+    k = len(r.pieces)
+    forces, fr, rolls, scale = fitter.unpack(r.params, k)
+    dof = fitter.dof(k)
+    chi2_dof = r.chi2 / dof
+    cov = _covariance(r.jac, chi2_dof if problem.noise is None else None)
+    # Straight runs between disturbances hide the force along them (common.unobservable_runs).
+    # (A single free piece between two loads is pinned by the forward model, not by its own
+    # balance alone, so only stretches of two or more pieces count here.)
+    edges = shape.rod.edges
+    long_runs = [(a, b) for a, b in shape.runs if b > a]
+    run_cond = [run_conditioning(edges, a, b) for a, b in long_runs]
+    straight = unobservable_runs(long_runs, run_cond, n)
+    status = observability_status(status, straight)
+    diag["min_run_conditioning"] = min(run_cond, default=1.0)
+    diag["unobservable_runs"] = straight
+    items: list[tuple[int, Contact]] = []
+    tstd: list[float] = []
+    nstd: list[float] = []
+    for i, p in enumerate(r.pieces):
+        cov_f = cov[3 * i : 3 * i + 3, 3 * i : 3 * i + 3]
+        contact, std_t, std_n = shape.point_contact(p, forces[i], float(fr[i]), cov_f)
+        items.append((p, contact))
+        tstd.append(std_t)
+        nstd.append(std_n)
+    clamp_std = clamp_force_std(fitter, r, cov)
+    for ci, (s, e) in enumerate(model.clamp_runs):
+        items.append((s, shape.clamp_contact(ci, s, e, clamp_std[ci])))
+    diag.update(_fit_diagnostics(problem, fitter, r, shape.residual, tstd, nstd))
+    return Estimate(
+        contacts=tuple(c for _, c in sorted(items, key=lambda it: it[0])),
+        disturbed=disturbed,
+        # Model G^i (disturbed pieces carry the following run's value).
+        internal_forces=shape.equilibrium.internal_forces.copy(),
+        status=status,
+        method="fit",
+        twist=problem.twist,
+        twist_angles=None if problem.rod.frames_given else twist_angles(state.frames),
+        diagnostics=diag,
+        warm_start=FitState(r.pieces, tuple(float(v) for v in fr), forces, rolls, scale),
+    )
+
+
+def _fit_diagnostics(
+    problem: Problem,
+    fitter: Fitter,
+    r: FitResult,
+    residual: float,
+    tangential_std: list[float],
+    normal_std: list[float],
+) -> dict[str, Any]:
+    """The fit's goodness of fit and parameters for ``Estimate.diagnostics``."""
+    k = len(r.pieces)
+    _, fr, rolls, scale = fitter.unpack(r.params, k)
+    model = r.state.rod
+    dof = fitter.dof(k)
+    free_length = fitter.base_lengths[~model.is_clamp].mean() if model.n_free else None
+    return {
+        "chi2": r.chi2,
+        "chi2_dof": r.chi2 / dof,
+        "dof": dof,
+        "noise": fitter.sigma,
+        "noise_given": problem.noise is not None,
+        "n_contacts": k,
+        "criterion": r.crit,
+        "fit_pieces": list(r.pieces),
+        "fit_fractions": [float(v) for v in fr],
+        "fit_rolls": [float(v) for v in rolls],
+        "fit_tangential_std": tangential_std,
+        "fit_normal_std": normal_std,
+        "fit_length_scale": float(scale),
+        "piece_length": float(scale * free_length)
+        if free_length is not None
+        else float(fitter.base_lengths.mean()),
+        "rms_node_residual": float(np.sqrt(r.chi2 / max(fitter.m, 1)) * fitter.sigma),
+        "forward_residual": residual,
+    }
+
+
+def _covariance(jac: FloatArray, chi2_dof: float | None) -> FloatArray:
+    """``(Jᵀ J)^+`` of the weighted residual Jacobian (m, q), times ``chi2_dof`` when given
+    (σ estimated from the data)."""
+    try:
+        cov = np.linalg.pinv(jac.T @ jac, rcond=1e-12, hermitian=True)
+    except np.linalg.LinAlgError:
+        cov = np.full((jac.shape[1], jac.shape[1]), np.nan)
+    if chi2_dof is not None:
+        cov = cov * max(chi2_dof, 1e-300)
+    return cov
+
+
+@dataclass(frozen=True, eq=False)
+class _FittedShape:
+    """The fitted equilibrium as a rod: what the contacts of the estimate are built from.
+
+    ``residual`` is the balance of the undisturbed pieces (DESIGN.md section 4) relative to
+    the largest ``|g^i|``: the forward model's solve accuracy (the fit's misfit is in
+    ``chi2_dof``).
+    """
+
+    rod: Rod
+    couples: FloatArray
+    weights: FloatArray
+    equilibrium: Equilibrium
+    runs: list[tuple[int, int]]
+    residual: float
+
+    @classmethod
+    def of(cls, r: FitResult, problem: Problem, disturbed: FloatArray) -> _FittedShape:
+        state = r.state
+        model = state.rod
+        mrod = Rod(model.nodes(state.frames), state.frames)
+        eq = model.equilibrium_result(state.frames, state.run_forces, state.loads, True, 0, 0.0)
+        couples = elastic_torques(mrod, problem.material, "cable")
+        rhs = folded_rhs(mrod, couples, model.weights)
+        bal = balance_residual(mrod, eq.internal_forces, rhs)[~disturbed]
+        residual = float(
+            np.linalg.norm(bal, axis=1).max(initial=0.0)
+            / max(float(np.linalg.norm(rhs, axis=1).max()), 1e-300)
+        )
+        return cls(mrod, couples, model.weights, eq, runs_from_mask(~disturbed), residual)
+
+    def bounding_conditioning(self, first: int, last: int) -> float:
+        """Smallest conditioning of the undisturbed runs next to the section
+        ``first .. last`` (1 when none)."""
+        edges = self.rod.edges
+        conds = [
+            run_conditioning(edges, a, b) for a, b in self.runs if b == first - 1 or a == last + 1
+        ]
+        return min(conds, default=1.0)
+
+    def point_contact(
+        self, piece: int, force: FloatArray, fraction: float, cov_f: FloatArray
+    ) -> tuple[Contact, float, float]:
+        """A fitted contact (force in N, covariance ``cov_f`` (3, 3) in N²); also its
+        standard error along the tangent and the largest normal one (N)."""
+        rod = self.rod
+        t = rod.tangents[piece]
+        std = np.sqrt(np.clip(np.diag(cov_f), 0.0, None))
+        std_t = float(np.sqrt(max(t @ cov_f @ t, 0.0)))
+        w, _ = np.linalg.eigh(
+            cov_f
+            - np.outer(cov_f @ t, t)
+            - np.outer(t, t @ cov_f)
+            + (t @ cov_f @ t) * np.outer(t, t)
+        )
+        std_n = float(np.sqrt(max(np.sort(w)[-1], 0.0)))  # largest normal std
+        fmag = float(np.linalg.norm(force))
+        weak = std_t > 0.25 * max(fmag, 1e-300) or std_t > TANGENTIAL_STD_RATIO * max(std_n, 1e-300)
+        contact = self.section(
+            piece,
+            piece,
+            point=rod.nodes[piece] + fraction * rod.edges[piece],
+            force=force,
+            torque=np.zeros(3),
+            tangent=t,
+            clamp=False,
+            weak=weak,
+            force_std=std,
+        )
+        return contact, std_t, std_n
+
+    def clamp_contact(self, index: int, first: int, last: int, force_std: FloatArray) -> Contact:
+        """The reaction of clamp run ``index`` (pieces ``first .. last``) at the run's
+        arc-length midpoint, with the couple that balances it."""
+        rod = self.rod
+        nodes = rod.nodes
+        f = self.equilibrium.clamp_forces[index]
+        g_after = self.equilibrium.internal_forces[last]
+        h = section_moment(rod, self.couples, self.weights, first, last, g_after)
+        pts = nodes[first : last + 2]
+        seg = np.linalg.norm(np.diff(pts, axis=0), axis=1)
+        cum = np.concatenate([[0.0], np.cumsum(seg)])
+        half = 0.5 * cum[-1]
+        kk = int(np.clip(np.searchsorted(cum, half) - 1, 0, len(seg) - 1))
+        point = pts[kk] + (half - cum[kk]) / seg[kk] * (pts[kk + 1] - pts[kk])
+        tan = rod.tangents[first : last + 1].sum(axis=0)
+        return self.section(
+            first,
+            last,
+            point=point,
+            force=f,
+            torque=h - np.cross(point - nodes[first], f),
+            tangent=tan / np.linalg.norm(tan),
+            clamp=True,
+            weak=False,
+            force_std=force_std,
+        )
+
+    def section(
+        self,
+        first: int,
+        last: int,
+        *,
+        point: FloatArray,
+        force: FloatArray,
+        torque: FloatArray,
+        tangent: FloatArray,
+        clamp: bool,
+        weak: bool,
+        force_std: FloatArray,
+    ) -> Contact:
+        """The contact of section ``first .. last`` (point in m, force in N, torque in N·m)
+        with the shape's balance residual and the conditioning of the runs beside it."""
+        return Contact(
+            first_piece=first,
+            last_piece=last,
+            point=point,
+            force=force,
+            torque=torque,
+            at_end=first == 0 or last == self.rod.n - 1,
+            clamp=clamp,
+            at_node=False,
+            residual=self.residual,
+            conditioning=self.bounding_conditioning(first, last),
+            tangential_weak=weak,
+            tangent=tangent,
+            force_std=force_std,
+        )
+
+
+def clamp_force_std(fitter: Fitter, r: FitResult, cov: FloatArray) -> list[FloatArray]:
+    """Standard errors (N) of the clamp reactions by the chain rule through the forward state:
+    the reactions are affine in the run forces and the contact forces."""
+    state = r.state
+    model = state.rod
+    p = r.params
+    lu, _ = fitter.factor(state)
+    jp, _ = fitter.forward_parameter_jacobian(state, p, r.pieces)
+    dz = -lu.solve(jp)  # (size, q)
+    d_run = dz[3 * model.n_free :].reshape(model.n_inner, 3, dz.shape[1]) * model.force_scale
+
+    def reactions(run_forces: FloatArray, loads: _Loads) -> FloatArray:
+        return model.equilibrium_result(state.frames, run_forces, loads, True, 0, 0.0).clamp_forces
+
+    base_cf = reactions(state.run_forces, state.loads)
+    grad = np.zeros((len(model.clamp_runs), 3, p.size))
+    # Through the run forces (affine): unit perturbations.
+    for kk in range(model.n_inner):
+        for d in range(3):
+            rf = state.run_forces.copy()
+            rf[kk, d] += 1.0
+            grad += (reactions(rf, state.loads) - base_cf)[:, :, None] * d_run[kk, d][None, None, :]
+    # Direct dependence on the contact forces.
+    _, fr, _, _ = fitter.unpack(p, len(r.pieces))
+    for i, piece in enumerate(r.pieces):
+        for d in range(3):
+            la = _Loads(state.loads.f.copy(), state.loads.rf.copy(), state.loads.tau.copy())
+            la.f[piece, d] += 1.0
+            la.rf[piece, d] += fr[i]
+            grad[:, :, 3 * i + d] += reactions(state.run_forces, la) - base_cf
+    return [np.sqrt(np.clip(np.einsum("iq,qr,ir->i", g, cov, g), 0.0, None)) for g in grad]
+
+
+def twist_angles(frames: FloatArray) -> FloatArray:
+    """Twist angle at each joint (rad), shape (n-1,): frame ``j`` against the parallel
+    transport of frame ``j-1``."""
+    t = frames[:, :, 0]
+    trans = minimal_rotations(t[:-1], t[1:]) @ frames[:-1]
+    d1_ref, d1 = trans[:, :, 1], frames[1:, :, 1]
+    return np.arctan2(
+        np.einsum("ij,ij->i", np.cross(d1_ref, d1), t[1:]), np.einsum("ij,ij->i", d1_ref, d1)
+    )

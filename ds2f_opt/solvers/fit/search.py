@@ -1,0 +1,433 @@
+"""Where and how many contacts: the model search of ``method="fit"``.
+
+Forward selection with a score (Lagrange-multiplier) test (:meth:`Fitter.scores
+<ds2f_opt.solvers.fit.model.Fitter.scores>`): at the current fit the predicted drop of χ² from
+a force on every candidate piece; the best local maxima of that profile above half a contact's
+penalty are fitted (the start force is the linearised one, damped).  After each addition,
+contacts are pruned while that lowers the criterion, re-placed where the score test puts them
+given the others, and moved along the rod: with fitted fractions a contact's point is
+continuous along the rod (fraction 1 on piece ``k`` is fraction 0 on piece ``k + 1``), so a
+contact whose fraction ends on a bound slides on to the next piece; with a fixed fraction
+neighbouring pieces are tried.  The criterion is ``BIC = χ² + penalty · K · q · ln(m)`` (``q``
+parameters per contact, ``m`` residuals); ``max_contacts`` bounds ``K``, ``max_fits`` the
+number of full least-squares fits, ``min_separation`` and ``max_moves`` the placements.
+
+Pieces next to a clamp are never candidates: the force transmitted through the clamp's node
+leaves only its moment about that node visible in the shape, so such a load is not
+identifiable.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from typing import NamedTuple
+
+import numpy as np
+
+from ...rod import FloatArray
+from .model import FitResult, Fitter
+
+__all__ = ["FRACTION_EDGE", "QUICK_NFEV", "ROLL_RESTART", "SCREEN_MARGIN", "Search", "Start"]
+
+#: Least-squares evaluations of a screening fit (candidate moves and additions).
+QUICK_NFEV = 5
+#: A model is fitted again from a start whose twist differs by more than this (rad).
+ROLL_RESTART = 0.3
+#: A fitted fraction this close to 0 or 1 sits on its bound (the contact slides on).
+FRACTION_EDGE = 1e-6
+#: A screened move is fitted fully when its χ² is within this fraction of the current one.
+SCREEN_MARGIN = 0.1
+
+
+class Start(NamedTuple):
+    """A start of the search: contact pieces, their forces (N) and fractions by piece."""
+
+    pieces: tuple[int, ...]
+    forces: dict[int, FloatArray]
+    fractions: dict[int, float]
+
+
+class Search:
+    """Fits of contact sets (cached) and the moves of the model search.
+
+    Parameters
+    ----------
+    fitter : Fitter
+    max_contacts, min_separation, max_moves, max_fits : int
+        The options of the same names.
+    """
+
+    def __init__(
+        self,
+        fitter: Fitter,
+        *,
+        max_contacts: int,
+        min_separation: int,
+        max_moves: int,
+        max_fits: int,
+    ) -> None:
+        self.fitter = fitter
+        self.max_contacts = max_contacts
+        self.min_separation = min_separation
+        self.max_moves = max_moves
+        self.max_fits = max_fits
+        self.results: dict[tuple[int, ...], FitResult] = {}
+        self.partial: dict[tuple[int, ...], FitResult] = {}
+        self.n_fits = 0
+        self.n_quick = 0
+
+    # ---------------------------------------------------------------- fits
+    def fit(
+        self,
+        pieces: tuple[int, ...],
+        base: FitResult | None,
+        forces: dict[int, FloatArray],
+        fractions: dict[int, float] | None = None,
+        *,
+        quick: bool = False,
+    ) -> FitResult:
+        """Fit a contact set (cached).  ``quick``: only a few least-squares evaluations
+        (:data:`QUICK_NFEV`), to screen candidates; :meth:`complete` finishes it."""
+        pieces = tuple(sorted(pieces))
+        fitter = self.fitter
+        cached = self.results.get(pieces)
+        p0 = fitter.start_params(base, pieces, forces, fractions)
+        start_roll = fitter.unpack(p0, len(pieces))[2]
+        if cached is not None and (cached.success or not math.isinf(cached.chi2) or quick):
+            # The twist is the one strongly non-convex parameter: a start with another twist
+            # is fitted again (the better fit is kept); otherwise the cached fit answers.
+            tried = cached.extra.get("start_rolls", [])
+            if (
+                quick
+                or not tried
+                or any(np.all(np.abs(t - start_roll) <= ROLL_RESTART) for t in tried)
+            ):
+                return cached
+        if quick and pieces in self.partial:
+            return self.partial[pieces]
+        fitter.last = base.state if base is not None else fitter.start_state
+        r = fitter.fit(pieces, p0, max_nfev=QUICK_NFEV if quick else None)
+        if not quick and not r.success and math.isfinite(r.chi2):
+            # Out of evaluations (or a failed trial step): continue once from where it stopped.
+            fitter.last = r.state
+            r2 = fitter.fit(pieces, r.params)
+            if r2.chi2 <= r.chi2:
+                r = r2
+        r.crit = fitter.criterion(r)
+        if quick:
+            r.extra["partial"] = True
+            self.partial[pieces] = r
+            self.n_quick += 1
+        else:
+            tried = [] if cached is None else list(cached.extra.get("start_rolls", []))
+            if cached is not None and not r.chi2 < cached.chi2:
+                r = cached  # a retry from another start did no better
+            r.extra["start_rolls"] = [*tried, start_roll]
+            self.results[pieces] = r
+            self.n_fits += 1
+        return r
+
+    def complete(self, r: FitResult) -> FitResult:
+        """The full fit of a screened contact set, continued from its parameters."""
+        if not r.extra.get("partial"):
+            return r
+        if r.pieces in self.results:
+            return self.results[r.pieces]
+        self.fitter.last = r.state
+        full = self.fitter.fit(r.pieces, r.params)
+        full.crit = self.fitter.criterion(full)
+        if full.chi2 > r.chi2:  # never worse than the screening fit
+            full = r
+            full.extra = {}
+        self.results[r.pieces] = full
+        self.n_fits += 1
+        return full
+
+    def budget_left(self) -> bool:
+        """Whether full fits remain in the ``max_fits`` budget."""
+        return self.n_fits < self.max_fits
+
+    # ---------------------------------------------------------------- placements
+    def valid(self, pieces: tuple[int, ...]) -> bool:
+        """Pieces on the rod, off and not next to a clamp, ``min_separation`` apart."""
+        n = self.fitter.n
+        clamps = set(self.fitter.clamp_pieces)
+        s = sorted(pieces)
+        if any(p < 0 or p >= n or p in clamps or p - 1 in clamps or p + 1 in clamps for p in s):
+            return False
+        return all(b - a >= self.min_separation for a, b in itertools.pairwise(s))
+
+    def candidates(self, pieces: tuple[int, ...]) -> list[int]:
+        """Pieces where one more contact may go besides ``pieces``."""
+        return [j for j in range(self.fitter.n) if self.valid((*pieces, j))]
+
+    def scores(self, r: FitResult, cands: list[int]) -> tuple[FloatArray, FloatArray]:
+        """The score test at ``r`` (:meth:`Fitter.scores`)."""
+        self.fitter.last = r.state
+        return self.fitter.scores(r, cands)
+
+    # ---------------------------------------------------------------- moves
+    def refine(self, r: FitResult) -> FitResult:
+        """Move contacts along the rod while χ² drops.
+
+        With fitted fractions the point of a contact is continuous along the rod: a force at
+        the end node of piece ``k`` (fraction 1) acts the same as at the start node of piece
+        ``k + 1`` (fraction 0).  A contact whose fraction ends on a bound is moved to the
+        neighbouring piece at the opposite end (the same equilibrium) and the fit continues
+        (:meth:`slide`).  With a fixed fraction, neighbouring pieces are tried instead.
+        """
+        if self.fitter.fit_fraction:
+            return self.slide(r)
+        return self.hop(r)
+
+    def slide(self, r: FitResult) -> FitResult:
+        """Slide contacts whose fraction sits on a bound to the next piece; intermediate
+        positions are screening fits, the final one is completed (and slides on if it lands
+        on a bound again)."""
+        cur = r
+        origin = {p: p for p in r.pieces}
+        while self.budget_left():
+            moved = self._slide_step(cur, origin)
+            if moved is None:
+                if not cur.extra.get("partial"):
+                    return cur
+                cur = self.complete(cur)
+                continue
+            cur = moved
+        return self.complete(cur)
+
+    def _slide_step(self, cur: FitResult, origin: dict[int, int]) -> FitResult | None:
+        """The first slide of one contact on a fraction bound that lowers χ² (screened)."""
+        forces, fracs = self.fitter.contact_forces(cur)
+        for idx, p in enumerate(cur.pieces):
+            step = -1 if fracs[p] <= FRACTION_EDGE else 1 if fracs[p] >= 1 - FRACTION_EDGE else 0
+            if step == 0:
+                continue
+            q = p + step
+            new = tuple(q if i == idx else x for i, x in enumerate(cur.pieces))
+            start = origin.get(p, p)
+            if not self.valid(new) or abs(q - start) > self.max_moves:
+                continue
+            f2 = {(q if x == p else x): v for x, v in forces.items()}
+            r2 = {(q if x == p else x): v for x, v in fracs.items()}
+            r2[q] = 1.0 if step < 0 else 0.0
+            cand = self.fit(new, cur, f2, r2, quick=True)
+            if cand.chi2 < cur.chi2 - 1e-9 * max(cur.chi2, 1.0):
+                origin[q] = start
+                return cand
+        return None
+
+    def hop(self, r: FitResult) -> FitResult:
+        """Move each contact piece by piece in both directions while χ² drops (fixed
+        fractions), until no move improves."""
+        best = r
+        origin = {p: p for p in r.pieces}
+        improved = True
+        while improved:
+            improved = False
+            for idx in range(len(best.pieces)):
+                for step in (-1, 1):
+                    cur = self._hop_along(best, idx, step, origin)
+                    if cur is not best:
+                        best = cur
+                        improved = True
+        return best
+
+    def _hop_along(self, cur: FitResult, idx: int, step: int, origin: dict[int, int]) -> FitResult:
+        """Contact ``idx`` moved by ``step`` pieces at a time while χ² drops."""
+        while True:
+            p_old = cur.pieces[idx]
+            p_new = p_old + step
+            start = origin.get(p_old, p_old)
+            if abs(p_new - start) > self.max_moves:
+                return cur
+            new = tuple(p_new if i == idx else q for i, q in enumerate(cur.pieces))
+            if not self.valid(new) or tuple(sorted(new)) != new or not self.budget_left():
+                return cur
+            forces, fracs = self.fitter.contact_forces(cur)
+            forces = {(p_new if q == p_old else q): v for q, v in forces.items()}
+            fracs = {(p_new if q == p_old else q): v for q, v in fracs.items()}
+            cand = self.fit(new, cur, forces, fracs, quick=True)
+            if cand.chi2 < cur.chi2 + SCREEN_MARGIN * max(cur.chi2, 1.0):
+                cand = self.complete(cand)
+            if not cand.chi2 < cur.chi2 - 1e-9 * max(cur.chi2, 1.0):
+                return cur
+            origin[p_new] = start
+            cur = cand
+
+    def relocate(self, r: FitResult) -> FitResult:
+        """Re-place each contact where the score test puts it given the others.
+
+        A contact placed early (e.g. the single contact that first explained two loads) can
+        sit pieces away from any load once another contact joins it; sliding would take one
+        fit per piece.  For each contact: the fit without it, the score test there, and a fit
+        with it on the best piece if that is elsewhere (kept when χ² drops).
+        """
+        best = r
+        for idx in range(len(r.pieces)):
+            if not self.budget_left() or idx >= len(best.pieces):
+                break
+            rest = tuple(p for i, p in enumerate(best.pieces) if i != idx)
+            forces, fracs = self.fitter.contact_forces(best)
+            reduced = self.fit(rest, best, forces, fracs)
+            cands = self.candidates(rest)
+            if not cands:
+                continue
+            sc, fl = self.scores(reduced, cands)
+            j = int(np.argmax(sc))
+            q = cands[j]
+            if q == best.pieces[idx]:
+                continue
+            f2, r2 = self.fitter.contact_forces(reduced)
+            f2[q] = self.damped_start(reduced, q, fl[j])
+            cand = self.fit((*rest, q), reduced, f2, r2)
+            if cand.chi2 < best.chi2:
+                best = cand
+        return best
+
+    # ---------------------------------------------------------------- additions, removals
+    def add_best(self, r: FitResult) -> FitResult | None:
+        """Fit the model with one more contact at the most promising pieces; the best one.
+
+        Candidates are the local maxima of the score profile whose predicted χ² drop reaches
+        half the penalty of a contact (a gate: a contact far below its penalty is not fitted),
+        at most ``n_try`` of them (three from the contact-free model, whose linearisation is
+        poorest, else two).
+        """
+        if len(r.pieces) >= self.max_contacts:
+            return None
+        cands = self.candidates(r.pieces)
+        if not cands:
+            return None
+        if not r.pieces and self.fitter.n_roll and self.roll_on_bound(r):
+            r = self.empty_base()
+        s, f = self.scores(r, cands)
+        peaks = _score_peaks(s, cands, 0.5 * self.fitter.penalty_per_contact())
+        n_try = 3 if not r.pieces else 2
+        best: FitResult | None = None
+        for j in peaks[:n_try]:
+            if not self.budget_left():
+                break
+            forces, fracs = self.fitter.contact_forces(r)
+            forces[cands[j]] = self.damped_start(r, cands[j], f[j])
+            new = self.fit((*r.pieces, cands[j]), r, forces, fracs, quick=len(peaks) > 1)
+            if best is None or new.crit < best.crit:
+                best = new
+        return None if best is None else self.complete(best)
+
+    def roll_on_bound(self, r: FitResult) -> bool:
+        """Whether a fit's roll ended on its bound (unconstrained, e.g. without contacts)."""
+        _, _, rolls, _ = self.fitter.unpack(r.params, len(r.pieces))
+        off = np.abs(np.asarray(rolls) - self.fitter.roll0)
+        return bool(np.any(off > math.pi - 1e-6))
+
+    def empty_base(self) -> FitResult:
+        """The contact-free model at the start twist (no fit): where contacts are added first.
+
+        The contact-free fit's roll is unconstrained by any load (it may run to a bound); the
+        score test and the new contact's fit start from the initial twist instead.
+        """
+        fitter = self.fitter
+        fitter.last = fitter.start_state
+        p = fitter.start_params(None, (), {})
+        res = fitter.residual(p, ())
+        jac = fitter.jacobian(p, ())
+        state, ok = fitter.evaluate(p, ())
+        r = FitResult((), p, float(res @ res), res, jac, state, ok, 0)
+        r.crit = fitter.criterion(r)
+        return r
+
+    def damped_start(self, r: FitResult, piece: int, f_lin: FloatArray) -> FloatArray:
+        """Start force of a new contact: the score test's linearised force ``f_lin`` scaled by
+        the best of α = 1/4, 1/2, 1 (increasing, each warm-started from the previous; the
+        linearisation from a far model overshoots), 0 if none lowers χ²."""
+        fitter = self.fitter
+        pieces = tuple(sorted((*r.pieces, piece)))
+        forces, fracs = fitter.contact_forces(r)
+        best_a, best_chi2 = 0.0, r.chi2
+        fitter.last = r.state
+        for a in (0.25, 0.5, 1.0):
+            forces[piece] = a * np.asarray(f_lin)
+            p = fitter.start_params(r, pieces, forces, fracs)
+            res = fitter.residual(p, pieces)
+            chi2 = float(res @ res)
+            if not chi2 < best_chi2:
+                break
+            best_a, best_chi2 = a, chi2
+        fitter.last = r.state
+        return best_a * np.asarray(f_lin)
+
+    def prune(self, r: FitResult) -> FitResult:
+        """Drop contacts while that lowers the criterion (a contact placed early from a poor
+        linearisation can become superfluous once a better one is found)."""
+        while len(r.pieces) > 1 and self.budget_left():
+            new = self.remove_one(r)
+            if new is None or new.crit >= r.crit:
+                break
+            r = new
+        return r
+
+    def remove_one(self, r: FitResult) -> FitResult | None:
+        """The best fit by the criterion with one contact of ``r`` removed."""
+        best = None
+        for idx in range(len(r.pieces)):
+            pieces = tuple(p for i, p in enumerate(r.pieces) if i != idx)
+            forces, fracs = self.fitter.contact_forces(r)
+            cand = self.fit(pieces, r, forces, fracs)
+            if best is None or cand.crit < best.crit:
+                best = cand
+        return best
+
+    # ---------------------------------------------------------------- the search
+    def run(self, starts: list[Start], from_empty: bool = True) -> FitResult:
+        """Best model by the criterion over two searches: forward selection from the start
+        contacts (the initial estimate or a previous frame), and from no contact at all
+        (``from_empty``; a warm start from a previous frame skips it)."""
+        empty = self.fit((), None, {})
+        finals = []
+        for pieces, forces, fracs in starts:
+            kept: list[int] = []
+            order = sorted(set(pieces), key=lambda p: -float(np.linalg.norm(forces.get(p, 0.0))))
+            for p in order:
+                if len(kept) < self.max_contacts and self.valid((*kept, p)):
+                    kept.append(p)
+            if not kept:
+                continue
+            # From the initial estimate's own twist and length (not the contact-free fit's,
+            # whose roll is unconstrained).
+            r = self.prune(self.fit(tuple(kept), None, forces, fracs))
+            finals.append(self.forward(self.refine(r) if r.crit < empty.crit else empty))
+        if from_empty or not finals:
+            finals.append(self.forward(empty))
+        ok = [r for r in finals if r.success] or finals
+        return min(ok, key=lambda r: r.crit)
+
+    def forward(self, best: FitResult) -> FitResult:
+        """Forward selection from ``best``, each step followed by pruning and local moves."""
+        while self.budget_left():
+            new = self.add_best(best)
+            if new is None:
+                break
+            new = self.prune(new)
+            if len(new.pieces) > 1:
+                new = self.relocate(new)
+            if new.crit >= best.crit:
+                break
+            best = self.refine(new)
+        return best
+
+
+def _score_peaks(s: FloatArray, cands: list[int], gate: float) -> list[int]:
+    """Indices of the local maxima of the score profile ``s`` over consecutive candidate
+    pieces that reach ``gate``, best first."""
+    order = np.argsort(-s)
+    peaks: list[int] = []
+    for j in order:
+        if s[j] < gate:
+            break
+        left = s[j - 1] if j > 0 and cands[j - 1] == cands[j] - 1 else -np.inf
+        right = s[j + 1] if j + 1 < len(cands) and cands[j + 1] == cands[j] + 1 else -np.inf
+        if s[j] >= left and s[j] >= right:
+            peaks.append(int(j))
+    return peaks
