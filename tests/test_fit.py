@@ -6,6 +6,8 @@ tests are fast; tests/test_fit_mujoco.py checks against MuJoCo.
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -13,6 +15,7 @@ import ds2f_opt as ds
 from ds2f_opt.forward import ClampPose, PointLoad, equilibrium
 from ds2f_opt.rod import zero_twist_frames
 from ds2f_opt.sim import SceneSpec, initial_nodes
+from ds2f_opt.solvers.fit import FitState
 
 SPEC = SceneSpec(kind="clamped", n_pieces=16)
 MAT = SPEC.material
@@ -179,20 +182,54 @@ def test_fixed_pieces_and_max_contacts() -> None:
 @pytest.mark.parametrize(
     ("kwargs", "match"),
     [
-        ({"bogus": 1}, "unknown option"),
         ({"max_contacts": -1}, "max_contacts"),
         ({"fraction": 2.0}, "fraction"),
         ({"lengths": "stretchy"}, "lengths"),
         ({"pieces": [0]}, "pieces"),
         ({"clamp_frames": np.eye(3)}, "clamp_frames"),
         ({"max_force": 0.0}, "max_force"),
-        ({"initial": "previous"}, "initial"),
+        ({"smooth": "spline"}, "smooth"),
     ],
 )
 def test_invalid_options(kwargs, match) -> None:
     eq, _ = make_case([LOAD])
     with pytest.raises(ValueError, match=match):
         fit(eq.nodes, 0.0, **kwargs)
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [
+        ({"bogus": 1}, "unknown option"),
+        ({"smoothing": "bending"}, "unknown option"),  # renamed to smooth=
+        ({"initial": "previous"}, "initial"),
+        ({"max_contacts": 1.5}, "max_contacts"),
+    ],
+)
+def test_unknown_options_and_wrong_types(kwargs, match) -> None:
+    eq, _ = make_case([LOAD])
+    with pytest.raises(TypeError, match=match):
+        fit(eq.nodes, 0.0, **kwargs)
+
+
+def test_warm_start_state_and_its_checks() -> None:
+    """A fit's estimate carries its FitState (not serialised); another method's cannot start
+    a fit, nor one of a rod with other pieces."""
+    eq, cframes = make_case([LOAD])
+    est = fit(eq.nodes, 0.0, clamp_frames=cframes)
+    state = est.warm_start
+    assert isinstance(state, FitState)
+    assert state.pieces == (LOAD[0],)
+    assert state.fractions == pytest.approx(est.diagnostics["fit_fractions"])
+    assert np.array_equal(state.forces, [est.external_contacts[0].force])
+    assert state.rolls.shape == (0,) and state.length_scale == 1.0
+    assert "warm_start" not in est.to_dict()
+    svd = ds.estimate(ds.Rod(eq.nodes), MAT, method="svd", gravity=GRAVITY, clamps=CLAMPS)
+    with pytest.raises(ValueError, match="warm_start"):
+        fit(eq.nodes, 0.0, initial=svd)
+    other = dataclasses.replace(est, disturbed=np.zeros(20, dtype=bool))
+    with pytest.raises(ValueError, match="16 pieces"):
+        fit(eq.nodes, 0.0, initial=other)
 
 
 def test_requirements() -> None:
