@@ -4,7 +4,9 @@ Smooth-then-differentiate estimators take second differences of the measured nod
 couples), which amplifies node noise by ``~1/ℓ²`` (DESIGN.md section 7).  This method never
 differentiates the data: it fits the static equilibrium shape of the discrete cable rod
 (:mod:`ds2f_opt.forward`) to the measured nodes, with the contact forces as parameters
-(DESIGN.md section 5, ``fit``; the balance of the paper's section "Formulation" solved forward).
+(DESIGN.md section 5, ``fit``; beyond the paper, docs/method.md section 7: the paper's balance
+of each piece, its section "Formulation" and DESIGN.md section 4, is solved for the shape
+instead of evaluated on the measured one).
 
 Model (:mod:`.model`)
     The clamp pieces (``clamps=``, required) are held at their known poses (their nodes are
@@ -25,14 +27,13 @@ Uncertainty (:mod:`.result`)
     ``tangential_weak`` flags, ``chi2_dof`` in the diagnostics.  ``χ²/dof`` above
     :data:`CHI2_INACCURATE` at a given σ is the status ``inaccurate`` (not a success).
 
-Options (``ds2f_opt.methods()["fit"].describe()``; declared in :mod:`.options`):
-``max_contacts`` (4), ``pieces`` (fixed contact pieces), ``fraction`` (``"fit"``,
-``"midpoint"`` or a number), ``lengths`` (``"auto"``: the data's for ``noise=0``, else the
-clamps' when they agree with the smoothed free pieces, else fitted), ``penalty`` (1),
-``init`` (``"auto"``: svd, else convex), ``initial`` (a previous fit: ``Estimate.warm_start``),
-``min_separation`` (2), ``max_moves`` (8), ``max_nfev`` (60), ``max_fits`` (40), ``smooth``
-(``"auto"`` = ``"bending"``), ``clamp_frames`` and ``max_force``.  Measurements behind the
-defaults: docs/method.md, "Implementation history: fit method".
+Options (declared and documented in :mod:`.options`; ``ds2f_opt.methods()["fit"].describe()``)
+    ``max_contacts``, ``pieces``, ``fraction``, ``lengths``, ``penalty``, ``init``,
+    ``initial`` (a previous fit, read from its ``Estimate.warm_start``), ``min_separation``,
+    ``max_moves``, ``max_nfev``, ``max_fits``, ``smooth`` (the start shape's smoother;
+    ``"auto"`` = ``"bending"``), ``clamp_frames`` and ``max_force``.
+
+The measurements behind the defaults: docs/method.md, "Implementation history: fit method".
 """
 
 from __future__ import annotations

@@ -1,9 +1,53 @@
 """The options of ``method="fit"``: their declarations and the checks that need the problem.
 
-Every option is declared once in :data:`OPTIONS` (name, type, default, doc; validated by
-:meth:`ds2f_opt.registry.Method.parse_options`).  What depends on the problem — contact pieces
-on the rod, off and not next to a clamp; the clamp frames' shapes and orientations; a warm
-start of the same number of pieces — is checked by :func:`check_problem` when the method runs.
+Every option is declared once in :data:`OPTIONS` (name, type, default, one-line doc; validated
+by :meth:`ds2f_opt.registry.Method.parse_options`).  What depends on the problem — contact
+pieces on the rod, off and not next to a clamp; the clamp frames' shapes and orientations; a
+warm start of the same number of pieces — is checked by :func:`check_problem` when the method
+runs.
+
+Options
+-------
+max_contacts : int
+    Most contacts besides the clamps (default 4).
+pieces : sequence of int
+    Fix the contact pieces (no search); forces start from zero or ``init``.
+fraction : "fit", "midpoint" or float
+    Fit the point of each force along its piece (default) or fix it (``"midpoint"`` = 0.5).
+lengths : {"auto", "fit", "clamps", "uniform", "data"}
+    Free-piece lengths: ``"clamps"``: the clamp pieces' length (their nodes are exact; right
+    when all pieces are equal, as MuJoCo's and :func:`ds2f_opt.io.resample`'s are); ``"fit"``:
+    one fitted length; ``"uniform"``: one length from the smoothed shape; ``"data"``: the input
+    rod's own lengths (noise-free input).  ``"auto"`` (default): ``"data"`` with ``noise=0``;
+    else ``"clamps"`` when the clamp pieces agree with each other (0.01 %) and the smoothed free
+    pieces agree with them (2 %); else ``"fit"``.  A fitted length is correlated with the
+    forces along the wire.
+penalty : float
+    Multiplier of the BIC penalty per contact (default 1).
+init : {"auto", "svd", "convex", "none"}
+    Method run on the smoothed shape (through the registry, its own smoothing off) for a
+    second start of the search besides the contact-free model (default ``"auto"``: svd, else
+    convex, else none).
+initial : Estimate
+    A previous fit of the same wire (e.g. the last frame of a sequence): its
+    ``warm_start`` (:class:`~ds2f_opt.solvers.fit.start.FitState`: contacts, fractions, roll
+    and length) starts the search, which then only adds, moves or removes contacts near them.
+min_separation : int
+    Smallest index distance between two contact pieces (default 2).
+max_moves : int
+    Largest shift of a contact from its start piece during the local search (default 8).
+max_nfev : int
+    Evaluations per least-squares fit (default 60).
+max_fits : int
+    Budget of least-squares fits for the whole search (default 40).
+smooth : {"auto", "bending", "energy", "none"}
+    Smoother of :func:`ds2f_opt.io.smooth` for the start shape, clamp nodes held (default
+    ``"auto"`` = ``"bending"``).  The fit itself is always against the raw nodes.
+clamp_frames : ndarray (k, 3, 3) or mapping {piece: (3, 3)}
+    Known orientations of the clamp pieces (world from piece, column 0 along the piece), e.g.
+    a gripper's pose: the twist between the clamps is then known and not fitted.
+max_force : float
+    Bound of each force component (N); default ``1000 EI / L²`` (``L`` the rod length).
 """
 
 from __future__ import annotations

@@ -31,7 +31,7 @@ __all__ = [
 ]
 
 #: ``lengths="auto"`` takes the clamp pieces' length when the smoothed free pieces agree with
-#: it to this fraction (smoothing shortens them by ~0.2-0.6 % at σ = 0.5-2 mm).
+#: it to this fraction (smoothing shortens them a little: docs/method.md, fit history).
 CLAMP_LENGTH_AGREEMENT = 0.02
 #: The methods ``init=`` may run, in the order ``init="auto"`` tries them.
 INIT_METHODS = ("svd", "convex")
