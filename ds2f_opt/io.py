@@ -51,6 +51,7 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 from numpy.typing import ArrayLike
 
+from ._jit import kernel
 from .rod import FloatArray, Material
 
 __all__ = [
@@ -277,6 +278,21 @@ def save_points(path: str | Path, points: ArrayLike, *, units: str = "m") -> Pat
 # --------------------------------------------------------------------------------------------
 # Validation
 # --------------------------------------------------------------------------------------------
+def _row_norms(d: FloatArray) -> FloatArray:
+    """Euclidean norms of the rows of ``d`` (K, 3); equal to ``np.linalg.norm(d, axis=1)``.
+
+    Column by column: numpy's reductions over a short last axis cost ~20× more.
+    """
+    x, y, z = d[:, 0], d[:, 1], d[:, 2]
+    return np.sqrt(x * x + y * y + z * z)
+
+
+def _extent(arr: FloatArray) -> float:
+    """Diagonal of the axis-aligned bounding box of points (M, 3), m."""
+    span = [float(arr[:, k].max() - arr[:, k].min()) for k in range(3)]
+    return math.sqrt(span[0] ** 2 + span[1] ** 2 + span[2] ** 2)
+
+
 def _rows(idx: np.ndarray, limit: int = 5) -> str:
     items = [str(int(i)) for i in idx[:limit]]
     more = f" and {len(idx) - limit} more" if len(idx) > limit else ""
@@ -322,8 +338,8 @@ def validate_points(points: ArrayLike, *, name: str = "points", min_points: int 
             f"{name}: expected points of shape (M, 3) (columns x, y, z) or (T, M, 3), "
             f"got shape {arr.shape} ({cols} columns)"
         )
-    bad = np.flatnonzero(~np.all(np.isfinite(arr), axis=1))
-    if bad.size:
+    if not np.isfinite(arr).all():
+        bad = np.flatnonzero(~np.all(np.isfinite(arr), axis=1))
         raise ValueError(f"{name}: NaN or inf in row(s) {_rows(bad)} of {arr.shape[0]}")
     if arr.shape[0] < min_points:
         raise ValueError(
@@ -333,12 +349,12 @@ def validate_points(points: ArrayLike, *, name: str = "points", min_points: int 
     big = float(np.abs(arr).max())
     if big > MAX_COORDINATE:
         raise ValueError(f"{name}: absurd coordinate {big:.4g} m (limit {MAX_COORDINATE:g} m)")
-    extent = float(np.linalg.norm(arr.max(axis=0) - arr.min(axis=0)))
+    extent = _extent(arr)
     if extent < MIN_EXTENT:
         raise ValueError(
             f"{name}: absurd shape size {extent:.3g} m (at least {MIN_EXTENT:g} m expected)"
         )
-    steps = np.linalg.norm(np.diff(arr, axis=0), axis=1)
+    steps = _row_norms(arr[1:] - arr[:-1])
     dup = np.flatnonzero(steps <= _DUPLICATE_RTOL * extent)
     if dup.size:
         raise ValueError(
@@ -351,37 +367,87 @@ def validate_points(points: ArrayLike, *, name: str = "points", min_points: int 
 # --------------------------------------------------------------------------------------------
 # Resampling
 # --------------------------------------------------------------------------------------------
-def _walk(points: FloatArray, cum: FloatArray, chord: float, n: int) -> tuple[FloatArray, float]:
-    """Step ``n`` times along the polyline with chord ``chord``; return nodes and overshoot.
+#: The walk skips the segments that end before this fraction of a chord along the arc from the
+#: current node (no point of them is a chord away: a chord is never longer than its arc); the
+#: margin below 1 absorbs the rounding of the cumulative arc lengths.
+_SKIP_FRACTION = 1.0 - 1e-6
 
-    Each step goes to the first point further along the polyline at distance ``chord`` from the
-    current node.  The overshoot is the arc position after ``n`` steps minus the total arc
-    length (``+inf`` if the polyline ends first).
+
+@kernel
+def _walk(points: FloatArray, cum: FloatArray, chord: float, n: int, out: FloatArray) -> float:
+    """Step ``n`` times along the polyline with chord ``chord``; nodes into ``out``.
+
+    Each step goes to the first point further along the polyline at distance ``chord`` from
+    the current node: the first root of ``|a + u d - p| = chord`` beyond the current position,
+    segment by segment.  Segments that end less than a chord along the arc from the node are
+    skipped by a binary search over ``cum`` (the arc from ``p`` to any of their points is
+    shorter than a chord, so none of them is a chord away), which makes one walk
+    ``O(n log M)`` on any smooth polyline instead of ``O(M)``.
+
+    Parameters
+    ----------
+    points : ndarray, shape (M, 3)
+        Ordered points, m.
+    cum : ndarray, shape (M,)
+        Cumulative arc length at the points, m (``cum[0] = 0``).
+    chord : float
+        Chord length, m.
+    n : int
+        Number of steps.
+    out : ndarray, shape (n + 1, 3)
+        Receives the nodes (``out[0] = points[0]``); rows after a failed step are undefined.
+
+    Returns
+    -------
+    float
+        The arc position after ``n`` steps minus the total arc length, m (``+inf`` if the
+        polyline ends first).
     """
-    nodes = np.empty((n + 1, 3))
-    nodes[0] = points[0]
-    seg, u0 = 0, 0.0  # current position: segment index and parameter in it
     m = points.shape[0] - 1
+    for c in range(3):
+        out[0, c] = points[0, c]
+    seg = 0
+    u0 = 0.0  # current position: segment index and parameter in it
+    s_p = 0.0  # its arc position
     c2 = chord * chord
     for k in range(1, n + 1):
-        p = nodes[k - 1]
+        # First segment that ends at least a chord (less the margin) along the arc.
+        target = s_p + _SKIP_FRACTION * chord
+        lo, hi = seg + 1, m
+        if cum[m] < target:
+            lo = m
+        while lo < hi:
+            mid = (lo + hi) // 2
+            if cum[mid] >= target:
+                hi = mid
+            else:
+                lo = mid + 1
+        if lo - 1 > seg:
+            seg = lo - 1
+            u0 = 0.0
+        px, py, pz = out[k - 1, 0], out[k - 1, 1], out[k - 1, 2]
         found = False
         while seg < m:
-            a, b = points[seg], points[seg + 1]
-            d = b - a
-            w = a - p
-            aa = float(d @ d)
-            bb = 2.0 * float(d @ w)
-            cc = float(w @ w) - c2
+            ax, ay, az = points[seg, 0], points[seg, 1], points[seg, 2]
+            dx = points[seg + 1, 0] - ax
+            dy = points[seg + 1, 1] - ay
+            dz = points[seg + 1, 2] - az
+            wx, wy, wz = ax - px, ay - py, az - pz
+            aa = dx * dx + dy * dy + dz * dz
+            bb = 2.0 * (dx * wx + dy * wy + dz * wz)
+            cc = (wx * wx + wy * wy + wz * wz) - c2
             disc = bb * bb - 4.0 * aa * cc
             if disc >= 0.0:
                 sq = math.sqrt(disc)
-                for u in sorted(((-bb - sq) / (2 * aa), (-bb + sq) / (2 * aa))):
+                for r in range(2):
+                    u = (-bb - sq) / (2.0 * aa) if r == 0 else (-bb + sq) / (2.0 * aa)
                     # A node exactly on a vertex must not fall between the end of this
                     # segment (u = 1 + rounding) and the start of the next (u = 0 - rounding).
                     if u > u0 + 1e-15 and u <= 1.0 + 1e-12:
                         u = min(u, 1.0)
-                        nodes[k] = a + u * d
+                        out[k, 0] = ax + u * dx
+                        out[k, 1] = ay + u * dy
+                        out[k, 2] = az + u * dz
                         u0 = u
                         found = True
                         break
@@ -390,9 +456,37 @@ def _walk(points: FloatArray, cum: FloatArray, chord: float, n: int) -> tuple[Fl
             seg += 1
             u0 = 0.0
         if not found:
-            return nodes, math.inf
-    s_end = cum[seg] + u0 * (cum[seg + 1] - cum[seg])
-    return nodes, s_end - cum[-1]
+            return math.inf
+        s_p = cum[seg] + u0 * (cum[seg + 1] - cum[seg])
+    return s_p - cum[m]
+
+
+@kernel
+def _equal_chords(points: FloatArray, cum: FloatArray, n: int, out: FloatArray) -> bool:
+    """Bisection on the chord so that ``n`` steps of :func:`_walk` end on the last point.
+
+    Fills ``out`` (n + 1, 3) with the nodes of the longest chord tried that does not overshoot
+    (the last node then set to the last point); returns ``False`` if no chord tried fits.
+    """
+    total = cum[cum.shape[0] - 1]
+    lo = 0.0
+    hi = total / n  # n chords of length arc/n cover at least the whole arc
+    found = False
+    for _ in range(200):
+        mid = 0.5 * (lo + hi)
+        if _walk(points, cum, mid, n, out) >= 0.0:
+            hi = mid
+        else:
+            lo = mid
+            found = True
+        if hi - lo <= 1e-12 * total:
+            break
+    if found:
+        _walk(points, cum, lo, n, out)
+        m = points.shape[0] - 1
+        for c in range(3):
+            out[n, c] = points[m, c]
+    return found
 
 
 def resample(points: ArrayLike, n_pieces: int) -> FloatArray:
@@ -403,10 +497,17 @@ def resample(points: ArrayLike, n_pieces: int) -> FloatArray:
     lands the last node on the last point.  Every piece then has length ``L`` (equal chords,
     not equal arcs), the convention of the rod model.
 
+    Each walk is compiled (numba, :mod:`ds2f_opt._jit`) and skips the segments closer than a
+    chord along the arc by a binary search, so a walk costs ``O(n log M)`` and the whole
+    resampling ``O(M)`` (the arc lengths and the checks) plus ``O(n log M)`` per bisection
+    step (about 40); memory is ``O(M + n)``.  Measured (``benchmarks/bench_points.py``):
+    see docs/api.md.
+
     Parameters
     ----------
     points : array_like, shape (M, 3)
-        Ordered points in m, ``M >= 2``, no duplicated consecutive points.
+        Ordered points in m, ``M >= 2``, no duplicated consecutive points (an unordered or
+        dense cloud: :func:`order_points` or :func:`prepare_points` first).
     n_pieces : int
         Number of pieces ``n >= 3``.
 
@@ -427,24 +528,13 @@ def resample(points: ArrayLike, n_pieces: int) -> FloatArray:
     pts = validate_points(points, name="points", min_points=2)
     if pts.ndim != 2:
         raise ValueError(f"resample takes one shape (M, 3), got {pts.shape}")
-    cum = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(pts, axis=0), axis=1))])
-    total = float(cum[-1])
-    lo, hi = 0.0, total / n  # n chords of length arc/n cover at least the whole arc
-    nodes_lo: FloatArray | None = None
-    for _ in range(200):
-        mid = 0.5 * (lo + hi)
-        nodes, over = _walk(pts, cum, mid, n)
-        if over >= 0.0:
-            hi = mid
-        else:
-            lo, nodes_lo = mid, nodes
-        if hi - lo <= 1e-12 * total:
-            break
-    if nodes_lo is None:
+    pts = np.ascontiguousarray(pts)
+    cum = np.empty(pts.shape[0])
+    cum[0] = 0.0
+    np.cumsum(_row_norms(pts[1:] - pts[:-1]), out=cum[1:])
+    nodes = np.empty((n + 1, 3))
+    if not _equal_chords(pts, cum, n, nodes):
         raise ValueError("resample failed: the polyline folds too tightly for equal chords")
-    nodes = nodes_lo
-    nodes = nodes.copy()
-    nodes[-1] = pts[-1]
     return nodes
 
 
