@@ -40,6 +40,7 @@ from __future__ import annotations
 import csv
 import json
 import math
+import warnings
 import zipfile
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
@@ -48,19 +49,27 @@ from typing import Any
 
 import numpy as np
 import scipy.sparse as sp
+import scipy.sparse.csgraph as csgraph
 import scipy.sparse.linalg as spla
 from numpy.typing import ArrayLike
+from scipy.spatial import cKDTree
 
 from ._jit import kernel
 from .rod import FloatArray, Material
 
 __all__ = [
     "MAX_COORDINATE",
+    "MAX_NODES",
+    "ORDERS",
+    "PLAUSIBLE_LENGTH",
     "SMOOTHERS",
     "UNITS",
+    "PointsWarning",
     "SmoothResult",
     "estimate_noise",
     "load_points",
+    "order_points",
+    "prepare_points",
     "resample",
     "save_points",
     "smooth",
@@ -332,6 +341,11 @@ def validate_points(points: ArrayLike, *, name: str = "points", min_points: int 
         for t in range(arr.shape[0]):
             validate_points(arr[t], name=f"{name} frame {t}", min_points=min_points)
         return arr
+    return _check_frame(arr, name, min_points, consecutive=True)
+
+
+def _check_frame(arr: FloatArray, name: str, min_points: int, *, consecutive: bool) -> FloatArray:
+    """:func:`validate_points` on one frame (M, 3); ``consecutive``: reject repeated rows."""
     if arr.ndim != 2 or arr.shape[-1] != 3:
         cols = arr.shape[-1] if arr.ndim >= 1 else 0
         raise ValueError(
@@ -354,6 +368,8 @@ def validate_points(points: ArrayLike, *, name: str = "points", min_points: int 
         raise ValueError(
             f"{name}: absurd shape size {extent:.3g} m (at least {MIN_EXTENT:g} m expected)"
         )
+    if not consecutive:
+        return arr
     steps = _row_norms(arr[1:] - arr[:-1])
     dup = np.flatnonzero(steps <= _DUPLICATE_RTOL * extent)
     if dup.size:
@@ -489,6 +505,19 @@ def _equal_chords(points: FloatArray, cum: FloatArray, n: int, out: FloatArray) 
     return found
 
 
+def _check_pieces(n_pieces: Any) -> int:
+    try:
+        is_int = not isinstance(n_pieces, bool) and int(n_pieces) == n_pieces
+    except (TypeError, ValueError, OverflowError):
+        is_int = False
+    if not is_int:
+        raise ValueError(f"n_pieces must be an integer >= 3, got {n_pieces!r}")
+    n = int(n_pieces)
+    if n < 3:
+        raise ValueError(f"n_pieces must be an integer >= 3, got {n}")
+    return n
+
+
 def resample(points: ArrayLike, n_pieces: int) -> FloatArray:
     """Nodes of ``n_pieces`` equal pieces along an ordered polyline, its end points kept.
 
@@ -516,15 +545,7 @@ def resample(points: ArrayLike, n_pieces: int) -> FloatArray:
     ndarray, shape (n_pieces + 1, 3)
         Nodes in m; ``nodes[0] = points[0]`` and ``nodes[-1] = points[-1]`` exactly.
     """
-    try:
-        is_int = not isinstance(n_pieces, bool) and int(n_pieces) == n_pieces
-    except (TypeError, ValueError, OverflowError):
-        is_int = False
-    if not is_int:
-        raise ValueError(f"n_pieces must be an integer >= 3, got {n_pieces!r}")
-    n = int(n_pieces)
-    if n < 3:
-        raise ValueError(f"n_pieces must be an integer >= 3, got {n}")
+    n = _check_pieces(n_pieces)
     pts = validate_points(points, name="points", min_points=2)
     if pts.ndim != 2:
         raise ValueError(f"resample takes one shape (M, 3), got {pts.shape}")
@@ -535,6 +556,687 @@ def resample(points: ArrayLike, n_pieces: int) -> FloatArray:
     nodes = np.empty((n + 1, 3))
     if not _equal_chords(pts, cum, n, nodes):
         raise ValueError("resample failed: the polyline folds too tightly for equal chords")
+    return nodes
+
+
+# --------------------------------------------------------------------------------------------
+# Point clouds: ordering along the wire, plausibility, the camera pipeline
+# --------------------------------------------------------------------------------------------
+#: Orderings of :func:`prepare_points`.
+ORDERS: tuple[str, ...] = ("auto", "given", "sort")
+#: Without an expected length, a wire measuring outside this range (m) draws a
+#: :class:`PointsWarning` (a file in m read as mm is 1000 times too small).
+PLAUSIBLE_LENGTH: tuple[float, float] = (0.01, 10.0)
+#: Most nodes :func:`prepare_points` returns without resampling (``n_pieces=None``).
+MAX_NODES = 1001
+#: Neighbours per point in the graph of :func:`order_points`.
+_NEIGHBOURS = 8
+#: Default largest gap: this many times the typical spacing (the 90th percentile of the
+#: distance to the second nearest neighbour).
+_GAP_SPACINGS = 10.0
+#: Default branch tolerance: this many times the median distance to the longest path ...
+_BRANCH_WIDTHS = 8.0
+#: ... and at least this many typical spacings.
+_BRANCH_SPACINGS = 5.0
+#: Averaging bins are this many times the median distance of the points to the centreline
+#: (the first ones this many times their median distance to the longest path).
+_BIN_WIDTHS = 4.0
+_FIRST_BIN_WIDTHS = 8.0
+#: Projections onto the centreline and averaging, each on the previous centreline.
+_PASSES = 2
+#: Bins at each end of the centreline replaced by a straight line fit.
+_END_BINS = 2
+#: A loop: neighbours (closer than the gap) this many branch tolerances apart along the wire.
+_LOOP_BRANCHES = 4.0
+#: Order defects: a step passing another point closer than this fraction of its half length
+#: to its midpoint ...
+_JUMP_FRACTION = 0.7
+#: ... or two consecutive steps turning by more than 120 degrees.
+_BACKTRACK_COS = -0.5
+
+
+class PointsWarning(UserWarning):
+    """Points accepted but doubtful: outliers dropped, an implausible length, or
+    ``order="given"`` points that look out of order."""
+
+
+def _xyz(p: FloatArray) -> str:
+    return "(" + ", ".join(f"{float(v):.4g}" for v in p) + ") m"
+
+
+def _unique_rows(arr: FloatArray) -> FloatArray:
+    """The distinct rows of ``arr`` (M, 3), first occurrences, in input order."""
+    by = np.lexsort((arr[:, 2], arr[:, 1], arr[:, 0]))  # stable: first occurrences first
+    q = arr[by]
+    same = (q[1:, 0] == q[:-1, 0]) & (q[1:, 1] == q[:-1, 1]) & (q[1:, 2] == q[:-1, 2])
+    if not same.any():
+        return arr
+    keep = np.ones(arr.shape[0], dtype=bool)
+    keep[by[1:][same]] = False
+    return arr[keep]
+
+
+def _neighbours(pts: FloatArray, k: int) -> tuple[FloatArray, np.ndarray]:
+    """Distances (M, k) and indices (M, k) of each point's ``k`` nearest other points.
+
+    The points are queried in the tree's own (spatially sorted) order, which is ~1.5 x faster
+    on a shuffled cloud than the input order.
+    """
+    tree = cKDTree(pts)
+    order = tree.indices
+    d, j = tree.query(pts[order], k=k + 1)
+    dist = np.empty((pts.shape[0], k))
+    nbr = np.empty((pts.shape[0], k), dtype=np.int64)
+    # Column 0 is the point itself (the rows are distinct).
+    dist[order], nbr[order] = d[:, 1:], j[:, 1:]
+    return dist, nbr
+
+
+def _positive(value: Any, what: str) -> float:
+    try:
+        v = float(value)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{what} must be a positive number (m), got {value!r}") from exc
+    if not (math.isfinite(v) and v > 0):
+        raise ValueError(f"{what} must be a positive number (m), got {value!r}")
+    return v
+
+
+def _connect(
+    pts: FloatArray, graph: sp.csr_matrix, gap: float, spacing: float, min_cluster: int, name: str
+) -> tuple[sp.csr_matrix, FloatArray]:
+    """Join the neighbour graph's components closer than ``gap``; keep the largest.
+
+    Returns the graph (with the joining edges) and a mask of the points kept.  Components
+    farther than ``gap`` from the largest one are outliers when smaller than ``min_cluster``
+    (dropped with a :class:`PointsWarning`) and a gap in the wire otherwise (ValueError).
+    """
+    m = pts.shape[0]
+    ncomp, labels = csgraph.connected_components(graph, directed=False)
+    while ncomp > 1:
+        giant = int(np.argmax(np.bincount(labels)))
+        inside = np.flatnonzero(labels == giant)
+        outside = np.flatnonzero(labels != giant)
+        d, j = cKDTree(pts[inside]).query(pts[outside], k=1, distance_upper_bound=gap)
+        close = np.isfinite(d)
+        if not close.any():
+            break
+        # The closest point of each component within reach joins it to the largest.
+        lab, dc, oc, jc = labels[outside][close], d[close], outside[close], j[close]
+        by = np.lexsort((dc, lab))
+        first = by[np.r_[True, lab[by][1:] != lab[by][:-1]]]
+        extra = sp.csr_matrix((dc[first], (oc[first], inside[jc[first]])), shape=(m, m))
+        graph = (graph + extra).tocsr()
+        ncomp, labels = csgraph.connected_components(graph, directed=False)
+    sizes = np.bincount(labels)
+    giant = int(np.argmax(sizes))
+    keep = labels == giant
+    if ncomp == 1:
+        return graph, keep
+    big = [c for c in range(ncomp) if c != giant and sizes[c] >= min_cluster]
+    if big:
+        c = max(big, key=lambda c: sizes[c])
+        part = np.flatnonzero(labels == c)
+        d, j = cKDTree(pts[keep]).query(pts[part], k=1)
+        i = int(np.argmin(d))
+        raise ValueError(
+            f"{name}: the points leave a gap of {float(d[i]):.3g} m between "
+            f"{_xyz(pts[keep][j[i]])} and {_xyz(pts[part[i]])} ({int(sizes[c])} points beyond "
+            f"it; at most {gap:.3g} m allowed, {_GAP_SPACINGS:g} x the typical spacing "
+            f"{spacing:.3g} m): the wire is not seen whole (pass max_gap= to bridge it)"
+        )
+    dropped = np.flatnonzero(~keep)
+    warnings.warn(
+        f"{name}: dropped {dropped.size} outlier point(s) in {ncomp - 1} cluster(s) of fewer "
+        f"than {min_cluster} points farther than {gap:.3g} m from the wire (first at "
+        f"{_xyz(pts[dropped[0]])})",
+        PointsWarning,
+        stacklevel=3,
+    )
+    return graph, keep
+
+
+def _longest_path(tree: sp.csr_matrix) -> np.ndarray:
+    """Node indices of the longest path (by length) of a tree (its diameter), end to end."""
+    d0 = csgraph.dijkstra(tree, directed=False, indices=0)
+    a = int(np.argmax(d0))
+    da, pred = csgraph.dijkstra(tree, directed=False, indices=a, return_predecessors=True)
+    b = int(np.argmax(da))
+    path = [b]
+    while path[-1] != a:
+        path.append(int(pred[path[-1]]))
+    return np.asarray(path[::-1], dtype=np.int64)
+
+
+def _arc(line: FloatArray) -> FloatArray:
+    """Cumulative arc length (K,) at the vertices of a polyline (K, 3), m."""
+    cum = np.empty(line.shape[0])
+    cum[0] = 0.0
+    np.cumsum(_row_norms(line[1:] - line[:-1]), out=cum[1:])
+    return cum
+
+
+def _project(pts: FloatArray, line: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """Arc position (M,) and distance (M,) of points (M, 3) projected onto a polyline (K, 3).
+
+    Each point goes to the nearer of the two segments at its nearest vertex; beyond the
+    polyline's ends it projects onto the extended end segments (arc positions below 0 or past
+    the total length).
+    """
+    k = line.shape[0]
+    cum = _arc(line)
+    e = line[1:] - line[:-1]
+    ell = _row_norms(e)
+    _, v = cKDTree(line).query(pts, k=1)
+    best_s = np.empty(pts.shape[0])
+    best_r = np.full(pts.shape[0], np.inf)
+    for seg in (np.clip(v - 1, 0, k - 2), np.clip(v, 0, k - 2)):
+        w = pts - line[seg]
+        t = np.einsum("ij,ij->i", w, e[seg]) / (ell[seg] * ell[seg])
+        t = np.clip(t, np.where(seg == 0, -np.inf, 0.0), np.where(seg == k - 2, np.inf, 1.0))
+        r = _row_norms(w - t[:, None] * e[seg])
+        better = r < best_r
+        best_r = np.where(better, r, best_r)
+        best_s = np.where(better, cum[seg] + t * ell[seg], best_s)
+    return best_s, best_r
+
+
+@dataclass(frozen=True, eq=False)
+class _Bins:
+    """Points averaged in bins along the wire."""
+
+    #: (K, 3) mean of each non-empty bin, in order along the wire, m.
+    means: FloatArray
+    #: (M,) index into ``means`` of each point's bin.
+    of_point: np.ndarray
+
+
+def _bin(pts: FloatArray, s: FloatArray, width: float) -> _Bins:
+    """Average the points in equal bins of about ``width`` (m) of arc position ``s``.
+
+    The bins split ``[min s, max s]`` into a whole number of equal bins, so that the end bins
+    are full length (a short end bin of a few stray points would tilt the end).
+    """
+    s0 = float(s.min())
+    span = float(s.max()) - s0
+    count_bins = max(1, round(span / width))
+    scale = count_bins / span if span > 0 else 0.0
+    key = np.minimum(np.floor((s - s0) * scale), count_bins - 1).astype(np.int64)
+    if count_bins <= 4 * s.size:
+        count = np.bincount(key, minlength=count_bins)
+        inv = (np.cumsum(count > 0) - 1)[key]
+        count = count[count > 0]
+    else:  # tiny bins (a thin, noise-free list): sort instead of counting
+        _, inv, count = np.unique(key, return_inverse=True, return_counts=True)
+        inv = inv.ravel()
+    means = np.empty((count.size, 3))
+    for c in range(3):
+        means[:, c] = np.bincount(inv, weights=pts[:, c], minlength=count.size) / count
+    return _Bins(means, inv)
+
+
+def _centreline(pts: FloatArray, bins: _Bins) -> FloatArray:
+    """The bin means with each end's first :data:`_END_BINS` bins replaced by a line fit.
+
+    A bin mean at an end sits about half a bin inside the wire, and a few stray points can
+    tilt the last segment.  The points of the end bins get a straight line (their mean and
+    principal axis); the end lies on it at ``√3`` standard deviations of the points' positions
+    along it from their mean (the end of a uniform spread), but never beyond the outermost
+    point.  With fewer than 3 points in the end bins (a thin list) the means stay.
+
+    Returns
+    -------
+    ndarray, shape (K', 3)
+        The centreline, end to end, m.
+    """
+    means = bins.means
+    k = means.shape[0]
+    if k <= 2 * _END_BINS + 1:
+        return means
+    head: list[FloatArray] = []
+    tail: list[FloatArray] = []
+    lo, hi = 0, k
+    for end in (0, 1):
+        inner = means[_END_BINS] if end == 0 else means[k - 1 - _END_BINS]
+        sel = bins.of_point < _END_BINS if end == 0 else bins.of_point >= k - _END_BINS
+        x = pts[sel]
+        if x.shape[0] < 3:
+            continue
+        c = x.mean(axis=0)
+        y = x - c
+        u = np.linalg.eigh(y.T @ y)[1][:, -1]
+        if float(u @ (c - inner)) < 0.0:
+            u = -u  # outwards
+        tau = y @ u
+        reach = min(float(tau.max()), math.sqrt(3.0) * float(tau.std()))
+        pair = [c + reach * u, c]
+        if end == 0:
+            head, lo = pair, _END_BINS
+        else:
+            tail, hi = pair[::-1], k - _END_BINS
+    return np.concatenate([np.reshape(head, (-1, 3)), means[lo:hi], np.reshape(tail, (-1, 3))])
+
+
+def _check_loops(
+    pts: FloatArray,
+    s: FloatArray,
+    rows: np.ndarray,
+    cols: np.ndarray,
+    w: FloatArray,
+    tol: float,
+    length: float,
+    name: str,
+) -> None:
+    """ValueError if neighbours ``rows[e]``, ``cols[e]`` (distance ``w[e]``) are far apart
+    along the wire (arc positions ``s``): a closed loop or a self-crossing."""
+    apart = np.abs(s[rows] - s[cols]) - w
+    if not apart.size or float(apart.max()) <= tol:
+        return
+    e = int(np.argmax(apart))
+    i, j = int(rows[e]), int(cols[e])
+    lo, hi = sorted((max(float(s[i]), 0.0), max(float(s[j]), 0.0)))
+    raise ValueError(
+        f"{name}: the points loop back: the wire comes within {float(w[e]):.3g} m of itself at "
+        f"{_xyz(pts[i])}, {lo:.3f} m and {hi:.3f} m along its {length:.3f} m (more than "
+        f"{tol:.3g} m apart along it): a closed loop or a self-crossing cannot be ordered from "
+        f"the points alone (rows already in order: order='given')"
+    )
+
+
+def order_points(
+    points: ArrayLike,
+    *,
+    start: ArrayLike | None = None,
+    max_gap: float | None = None,
+    branch_tolerance: float | None = None,
+    bin_width: float | None = None,
+    min_cluster: int | None = None,
+    name: str = "points",
+) -> FloatArray:
+    """Order an unordered or dense point set along the wire, from one end to the other.
+
+    For a depth camera's points on a wire (any order, jitter, several points across the
+    wire's width) or an ordered list with swapped or shuffled rows.  The result is an
+    ordered polyline for :func:`resample`.
+
+    Algorithm:
+
+    1. Graph: each distinct point joined to its 8 nearest neighbours (``cKDTree``) closer
+       than ``max_gap``; components closer than ``max_gap`` are joined by their nearest pair.
+       What stays farther is a gap (ValueError), or outliers when smaller than
+       ``min_cluster`` (dropped, :class:`PointsWarning`).
+    2. Order: the graph's minimum spanning tree (``scipy.sparse.csgraph``) and its longest
+       path (two Dijkstra passes), the wire's first guess from end to end.
+    3. Branches: a point farther than ``branch_tolerance`` from that path (a Y, a second
+       wire, clutter) is a ValueError.
+    4. Averaging: every point gets the arc position of its nearest path vertex; the points
+       are averaged in bins along it, then projected onto that centreline and averaged again
+       in bins of ``bin_width`` (a cloud across the wire's width becomes its centreline; on a
+       thin, exact point list every bin holds one point, returned unchanged).  The end bins
+       are moved out to the cloud's ends (see :func:`_centreline`).
+    5. Loops: two neighbouring points (closer than ``max_gap``) far apart along the wire
+       (more than 4 branch tolerances) mean a closed loop or a self-crossing: ValueError.
+
+    The end nearest ``start`` comes first (default: the first input point; for a shuffled
+    cloud that is any point, so pass ``start``, e.g. the clamp's position, or the previous
+    frame's first node, for a fixed direction).
+
+    Parameters
+    ----------
+    points : array_like, shape (M, 3)
+        Points in m, any order, ``M >= 4``; repeated rows are merged.
+    start : array_like, shape (3,), optional
+        A point (m) near the end that should come first.
+    max_gap : float, optional
+        Largest gap (m) between neighbouring points of the wire.  Default ``10 s``, ``s`` the
+        typical spacing: the 90th percentile of the distance of a point to its second nearest
+        neighbour.
+    branch_tolerance : float, optional
+        Largest distance (m) of a point from the longest path.  Default the larger of ``8 w``
+        (``w``: the median distance of the points to that path, a measure of the cloud's
+        width) and ``5 s``.
+    bin_width : float, optional
+        Length (m) of the averaging bins along the wire.  Default ``4 r``, ``r`` the median
+        distance of the points to the centreline (about half the cloud's radius), at most a
+        16th of the wire's length.
+    min_cluster : int, optional
+        Clusters beyond ``max_gap`` with fewer points are outliers (dropped with a warning);
+        larger ones are a gap.  Default the larger of 3 and 1% of the points.
+    name : str
+        Used in messages.
+
+    Returns
+    -------
+    ndarray, shape (K, 3)
+        Ordered points along the wire, m (``K <= M``; ``K = M`` for a thin noise-free list).
+
+    Raises
+    ------
+    ValueError
+        Invalid points (as :func:`validate_points`), fewer than 4 distinct points, a gap, a
+        branch or a loop (one line naming what, where and the tolerance).
+
+    Warns
+    -----
+    PointsWarning
+        When outliers are dropped.
+    """
+    arr = _check_frame(_one_frame(points, name, "order_points"), name, 4, consecutive=False)
+    first = arr[0] if start is None else _as_point(start, "start")
+    pts = _unique_rows(arr)
+    k = min(_NEIGHBOURS, pts.shape[0] - 1)
+    dist, nbr = _neighbours(pts, k) if k >= 1 else (np.zeros((1, 0)), np.zeros((1, 0), int))
+    # Points closer than validate_points' duplicate tolerance are one point (the first).
+    tiny = _DUPLICATE_RTOL * _extent(pts)
+    if k >= 1 and float(dist[:, 0].min()) <= tiny:
+        m = pts.shape[0]
+        close = dist <= tiny
+        rows_c = np.repeat(np.arange(m), k)[close.ravel()]
+        pairs = sp.csr_matrix((np.ones(rows_c.size), (rows_c, nbr[close])), shape=(m, m))
+        _, label = csgraph.connected_components(pairs, directed=False)
+        _, first_of = np.unique(label, return_index=True)
+        pts = pts[np.sort(first_of)]
+        k = min(_NEIGHBOURS, pts.shape[0] - 1)
+        if k >= 1:
+            dist, nbr = _neighbours(pts, k)
+    m = pts.shape[0]
+    if m < 4:
+        raise ValueError(f"{name}: too few distinct points: need at least 4, got {m}")
+    spacing = float(np.quantile(dist[:, min(1, k - 1)], 0.9))
+    gap = _GAP_SPACINGS * spacing if max_gap is None else _positive(max_gap, "max_gap")
+    if min_cluster is None:
+        min_cluster = max(3, math.ceil(0.01 * m))
+    rows = np.repeat(np.arange(m), k)
+    cols, w = nbr.ravel(), dist.ravel()
+    near = w <= gap
+    rows, cols, w = rows[near], cols[near], w[near]
+    graph = sp.csr_matrix((w, (rows, cols)), shape=(m, m))
+    graph, keep = _connect(pts, graph, gap, spacing, int(min_cluster), name)
+    if not keep.all():
+        new = np.cumsum(keep) - 1
+        both = keep[rows] & keep[cols]
+        rows, cols, w = new[rows[both]], new[cols[both]], w[both]
+        idx = np.flatnonzero(keep)
+        graph = graph[idx][:, idx]
+        pts = pts[keep]
+        m = pts.shape[0]
+        if m < 4:
+            raise ValueError(f"{name}: too few points left after dropping outliers: {m}")
+
+    # Longest path of the minimum spanning tree; branches off it.
+    path = _longest_path(csgraph.minimum_spanning_tree(graph))
+    path_arc = _arc(pts[path])
+    d_path, vertex = cKDTree(pts[path]).query(pts, k=1)
+    width = float(np.median(d_path))
+    if branch_tolerance is None:
+        btol = max(_BRANCH_WIDTHS * width, _BRANCH_SPACINGS * spacing)
+    else:
+        btol = _positive(branch_tolerance, "branch_tolerance")
+    far = d_path > btol
+    if far.any():
+        i = int(np.argmax(d_path))
+        at = int(vertex[i])
+        raise ValueError(
+            f"{name}: the points branch: {int(far.sum())} point(s) lie up to "
+            f"{float(d_path[i]):.3g} m from the wire's longest path (at most {btol:.3g} m "
+            f"allowed), off it at {_xyz(pts[path[at]])}, {float(path_arc[at]):.3f} m from an "
+            f"end: a Y, a second wire, clutter or a self-crossing (segment the wire first, or "
+            f"pass branch_tolerance=)"
+        )
+
+    # Centreline: bins along the path, then along their own polyline, _PASSES times.
+    b1 = min(max(_FIRST_BIN_WIDTHS * width, 2.0 * spacing), float(path_arc[-1]) / 16.0)
+    bins = _bin(pts, path_arc[vertex], b1)
+    if bins.means.shape[0] < 2:
+        raise ValueError(f"{name}: the points do not extend along a line (a blob?)")
+    for it in range(_PASSES):
+        line = _centreline(pts, bins)
+        s, r = _project(pts, line)
+        if it == 0:
+            _check_loops(pts, s, rows, cols, w, _LOOP_BRANCHES * btol, float(_arc(line)[-1]), name)
+        total = float(s.max() - s.min())
+        if bin_width is None:
+            b2 = max(min(_BIN_WIDTHS * float(np.median(r)), total / 16.0), 1e-9 * total)
+        else:
+            b2 = _positive(bin_width, "bin_width")
+        bins = _bin(pts, s, b2)
+    out = _centreline(pts, bins)
+    if out.shape[0] < 4:
+        raise ValueError(
+            f"{name}: only {out.shape[0]} points along the wire after averaging in bins of "
+            f"{b2:.3g} m (pass a smaller bin_width=)"
+        )
+    if np.linalg.norm(out[-1] - first) < np.linalg.norm(out[0] - first):
+        out = out[::-1].copy()
+    return out
+
+
+def _one_frame(points: ArrayLike, name: str, caller: str) -> FloatArray:
+    try:
+        arr = np.array(points, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{name}: points must be numeric rows of x, y, z ({exc})") from exc
+    if arr.ndim != 2:
+        raise ValueError(
+            f"{name}: {caller} takes one frame of shape (M, 3), got shape {arr.shape} "
+            "(call it per frame)"
+        )
+    return arr
+
+
+def _as_point(value: ArrayLike, what: str) -> FloatArray:
+    try:
+        p = np.asarray(value, dtype=np.float64).reshape(3)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{what} must be a point (x, y, z) in m, got {value!r}") from exc
+    if not np.all(np.isfinite(p)):
+        raise ValueError(f"{what} must be a finite point (x, y, z) in m, got {value!r}")
+    return p
+
+
+def _order_defects(pts: FloatArray) -> tuple[np.ndarray, np.ndarray]:
+    """Rows where an ordered list (M, 3) does not follow the wire.
+
+    Returns the rows where the list turns back (consecutive steps turning by more than 120°:
+    a swapped pair, a shuffle, or noise larger than the spacing) and, only when there are
+    none (the test costs a tree query per step, slow for the long steps of a shuffle; else
+    empty), the rows reached by a jump: a repeated point, or a step that passes another
+    point (one closer to the step's midpoint than :data:`_JUMP_FRACTION` of its half length:
+    the list skipped it).  An ordered list of a smooth wire has neither.
+    """
+    m = pts.shape[0]
+    e = pts[1:] - pts[:-1]
+    steps = _row_norms(e)
+    dot = np.einsum("ij,ij->i", e[:-1], e[1:])
+    back = np.flatnonzero(dot < _BACKTRACK_COS * (steps[:-1] * steps[1:])) + 1
+    if back.size:
+        return back, np.zeros(0, dtype=np.int64)
+    d, j = cKDTree(pts).query(0.5 * (pts[1:] + pts[:-1]), k=min(3, m))
+    mine = (j == np.arange(m - 1)[:, None]) | (j == np.arange(1, m)[:, None])
+    other = np.where(mine, np.inf, d).min(axis=1)
+    jumps = np.flatnonzero((other < _JUMP_FRACTION * 0.5 * steps) | (steps <= 0.0)) + 1
+    return back, jumps
+
+
+_UNIT_HINTS = {
+    -3: "a file in m read as mm",
+    -2: "a file in m read as cm",
+    -1: "a file in cm read as mm",
+    1: "a file in mm read as cm",
+    2: "a file in cm read as m",
+    3: "a file in mm read as m",
+}
+
+
+def _check_length(nodes: FloatArray, expected: float | None, tolerance: float, name: str) -> float:
+    """The wire's length along ``nodes`` (m), checked against ``expected`` or plausibility."""
+    length = float(_row_norms(nodes[1:] - nodes[:-1]).sum())
+    if expected is None:
+        lo, hi = PLAUSIBLE_LENGTH
+        if not lo <= length <= hi:
+            warnings.warn(
+                f"{name}: the wire measures {length:.3g} m, outside the plausible {lo:g} to "
+                f"{hi:g} m: check the units (a file in m read as mm is 1000 x too small), or "
+                f"pass expected_length= (m) to check it",
+                PointsWarning,
+                stacklevel=3,
+            )
+        return length
+    ratio = length / expected
+    if 1.0 / tolerance <= ratio <= tolerance:
+        return length
+    power = round(math.log10(ratio))
+    if power in _UNIT_HINTS and abs(math.log10(ratio) - power) <= math.log10(tolerance):
+        size = "small" if power < 0 else "large"
+        hint = f"{10.0 ** abs(power):g} x too {size}: {_UNIT_HINTS[power]}?"
+    else:
+        hint = "a hidden part of the wire, another wire, or not a wire?"
+    raise ValueError(
+        f"{name}: the wire measures {length:.4g} m along its points but expected_length is "
+        f"{expected:.4g} m (ratio {ratio:.3g}, allowed 1/{tolerance:g} to {tolerance:g}): "
+        f"{hint} (check the units)"
+    )
+
+
+def _check_steps(pts: FloatArray, max_gap: float | None, name: str) -> None:
+    """ValueError if a step of an ordered list (M, 3) is longer than ``max_gap`` (m; default
+    :data:`_GAP_SPACINGS` times the 90th percentile of the steps)."""
+    steps = _row_norms(pts[1:] - pts[:-1])
+    typical = float(np.quantile(steps, 0.9))
+    gap = _GAP_SPACINGS * typical if max_gap is None else _positive(max_gap, "max_gap")
+    i = int(np.argmax(steps))
+    if steps[i] > gap:
+        raise ValueError(
+            f"{name}: the points leave a gap of {float(steps[i]):.3g} m between rows {i} and "
+            f"{i + 1}, {_xyz(pts[i])} and {_xyz(pts[i + 1])} (at most {gap:.3g} m allowed, "
+            f"{_GAP_SPACINGS:g} x the typical step {typical:.3g} m): the wire is not seen "
+            f"whole (pass max_gap= to bridge it)"
+        )
+
+
+def prepare_points(
+    points: ArrayLike,
+    n_pieces: int | None = None,
+    *,
+    order: str = "auto",
+    expected_length: float | None = None,
+    length_tolerance: float = 1.5,
+    start: ArrayLike | None = None,
+    max_gap: float | None = None,
+    branch_tolerance: float | None = None,
+    bin_width: float | None = None,
+    min_cluster: int | None = None,
+    name: str = "points",
+) -> FloatArray:
+    """Camera points of one wire to rod nodes: order, resample, check units and size.
+
+    Parameters
+    ----------
+    points : array_like, shape (M, 3)
+        Points in m (one frame).
+    n_pieces : int, optional
+        Resample to this many equal pieces (:func:`resample`, ends kept).  ``None``: the
+        (ordered) points are the nodes, at most :data:`MAX_NODES` of them.
+    order : {"auto", "given", "sort"}
+        ``"sort"``: always :func:`order_points`.  ``"given"``: trust the row order (rows are
+        validated by :func:`validate_points`; a list that looks out of order draws a
+        :class:`PointsWarning`).  ``"auto"`` (default): keep the row order only if it follows
+        the wire (no step passing another point, no repeated point, no turn of more than 120°
+        between consecutive steps), else :func:`order_points`.  Shuffled or swapped rows are
+        therefore never used as they are without a warning.  An ordered list must not leave
+        a gap longer than ``max_gap`` (default 10 times its 90th-percentile step) either.
+    expected_length : float, optional
+        The wire's length (m).  The length along the nodes must lie within a factor
+        ``length_tolerance`` of it, else ValueError naming both and the likely unit mix-up.
+        Without it, a length outside :data:`PLAUSIBLE_LENGTH` draws a :class:`PointsWarning`
+        (coordinates beyond :data:`MAX_COORDINATE` or a shape below :data:`MIN_EXTENT` are
+        errors either way).
+    length_tolerance : float
+        Factor (> 1) allowed between the measured and the expected length.
+    start : array_like, shape (3,), optional
+        The end nearest this point (m) comes first.  Default: the first row's end.
+    max_gap, branch_tolerance, bin_width, min_cluster
+        Passed to :func:`order_points`.
+    name : str
+        Used in messages (e.g. the file name).
+
+    Returns
+    -------
+    ndarray, shape (n_pieces + 1, 3) or (K, 3)
+        Nodes in m.
+
+    Raises
+    ------
+    ValueError
+        Invalid points, an unknown ``order``, a gap, branch or loop (:func:`order_points`),
+        too many nodes without ``n_pieces``, or a length that does not match
+        ``expected_length``.
+    """
+    if order not in ORDERS:
+        raise ValueError(f"order must be one of {list(ORDERS)}, got {order!r}")
+    if expected_length is not None:
+        expected_length = _positive(expected_length, "expected_length")
+    try:
+        tol = float(length_tolerance)
+    except (TypeError, ValueError):
+        tol = math.nan
+    if not (math.isfinite(tol) and tol > 1.0):
+        raise ValueError(f"length_tolerance must be a number > 1, got {length_tolerance!r}")
+    arr = _one_frame(points, name, "prepare_points")
+    if n_pieces is not None:
+        n_pieces = _check_pieces(n_pieces)
+    try:
+        arr = _check_frame(arr, name, 4, consecutive=False)
+    except ValueError as exc:
+        if "absurd coordinate" not in str(exc):
+            raise
+        raise ValueError(f"{exc} (points in mm or cm? prepare_points takes m)") from exc
+    options: dict[str, Any] = {
+        "start": start,
+        "max_gap": max_gap,
+        "branch_tolerance": branch_tolerance,
+        "bin_width": bin_width,
+        "min_cluster": min_cluster,
+        "name": name,
+    }
+    if order == "sort":
+        pts = order_points(arr, **options)
+    else:
+        if order == "given":
+            arr = _check_frame(arr, name, 4, consecutive=True)
+        back, jumps = _order_defects(arr)
+        defects = back.size > 0 or jumps.size > 0
+        if order == "auto" and defects:
+            pts = order_points(arr, **options)
+        else:
+            if defects:
+                what = (
+                    f"{back.size} turn(s) back by more than 120 degrees, at row(s) {_rows(back)}"
+                    if back.size
+                    else f"{jumps.size} jump(s) past other points, at row(s) {_rows(jumps)}"
+                )
+                warnings.warn(
+                    f"{name}: the points look out of order ({what}), used as given: "
+                    f"order='auto' or 'sort' reorders them along the wire",
+                    PointsWarning,
+                    stacklevel=2,
+                )
+            pts = arr
+            _check_steps(pts, max_gap, name)
+            if start is not None:
+                p = _as_point(start, "start")
+                if np.linalg.norm(pts[-1] - p) < np.linalg.norm(pts[0] - p):
+                    pts = pts[::-1]
+    if n_pieces is None:
+        if pts.shape[0] > MAX_NODES:
+            raise ValueError(
+                f"{name}: {pts.shape[0]} points are too many nodes for an estimate (at most "
+                f"{MAX_NODES} without resampling): pass n_pieces (e.g. 32)"
+            )
+        nodes = np.array(pts, dtype=np.float64)
+    else:
+        nodes = resample(pts, n_pieces)
+    _check_length(nodes, expected_length, tol, name)
     return nodes
 
 
