@@ -7,6 +7,12 @@ The measured-shape pipeline (DESIGN.md sections 2 and 7)::
     nodes = smooth(nodes, noise=1e-3, clamps=(0, 31))   # bending-energy fit, discrepancy rule
     est = ds2f_opt.estimate(ds2f_opt.Rod(nodes), material)
 
+For a camera's points (any order, dense, several across the wire's width), one call orders
+them along the wire, resamples and checks the units and size::
+
+    nodes = prepare_points(cloud, 32, expected_length=0.5)   # (33, 3); order="auto"
+    pts = order_points(cloud)                                 # only the ordering
+
 Everything returned is SI (m).  Unit conversion happens only in :func:`load_points` and
 :func:`save_points` (the file boundary).
 
@@ -644,7 +650,7 @@ def _positive(value: Any, what: str) -> float:
 
 def _connect(
     pts: FloatArray, graph: sp.csr_matrix, gap: float, spacing: float, min_cluster: int, name: str
-) -> tuple[sp.csr_matrix, FloatArray]:
+) -> tuple[sp.csr_matrix, np.ndarray]:
     """Join the neighbour graph's components closer than ``gap``; keep the largest.
 
     Returns the graph (with the joining edges) and a mask of the points kept.  Components
@@ -923,27 +929,44 @@ def order_points(
     """
     arr = _check_frame(_one_frame(points, name, "order_points"), name, 4, consecutive=False)
     first = arr[0] if start is None else _as_point(start, "start")
+    gap_given = None if max_gap is None else _positive(max_gap, "max_gap")
+    btol_given = (
+        None if branch_tolerance is None else _positive(branch_tolerance, "branch_tolerance")
+    )
+    bin_given = None if bin_width is None else _positive(bin_width, "bin_width")
+    if min_cluster is not None and (
+        isinstance(min_cluster, bool)
+        or not isinstance(min_cluster, int | np.integer)
+        or min_cluster < 1
+    ):
+        raise ValueError(f"min_cluster must be an integer >= 1, got {min_cluster!r}")
     pts = _unique_rows(arr)
+    if pts.shape[0] < 4:
+        raise ValueError(f"{name}: too few distinct points: need at least 4, got {pts.shape[0]}")
     k = min(_NEIGHBOURS, pts.shape[0] - 1)
-    dist, nbr = _neighbours(pts, k) if k >= 1 else (np.zeros((1, 0)), np.zeros((1, 0), int))
-    # Points closer than validate_points' duplicate tolerance are one point (the first).
+    dist, nbr = _neighbours(pts, k)
+    # Points closer than validate_points' duplicate tolerance are one point (the first); their
+    # distances may even round to 0, which the graph would take for no edge.
     tiny = _DUPLICATE_RTOL * _extent(pts)
-    if k >= 1 and float(dist[:, 0].min()) <= tiny:
+    if float(dist[:, 0].min()) <= tiny:
         m = pts.shape[0]
         close = dist <= tiny
-        rows_c = np.repeat(np.arange(m), k)[close.ravel()]
-        pairs = sp.csr_matrix((np.ones(rows_c.size), (rows_c, nbr[close])), shape=(m, m))
+        pairs = sp.csr_matrix(
+            (np.ones(int(close.sum())), (np.repeat(np.arange(m), k)[close.ravel()], nbr[close])),
+            shape=(m, m),
+        )
         _, label = csgraph.connected_components(pairs, directed=False)
         _, first_of = np.unique(label, return_index=True)
         pts = pts[np.sort(first_of)]
+        if pts.shape[0] < 4:
+            raise ValueError(
+                f"{name}: too few distinct points: need at least 4, got {pts.shape[0]}"
+            )
         k = min(_NEIGHBOURS, pts.shape[0] - 1)
-        if k >= 1:
-            dist, nbr = _neighbours(pts, k)
+        dist, nbr = _neighbours(pts, k)
     m = pts.shape[0]
-    if m < 4:
-        raise ValueError(f"{name}: too few distinct points: need at least 4, got {m}")
-    spacing = float(np.quantile(dist[:, min(1, k - 1)], 0.9))
-    gap = _GAP_SPACINGS * spacing if max_gap is None else _positive(max_gap, "max_gap")
+    spacing = float(np.quantile(dist[:, 1], 0.9))
+    gap = _GAP_SPACINGS * spacing if gap_given is None else gap_given
     if min_cluster is None:
         min_cluster = max(3, math.ceil(0.01 * m))
     rows = np.repeat(np.arange(m), k)
@@ -968,10 +991,9 @@ def order_points(
     path_arc = _arc(pts[path])
     d_path, vertex = cKDTree(pts[path]).query(pts, k=1)
     width = float(np.median(d_path))
-    if branch_tolerance is None:
-        btol = max(_BRANCH_WIDTHS * width, _BRANCH_SPACINGS * spacing)
-    else:
-        btol = _positive(branch_tolerance, "branch_tolerance")
+    btol = max(_BRANCH_WIDTHS * width, _BRANCH_SPACINGS * spacing)
+    if btol_given is not None:
+        btol = btol_given
     far = d_path > btol
     if far.any():
         i = int(np.argmax(d_path))
@@ -984,9 +1006,12 @@ def order_points(
             f"pass branch_tolerance=)"
         )
 
-    # Centreline: bins along the path, then along their own polyline, _PASSES times.
-    b1 = min(max(_FIRST_BIN_WIDTHS * width, 2.0 * spacing), float(path_arc[-1]) / 16.0)
-    bins = _bin(pts, path_arc[vertex], b1)
+    # Centreline: bins by the distance in the graph from one end of the path (unlike the
+    # path's own arc, it does not fold back where the path zigzags across a thick cloud),
+    # then by the arc along their own polyline, _PASSES times.
+    s = csgraph.dijkstra(graph, directed=False, indices=int(path[0]))
+    b1 = min(max(_FIRST_BIN_WIDTHS * width, 2.0 * spacing), float(s.max()) / 4.0)
+    bins = _bin(pts, s, b1)
     if bins.means.shape[0] < 2:
         raise ValueError(f"{name}: the points do not extend along a line (a blob?)")
     for it in range(_PASSES):
@@ -995,10 +1020,9 @@ def order_points(
         if it == 0:
             _check_loops(pts, s, rows, cols, w, _LOOP_BRANCHES * btol, float(_arc(line)[-1]), name)
         total = float(s.max() - s.min())
-        if bin_width is None:
-            b2 = max(min(_BIN_WIDTHS * float(np.median(r)), total / 16.0), 1e-9 * total)
-        else:
-            b2 = _positive(bin_width, "bin_width")
+        b2 = max(min(_BIN_WIDTHS * float(np.median(r)), total / 16.0), 1e-9 * total)
+        if bin_given is not None:
+            b2 = bin_given
         bins = _bin(pts, s, b2)
     out = _centreline(pts, bins)
     if out.shape[0] < 4:

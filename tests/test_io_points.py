@@ -386,6 +386,9 @@ def test_metres_read_as_millimetres() -> None:
         ({"length_tolerance": 1.0}, "length_tolerance must be a number > 1"),
         ({"max_gap": 0.0, "order": "sort"}, "max_gap must be a positive number"),
         ({"start": (1.0, 2.0), "order": "sort"}, r"start must be a point"),
+        ({"min_cluster": 0, "order": "sort"}, "min_cluster must be an integer >= 1"),
+        ({"bin_width": float("nan"), "order": "sort"}, "bin_width must be a positive number"),
+        ({"branch_tolerance": "x", "order": "sort"}, "branch_tolerance must be a positive"),
     ],
 )
 def test_prepare_points_rejects_bad_arguments(kwargs: dict, match: str) -> None:
