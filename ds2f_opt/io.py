@@ -875,17 +875,26 @@ def order_points(
        path (two Dijkstra passes), the wire's first guess from end to end.
     3. Branches: a point farther than ``branch_tolerance`` from that path (a Y, a second
        wire, clutter) is a ValueError.
-    4. Averaging: every point gets the arc position of its nearest path vertex; the points
-       are averaged in bins along it, then projected onto that centreline and averaged again
-       in bins of ``bin_width`` (a cloud across the wire's width becomes its centreline; on a
-       thin, exact point list every bin holds one point, returned unchanged).  The end bins
-       are moved out to the cloud's ends (see :func:`_centreline`).
+    4. Averaging: the points are averaged in bins of their distance in the graph from the
+       path's first end (bins of 8 median distances to the path, at least 4 bins; not the
+       path's own arc, which folds back where the path zigzags across a thick cloud), then
+       twice projected onto the centreline so found and averaged in bins of ``bin_width``
+       along it (a cloud across the wire's width becomes its centreline; on a thin,
+       noise-free list every bin holds one point: returned unchanged).  The two end bins at
+       each end become a straight line fit reaching the cloud's end (:func:`_centreline`).
     5. Loops: two neighbouring points (closer than ``max_gap``) far apart along the wire
        (more than 4 branch tolerances) mean a closed loop or a self-crossing: ValueError.
 
     The end nearest ``start`` comes first (default: the first input point; for a shuffled
     cloud that is any point, so pass ``start``, e.g. the clamp's position, or the previous
     frame's first node, for a fixed direction).
+
+    The centreline is that of the points seen: a camera that sees one side of a wire of
+    radius ``r`` (a half-shell of points) puts it about ``2r/π`` towards the camera
+    (1.9 mm for ``r`` = 3 mm).  Measured on a 0.51 m wire with 32 pieces and jitter
+    σ = 0.5 mm (``tests/test_io_points.py``): 10,000 points within a 1 mm radius, shuffled,
+    give nodes within 0.15–0.35 mm of the exact ones; 200 points one across the wire (not
+    averaged) rms 0.65 mm.
 
     Parameters
     ----------

@@ -261,6 +261,25 @@ def test_dense_thick_cloud_gives_its_centreline(radius: float) -> None:
     assert err.max() < 2 * SIGMA
 
 
+def test_visible_half_of_a_thick_wire() -> None:
+    """A camera sees one side of a 3 mm radius wire: 20,000 points on a half-shell.  The
+    centreline of the points seen lies 2r/π = 1.9 mm towards the camera (+z here)."""
+    rng = np.random.default_rng(14)
+    pts = _sample(20_000, seed=14)
+    t = np.gradient(pts, axis=0)
+    t /= np.linalg.norm(t, axis=1)[:, None]
+    side = np.cross(t, [0.0, 0.0, 1.0])
+    side /= np.linalg.norm(side, axis=1)[:, None]
+    up = np.cross(side, t)
+    phi = rng.uniform(0.0, np.pi, pts.shape[0])
+    shell = pts + 3e-3 * (np.cos(phi)[:, None] * side + np.sin(phi)[:, None] * up)
+    shell += SIGMA * rng.normal(size=shell.shape)
+    nodes = _quiet(io.prepare_points, _shuffle(shell), 32, start=DENSE[0])
+    err = _errors(nodes)
+    assert err.max() < 2 * 3e-3 / np.pi + 2 * SIGMA
+    assert np.median(err) > 0.5 * 2 * 3e-3 / np.pi  # the offset is real, not hidden
+
+
 def test_dense_ordered_jittered_points_are_not_trusted() -> None:
     """10,000 points in order along the wire but with jitter larger than their spacing turn
     back all the time: as given they would make a zigzag polyline; auto orders them."""
