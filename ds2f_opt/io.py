@@ -172,7 +172,9 @@ def _pick(mapping: Any, path: Path, key: str | None) -> Any:
     )
 
 
-def load_points(path: str | Path, *, units: str = "m", key: str | None = None) -> FloatArray:
+def load_points(
+    path: str | Path, *, units: str = "m", key: str | None = None, ordered: bool = True
+) -> FloatArray:
     """Read an ordered list of 3D points (or a sequence of them) from a file.
 
     Parameters
@@ -187,11 +189,16 @@ def load_points(path: str | Path, *, units: str = "m", key: str | None = None) -
         Length unit of the file; the result is converted to m.
     key : str, optional
         Array name in an ``.npz`` or key in a JSON object.
+    ordered : bool
+        ``True``: an ordered point list (repeated consecutive rows are an error).  ``False``:
+        a point cloud in any order for :func:`prepare_points` / :func:`order_points`
+        (repeated rows allowed; they merge them).
 
     Returns
     -------
     ndarray, shape (M, 3) or (T, M, 3)
-        Points in m, validated by :func:`validate_points`.
+        Points in m, validated by :func:`validate_points` (without the repeated-row check
+        when ``ordered`` is false).
 
     Raises
     ------
@@ -235,7 +242,14 @@ def load_points(path: str | Path, *, units: str = "m", key: str | None = None) -
     except (TypeError, ValueError) as exc:
         raise ValueError(f"{p}: points must be numbers in rows of x, y, z ({exc})") from exc
     try:
-        return validate_points(arr * scale, name=str(p))
+        if ordered or arr.ndim not in (2, 3):
+            return validate_points(arr * scale, name=str(p))
+        out = arr * scale
+        for t, frame in enumerate(out if out.ndim == 3 else out[None]):
+            _check_frame(frame, f"{p} frame {t}" if out.ndim == 3 else str(p), 4, consecutive=False)
+        if out.ndim == 3 and out.shape[0] == 0:
+            raise ValueError(f"{p}: empty sequence, expected shape (T, M, 3) with T >= 1")
+        return out
     except ValueError as exc:
         hint = ""
         if units == "m" and "absurd" in str(exc):

@@ -21,6 +21,9 @@ from __future__ import annotations
 
 import math
 import warnings
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -85,7 +88,7 @@ def _errors(nodes: np.ndarray) -> np.ndarray:
     return np.linalg.norm(nodes - TRUE, axis=1)
 
 
-def _quiet(fn, *args, **kwargs):
+def _quiet(fn: Callable[..., Any], *args: Any, **kwargs: Any) -> Any:
     """Call with every warning an error (the good cases must not warn)."""
     with warnings.catch_warnings():
         warnings.simplefilter("error")
@@ -93,7 +96,9 @@ def _quiet(fn, *args, **kwargs):
 
 
 # --- resample: the previous implementation, kept as the reference -------------------------
-def _old_walk(points, cum, chord, n):
+def _old_walk(
+    points: np.ndarray, cum: np.ndarray, chord: float, n: int
+) -> tuple[np.ndarray, float]:
     nodes = np.empty((n + 1, 3))
     nodes[0] = points[0]
     seg, u0 = 0, 0.0
@@ -152,7 +157,7 @@ def _old_resample(points: np.ndarray, n: int) -> np.ndarray | None:
     return nodes
 
 
-def _polylines(seed: int, count: int):
+def _polylines(seed: int, count: int) -> Iterator[tuple[np.ndarray, int]]:
     """Random polylines: smooth and noisy curves, Gaussian clouds (folding back and forth
     at random) and random walks, at three scales, with 2 to 80 points."""
     rng = np.random.default_rng(seed)
@@ -410,7 +415,7 @@ def test_metres_read_as_millimetres() -> None:
         ({"branch_tolerance": "x", "order": "sort"}, "branch_tolerance must be a positive"),
     ],
 )
-def test_prepare_points_rejects_bad_arguments(kwargs: dict, match: str) -> None:
+def test_prepare_points_rejects_bad_arguments(kwargs: dict[str, Any], match: str) -> None:
     with pytest.raises(ValueError, match=match):
         io.prepare_points(_sample(50, seed=31), **kwargs)
 
@@ -445,3 +450,15 @@ def test_order_points_on_arbitrary_points(pts: np.ndarray, shuffle: bool) -> Non
             return
     assert out.ndim == 2 and out.shape[1] == 3 and out.shape[0] >= 4
     io.validate_points(out)  # finite, no repeated consecutive points: resample takes it
+
+
+def test_load_points_of_a_cloud_allows_repeated_rows(tmp_path: Path) -> None:
+    pts = _sample(100, seed=34)
+    cloud = np.r_[pts[:50], pts[49:50], pts[50:]]  # a repeated row, as quantised depth gives
+    path = io.save_points(tmp_path / "cloud.csv", cloud, units="mm")
+    with pytest.raises(ValueError, match="duplicated consecutive points"):
+        io.load_points(path, units="mm")
+    back = io.load_points(path, units="mm", ordered=False)
+    np.testing.assert_allclose(back, cloud, rtol=1e-15, atol=1e-17)
+    nodes = _quiet(io.prepare_points, back, 16, name=str(path))
+    np.testing.assert_allclose(nodes, io.resample(pts, 16), rtol=0, atol=1e-12)
