@@ -1278,7 +1278,7 @@ def prepare_points(
         if pts.shape[0] > MAX_NODES:
             raise ValueError(
                 f"{name}: {pts.shape[0]} points are too many nodes for an estimate (at most "
-                f"{MAX_NODES} without resampling): pass n_pieces (e.g. 32)"
+                f"{MAX_NODES} without resampling): pass n_pieces (--pieces N), e.g. 32"
             )
         nodes = np.array(pts, dtype=np.float64)
     else:
