@@ -315,8 +315,8 @@ def build_parser() -> argparse.ArgumentParser:
     # experiment
     p = sub.add_parser(
         "experiment",
-        help="run a study from experiments/",
-        description="Run a named study (ds2f_opt.study.run_experiment).",
+        help="run a study of the estimators on simulated ground truth",
+        description="Run a named study (ds2f_opt.lab.run_experiment).",
     )
     p.add_argument("name")
     p.add_argument("--quick", action="store_true", help="a small, fast version")
@@ -324,9 +324,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--scheduler", default=None, help="Dask scheduler address (default: local processes)"
     )
-    p.add_argument("--out", type=Path, default=None, help="output directory")
+    p.add_argument(
+        "--out", type=Path, default=None, help="output directory (default ./results/NAME)"
+    )
     p.add_argument("--cache", type=Path, default=None, help="cache directory")
     p.add_argument("--recompute", action="store_true", help="re-run every estimate")
+    p.add_argument("--no-figures", action="store_true", help="write the tables only")
     p.set_defaults(func=cmd_experiment)
 
     # live
@@ -806,20 +809,17 @@ def cmd_demo(args: argparse.Namespace, out: TextIO) -> int:
 # --------------------------------------------------------------------------------------------
 def cmd_experiment(args: argparse.Namespace, out: TextIO) -> int:
     """``ds2f-opt experiment NAME``."""
-    from . import study
+    from .lab.experiment import run_experiment
 
-    kw: dict[str, Any] = {}
-    if args.cache is not None:
-        kw["cache"] = args.cache
-    if args.recompute:
-        kw["recompute"] = True
-    path = study.run_experiment(
+    path = run_experiment(
         args.name,
         quick=args.quick,
         scheduler=args.scheduler,
         workers=args.workers,
         out=args.out,
-        **kw,
+        cache=args.cache,
+        recompute=args.recompute,
+        figures=not args.no_figures,
     )
     out.write(f"results written to {path}\n")
     return EXIT_OK

@@ -1,7 +1,7 @@
-"""Figures of the studies (:mod:`ds2f_opt.study`): metric-vs-parameter sweeps and the paper's P1/P2.
+"""Figures of the studies: metric-vs-parameter sweeps and the paper's P1/P2 plots.
 
-Matplotlib with the non-interactive Agg backend, imported lazily; every function writes one
-PNG (small: 100 dpi) and returns its path.
+Matplotlib (the ``lab`` extra) with the non-interactive Agg backend, imported on first use;
+every function writes one PNG (small: 100 dpi) and returns its path.
 """
 
 from __future__ import annotations
@@ -13,6 +13,8 @@ from typing import Any
 
 import numpy as np
 
+from ..extras import require
+
 __all__ = ["metric_vs", "paper_p1", "paper_p2"]
 
 _DPI = 100
@@ -21,12 +23,18 @@ _COLOURS = ("tab:red", "tab:green", "tab:blue")
 
 
 def _pyplot() -> Any:
-    import matplotlib
-
+    matplotlib = require("matplotlib")
     matplotlib.use("Agg", force=False)
     import matplotlib.pyplot as plt
 
     return plt
+
+
+def _save(plt: Any, fig: Any, path: Path) -> Path:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=_DPI)
+    plt.close(fig)
+    return path
 
 
 def _num(v: Any) -> float:
@@ -52,7 +60,7 @@ def metric_vs(
     Parameters
     ----------
     rows : sequence of dict
-        Aggregated rows (:func:`ds2f_opt.study.aggregate`) with ``method``, ``setting``, ``x``
+        Aggregated rows (:func:`ds2f_opt.lab.tables.aggregate`) with ``method``, ``setting``, ``x``
         and ``y`` keys.
     path : Path
         Output PNG.
@@ -102,10 +110,7 @@ def metric_vs(
         )
     bottom = 0.16 + 0.05 * math.ceil(len(labels) / 4)
     fig.subplots_adjust(left=0.09, right=0.98, top=0.9, bottom=bottom, wspace=0.08)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=_DPI)
-    plt.close(fig)
-    return path
+    return _save(plt, fig, path)
 
 
 def _series(rows: Sequence[Mapping[str, Any]], key: str) -> np.ndarray:
@@ -143,10 +148,7 @@ def paper_p1(rows: Sequence[Mapping[str, Any]], path: Path, *, title: str = "P1"
     ax2.grid(alpha=0.3)
     ax2.legend(fontsize=7, frameon=False)
     fig.subplots_adjust(left=0.11, right=0.98, top=0.93, bottom=0.1, hspace=0.12)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=_DPI)
-    plt.close(fig)
-    return path
+    return _save(plt, fig, path)
 
 
 def paper_p2(rows: Sequence[Mapping[str, Any]], path: Path, *, title: str = "P2") -> Path:
@@ -180,7 +182,4 @@ def paper_p2(rows: Sequence[Mapping[str, Any]], path: Path, *, title: str = "P2"
     ax2.set_xlabel("step (load moved along the wire)")
     ax2.grid(alpha=0.3)
     fig.subplots_adjust(left=0.11, right=0.98, top=0.93, bottom=0.1, hspace=0.12)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=_DPI)
-    plt.close(fig)
-    return path
+    return _save(plt, fig, path)

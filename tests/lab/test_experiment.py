@@ -13,7 +13,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ds2f_opt.study import main, run_experiment
+from ds2f_opt.lab.__main__ import main
+from ds2f_opt.lab.experiment import run_experiment
 
 #: Columns that hold wall-clock timings (excluded from the reproducibility comparison).
 TIME_COLUMNS = {"time_s"}
@@ -206,7 +207,7 @@ def test_module_command_runs_a_study(cache: Path, tmp_path, capsys):
         main(["p2", "--quick", "--workers", "1", "--out", str(tmp_path), "--cache", str(cache)])
         == 0
     )
-    assert capsys.readouterr().out.strip() == str(tmp_path)
+    assert capsys.readouterr().out.strip() == f"results written to {tmp_path}"
     assert (tmp_path / "tables.md").is_file()
 
 
