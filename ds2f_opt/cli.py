@@ -5,12 +5,13 @@ Subcommands::
     ds2f-opt estimate FILE [material] [--method svd|convex|fit] [--pieces N] [--smooth M] ...
     ds2f-opt simulate [--scene clamped|dangling] --force PIECE FX FY FZ ... --out gt.npz
     ds2f-opt demo [--out demo.png]
-    ds2f-opt experiment NAME [--quick] [--workers N] [--out DIR]
+    ds2f-opt experiment NAME [--quick] [--workers N] [--out DIR] [--update-docs] | --list
     ds2f-opt live [--headless --steps N --frames DIR]
 
-Exit codes: 0 success; 1 an estimation did not succeed; 2 bad usage or input (one line on
-stderr, no traceback).  Heavy modules (MuJoCo, matplotlib, tqdm, cvxpy) are imported only by
-the subcommands that need them.  See ``docs/cli.md``.
+Exit codes: 0 success; 1 an estimation did not succeed or an equilibrium did not settle; 2 bad
+usage or input, or a missing optional dependency (one line on stderr, no traceback).  Heavy
+modules (MuJoCo, matplotlib, tqdm, Dask, cvxpy) are imported only by the subcommands that
+need them.  See ``docs/cli.md``.
 """
 
 from __future__ import annotations
@@ -28,6 +29,7 @@ import numpy as np
 
 from . import io as dio
 from .estimate import METHODS, estimate
+from .extras import as_missing_extra, require
 from .results import Estimate
 from .rod import Material, Rod
 
@@ -50,6 +52,24 @@ class _Parser(argparse.ArgumentParser):
     def error(self, message: str) -> NoReturn:
         sys.stderr.write(f"{PROG}: error: {message} (see '{self.prog} --help')\n")
         raise SystemExit(EXIT_BAD_INPUT)
+
+
+class _HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
+    """Every option's help ends with its default: ``(default: ...)``, unless it states one.
+
+    Flags show ``(default: off)``; options whose help already says ``default`` keep their own
+    wording (used where the default is not a plain value, e.g. "the method's").
+    """
+
+    def _get_help_string(self, action: argparse.Action) -> str:
+        text = action.help or ""
+        if not action.option_strings or action.default is argparse.SUPPRESS:
+            return text
+        if "default" in text:
+            return text
+        if action.nargs == 0:
+            return f"{text} (default: {'on' if action.default else 'off'})"
+        return f"{text} (default: %(default)s)"
 
 
 # --------------------------------------------------------------------------------------------
@@ -90,29 +110,34 @@ def _add_material(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group(
         "material (either stiffnesses or a round section; default: from --truth)"
     )
-    g.add_argument("--bend-stiffness", type=_finite, metavar="EI", help="EI in N·m²")
-    g.add_argument("--twist-stiffness", type=_finite, metavar="GJ", help="GJ in N·m²")
-    g.add_argument("--mass-per-length", type=_finite, metavar="MU", help="kg/m (default 0)")
-    g.add_argument("--radius", type=_finite, metavar="R", help="section radius in m")
-    g.add_argument("--youngs-modulus", type=_finite, metavar="E", help="E in Pa")
-    g.add_argument("--shear-modulus", type=_finite, metavar="G", help="G in Pa")
-    g.add_argument("--density", type=_finite, metavar="RHO", help="kg/m³ (default 0)")
+    g.add_argument(
+        "--bend-stiffness", type=_finite, metavar="EI", help="EI in N·m² (default: from --truth)"
+    )
+    g.add_argument("--twist-stiffness", type=_finite, metavar="GJ", help="GJ in N·m² (default: EI)")
+    g.add_argument("--mass-per-length", type=_finite, metavar="MU", help="kg/m (default: 0)")
+    g.add_argument("--radius", type=_finite, metavar="R", help="section radius in m (no default)")
+    g.add_argument("--youngs-modulus", type=_finite, metavar="E", help="E in Pa (no default)")
+    g.add_argument("--shear-modulus", type=_finite, metavar="G", help="G in Pa (no default)")
+    g.add_argument("--density", type=_finite, metavar="RHO", help="kg/m³ (default: 0)")
 
 
 def _add_estimator(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("estimator")
-    g.add_argument("--method", choices=sorted(METHODS), default="svd")
     g.add_argument(
-        "--model",
-        choices=("cable", "der"),
-        default="cable",
-        help="elastic model of the couples (default cable)",
+        "--method",
+        choices=sorted(METHODS),
+        default="svd",
+        help="estimation method: svd (the paper's, exact shapes), convex (close contacts), "
+        "fit (noisy measured shapes)",
+    )
+    g.add_argument(
+        "--model", choices=("cable", "der"), default="cable", help="elastic model of the couples"
     )
     g.add_argument(
         "--twist",
         choices=("solve", "zero"),
         default=None,
-        help="positions only: solve the twist (default) or assume none (the paper)",
+        help="positions only: solve the twist or assume none, the paper's (default: solve)",
     )
     g.add_argument(
         "--position",
@@ -126,14 +151,16 @@ def _add_estimator(p: argparse.ArgumentParser) -> None:
         default=None,
         metavar="SIGMA",
         help="node noise σ in m (always metres, whatever --units): sets the smoothing; "
-        "passed to the method without smoothing, or for --method fit",
+        "passed to the method without smoothing, or for --method fit (default: none, "
+        "estimated where a method needs it)",
     )
     g.add_argument(
         "--clamps",
         nargs="+",
         default=None,
         metavar="PIECE",
-        help="pieces held by clamps (indices of the estimated rod, or 'ends')",
+        help="pieces held by clamps: indices of the estimated rod, or 'ends' (default: from "
+        "--truth, else none)",
     )
     g.add_argument(
         "--gravity",
@@ -141,7 +168,7 @@ def _add_estimator(p: argparse.ArgumentParser) -> None:
         type=_finite,
         default=None,
         metavar=("GX", "GY", "GZ"),
-        help="m/s² (default 0 0 -9.81, or from --truth)",
+        help="m/s² (default: from --truth, else 0 0 -9.81)",
     )
     g.add_argument(
         "--option",
@@ -149,62 +176,57 @@ def _add_estimator(p: argparse.ArgumentParser) -> None:
         type=_option_value,
         default=[],
         metavar="KEY=VALUE",
-        help="a method option, e.g. tol_c2=1e-4 (repeatable)",
+        help="a method option, e.g. tol_c2=1e-4; repeatable (default: none)",
     )
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """The ``ds2f-opt`` argument parser."""
-    from . import __version__
-
-    parser = _Parser(prog=PROG, description="Forces along a wire from its 3D shape.")
-    parser.add_argument("--version", action="version", version=f"{PROG} {__version__}")
-    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
-    sub.required = True
-
-    # estimate
+def _add_estimate(sub: Any) -> None:
     p = sub.add_parser(
         "estimate",
         help="estimate the forces from a point file",
         description="Estimate the external forces on a wire from an ordered "
         "list of 3D points (or a sequence of them, frame by frame).",
+        formatter_class=_HelpFormatter,
     )
     p.add_argument("file", type=Path, help=".npy, .npz, .csv, .txt or .json points")
     p.add_argument(
-        "--units",
-        choices=sorted(dio.UNITS),
-        default="m",
-        help="length unit of the file (default m)",
+        "--units", choices=sorted(dio.UNITS), default="m", help="length unit of the file"
     )
-    p.add_argument("--key", default=None, help="array name in an .npz / key in a JSON object")
+    p.add_argument(
+        "--key",
+        default=None,
+        help="array name in an .npz / key in a JSON object (default: points, nodes, positions or "
+        "the only one)",
+    )
     p.add_argument(
         "--truth",
         type=Path,
         default=None,
         metavar="GT.npz",
         help="ground truth written by 'ds2f-opt simulate': material, gravity and "
-        "clamps default to it; true loads are compared and drawn",
+        "clamps default to it; true loads are compared and drawn (default: none)",
     )
     p.add_argument(
         "--pieces",
         type=_positive_int,
         default=None,
         metavar="N",
-        help="resample to N equal pieces (end points kept)",
+        help="resample to N equal pieces, end points kept (default: no resampling)",
     )
     p.add_argument(
         "--smooth",
         choices=dio.SMOOTHERS,
         default="none",
-        help="smoothing of the shape before svd/convex (default none; 'bending' is the best "
-        "measured); --method fit always fits the raw nodes",
+        help="smoothing of the shape before svd/convex ('bending' is the best measured); "
+        "--method fit always fits the raw nodes",
     )
     p.add_argument(
         "--smooth-weight",
         type=_finite,
         default=None,
         metavar="W",
-        help="bending: λ (skips the discrepancy rule); energy: m_p in N",
+        help="bending: λ (skips the discrepancy rule); energy: m_p in N (default: chosen "
+        "from the noise)",
     )
     _add_material(p)
     _add_estimator(p)
@@ -215,27 +237,32 @@ def build_parser() -> argparse.ArgumentParser:
         "-o",
         type=Path,
         default=None,
-        help="write the JSON (lines, for a sequence) to this file",
+        help="write the JSON (lines, for a sequence) to this file (default: stdout)",
     )
     g.add_argument(
         "--plot",
         type=Path,
         default=None,
         metavar="OUT.png",
-        help="draw the wire and the forces (a sequence: its last frame)",
+        help="draw the wire and the forces, a sequence's last frame (default: no plot)",
     )
     g.add_argument("--quiet", "-q", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_estimate)
 
-    # simulate
+
+def _add_simulate(sub: Any) -> None:
     p = sub.add_parser(
         "simulate",
         help="simulate a loaded wire in MuJoCo and save it",
         description="Build a MuJoCo scene, apply forces, settle to static "
-        "equilibrium and save the ground truth (.npz) and the points.",
+        "equilibrium and save the ground truth (.npz) and the points.  Exits 1 if the "
+        "equilibrium did not settle within --max-steps (the files are still written).",
+        formatter_class=_HelpFormatter,
     )
-    p.add_argument("--scene", choices=("clamped", "dangling"), default="clamped")
-    p.add_argument("--pieces", type=_positive_int, default=32, metavar="N")
+    p.add_argument("--scene", choices=("clamped", "dangling"), default="clamped", help="scene kind")
+    p.add_argument(
+        "--pieces", type=_positive_int, default=32, metavar="N", help="pieces of the wire"
+    )
     p.add_argument(
         "--force",
         nargs=4,
@@ -243,31 +270,25 @@ def build_parser() -> argparse.ArgumentParser:
         default=[],
         type=_finite,
         metavar=("PIECE", "FX", "FY", "FZ"),
-        help="a force in N on a piece (repeatable)",
+        help="a force in N on a piece; repeatable (default: none)",
     )
     p.add_argument(
         "--fraction",
         type=_finite,
         default=0.5,
-        help="point of application along the piece, 0..1 (default 0.5)",
+        help="point of application along the piece, 0..1",
     )
     p.add_argument(
-        "--out",
-        type=Path,
-        default=Path("ground_truth.npz"),
-        help="ground-truth file (.npz, default ground_truth.npz)",
+        "--out", type=Path, default=Path("ground_truth.npz"), help="ground-truth file (.npz)"
     )
     p.add_argument(
         "--points",
         type=Path,
         default=None,
-        help="also write the node positions (.csv, .npy, .npz, .json)",
+        help="also write the node positions (.csv, .npy, .npz, .json; default: no points file)",
     )
     p.add_argument(
-        "--units",
-        choices=sorted(dio.UNITS),
-        default="m",
-        help="unit of the points file (default m)",
+        "--units", choices=sorted(dio.UNITS), default="m", help="unit of the points file"
     )
     p.add_argument(
         "--noise",
@@ -275,32 +296,41 @@ def build_parser() -> argparse.ArgumentParser:
         default=0.0,
         metavar="SIGMA",
         help="Gaussian noise σ in m added to the written points, except the clamp pieces' "
-        "nodes (their poses are known; default 0)",
+        "nodes (their poses are known)",
     )
     p.add_argument("--seed", type=int, default=0, help="noise seed")
     p.add_argument(
         "--tol",
         type=_finite,
         default=None,
-        help="settled when max|qvel| < TOL (rad/s; default: ds2f_opt.sim.simulate's)",
+        help="settled when max|qvel| < TOL in rad/s (default: ds2f_opt.sim.simulate's, 1e-8)",
+    )
+    p.add_argument(
+        "--max-steps",
+        type=_positive_int,
+        default=20000,
+        metavar="N",
+        help="step budget of the settling",
     )
     p.set_defaults(func=cmd_simulate)
 
-    # demo
+
+def _add_demo(sub: Any) -> None:
     p = sub.add_parser(
         "demo",
         help="simulate a pushed wire and estimate the push",
         description="Clamped 32-piece wire pushed near its middle: simulate, "
         "settle, estimate the force from the shape and draw it.",
+        formatter_class=_HelpFormatter,
     )
     p.add_argument("--out", type=Path, default=Path("out/demo.png"), help="PNG to write")
-    p.add_argument("--piece", type=int, default=15, help="loaded piece (default 15)")
+    p.add_argument("--piece", type=int, default=15, help="loaded piece")
     p.add_argument(
         "--noise",
         type=_finite,
         default=5e-4,
         metavar="SIGMA",
-        help="also estimate from nodes with this noise (m) by the fit (default 0.0005; 0: off)",
+        help="also estimate from nodes with this noise (m) by the fit; 0: off",
     )
     p.add_argument(
         "--force",
@@ -308,31 +338,76 @@ def build_parser() -> argparse.ArgumentParser:
         type=_finite,
         default=(0.0, 0.5, -0.3),
         metavar=("FX", "FY", "FZ"),
-        help="force in N (default 0 0.5 -0.3)",
+        help="force in N",
     )
     p.set_defaults(func=cmd_demo)
 
-    # experiment
+
+def _studies_epilog() -> str:
+    from .lab.config import studies
+
+    lines = [f"  {name:14} {title}" for name, title in studies().items()]
+    return "available studies (ds2f_opt/lab/studies/):\n" + "\n".join(lines)
+
+
+class _EpilogFormatter(_HelpFormatter, argparse.RawDescriptionHelpFormatter):
+    """Defaults on every option, and the description and epilog as written (the study list)."""
+
+
+def _add_experiment(sub: Any) -> None:
     p = sub.add_parser(
         "experiment",
         help="run a study of the estimators on simulated ground truth",
-        description="Run a named study (ds2f_opt.lab.run_experiment).",
+        description="Run a study (ds2f_opt.lab.run_experiment): a packaged study by name or\n"
+        "a study config (.toml).  Outputs go to --out DIR (default ./results/NAME); the\n"
+        "checkout's docs/results/NAME and docs/results.md only with --update-docs.",
+        epilog=_studies_epilog(),
+        formatter_class=_EpilogFormatter,
     )
-    p.add_argument("name")
-    p.add_argument("--quick", action="store_true", help="a small, fast version")
-    p.add_argument("--workers", type=_positive_int, default=None)
+    p.add_argument("name", nargs="?", help="study name (see below) or a .toml path")
+    p.add_argument("--list", action="store_true", help="list the available studies and exit")
+    p.add_argument("--quick", action="store_true", help="the study's small, fast version")
     p.add_argument(
-        "--scheduler", default=None, help="Dask scheduler address (default: local processes)"
+        "--workers",
+        type=_positive_int,
+        default=None,
+        help="local processes; 1 runs in this process (default: all cores)",
     )
     p.add_argument(
-        "--out", type=Path, default=None, help="output directory (default ./results/NAME)"
+        "--scheduler",
+        default=None,
+        metavar="ADDRESS",
+        help="Dask distributed scheduler address, e.g. tcp://host:8786 (default: local processes)",
     )
-    p.add_argument("--cache", type=Path, default=None, help="cache directory")
-    p.add_argument("--recompute", action="store_true", help="re-run every estimate")
-    p.add_argument("--no-figures", action="store_true", help="write the tables only")
+    p.add_argument(
+        "--out",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help="output directory (default: ./results/NAME under the current directory)",
+    )
+    p.add_argument(
+        "--update-docs",
+        action="store_true",
+        help="write to the source checkout's docs/results/NAME and rewrite the study's block "
+        "of docs/results.md (a source checkout only; not with --out or --quick)",
+    )
+    p.add_argument("--no-figures", action="store_true", help="write the tables only, no PNGs")
+    p.add_argument(
+        "--cache",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help="cache of equilibria and estimates (default: $DS2F_OPT_CACHE, else the "
+        "checkout's .cache/, else ~/.cache/ds2f_opt)",
+    )
+    p.add_argument(
+        "--recompute", action="store_true", help="re-run every estimate (not the equilibria)"
+    )
     p.set_defaults(func=cmd_experiment)
 
-    # live
+
+def _add_live(sub: Any) -> None:
     p = sub.add_parser(
         "live",
         help="interactive simulation with live force arrows",
@@ -340,35 +415,72 @@ def build_parser() -> argparse.ArgumentParser:
         "a piece, Ctrl + right drag); estimated external (green) and clamp "
         "(red) forces are drawn as it moves.  --headless renders a scripted "
         "push offscreen instead.",
+        formatter_class=_HelpFormatter,
     )
-    p.add_argument("--scene", choices=("clamped", "dangling"), default="clamped")
-    p.add_argument("--pieces", type=_positive_int, default=32, metavar="N")
-    p.add_argument("--method", choices=sorted(METHODS), default="svd")
+    p.add_argument("--scene", choices=("clamped", "dangling"), default="clamped", help="scene kind")
+    p.add_argument(
+        "--pieces", type=_positive_int, default=32, metavar="N", help="pieces of the wire"
+    )
+    p.add_argument("--method", choices=sorted(METHODS), default="svd", help="estimation method")
     p.add_argument(
         "--frames-given",
         action="store_true",
         help="estimate with the simulator's frames (twist known)",
     )
     p.add_argument(
+        "--force",
+        nargs=4,
+        action="append",
+        default=[],
+        type=_finite,
+        metavar=("PIECE", "FX", "FY", "FZ"),
+        help="a force in N on a piece, applied in every step (headless: ramped up); "
+        "repeatable (default: none in the viewer; headless: 0.4 0.2 -0.3 on the middle piece)",
+    )
+    p.add_argument(
         "--every",
         type=_positive_int,
         default=10,
-        help="estimate every K simulation steps (default 10)",
+        metavar="K",
+        help="estimate every K simulation steps",
     )
     p.add_argument("--headless", action="store_true", help="offscreen scripted push")
     p.add_argument("--steps", type=_positive_int, default=600, help="headless: steps to run")
     p.add_argument(
-        "--frames", type=Path, default=None, metavar="DIR", help="headless: write PNG frames here"
+        "--frames",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help="headless: write PNG frames here (required with --headless; no default)",
     )
     p.add_argument(
         "--frame-every",
         type=_positive_int,
         default=100,
         metavar="K",
-        help="headless: a frame every K steps (default 100)",
+        help="headless: a frame every K steps",
     )
-    p.add_argument("--size", nargs=2, type=_positive_int, default=(640, 480), metavar=("W", "H"))
+    p.add_argument(
+        "--size",
+        nargs=2,
+        type=_positive_int,
+        default=(640, 480),
+        metavar=("W", "H"),
+        help="headless: frame size in pixels",
+    )
     p.set_defaults(func=cmd_live)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The ``ds2f-opt`` argument parser."""
+    from . import __version__
+
+    parser = _Parser(prog=PROG, description="Forces along a wire from its 3D shape.")
+    parser.add_argument("--version", action="version", version=f"{PROG} {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+    sub.required = True
+    for add in (_add_estimate, _add_simulate, _add_demo, _add_experiment, _add_live):
+        add(sub)
     return parser
 
 
@@ -546,6 +658,15 @@ def _estimate_kwargs(
 # --------------------------------------------------------------------------------------------
 # estimate
 # --------------------------------------------------------------------------------------------
+def _progress(frames: range, quiet: bool) -> Any:
+    """A progress bar over the frames of a sequence (tqdm, the ``lab`` extra), if installed."""
+    try:
+        from tqdm import tqdm
+    except ImportError:  # the estimators alone are installed: no bar
+        return frames
+    return tqdm(frames, desc="estimating", unit="frame", file=sys.stderr, disable=quiet or None)
+
+
 def cmd_estimate(args: argparse.Namespace, out: TextIO) -> int:
     """``ds2f-opt estimate``."""
     truth = _load_truth(args.truth)
@@ -567,15 +688,7 @@ def cmd_estimate(args: argparse.Namespace, out: TextIO) -> int:
     try:
         iterator: Any = range(frames.shape[0])
         if sequence:
-            from tqdm import tqdm
-
-            iterator = tqdm(
-                iterator,
-                desc="estimating",
-                unit="frame",
-                file=sys.stderr,
-                disable=args.quiet or None,
-            )
+            iterator = _progress(iterator, args.quiet)
         for t in iterator:
             nodes, clamps = _prepare_nodes(frames[t], args, args.clamps, truth)
             kw = _estimate_kwargs(args, clamps, truth)
@@ -663,12 +776,16 @@ def cmd_simulate(args: argparse.Namespace, out: TextIO) -> int:
                 f"--force: PIECE must be an integer in [0, {args.pieces - 1}], got {piece:g}"
             )
         loads_spec.append((int(piece), (fx, fy, fz)))
+    require("mujoco")
     from .sim import Load, SceneSpec, simulate
 
     spec = SceneSpec(kind=args.scene, n_pieces=args.pieces)
     loads = [Load(piece=p, force=f, fraction=args.fraction) for p, f in loads_spec]
     t0 = time.perf_counter()
-    gt = simulate(spec, loads) if args.tol is None else simulate(spec, loads, tol=args.tol)
+    kw: dict[str, Any] = {"max_steps": args.max_steps}
+    if args.tol is not None:
+        kw["tol"] = args.tol
+    gt = simulate(spec, loads, **kw)
     elapsed = time.perf_counter() - t0
     for line in _scene_summary(spec, gt):
         out.write(line + "\n")
@@ -699,6 +816,12 @@ def cmd_simulate(args: argparse.Namespace, out: TextIO) -> int:
             f"estimate with: {PROG} estimate {args.points} --units {args.units} "
             f"--truth {args.out}{extra}\n"
         )
+    if not gt.converged:
+        sys.stderr.write(
+            f"{PROG}: the equilibrium did not settle within {int(gt.steps)} steps (max|qvel| "
+            f"{float(gt.max_qvel):.2g} > tol {float(gt.tol):.2g}); written with converged=False\n"
+        )
+        return EXIT_NOT_SUCCESSFUL
     return EXIT_OK
 
 
@@ -712,6 +835,8 @@ def cmd_demo(args: argparse.Namespace, out: TextIO) -> int:
     if args.noise < 0:
         raise UsageError(f"--noise must be >= 0 (m), got {args.noise}")
     t_start = time.perf_counter()
+    require("mujoco")
+    require("matplotlib")
     from .metrics import TrueContact, score_estimate
     from .sim import Load, SceneSpec, simulate
 
@@ -808,9 +933,16 @@ def cmd_demo(args: argparse.Namespace, out: TextIO) -> int:
 # experiment, live
 # --------------------------------------------------------------------------------------------
 def cmd_experiment(args: argparse.Namespace, out: TextIO) -> int:
-    """``ds2f-opt experiment NAME``."""
+    """``ds2f-opt experiment NAME`` (``--list``: the available studies)."""
+    from .lab.config import studies
     from .lab.experiment import run_experiment
 
+    if args.list:
+        for name, title in studies().items():
+            out.write(f"{name:14} {title}\n")
+        return EXIT_OK
+    if args.name is None:
+        raise UsageError(f"experiment needs a study NAME or --list; studies: {sorted(studies())}")
     path = run_experiment(
         args.name,
         quick=args.quick,
@@ -820,38 +952,55 @@ def cmd_experiment(args: argparse.Namespace, out: TextIO) -> int:
         cache=args.cache,
         recompute=args.recompute,
         figures=not args.no_figures,
+        update_docs=args.update_docs,
     )
     out.write(f"results written to {path}\n")
     return EXIT_OK
+
+
+def _live_loads(args: argparse.Namespace) -> list[Any] | None:
+    """The ``--force`` loads of ``live`` (None: none given)."""
+    if not args.force:
+        return None
+    from .sim import Load
+
+    loads = []
+    for piece, fx, fy, fz in args.force:
+        if piece != int(piece) or not 0 <= piece < args.pieces:
+            raise UsageError(
+                f"--force: PIECE must be an integer in [0, {args.pieces - 1}], got {piece:g}"
+            )
+        loads.append(Load(piece=int(piece), force=(fx, fy, fz)))
+    return loads
 
 
 def cmd_live(args: argparse.Namespace, out: TextIO) -> int:
     """``ds2f-opt live``."""
     from . import live
 
+    if args.headless and args.frames is None:
+        raise UsageError("--headless needs --frames DIR")
+    loads = _live_loads(args)
+    require("mujoco")
+    common = {
+        "scene": args.scene,
+        "n_pieces": args.pieces,
+        "method": args.method,
+        "frames_given": args.frames_given,
+        "every": args.every,
+    }
     if args.headless:
-        if args.frames is None:
-            raise UsageError("--headless needs --frames DIR")
         paths = live.run_headless(
-            scene=args.scene,
-            n_pieces=args.pieces,
-            method=args.method,
-            frames_given=args.frames_given,
+            **common,
             steps=args.steps,
-            every=args.every,
             frame_every=args.frame_every,
             frames_dir=args.frames,
             size=tuple(args.size),
+            loads=loads,
         )
         out.write(f"{len(paths)} frames written to {args.frames}\n")
         return EXIT_OK
-    live.run_viewer(
-        scene=args.scene,
-        n_pieces=args.pieces,
-        method=args.method,
-        frames_given=args.frames_given,
-        every=args.every,
-    )
+    live.run_viewer(**common, loads=loads or ())
     return EXIT_OK
 
 
@@ -861,8 +1010,9 @@ def cmd_live(args: argparse.Namespace, out: TextIO) -> int:
 def main(argv: Sequence[str] | None = None, *, stdout: TextIO | None = None) -> int:
     """Run ``ds2f-opt`` with ``argv`` (default ``sys.argv[1:]``); return the exit code.
 
-    Bad usage or input (``ValueError``, ``FileNotFoundError``, other ``OSError``) prints one
-    line ``ds2f-opt: error: ...`` on stderr and returns 2, without a traceback.
+    Bad usage or input (``ValueError``, ``FileNotFoundError``, other ``OSError``) and a missing
+    optional dependency (named with its extra, ``pip install 'ds2f-opt[sim]'``) print one line
+    ``ds2f-opt: error: ...`` on stderr and return 2, without a traceback.
     """
     out = stdout if stdout is not None else sys.stdout
     parser = build_parser()
@@ -878,7 +1028,9 @@ def main(argv: Sequence[str] | None = None, *, stdout: TextIO | None = None) -> 
     except (ValueError, OSError) as exc:
         sys.stderr.write(f"{PROG}: error: {' '.join(str(exc).split())}\n")
     except ImportError as exc:
-        sys.stderr.write(f"{PROG}: error: a required module is missing ({exc})\n")
+        missing = as_missing_extra(exc)
+        msg = str(missing) if missing is not None else f"a required module is missing ({exc})"
+        sys.stderr.write(f"{PROG}: error: {' '.join(msg.split())}\n")
     except KeyboardInterrupt:
         sys.stderr.write(f"{PROG}: interrupted\n")
         return 130

@@ -3,11 +3,17 @@
 ``run_viewer`` opens MuJoCo's passive viewer (``mujoco.viewer.launch_passive``) on a cable
 scene.  Pull the wire with the mouse (double-click a piece to select it, then Ctrl + right
 drag applies a force): every few steps the forces are estimated from the wire's shape and
-drawn as arrows — estimated external forces green, clamp forces red, the mouse force
+drawn as arrows — estimated external forces green, clamp forces red, the applied forces
 black — as in the paper's simulation experiments (Fig. "Simulation experiments", P1/P2).
 
 ``run_headless`` runs a scripted push offscreen (``MUJOCO_GL=egl``, ``mujoco.Renderer``) and
 writes PNG frames with the same arrows.
+
+The applied forces (``xfrc_applied``: the loads and the mouse's perturbation) are written in
+every simulation step (:func:`advance`): the viewer's ``sync`` clears ``xfrc_applied``, and the
+loads act at points that move with the wire.  An OpenGL backend that cannot render (e.g.
+``MUJOCO_GL=osmesa`` without the OSMesa library, ``glfw`` without a display) is a
+:class:`GLBackendError` with one line of explanation.
 
 MuJoCo is imported only inside the functions (through :mod:`ds2f_opt.sim`), so importing this
 module is cheap.  Arrows are user geoms (``mujoco.mjv_initGeom`` + ``mujoco.mjv_connector``)
@@ -16,11 +22,14 @@ appended to the viewer's ``user_scn`` or to the renderer's scene.
 
 from __future__ import annotations
 
+import contextlib
+import gc
 import math
 import os
 import sys
 import time
-from collections.abc import Sequence
+import warnings
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -36,9 +45,11 @@ __all__ = [
     "CLAMP_RGBA",
     "EXTERNAL_RGBA",
     "Arrow",
+    "GLBackendError",
     "LiveEstimator",
     "NoDisplayError",
     "add_arrows",
+    "advance",
     "arrows_from_estimate",
     "run_headless",
     "run_viewer",
@@ -55,6 +66,10 @@ ARROW_WIDTH = 0.004
 
 class NoDisplayError(OSError):
     """The interactive viewer cannot open a window (no display)."""
+
+
+class GLBackendError(OSError):
+    """The OpenGL backend (``MUJOCO_GL``) cannot create a rendering context."""
 
 
 @dataclass(frozen=True)
@@ -206,10 +221,88 @@ def _ensure_egl() -> None:
     os.environ.setdefault("MUJOCO_GL", "egl")
 
 
+@contextlib.contextmanager
+def _quiet_gl_failure() -> Iterator[None]:
+    """Silence what a failing GL backend prints besides its exception.
+
+    GLFW warns on stderr, and a half-built context object reports a second error from its
+    ``__del__`` when it is collected; both would follow the one-line error of the CLI.
+    """
+    hook = sys.unraisablehook
+    sys.unraisablehook = lambda _unraisable: None
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            yield
+            gc.collect()
+    finally:
+        sys.unraisablehook = hook
+
+
+def _gl_message(exc: BaseException) -> str:
+    """One line on a GL backend failure (and no reference to its traceback's frames)."""
+    backend = os.environ.get("MUJOCO_GL") or "default (glfw)"
+    first = str(exc).strip().splitlines()[0] if str(exc).strip() else ""
+    return (
+        f"MUJOCO_GL={backend} cannot create an OpenGL context ({type(exc).__name__}: "
+        f"{first[:200]}); use MUJOCO_GL=egl, or install the backend's library (osmesa: "
+        f"libosmesa6; glfw: a display)"
+    )
+
+
+def _renderer(model: Any, height: int, width: int) -> Any:
+    """``mujoco.Renderer(model, height, width)``; a backend failure is a GLBackendError."""
+    import mujoco
+
+    with _quiet_gl_failure():  # the failed context is collected in here, silently
+        try:
+            return mujoco.Renderer(model, height=height, width=width)
+        except Exception as exc:  # the backends raise their own types (NullFunctionError ...)
+            message = _gl_message(exc)
+    raise GLBackendError(message)
+
+
+def advance(sim: Any, k: int, perturb: Callable[[], None] | None = None) -> None:
+    """Advance ``sim`` by ``k`` steps, writing ``xfrc_applied`` in every one of them.
+
+    Each step sets ``xfrc_applied`` to the sim's loads at the points where the pieces are now
+    (:meth:`ds2f_opt.sim.CableSim.apply_loads`, which clears it first) and then calls
+    ``perturb()`` to add any other applied force (the viewer's mouse perturbation), so that
+    whatever cleared ``xfrc_applied`` between calls (the passive viewer's ``sync``) does not
+    drop a load.
+    """
+    import mujoco
+
+    m, d = sim.model, sim.data
+    for _ in range(int(k)):
+        if sim.aids.integrator == "RK4":  # one call: the loads of this step's start
+            sim.apply_loads()
+            if perturb is not None:
+                perturb()
+            mujoco.mj_step(m, d)
+        else:  # the loads from this step's kinematics (what CableSim.step does)
+            mujoco.mj_step1(m, d)
+            sim.apply_loads()
+            if perturb is not None:
+                perturb()
+            mujoco.mj_step2(m, d)
+    sim.steps_taken += int(k)
+
+
 def _scripted_force(step: int, steps: int, peak: Sequence[float]) -> FloatArray:
     """The scripted push: ramps up smoothly over the first 40% of the steps, then holds."""
     ramp = min(1.0, step / max(1.0, 0.4 * steps))
     return np.asarray(peak, dtype=np.float64) * 0.5 * (1.0 - math.cos(math.pi * ramp))
+
+
+def _camera(model: Any, azimuth: float, elevation: float) -> Any:
+    import mujoco
+
+    cam = mujoco.MjvCamera()
+    mujoco.mjv_defaultFreeCamera(model, cam)
+    cam.azimuth, cam.elevation = float(azimuth), float(elevation)
+    cam.distance *= 1.1
+    return cam
 
 
 def run_headless(
@@ -225,23 +318,29 @@ def run_headless(
     size: tuple[int, int] = (640, 480),
     piece: int | None = None,
     force: Sequence[float] = (0.4, 0.2, -0.3),
+    loads: Sequence[Any] | None = None,
     scale: float = ARROW_SCALE,
     azimuth: float = 250.0,
     elevation: float = -25.0,
 ) -> list[Path]:
     """Scripted push rendered offscreen: write PNG frames with the force arrows.
 
-    A force ramping up to ``force`` (N) pushes the middle of ``piece`` (default the middle
-    piece); every ``every`` steps the forces are estimated from the shape, every
-    ``frame_every`` steps (and at the last step) a frame is rendered.
+    Loads ramping up to their forces push the wire: ``loads`` (:class:`ds2f_opt.sim.Load`),
+    default ``force`` (N) at the middle of ``piece`` (default the middle piece).  Every
+    ``every`` steps the forces are estimated from the shape, every ``frame_every`` steps (and
+    at the last step) a frame is rendered.
 
     Returns
     -------
     list of Path
         The PNG files written (``frame_00000.png`` ...).
+
+    Raises
+    ------
+    GLBackendError
+        The OpenGL backend cannot render offscreen.
     """
     _ensure_egl()
-    import mujoco
     from matplotlib.image import imsave
 
     from .sim import CableSim, Load, SceneSpec
@@ -251,24 +350,27 @@ def run_headless(
             f"steps, every and frame_every must be >= 1, got {steps}, {every}, {frame_every}"
         )
     width, height = int(size[0]), int(size[1])
-    spec = SceneSpec(kind=scene, n_pieces=n_pieces)
-    sim = CableSim(spec)
-    k = n_pieces // 2 if piece is None else int(piece)
+    sim = CableSim(SceneSpec(kind=scene, n_pieces=n_pieces))
+    if loads is None:
+        k = n_pieces // 2 if piece is None else int(piece)
+        loads = [Load(piece=k, force=tuple(float(x) for x in force))]
     live = LiveEstimator(sim, method, frames_given)
     out_dir = Path(frames_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
     model = sim.model
     model.vis.global_.offwidth = max(int(model.vis.global_.offwidth), width)
     model.vis.global_.offheight = max(int(model.vis.global_.offheight), height)
-    cam = mujoco.MjvCamera()
-    mujoco.mjv_defaultFreeCamera(model, cam)
-    cam.azimuth, cam.elevation = float(azimuth), float(elevation)
-    cam.distance *= 1.1
+    cam = _camera(model, azimuth, elevation)
     written: list[Path] = []
-    with mujoco.Renderer(model, height=height, width=width) as renderer:
+    with _renderer(model, height, width) as renderer:
+        out_dir.mkdir(parents=True, exist_ok=True)
         for s in range(1, steps + 1):
-            sim.set_loads([Load(piece=k, force=tuple(_scripted_force(s, steps, force)))])
-            sim.step(1)
+            sim.set_loads(
+                [
+                    Load(ld.piece, tuple(_scripted_force(s, steps, ld.force)), ld.fraction)
+                    for ld in loads
+                ]
+            )
+            advance(sim, 1)
             if s % every == 0 or s == steps:
                 live.update()
             if s % frame_every == 0 or s == steps:
@@ -278,22 +380,7 @@ def run_headless(
     return written
 
 
-def run_viewer(
-    *,
-    scene: str = "clamped",
-    n_pieces: int = 32,
-    method: str = "svd",
-    frames_given: bool = False,
-    every: int = 10,
-    scale: float = ARROW_SCALE,
-    realtime: bool = True,
-) -> None:
-    """Open the interactive viewer; returns when the window is closed.
-
-    Pull the wire: double-click a piece, then Ctrl + right drag (MuJoCo's perturbation).  The
-    simulation runs with the scene's settling aids (heavy damping), so the wire moves
-    quasi-statically and the estimates are meaningful while it moves slowly.
-    """
+def _check_display() -> None:
     if sys.platform.startswith("linux") and not (
         os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")
     ):
@@ -301,20 +388,60 @@ def run_viewer(
             "the interactive viewer needs a display (DISPLAY is not set); "
             "use 'ds2f-opt live --headless --frames DIR' to render frames offscreen"
         )
+
+
+def _launch_viewer(model: Any, data: Any) -> Any:
+    """``mujoco.viewer.launch_passive``; a backend failure is a GLBackendError."""
+    with _quiet_gl_failure():
+        try:
+            import mujoco.viewer
+
+            return mujoco.viewer.launch_passive(model, data)
+        except Exception as exc:
+            message = _gl_message(exc)
+    raise GLBackendError(message)
+
+
+def run_viewer(
+    *,
+    scene: str = "clamped",
+    n_pieces: int = 32,
+    method: str = "svd",
+    frames_given: bool = False,
+    every: int = 10,
+    loads: Sequence[Any] = (),
+    scale: float = ARROW_SCALE,
+    realtime: bool = True,
+) -> None:
+    """Open the interactive viewer; returns when the window is closed.
+
+    Pull the wire: double-click a piece, then Ctrl + right drag (MuJoCo's perturbation).
+    ``loads`` (:class:`ds2f_opt.sim.Load`) push the wire all the while.  The simulation runs
+    with the scene's settling aids (heavy damping), so the wire moves quasi-statically and the
+    estimates are meaningful while it moves slowly.
+
+    Raises
+    ------
+    NoDisplayError, GLBackendError
+        No display, or the OpenGL backend cannot open the viewer.
+    """
+    _check_display()
     import mujoco
-    import mujoco.viewer
 
     from .sim import CableSim, SceneSpec
 
-    sim = CableSim(SceneSpec(kind=scene, n_pieces=n_pieces))
+    sim = CableSim(SceneSpec(kind=scene, n_pieces=n_pieces), loads=loads)
     live = LiveEstimator(sim, method, frames_given)
     dt = float(sim.model.opt.timestep)
-    with mujoco.viewer.launch_passive(sim.model, sim.data) as viewer:
+    with _launch_viewer(sim.model, sim.data) as viewer:
+
+        def mouse() -> None:  # the perturbation at the wire's current pose, every step
+            mujoco.mjv_applyPerturbForce(sim.model, sim.data, viewer.perturb)
+
         while viewer.is_running():
             t0 = time.perf_counter()
-            # CableSim.step re-applies any scripted loads at the moved points; the viewer's own
-            # mouse perturbation (xfrc_applied) is left to the viewer.
-            sim.step(every)
+            with viewer.lock():
+                advance(sim, every, mouse)
             live.update()
             with viewer.lock():
                 viewer.user_scn.ngeom = 0

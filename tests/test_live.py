@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import ctypes.util
 import os
 import subprocess
 import sys
@@ -104,3 +105,105 @@ def test_viewer_without_display_is_a_clear_error(
     assert len(err) == 1 and "--headless" in err[0]
     assert cli.main(["live", "--headless"]) == cli.EXIT_BAD_INPUT  # needs --frames
     assert "--frames" in capsys.readouterr().err
+
+
+def _clamped(n: int = 8):
+    from ds2f_opt.sim import CableSim, Load, SceneSpec
+
+    loads = [Load(piece=n // 2, force=(0.0, 0.3, -0.2))]
+    return CableSim(SceneSpec(kind="clamped", n_pieces=n), loads=loads)
+
+
+def test_advance_applies_the_loads_in_every_step_even_when_cleared() -> None:
+    """The passive viewer's sync() zeroes xfrc_applied: the loads must be written again in
+    every step, at the points where the pieces are then (as CableSim.step does)."""
+    ref, sim = _clamped(), _clamped()
+    calls = []
+    for _ in range(5):
+        ref.step(10)
+        sim.data.xfrc_applied[:] = 0.0  # what viewer.sync() does between batches
+        live.advance(sim, 10, perturb=lambda: calls.append(1))
+    np.testing.assert_array_equal(sim.data.qpos, ref.data.qpos)
+    assert sim.steps_taken == ref.steps_taken == 50
+    assert len(calls) == 50  # the mouse perturbation, too, is re-applied in every step
+    assert np.abs(sim.data.xfrc_applied).max() > 0.1
+
+
+class _FakeViewer:
+    """mujoco.viewer's passive handle as far as run_viewer uses it; sync() clears
+    xfrc_applied and applies the (empty) mouse perturbation, like the real one."""
+
+    def __init__(self, model, data, batches: int) -> None:
+        import mujoco
+
+        self.model, self.data, self.left = model, data, batches
+        self.perturb = mujoco.MjvPerturb()
+        self.user_scn = mujoco.MjvScene(model, maxgeom=100)
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc) -> None:
+        return None
+
+    def is_running(self) -> bool:
+        self.left -= 1
+        return self.left >= 0
+
+    def lock(self):
+        import contextlib
+
+        return contextlib.nullcontext()
+
+    def sync(self) -> None:
+        self.data.xfrc_applied[:] = 0.0
+
+
+def test_viewer_loop_keeps_its_loads_through_sync(monkeypatch: pytest.MonkeyPatch) -> None:
+    import mujoco.viewer
+
+    from ds2f_opt.sim import Load
+
+    seen = {}
+
+    def launch_passive(model, data):
+        seen["viewer"] = _FakeViewer(model, data, batches=4)
+        return seen["viewer"]
+
+    monkeypatch.setenv("DISPLAY", ":99")  # the display check passes; no window is opened
+    monkeypatch.setattr(mujoco.viewer, "launch_passive", launch_passive)
+    loads = [Load(piece=4, force=(0.0, 0.3, -0.2))]
+    live.run_viewer(n_pieces=8, every=10, loads=loads, realtime=False)
+    ref = _clamped()
+    ref.step(40)
+    np.testing.assert_array_equal(seen["viewer"].data.qpos, ref.data.qpos)
+    assert seen["viewer"].user_scn.ngeom > 0  # arrows drawn
+
+
+_NO_OSMESA = not ctypes.util.find_library("OSMesa")
+
+
+@pytest.mark.parametrize(
+    "backend",
+    [
+        pytest.param(
+            "osmesa", marks=pytest.mark.skipif(not _NO_OSMESA, reason="OSMesa is installed")
+        ),
+        "glfw",
+    ],
+)
+def test_unusable_gl_backend_is_one_line_and_exit_2(tmp_path: Path, backend: str) -> None:
+    exe = Path(sys.executable).with_name("ds2f-opt")
+    cmd = [str(exe)] if exe.exists() else [sys.executable, "-m", "ds2f_opt.cli"]
+    env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
+    env["MUJOCO_GL"] = backend
+    r = subprocess.run(
+        [*cmd, "live", "--headless", "--steps", "2", "--frames", str(tmp_path / "f"),
+         "--pieces", "8"],
+        capture_output=True, text=True, timeout=300, env=env,
+    )  # fmt: skip
+    lines = r.stderr.strip().splitlines()
+    assert r.returncode == 2, r.stderr
+    assert len(lines) == 1 and lines[0].startswith("ds2f-opt: error:"), r.stderr
+    assert f"MUJOCO_GL={backend}" in lines[0] and "egl" in lines[0]
+    assert not (tmp_path / "f").exists()
