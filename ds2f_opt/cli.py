@@ -250,15 +250,8 @@ def _add_estimate(sub: Any) -> None:
     p.set_defaults(func=cmd_estimate)
 
 
-def _add_simulate(sub: Any) -> None:
-    p = sub.add_parser(
-        "simulate",
-        help="simulate a loaded wire in MuJoCo and save it",
-        description="Build a MuJoCo scene, apply forces, settle to static "
-        "equilibrium and save the ground truth (.npz) and the points.  Exits 1 if the "
-        "equilibrium did not settle within --max-steps (the files are still written).",
-        formatter_class=_HelpFormatter,
-    )
+def _add_wire(p: argparse.ArgumentParser, force_help: str) -> None:
+    """The simulated wire: ``--scene``, ``--pieces`` and its loads ``--force``."""
     p.add_argument("--scene", choices=("clamped", "dangling"), default="clamped", help="scene kind")
     p.add_argument(
         "--pieces", type=_positive_int, default=32, metavar="N", help="pieces of the wire"
@@ -270,8 +263,20 @@ def _add_simulate(sub: Any) -> None:
         default=[],
         type=_finite,
         metavar=("PIECE", "FX", "FY", "FZ"),
-        help="a force in N on a piece; repeatable (default: none)",
+        help=force_help,
     )
+
+
+def _add_simulate(sub: Any) -> None:
+    p = sub.add_parser(
+        "simulate",
+        help="simulate a loaded wire in MuJoCo and save it",
+        description="Build a MuJoCo scene, apply forces, settle to static "
+        "equilibrium and save the ground truth (.npz) and the points.  Exits 1 if the "
+        "equilibrium did not settle within --max-steps (the files are still written).",
+        formatter_class=_HelpFormatter,
+    )
+    _add_wire(p, "a force in N on a piece; repeatable (default: none)")
     p.add_argument(
         "--fraction",
         type=_finite,
@@ -417,25 +422,16 @@ def _add_live(sub: Any) -> None:
         "push offscreen instead.",
         formatter_class=_HelpFormatter,
     )
-    p.add_argument("--scene", choices=("clamped", "dangling"), default="clamped", help="scene kind")
-    p.add_argument(
-        "--pieces", type=_positive_int, default=32, metavar="N", help="pieces of the wire"
+    _add_wire(
+        p,
+        "a force in N on a piece, applied in every step (headless: ramped up); repeatable "
+        "(default: none in the viewer; headless: 0.4 0.2 -0.3 on the middle piece)",
     )
     p.add_argument("--method", choices=sorted(METHODS), default="svd", help="estimation method")
     p.add_argument(
         "--frames-given",
         action="store_true",
         help="estimate with the simulator's frames (twist known)",
-    )
-    p.add_argument(
-        "--force",
-        nargs=4,
-        action="append",
-        default=[],
-        type=_finite,
-        metavar=("PIECE", "FX", "FY", "FZ"),
-        help="a force in N on a piece, applied in every step (headless: ramped up); "
-        "repeatable (default: none in the viewer; headless: 0.4 0.2 -0.3 on the middle piece)",
     )
     p.add_argument(
         "--every",
@@ -731,6 +727,18 @@ def cmd_estimate(args: argparse.Namespace, out: TextIO) -> int:
 # --------------------------------------------------------------------------------------------
 # simulate
 # --------------------------------------------------------------------------------------------
+def _forces(args: argparse.Namespace) -> list[tuple[int, tuple[float, float, float]]]:
+    """The ``--force PIECE FX FY FZ`` options as (piece, force), the pieces checked."""
+    out = []
+    for piece, fx, fy, fz in args.force:
+        if piece != int(piece) or not 0 <= piece < args.pieces:
+            raise UsageError(
+                f"--force: PIECE must be an integer in [0, {args.pieces - 1}], got {piece:g}"
+            )
+        out.append((int(piece), (fx, fy, fz)))
+    return out
+
+
 def _settle_summary(gt: Any) -> str:
     """Settling statistics of a :class:`ds2f_opt.sim.GroundTruth`, one line."""
     parts = []
@@ -769,13 +777,7 @@ def cmd_simulate(args: argparse.Namespace, out: TextIO) -> int:
         raise UsageError(f"--tol must be > 0, got {args.tol}")
     if args.out.suffix.lower() != ".npz":
         raise UsageError(f"--out must be a .npz file, got {args.out.name!r}")
-    loads_spec = []
-    for piece, fx, fy, fz in args.force:
-        if piece != int(piece) or not 0 <= piece < args.pieces:
-            raise UsageError(
-                f"--force: PIECE must be an integer in [0, {args.pieces - 1}], got {piece:g}"
-            )
-        loads_spec.append((int(piece), (fx, fy, fz)))
+    loads_spec = _forces(args)
     require("mujoco")
     from .sim import Load, SceneSpec, simulate
 
@@ -964,14 +966,7 @@ def _live_loads(args: argparse.Namespace) -> list[Any] | None:
         return None
     from .sim import Load
 
-    loads = []
-    for piece, fx, fy, fz in args.force:
-        if piece != int(piece) or not 0 <= piece < args.pieces:
-            raise UsageError(
-                f"--force: PIECE must be an integer in [0, {args.pieces - 1}], got {piece:g}"
-            )
-        loads.append(Load(piece=int(piece), force=(fx, fy, fz)))
-    return loads
+    return [Load(piece=p, force=f) for p, f in _forces(args)]
 
 
 def cmd_live(args: argparse.Namespace, out: TextIO) -> int:

@@ -70,6 +70,14 @@ def _tangent_angle(force: FloatArray, tangent: FloatArray) -> float:
     return min(a, 180.0 - a)
 
 
+def _point_force(prefix: str, point: FloatArray, force: FloatArray) -> dict[str, Any]:
+    """Columns ``PREFIX_x, _y, _z`` (the point) and ``PREFIX_fx, _fy, _fz`` (the force)."""
+    return {
+        **{f"{prefix}_{c}": point[i] for i, c in enumerate("xyz")},
+        **{f"{prefix}_f{c}": force[i] for i, c in enumerate("xyz")},
+    }
+
+
 def _matched_columns(err: Any, ec: Any) -> dict[str, Any]:
     """Error and estimated point and force of a matched true contact."""
     return {
@@ -81,12 +89,7 @@ def _matched_columns(err: Any, ec: Any) -> dict[str, Any]:
         "along_N": err.along,
         "across_N": err.across,
         "piece_offset": err.piece_offset,
-        "est_x": ec.point[0],
-        "est_y": ec.point[1],
-        "est_z": ec.point[2],
-        "est_fx": ec.force[0],
-        "est_fy": ec.force[1],
-        "est_fz": ec.force[2],
+        **_point_force("est", ec.point, ec.force),
     }
 
 
@@ -112,12 +115,7 @@ def contact_rows(
             "fraction": ld.fraction if ld is not None else math.nan,
             "magnitude": float(np.linalg.norm(tc.force)),
             "tangent_angle_deg": _tangent_angle(tc.force, tc.tangent),
-            "true_x": tc.point[0],
-            "true_y": tc.point[1],
-            "true_z": tc.point[2],
-            "true_fx": tc.force[0],
-            "true_fy": tc.force[1],
-            "true_fz": tc.force[2],
+            **_point_force("true", tc.point, tc.force),
             "matched": int(err is not None),
         }
         if err is not None:
