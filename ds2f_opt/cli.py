@@ -830,33 +830,11 @@ def cmd_simulate(args: argparse.Namespace, out: TextIO) -> int:
 # --------------------------------------------------------------------------------------------
 # demo
 # --------------------------------------------------------------------------------------------
-def cmd_demo(args: argparse.Namespace, out: TextIO) -> int:
-    """``ds2f-opt demo``: simulate, settle, estimate (positions only and with frames), draw."""
-    if args.out.suffix.lower() != ".png":
-        raise UsageError(f"--out must be a .png file, got {args.out.name!r}")
-    if args.noise < 0:
-        raise UsageError(f"--noise must be >= 0 (m), got {args.noise}")
-    t_start = time.perf_counter()
-    require("mujoco")
-    require("matplotlib")
-    from .metrics import TrueContact, score_estimate
-    from .sim import Load, SceneSpec, simulate
-
-    n = 32
-    if not 0 <= args.piece < n:
-        raise UsageError(f"--piece must be in [0, {n - 1}], got {args.piece}")
-    spec = SceneSpec(kind="clamped", n_pieces=n)
-    load = Load(piece=args.piece, force=tuple(args.force), fraction=0.5)
-    t0 = time.perf_counter()
-    gt = simulate(spec, [load])
-    t_sim = time.perf_counter() - t0
-    for line in _scene_summary(spec, gt):
-        out.write(line + "\n")
-    out.write(
-        f"force     {_fmt_vec(args.force, '{:+.3f}')} N at the middle of piece {args.piece}\n"
-    )
-    out.write(f"settled   {_settle_summary(gt)}; {t_sim:.1f} s in all\n\n")
-
+def _demo_runs(
+    gt: Any, noise: float
+) -> tuple[dict[str, Estimate], dict[str, np.ndarray], tuple[int, ...]]:
+    """The demo's estimates (svd positions only and with frames; the fit on noisy nodes), the
+    shapes they were made from, by label, and the clamp pieces."""
     clamps = tuple(int(c) for c in np.atleast_1d(gt.clamp_pieces))
     kw = {"gravity": np.asarray(gt.gravity, dtype=float), "clamps": clamps}
     runs = {
@@ -867,7 +845,7 @@ def cmd_demo(args: argparse.Namespace, out: TextIO) -> int:
     }
     nodes = np.asarray(gt.nodes, dtype=float)
     shapes = {label: nodes for label in runs}
-    if args.noise > 0:
+    if noise > 0:
         # A camera-like measurement: noise on the free nodes (clamp poses known), then the
         # equilibrium-shape fit (the window method breaks at this noise, DESIGN.md section 7).
         noisy = nodes.copy()
@@ -875,12 +853,19 @@ def cmd_demo(args: argparse.Namespace, out: TextIO) -> int:
         for c in clamps:
             free[[c, c + 1]] = False
         rng = np.random.default_rng(0)
-        noisy[free] += rng.normal(0.0, args.noise, (int(free.sum()), 3))
-        label = f"{1e3 * args.noise:g} mm noise (fit)"
-        runs[label] = estimate(Rod(noisy), gt.material, "fit", noise=args.noise, **kw)
+        noisy[free] += rng.normal(0.0, noise, (int(free.sum()), 3))
+        label = f"{1e3 * noise:g} mm noise (fit)"
+        runs[label] = estimate(Rod(noisy), gt.material, "fit", noise=noise, **kw)
         shapes[label] = noisy
-    tp = np.asarray(gt.load_points, dtype=float).reshape(-1, 3)
-    tf = np.asarray(gt.load_forces, dtype=float).reshape(-1, 3)
+    return runs, shapes, clamps
+
+
+def _demo_table(gt: Any, runs: dict[str, Estimate], clamps: tuple[int, ...], out: TextIO) -> bool:
+    """Print true vs estimated force (and clamp forces); whether every run found the push."""
+    from .metrics import TrueContact, score_estimate
+
+    nodes = np.asarray(gt.nodes, dtype=float)
+    tp, tf = _true_loads(gt)
     tpieces = np.atleast_1d(gt.load_pieces).astype(int)
     tangents = Rod(nodes).tangents
     truth = [
@@ -902,19 +887,25 @@ def cmd_demo(args: argparse.Namespace, out: TextIO) -> int:
             f"{err.angle_deg:6.2g}°  {1e3 * err.position_m:6.2g} mm\n"
         )
     cf = np.asarray(gt.clamp_forces, dtype=float).reshape(-1, 3)
-    est_pos = runs["positions only (svd, twist solved)"]
-    est_clamps = [c for c in est_pos.contacts if c.clamp]
+    est_clamps = [c for c in runs["positions only (svd, twist solved)"].contacts if c.clamp]
     for k, (piece, f) in enumerate(zip(clamps, cf, strict=False)):
         line = f"clamp on piece {piece}: true {_fmt_vec(f)}"
         if k < len(est_clamps):
             line += f", estimated {_fmt_vec(est_clamps[k].force)}"
         out.write(line + "\n")
+    return ok
 
+
+def _demo_picture(
+    gt: Any, runs: dict[str, Estimate], shapes: dict[str, np.ndarray], path: Path
+) -> None:
+    """One 3D panel per run: the wire, actual (black), estimated (green) and clamp (red) forces."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
     from .plot import plot_forces
 
+    tp, tf = _true_loads(gt)
     fig = Figure(figsize=(5.5 * len(runs), 4.8), dpi=100)
     FigureCanvasAgg(fig)
     for k, (label, est) in enumerate(runs.items()):
@@ -924,8 +915,38 @@ def cmd_demo(args: argparse.Namespace, out: TextIO) -> int:
         "ds2f-opt demo: clamped wire, one push (black actual, green estimated, red clamps)",
         fontsize=10,
     )
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(args.out, dpi=120, bbox_inches="tight")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120, bbox_inches="tight")
+
+
+def cmd_demo(args: argparse.Namespace, out: TextIO) -> int:
+    """``ds2f-opt demo``: simulate, settle, estimate (positions only and with frames), draw."""
+    if args.out.suffix.lower() != ".png":
+        raise UsageError(f"--out must be a .png file, got {args.out.name!r}")
+    if args.noise < 0:
+        raise UsageError(f"--noise must be >= 0 (m), got {args.noise}")
+    t_start = time.perf_counter()
+    require("mujoco")
+    require("matplotlib")
+    from .sim import Load, SceneSpec, simulate
+
+    n = 32
+    if not 0 <= args.piece < n:
+        raise UsageError(f"--piece must be in [0, {n - 1}], got {args.piece}")
+    spec = SceneSpec(kind="clamped", n_pieces=n)
+    load = Load(piece=args.piece, force=tuple(args.force), fraction=0.5)
+    t0 = time.perf_counter()
+    gt = simulate(spec, [load])
+    t_sim = time.perf_counter() - t0
+    for line in _scene_summary(spec, gt):
+        out.write(line + "\n")
+    out.write(
+        f"force     {_fmt_vec(args.force, '{:+.3f}')} N at the middle of piece {args.piece}\n"
+    )
+    out.write(f"settled   {_settle_summary(gt)}; {t_sim:.1f} s in all\n\n")
+    runs, shapes, clamps = _demo_runs(gt, args.noise)
+    ok = _demo_table(gt, runs, clamps, out)
+    _demo_picture(gt, runs, shapes, args.out)
     out.write(f"\npicture written to {args.out.resolve()}\n")
     out.write(f"done in {time.perf_counter() - t_start:.1f} s\n")
     return EXIT_OK if ok else EXIT_NOT_SUCCESSFUL

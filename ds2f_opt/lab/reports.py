@@ -94,6 +94,28 @@ def _tangential_section(title: str, sig0: float, crows: Rows) -> list[str]:
     ]
 
 
+def _f1_and_error_figures(
+    enabled: bool, table: Rows, x: str, name: str, xlabel: str, out: Path
+) -> list[Path | None]:
+    """``f1_vs_NAME.png`` and ``error_vs_NAME.png``: F1 and the median error against ``x``."""
+    from .figures import metric_vs
+
+    return [
+        _figure(enabled, metric_vs, table, x, "F1", out / f"f1_vs_{name}.png", xlabel=xlabel),
+        _figure(
+            enabled,
+            metric_vs,
+            table,
+            x,
+            "rel_med",
+            out / f"error_vs_{name}.png",
+            xlabel=xlabel,
+            ylabel="relative L2 force error (median)",
+            log=True,
+        ),
+    ]
+
+
 def report_sweep(
     cfg: Mapping[str, Any],
     rows: list[dict[str, Any]],
@@ -106,7 +128,7 @@ def report_sweep(
     ``report.focus`` names the methods of the tables by K, n, scene and load direction (all if
     unset; the noise tables have all).
     """
-    from . import figures as plots
+    from .figures import metric_vs
 
     title = cfg.get("title", cfg["name"])
     focus_labels = cfg.get("report", {}).get("focus")
@@ -119,30 +141,8 @@ def report_sweep(
     parts = _noise_section(title, min_force, by_sigma)
     figs = []
     if len(distinct(rows, "sigma_mm")) > 1:
-        noise = {"xlabel": "node noise σ (mm)"}
-        figs.append(
-            _figure(
-                figures,
-                plots.metric_vs,
-                by_sigma,
-                "sigma_mm",
-                "F1",
-                out / "f1_vs_noise.png",
-                **noise,
-            )
-        )
-        figs.append(
-            _figure(
-                figures,
-                plots.metric_vs,
-                by_sigma,
-                "sigma_mm",
-                "rel_med",
-                out / "error_vs_noise.png",
-                ylabel="relative L2 force error (median)",
-                log=True,
-                **noise,
-            )
+        figs += _f1_and_error_figures(
+            figures, by_sigma, "sigma_mm", "noise", "node noise σ (mm)", out
         )
     sig0 = min(distinct(rows, "sigma_mm"))
     sel = [r for r in rows if r["sigma_mm"] == sig0 and focus(r)]
@@ -156,30 +156,14 @@ def report_sweep(
             markdown_table(table, ["method", "setting", col, *SCORE_COLUMNS, *extra], HEADERS)
         )
         if col == "K":
-            k = {"xlabel": "contacts K"}
-            figs.append(
-                _figure(figures, plots.metric_vs, table, "K", "F1", out / "f1_vs_k.png", **k)
-            )
-            figs.append(
-                _figure(
-                    figures,
-                    plots.metric_vs,
-                    table,
-                    "K",
-                    "rel_med",
-                    out / "error_vs_k.png",
-                    ylabel="relative L2 force error (median)",
-                    log=True,
-                    **k,
-                )
-            )
+            figs += _f1_and_error_figures(figures, table, "K", "k", "contacts K", out)
     parts += _tangential_section(title, sig0, csel)
     by_n_time = aggregate(rows, crows, ["method", "setting", "n"])
     timing = markdown_table(by_n_time, ["method", "setting", "n", "frames", "time_med_ms"], HEADERS)
     figs.append(
         _figure(
             figures and len(distinct(rows, "n")) > 1,
-            plots.metric_vs,
+            metric_vs,
             by_n_time,
             "n",
             "time_med_ms",
@@ -282,11 +266,11 @@ def report_paper(
 
     A series is one (scene kind, n, method, setting, σ); its steps are the frames.
     """
-    from . import figures as plots
+    from .figures import paper_p1, paper_p2
 
     design = cfg["scenes"]["design"]
     title = cfg.get("title", cfg["name"])
-    plot = plots.paper_p1 if design == "p1" else plots.paper_p2
+    plot = paper_p1 if design == "p1" else paper_p2
     keys = sorted({_series_key(r) for r in rows}, key=lambda k: tuple(map(str, k)))
     summary, figs, steps_md = [], [], []
     for key in keys:
