@@ -46,14 +46,6 @@ class UsageError(ValueError):
     """Bad command-line usage (exit 2)."""
 
 
-class _Parser(argparse.ArgumentParser):
-    """An ArgumentParser whose errors are one line on stderr and exit code 2."""
-
-    def error(self, message: str) -> NoReturn:
-        sys.stderr.write(f"{PROG}: error: {message} (see '{self.prog} --help')\n")
-        raise SystemExit(EXIT_BAD_INPUT)
-
-
 class _HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
     """Every option's help ends with its default: ``(default: ...)``, unless it states one.
 
@@ -70,6 +62,18 @@ class _HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
         if action.nargs == 0:
             return f"{text} (default: {'on' if action.default else 'off'})"
         return f"{text} (default: %(default)s)"
+
+
+class _Parser(argparse.ArgumentParser):
+    """An ArgumentParser whose errors are one line on stderr and exit code 2, and whose help
+    shows every option's default."""
+
+    def __init__(self, *args: Any, formatter_class: Any = _HelpFormatter, **kwargs: Any) -> None:
+        super().__init__(*args, formatter_class=formatter_class, **kwargs)
+
+    def error(self, message: str) -> NoReturn:
+        sys.stderr.write(f"{PROG}: error: {message} (see '{self.prog} --help')\n")
+        raise SystemExit(EXIT_BAD_INPUT)
 
 
 # --------------------------------------------------------------------------------------------
@@ -186,7 +190,6 @@ def _add_estimate(sub: Any) -> None:
         help="estimate the forces from a point file",
         description="Estimate the external forces on a wire from an ordered "
         "list of 3D points (or a sequence of them, frame by frame).",
-        formatter_class=_HelpFormatter,
     )
     p.add_argument("file", type=Path, help=".npy, .npz, .csv, .txt or .json points")
     p.add_argument(
@@ -274,7 +277,6 @@ def _add_simulate(sub: Any) -> None:
         description="Build a MuJoCo scene, apply forces, settle to static "
         "equilibrium and save the ground truth (.npz) and the points.  Exits 1 if the "
         "equilibrium did not settle within --max-steps (the files are still written).",
-        formatter_class=_HelpFormatter,
     )
     _add_wire(p, "a force in N on a piece; repeatable (default: none)")
     p.add_argument(
@@ -326,7 +328,6 @@ def _add_demo(sub: Any) -> None:
         help="simulate a pushed wire and estimate the push",
         description="Clamped 32-piece wire pushed near its middle: simulate, "
         "settle, estimate the force from the shape and draw it.",
-        formatter_class=_HelpFormatter,
     )
     p.add_argument("--out", type=Path, default=Path("out/demo.png"), help="PNG to write")
     p.add_argument("--piece", type=int, default=15, help="loaded piece")
@@ -420,7 +421,6 @@ def _add_live(sub: Any) -> None:
         "a piece, Ctrl + right drag); estimated external (green) and clamp "
         "(red) forces are drawn as it moves.  --headless renders a scripted "
         "push offscreen instead.",
-        formatter_class=_HelpFormatter,
     )
     _add_wire(
         p,
