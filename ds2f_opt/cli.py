@@ -5,12 +5,13 @@ Subcommands::
     ds2f-opt estimate FILE [material] [--method svd|convex|fit] [--pieces N] [--smooth M] ...
     ds2f-opt simulate [--scene clamped|dangling] --force PIECE FX FY FZ ... --out gt.npz
     ds2f-opt demo [--out demo.png]
-    ds2f-opt experiment NAME [--quick] [--workers N] [--out DIR]
+    ds2f-opt experiment NAME [--quick] [--workers N] [--out DIR] [--update-docs] | --list
     ds2f-opt live [--headless --steps N --frames DIR]
 
-Exit codes: 0 success; 1 an estimation did not succeed; 2 bad usage or input (one line on
-stderr, no traceback).  Heavy modules (MuJoCo, matplotlib, tqdm, cvxpy) are imported only by
-the subcommands that need them.  See ``docs/cli.md``.
+Exit codes: 0 success; 1 an estimation did not succeed or an equilibrium did not settle; 2 bad
+usage or input, or a missing optional dependency (one line on stderr, no traceback).  Heavy
+modules (MuJoCo, matplotlib, tqdm, Dask, cvxpy) are imported only by the subcommands that
+need them.  See ``docs/cli.md``.
 """
 
 from __future__ import annotations
@@ -20,6 +21,7 @@ import json
 import math
 import sys
 import time
+import warnings
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any, NoReturn, TextIO
@@ -28,8 +30,10 @@ import numpy as np
 
 from . import io as dio
 from .estimate import estimate
+from .extras import as_missing_extra, require
+from .problem import SMOOTH
 from .registry import names as method_names
-from .results import Estimate
+from .results import Estimate, EstimationWarning, format_vector
 from .rod import Material, Rod
 
 __all__ = ["EXIT_BAD_INPUT", "EXIT_NOT_SUCCESSFUL", "EXIT_OK", "build_parser", "main"]
@@ -45,8 +49,30 @@ class UsageError(ValueError):
     """Bad command-line usage (exit 2)."""
 
 
+class _HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
+    """Every option's help ends with its default: ``(default: ...)``, unless it states one.
+
+    Flags show ``(default: off)``; options whose help already says ``default`` keep their own
+    wording (used where the default is not a plain value, e.g. "the method's").
+    """
+
+    def _get_help_string(self, action: argparse.Action) -> str:
+        text = action.help or ""
+        if not action.option_strings or action.default is argparse.SUPPRESS:
+            return text
+        if "default" in text:
+            return text
+        if action.nargs == 0:
+            return f"{text} (default: {'on' if action.default else 'off'})"
+        return f"{text} (default: %(default)s)"
+
+
 class _Parser(argparse.ArgumentParser):
-    """An ArgumentParser whose errors are one line on stderr and exit code 2."""
+    """An ArgumentParser whose errors are one line on stderr and exit code 2, and whose help
+    shows every option's default."""
+
+    def __init__(self, *args: Any, formatter_class: Any = _HelpFormatter, **kwargs: Any) -> None:
+        super().__init__(*args, formatter_class=formatter_class, **kwargs)
 
     def error(self, message: str) -> NoReturn:
         sys.stderr.write(f"{PROG}: error: {message} (see '{self.prog} --help')\n")
@@ -91,29 +117,34 @@ def _add_material(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group(
         "material (either stiffnesses or a round section; default: from --truth)"
     )
-    g.add_argument("--bend-stiffness", type=_finite, metavar="EI", help="EI in N·m²")
-    g.add_argument("--twist-stiffness", type=_finite, metavar="GJ", help="GJ in N·m²")
-    g.add_argument("--mass-per-length", type=_finite, metavar="MU", help="kg/m (default 0)")
-    g.add_argument("--radius", type=_finite, metavar="R", help="section radius in m")
-    g.add_argument("--youngs-modulus", type=_finite, metavar="E", help="E in Pa")
-    g.add_argument("--shear-modulus", type=_finite, metavar="G", help="G in Pa")
-    g.add_argument("--density", type=_finite, metavar="RHO", help="kg/m³ (default 0)")
+    g.add_argument(
+        "--bend-stiffness", type=_finite, metavar="EI", help="EI in N·m² (default: from --truth)"
+    )
+    g.add_argument("--twist-stiffness", type=_finite, metavar="GJ", help="GJ in N·m² (default: EI)")
+    g.add_argument("--mass-per-length", type=_finite, metavar="MU", help="kg/m (default: 0)")
+    g.add_argument("--radius", type=_finite, metavar="R", help="section radius in m (no default)")
+    g.add_argument("--youngs-modulus", type=_finite, metavar="E", help="E in Pa (no default)")
+    g.add_argument("--shear-modulus", type=_finite, metavar="G", help="G in Pa (no default)")
+    g.add_argument("--density", type=_finite, metavar="RHO", help="kg/m³ (default: 0)")
 
 
 def _add_estimator(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("estimator")
-    g.add_argument("--method", choices=method_names(), default="svd")
     g.add_argument(
-        "--model",
-        choices=("cable", "der"),
-        default="cable",
-        help="elastic model of the couples (default cable)",
+        "--method",
+        choices=method_names(),
+        default="svd",
+        help="estimation method: svd (the paper's, exact shapes), convex (close contacts), "
+        "fit (noisy measured shapes)",
+    )
+    g.add_argument(
+        "--model", choices=("cable", "der"), default="cable", help="elastic model of the couples"
     )
     g.add_argument(
         "--twist",
         choices=("solve", "zero"),
         default=None,
-        help="positions only: solve the twist (default) or assume none (the paper)",
+        help="positions only: solve the twist or assume none, the paper's (default: solve)",
     )
     g.add_argument(
         "--position",
@@ -126,15 +157,16 @@ def _add_estimator(p: argparse.ArgumentParser) -> None:
         type=_finite,
         default=None,
         metavar="SIGMA",
-        help="node noise σ in m (always metres, whatever --units): sets the smoothing; "
-        "passed to the method without smoothing, or for --method fit",
+        help="node noise σ in m (always metres, whatever --units), passed to the method, "
+        "which decides what to do with it (default: none, estimated where a method needs it)",
     )
     g.add_argument(
         "--clamps",
         nargs="+",
         default=None,
         metavar="PIECE",
-        help="pieces held by clamps (indices of the estimated rod, or 'ends')",
+        help="pieces held by clamps: indices of the estimated rod, or 'ends' (default: from "
+        "--truth, else none)",
     )
     g.add_argument(
         "--gravity",
@@ -142,7 +174,7 @@ def _add_estimator(p: argparse.ArgumentParser) -> None:
         type=_finite,
         default=None,
         metavar=("GX", "GY", "GZ"),
-        help="m/s² (default 0 0 -9.81, or from --truth)",
+        help="m/s² (default: from --truth, else 0 0 -9.81)",
     )
     g.add_argument(
         "--option",
@@ -150,20 +182,11 @@ def _add_estimator(p: argparse.ArgumentParser) -> None:
         type=_option_value,
         default=[],
         metavar="KEY=VALUE",
-        help="a method option, e.g. tol_c2=1e-4 (repeatable)",
+        help="a method option, e.g. tol_c2=1e-4; repeatable (default: none)",
     )
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """The ``ds2f-opt`` argument parser."""
-    from . import __version__
-
-    parser = _Parser(prog=PROG, description="Forces along a wire from its 3D shape.")
-    parser.add_argument("--version", action="version", version=f"{PROG} {__version__}")
-    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
-    sub.required = True
-
-    # estimate
+def _add_estimate(sub: Any) -> None:
     p = sub.add_parser(
         "estimate",
         help="estimate the forces from a point file",
@@ -172,40 +195,59 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("file", type=Path, help=".npy, .npz, .csv, .txt or .json points")
     p.add_argument(
-        "--units",
-        choices=sorted(dio.UNITS),
-        default="m",
-        help="length unit of the file (default m)",
+        "--units", choices=sorted(dio.UNITS), default="m", help="length unit of the file"
     )
-    p.add_argument("--key", default=None, help="array name in an .npz / key in a JSON object")
+    p.add_argument(
+        "--key",
+        default=None,
+        help="array name in an .npz / key in a JSON object (default: points, nodes, positions or "
+        "the only one)",
+    )
     p.add_argument(
         "--truth",
         type=Path,
         default=None,
         metavar="GT.npz",
         help="ground truth written by 'ds2f-opt simulate': material, gravity and "
-        "clamps default to it; true loads are compared and drawn",
+        "clamps default to it; true loads are compared and drawn (default: none)",
     )
     p.add_argument(
         "--pieces",
         type=_positive_int,
         default=None,
         metavar="N",
-        help="resample to N equal pieces (end points kept)",
+        help="resample to N equal pieces, end points kept (default: no resampling)",
+    )
+    p.add_argument(
+        "--order",
+        choices=dio.ORDERS,
+        default="auto",
+        help="point order: auto (keep an ordered list, order a cloud or shuffled rows along "
+        "the wire), given (trust the rows), sort (always order)",
+    )
+    p.add_argument(
+        "--length",
+        type=_finite,
+        default=None,
+        metavar="L",
+        help="the wire's length in m: an error when the points' length is off by more than "
+        "1.5x (e.g. the wrong --units) (default: not checked)",
     )
     p.add_argument(
         "--smooth",
-        choices=dio.SMOOTHERS,
-        default="none",
-        help="smoothing of the shape before svd/convex (default none; 'bending' is the best "
-        "measured); --method fit always fits the raw nodes",
+        choices=SMOOTH.choices,
+        default=SMOOTH.default,
+        help="the method's smoothing of noisy nodes (its 'smooth' option): auto lets the "
+        "method decide (svd and convex smooth when --noise is given; fit fits the raw nodes "
+        "and smooths only its start)",
     )
     p.add_argument(
         "--smooth-weight",
         type=_finite,
         default=None,
         metavar="W",
-        help="bending: λ (skips the discrepancy rule); energy: m_p in N",
+        help="the smoother's weight (option smooth_weight of svd and convex): bending λ, "
+        "energy m_p in N (default: chosen from the noise)",
     )
     _add_material(p)
     _add_estimator(p)
@@ -216,27 +258,25 @@ def build_parser() -> argparse.ArgumentParser:
         "-o",
         type=Path,
         default=None,
-        help="write the JSON (lines, for a sequence) to this file",
+        help="write the JSON (lines, for a sequence) to this file (default: stdout)",
     )
     g.add_argument(
         "--plot",
         type=Path,
         default=None,
         metavar="OUT.png",
-        help="draw the wire and the forces (a sequence: its last frame)",
+        help="draw the wire and the forces, a sequence's last frame (default: no plot)",
     )
     g.add_argument("--quiet", "-q", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_estimate)
 
-    # simulate
-    p = sub.add_parser(
-        "simulate",
-        help="simulate a loaded wire in MuJoCo and save it",
-        description="Build a MuJoCo scene, apply forces, settle to static "
-        "equilibrium and save the ground truth (.npz) and the points.",
+
+def _add_wire(p: argparse.ArgumentParser, force_help: str) -> None:
+    """The simulated wire: ``--scene``, ``--pieces`` and its loads ``--force``."""
+    p.add_argument("--scene", choices=("clamped", "dangling"), default="clamped", help="scene kind")
+    p.add_argument(
+        "--pieces", type=_positive_int, default=32, metavar="N", help="pieces of the wire"
     )
-    p.add_argument("--scene", choices=("clamped", "dangling"), default="clamped")
-    p.add_argument("--pieces", type=_positive_int, default=32, metavar="N")
     p.add_argument(
         "--force",
         nargs=4,
@@ -244,31 +284,36 @@ def build_parser() -> argparse.ArgumentParser:
         default=[],
         type=_finite,
         metavar=("PIECE", "FX", "FY", "FZ"),
-        help="a force in N on a piece (repeatable)",
+        help=force_help,
     )
+
+
+def _add_simulate(sub: Any) -> None:
+    p = sub.add_parser(
+        "simulate",
+        help="simulate a loaded wire in MuJoCo and save it",
+        description="Build a MuJoCo scene, apply forces, settle to static "
+        "equilibrium and save the ground truth (.npz) and the points.  Exits 1 if the "
+        "equilibrium did not settle within --max-steps (the files are still written).",
+    )
+    _add_wire(p, "a force in N on a piece; repeatable (default: none)")
     p.add_argument(
         "--fraction",
         type=_finite,
         default=0.5,
-        help="point of application along the piece, 0..1 (default 0.5)",
+        help="point of application along the piece, 0..1",
     )
     p.add_argument(
-        "--out",
-        type=Path,
-        default=Path("ground_truth.npz"),
-        help="ground-truth file (.npz, default ground_truth.npz)",
+        "--out", type=Path, default=Path("ground_truth.npz"), help="ground-truth file (.npz)"
     )
     p.add_argument(
         "--points",
         type=Path,
         default=None,
-        help="also write the node positions (.csv, .npy, .npz, .json)",
+        help="also write the node positions (.csv, .npy, .npz, .json; default: no points file)",
     )
     p.add_argument(
-        "--units",
-        choices=sorted(dio.UNITS),
-        default="m",
-        help="unit of the points file (default m)",
+        "--units", choices=sorted(dio.UNITS), default="m", help="unit of the points file"
     )
     p.add_argument(
         "--noise",
@@ -276,18 +321,26 @@ def build_parser() -> argparse.ArgumentParser:
         default=0.0,
         metavar="SIGMA",
         help="Gaussian noise σ in m added to the written points, except the clamp pieces' "
-        "nodes (their poses are known; default 0)",
+        "nodes (their poses are known)",
     )
     p.add_argument("--seed", type=int, default=0, help="noise seed")
     p.add_argument(
         "--tol",
         type=_finite,
         default=None,
-        help="settled when max|qvel| < TOL (rad/s; default: ds2f_opt.sim.simulate's)",
+        help="settled when max|qvel| < TOL in rad/s (default: ds2f_opt.sim.simulate's, 1e-8)",
+    )
+    p.add_argument(
+        "--max-steps",
+        type=_positive_int,
+        default=20000,
+        metavar="N",
+        help="step budget of the settling",
     )
     p.set_defaults(func=cmd_simulate)
 
-    # demo
+
+def _add_demo(sub: Any) -> None:
     p = sub.add_parser(
         "demo",
         help="simulate a pushed wire and estimate the push",
@@ -295,13 +348,13 @@ def build_parser() -> argparse.ArgumentParser:
         "settle, estimate the force from the shape and draw it.",
     )
     p.add_argument("--out", type=Path, default=Path("out/demo.png"), help="PNG to write")
-    p.add_argument("--piece", type=int, default=15, help="loaded piece (default 15)")
+    p.add_argument("--piece", type=int, default=15, help="loaded piece")
     p.add_argument(
         "--noise",
         type=_finite,
         default=5e-4,
         metavar="SIGMA",
-        help="also estimate from nodes with this noise (m) by the fit (default 0.0005; 0: off)",
+        help="also estimate from nodes with this noise (m) by the fit; 0: off",
     )
     p.add_argument(
         "--force",
@@ -309,28 +362,76 @@ def build_parser() -> argparse.ArgumentParser:
         type=_finite,
         default=(0.0, 0.5, -0.3),
         metavar=("FX", "FY", "FZ"),
-        help="force in N (default 0 0.5 -0.3)",
+        help="force in N",
     )
     p.set_defaults(func=cmd_demo)
 
-    # experiment
+
+def _studies_epilog() -> str:
+    from .lab.config import studies
+
+    lines = [f"  {name:14} {title}" for name, title in studies().items()]
+    return "available studies (ds2f_opt/lab/studies/):\n" + "\n".join(lines)
+
+
+class _EpilogFormatter(_HelpFormatter, argparse.RawDescriptionHelpFormatter):
+    """Defaults on every option, and the description and epilog as written (the study list)."""
+
+
+def _add_experiment(sub: Any) -> None:
     p = sub.add_parser(
         "experiment",
-        help="run a study from experiments/",
-        description="Run a named study (ds2f_opt.study.run_experiment).",
+        help="run a study of the estimators on simulated ground truth",
+        description="Run a study (ds2f_opt.lab.run_experiment): a packaged study by name or\n"
+        "a study config (.toml).  Outputs go to --out DIR (default ./results/NAME); the\n"
+        "checkout's docs/results/NAME and docs/results.md only with --update-docs.",
+        epilog=_studies_epilog(),
+        formatter_class=_EpilogFormatter,
     )
-    p.add_argument("name")
-    p.add_argument("--quick", action="store_true", help="a small, fast version")
-    p.add_argument("--workers", type=_positive_int, default=None)
+    p.add_argument("name", nargs="?", help="study name (see below) or a .toml path")
+    p.add_argument("--list", action="store_true", help="list the available studies and exit")
+    p.add_argument("--quick", action="store_true", help="the study's small, fast version")
     p.add_argument(
-        "--scheduler", default=None, help="Dask scheduler address (default: local processes)"
+        "--workers",
+        type=_positive_int,
+        default=None,
+        help="local processes; 1 runs in this process (default: all cores)",
     )
-    p.add_argument("--out", type=Path, default=None, help="output directory")
-    p.add_argument("--cache", type=Path, default=None, help="cache directory")
-    p.add_argument("--recompute", action="store_true", help="re-run every estimate")
+    p.add_argument(
+        "--scheduler",
+        default=None,
+        metavar="ADDRESS",
+        help="Dask distributed scheduler address, e.g. tcp://host:8786 (default: local processes)",
+    )
+    p.add_argument(
+        "--out",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help="output directory (default: ./results/NAME under the current directory)",
+    )
+    p.add_argument(
+        "--update-docs",
+        action="store_true",
+        help="write to the source checkout's docs/results/NAME and rewrite the study's block "
+        "of docs/results.md (a source checkout only; not with --out or --quick)",
+    )
+    p.add_argument("--no-figures", action="store_true", help="write the tables only, no PNGs")
+    p.add_argument(
+        "--cache",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help="cache of equilibria and estimates (default: $DS2F_OPT_CACHE, else the "
+        "checkout's .cache/, else ~/.cache/ds2f_opt)",
+    )
+    p.add_argument(
+        "--recompute", action="store_true", help="re-run every estimate (not the equilibria)"
+    )
     p.set_defaults(func=cmd_experiment)
 
-    # live
+
+def _add_live(sub: Any) -> None:
     p = sub.add_parser(
         "live",
         help="interactive simulation with live force arrows",
@@ -339,9 +440,12 @@ def build_parser() -> argparse.ArgumentParser:
         "(red) forces are drawn as it moves.  --headless renders a scripted "
         "push offscreen instead.",
     )
-    p.add_argument("--scene", choices=("clamped", "dangling"), default="clamped")
-    p.add_argument("--pieces", type=_positive_int, default=32, metavar="N")
-    p.add_argument("--method", choices=method_names(), default="svd")
+    _add_wire(
+        p,
+        "a force in N on a piece, applied in every step (headless: ramped up); repeatable "
+        "(default: none in the viewer; headless: 0.4 0.2 -0.3 on the middle piece)",
+    )
+    p.add_argument("--method", choices=method_names(), default="svd", help="estimation method")
     p.add_argument(
         "--frames-given",
         action="store_true",
@@ -351,32 +455,52 @@ def build_parser() -> argparse.ArgumentParser:
         "--every",
         type=_positive_int,
         default=10,
-        help="estimate every K simulation steps (default 10)",
+        metavar="K",
+        help="estimate every K simulation steps",
     )
     p.add_argument("--headless", action="store_true", help="offscreen scripted push")
     p.add_argument("--steps", type=_positive_int, default=600, help="headless: steps to run")
     p.add_argument(
-        "--frames", type=Path, default=None, metavar="DIR", help="headless: write PNG frames here"
+        "--frames",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help="headless: write PNG frames here (required with --headless; no default)",
     )
     p.add_argument(
         "--frame-every",
         type=_positive_int,
         default=100,
         metavar="K",
-        help="headless: a frame every K steps (default 100)",
+        help="headless: a frame every K steps",
     )
-    p.add_argument("--size", nargs=2, type=_positive_int, default=(640, 480), metavar=("W", "H"))
+    p.add_argument(
+        "--size",
+        nargs=2,
+        type=_positive_int,
+        default=(640, 480),
+        metavar=("W", "H"),
+        help="headless: frame size in pixels",
+    )
     p.set_defaults(func=cmd_live)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The ``ds2f-opt`` argument parser."""
+    from . import __version__
+
+    parser = _Parser(prog=PROG, description="Forces along a wire from its 3D shape.")
+    parser.add_argument("--version", action="version", version=f"{PROG} {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+    sub.required = True
+    for add in (_add_estimate, _add_simulate, _add_demo, _add_experiment, _add_live):
+        add(sub)
     return parser
 
 
 # --------------------------------------------------------------------------------------------
 # Shared helpers
 # --------------------------------------------------------------------------------------------
-def _fmt_vec(v: Any, fmt: str = "{:+.4f}") -> str:
-    return "(" + ", ".join(fmt.format(float(x)) for x in np.asarray(v)) + ")"
-
-
 def _material(args: argparse.Namespace, truth: Any | None) -> Material:
     stiff = (args.bend_stiffness, args.twist_stiffness)
     section = (args.radius, args.youngs_modulus, args.shear_modulus)
@@ -442,21 +566,18 @@ def _load_truth(path: Path | None) -> Any | None:
 
 
 def _prepare_nodes(
-    points: np.ndarray, args: argparse.Namespace, clamps_spec: Any, truth: Any | None
+    points: np.ndarray,
+    args: argparse.Namespace,
+    truth: Any | None,
+    *,
+    start: np.ndarray | None = None,
+    name: str = "points",
 ) -> tuple[np.ndarray, tuple[int, ...] | None]:
-    nodes = points
-    if args.pieces is not None:
-        nodes = dio.resample(nodes, args.pieces)
-    n = nodes.shape[0] - 1
-    clamps = _clamps(clamps_spec, n, truth)
-    # The fit models the raw measurement noise and smooths only for its own start: it gets the
-    # unsmoothed nodes, whatever --smooth says.
-    if args.smooth != "none" and args.method != "fit":
-        opts: dict[str, Any] = {}
-        if args.smooth_weight is not None:
-            opts["weight"] = args.smooth_weight
-        nodes = dio.smooth(nodes, args.smooth, noise=args.noise, clamps=clamps, **opts)
-    return nodes, clamps
+    """The rod's nodes from one frame of points (ordered, resampled, checked) and its clamps."""
+    nodes = dio.prepare_points(
+        points, args.pieces, order=args.order, expected_length=args.length, start=start, name=name
+    )
+    return nodes, _clamps(args.clamps, nodes.shape[0] - 1, truth)
 
 
 def _true_loads(truth: Any | None) -> tuple[np.ndarray, np.ndarray]:
@@ -471,37 +592,21 @@ def _true_loads(truth: Any | None) -> tuple[np.ndarray, np.ndarray]:
 def format_estimate(
     est: Estimate, *, true_points: np.ndarray | None = None, true_forces: np.ndarray | None = None
 ) -> str:
-    """A readable table of an estimate (and of the true loads, when given)."""
-    n = est.disturbed.shape[0]
-    status = "yes" if est.success else f"NO ({est.status.code}: {est.status.message})"
-    t_ms = est.diagnostics.get("time_s")
-    head = f"method {est.method}   pieces {n}   twist {est.twist}   success {status}"
-    if isinstance(t_ms, float):
-        head += f"   time {t_ms * 1e3:.2f} ms"
-    lines = [head]
-    if est.contacts:
-        lines.append(
-            f"  {'section':>9}  {'kind':<8}  {'point (m)':<30}  {'force (N)':<30}"
-            f"  {'|f| (N)':>8}  torque (N·m)"
-        )
-    for c in est.contacts:
-        kind = "clamp" if c.clamp else ("node" if c.at_node else ("end" if c.at_end else "contact"))
-        sec = f"{c.first_piece}-{c.last_piece}"
-        flag = "  (weak along tangent)" if c.tangential_weak and not c.clamp else ""
-        lines.append(
-            f"  {sec:>9}  {kind:<8}  {_fmt_vec(c.point):<30}  {_fmt_vec(c.force):<30}"
-            f"  {c.magnitude:8.4f}  {_fmt_vec(c.torque, '{:+.2e}')}{flag}"
-        )
+    """:meth:`Estimate.summary`, and the true loads compared with it when given."""
+    lines = [est.summary()]
     if true_points is not None and true_forces is not None and len(true_forces):
         lines.append("true loads:")
         ext = est.external_contacts
         for p, f in zip(true_points, true_forces, strict=True):
-            line = f"  point {_fmt_vec(p)}  force {_fmt_vec(f)}  |f| {np.linalg.norm(f):.4f} N"
+            line = (
+                f"  point {format_vector(p)}  force {format_vector(f)}  "
+                f"|f| {np.linalg.norm(f):.4f} N"
+            )
             if ext and est.success:
                 near = min(ext, key=lambda c: float(np.linalg.norm(c.point - p)))
                 err = float(np.linalg.norm(near.force - f) / max(np.linalg.norm(f), 1e-12))
                 line += (
-                    f"  -> estimated {_fmt_vec(near.force)}  error {100 * err:.2f}%  "
+                    f"  -> estimated {format_vector(near.force)}  error {100 * err:.2f}%  "
                     f"point off {1e3 * float(np.linalg.norm(near.point - p)):.1f} mm"
                 )
             lines.append(line)
@@ -518,18 +623,17 @@ def _estimate_kwargs(
             if truth is not None
             else (0.0, 0.0, -9.81)
         )
-    # After smoothing, the nodes no longer carry the raw noise σ: the window method would set
-    # its threshold from it and find nothing.  The convex method's noise rule is made for
-    # smoothed nodes (σ only floors its own estimate; measured on experiments/convex_noise.py
-    # frames at σ = 1 mm: F1 0.80 with it, 0.63 without), and the fit models the raw noise.
-    noise = args.noise if (args.smooth == "none" or args.method in ("fit", "convex")) else None
     kw: dict[str, Any] = {
         "method": args.method,
         "gravity": gravity,
         "model": args.model,
-        "noise": noise,
+        "noise": args.noise,
         "clamps": clamps,
     }
+    if getattr(args, "smooth", SMOOTH.default) != SMOOTH.default:
+        kw["smooth"] = args.smooth
+    if getattr(args, "smooth_weight", None) is not None:
+        kw["smooth_weight"] = args.smooth_weight
     if args.twist is not None:
         kw["twist"] = args.twist
     if args.position is not None:
@@ -544,10 +648,21 @@ def _estimate_kwargs(
 # --------------------------------------------------------------------------------------------
 # estimate
 # --------------------------------------------------------------------------------------------
+def _progress(frames: range, quiet: bool) -> Any:
+    """A progress bar over the frames of a sequence (tqdm, the ``lab`` extra), if installed."""
+    try:
+        from tqdm import tqdm
+    except ImportError:  # the estimators alone are installed: no bar
+        return frames
+    return tqdm(frames, desc="estimating", unit="frame", file=sys.stderr, disable=quiet or None)
+
+
 def cmd_estimate(args: argparse.Namespace, out: TextIO) -> int:
     """``ds2f-opt estimate``."""
     truth = _load_truth(args.truth)
-    points = dio.load_points(args.file, units=args.units, key=args.key)
+    points = dio.load_points(
+        args.file, units=args.units, key=args.key, ordered=args.order == "given"
+    )
     material = _material(args, truth)
     if args.noise is not None and args.noise < 0:
         raise UsageError(f"--noise must be >= 0 (m), got {args.noise}")
@@ -565,17 +680,12 @@ def cmd_estimate(args: argparse.Namespace, out: TextIO) -> int:
     try:
         iterator: Any = range(frames.shape[0])
         if sequence:
-            from tqdm import tqdm
-
-            iterator = tqdm(
-                iterator,
-                desc="estimating",
-                unit="frame",
-                file=sys.stderr,
-                disable=args.quiet or None,
-            )
+            iterator = _progress(iterator, args.quiet)
+        start = None
         for t in iterator:
-            nodes, clamps = _prepare_nodes(frames[t], args, args.clamps, truth)
+            name = f"{args.file.name} frame {t}" if sequence else args.file.name
+            nodes, clamps = _prepare_nodes(frames[t], args, truth, start=start, name=name)
+            start = nodes[0]
             kw = _estimate_kwargs(args, clamps, truth)
             est = estimate(Rod(nodes), material, **kw)
             results.append((nodes, est))
@@ -616,6 +726,18 @@ def cmd_estimate(args: argparse.Namespace, out: TextIO) -> int:
 # --------------------------------------------------------------------------------------------
 # simulate
 # --------------------------------------------------------------------------------------------
+def _forces(args: argparse.Namespace) -> list[tuple[int, tuple[float, float, float]]]:
+    """The ``--force PIECE FX FY FZ`` options as (piece, force), the pieces checked."""
+    out = []
+    for piece, fx, fy, fz in args.force:
+        if piece != int(piece) or not 0 <= piece < args.pieces:
+            raise UsageError(
+                f"--force: PIECE must be an integer in [0, {args.pieces - 1}], got {piece:g}"
+            )
+        out.append((int(piece), (fx, fy, fz)))
+    return out
+
+
 def _settle_summary(gt: Any) -> str:
     """Settling statistics of a :class:`ds2f_opt.sim.GroundTruth`, one line."""
     parts = []
@@ -640,7 +762,7 @@ def _scene_summary(spec: Any, gt: Any) -> list[str]:
         f"scene     {spec.kind}, {nodes.shape[0] - 1} pieces, length {length:.3f} m, "
         f"clamped pieces {list(np.atleast_1d(gt.clamp_pieces).tolist())}",
         f"material  EI {mat.bend_stiffness:.4g} N·m², GJ {mat.twist_stiffness:.4g} N·m², "
-        f"{mat.mass_per_length:.4g} kg/m;  gravity {_fmt_vec(gt.gravity, '{:+.2f}')} m/s²",
+        f"{mat.mass_per_length:.4g} kg/m;  gravity {format_vector(gt.gravity, '{:+.2f}')} m/s²",
     ]
 
 
@@ -654,24 +776,22 @@ def cmd_simulate(args: argparse.Namespace, out: TextIO) -> int:
         raise UsageError(f"--tol must be > 0, got {args.tol}")
     if args.out.suffix.lower() != ".npz":
         raise UsageError(f"--out must be a .npz file, got {args.out.name!r}")
-    loads_spec = []
-    for piece, fx, fy, fz in args.force:
-        if piece != int(piece) or not 0 <= piece < args.pieces:
-            raise UsageError(
-                f"--force: PIECE must be an integer in [0, {args.pieces - 1}], got {piece:g}"
-            )
-        loads_spec.append((int(piece), (fx, fy, fz)))
+    loads_spec = _forces(args)
+    require("mujoco")
     from .sim import Load, SceneSpec, simulate
 
     spec = SceneSpec(kind=args.scene, n_pieces=args.pieces)
     loads = [Load(piece=p, force=f, fraction=args.fraction) for p, f in loads_spec]
     t0 = time.perf_counter()
-    gt = simulate(spec, loads) if args.tol is None else simulate(spec, loads, tol=args.tol)
+    kw: dict[str, Any] = {"max_steps": args.max_steps}
+    if args.tol is not None:
+        kw["tol"] = args.tol
+    gt = simulate(spec, loads, **kw)
     elapsed = time.perf_counter() - t0
     for line in _scene_summary(spec, gt):
         out.write(line + "\n")
     for p, f in loads_spec:
-        out.write(f"force     {_fmt_vec(f, '{:+.3f}')} N on piece {p}\n")
+        out.write(f"force     {format_vector(f, '{:+.3f}')} N on piece {p}\n")
     out.write(f"settled   {_settle_summary(gt)}; {elapsed:.1f} s in all\n")
     args.out.parent.mkdir(parents=True, exist_ok=True)
     gt.save(args.out)
@@ -697,12 +817,107 @@ def cmd_simulate(args: argparse.Namespace, out: TextIO) -> int:
             f"estimate with: {PROG} estimate {args.points} --units {args.units} "
             f"--truth {args.out}{extra}\n"
         )
+    if not gt.converged:
+        sys.stderr.write(
+            f"{PROG}: the equilibrium did not settle within {int(gt.steps)} steps (max|qvel| "
+            f"{float(gt.max_qvel):.2g} > tol {float(gt.tol):.2g}); written with converged=False\n"
+        )
+        return EXIT_NOT_SUCCESSFUL
     return EXIT_OK
 
 
 # --------------------------------------------------------------------------------------------
 # demo
 # --------------------------------------------------------------------------------------------
+def _demo_runs(
+    gt: Any, noise: float
+) -> tuple[dict[str, Estimate], dict[str, np.ndarray], tuple[int, ...]]:
+    """The demo's estimates (svd positions only and with frames; the fit on noisy nodes), the
+    shapes they were made from, by label, and the clamp pieces."""
+    clamps = tuple(int(c) for c in np.atleast_1d(gt.clamp_pieces))
+    kw = {"gravity": np.asarray(gt.gravity, dtype=float), "clamps": clamps}
+    runs = {
+        "positions only (svd, twist solved)": estimate(
+            gt.rod(frames=False), gt.material, "svd", **kw
+        ),
+        "with frames (svd)": estimate(gt.rod(frames=True), gt.material, "svd", **kw),
+    }
+    nodes = np.asarray(gt.nodes, dtype=float)
+    shapes = {label: nodes for label in runs}
+    if noise > 0:
+        # A camera-like measurement: noise on the free nodes (clamp poses known), then the
+        # equilibrium-shape fit (the window method breaks at this noise, DESIGN.md section 7).
+        noisy = nodes.copy()
+        free = np.ones(noisy.shape[0], dtype=bool)
+        for c in clamps:
+            free[[c, c + 1]] = False
+        rng = np.random.default_rng(0)
+        noisy[free] += rng.normal(0.0, noise, (int(free.sum()), 3))
+        label = f"{1e3 * noise:g} mm noise (fit)"
+        runs[label] = estimate(Rod(noisy), gt.material, "fit", noise=noise, **kw)
+        shapes[label] = noisy
+    return runs, shapes, clamps
+
+
+def _demo_table(gt: Any, runs: dict[str, Estimate], clamps: tuple[int, ...], out: TextIO) -> bool:
+    """Print true vs estimated force (and clamp forces); whether every run found the push."""
+    from .metrics import TrueContact, score_estimate
+
+    nodes = np.asarray(gt.nodes, dtype=float)
+    tp, tf = _true_loads(gt)
+    tpieces = np.atleast_1d(gt.load_pieces).astype(int)
+    tangents = Rod(nodes).tangents
+    truth = [
+        TrueContact(int(k), p, f, tangents[int(k)]) for k, p, f in zip(tpieces, tp, tf, strict=True)
+    ]
+    out.write(f"{'':36}  {'force (N)':<30}  {'error':>7}  {'angle':>7}  {'point off':>9}\n")
+    out.write(f"{'true':36}  {format_vector(tf[0]):<30}\n")
+    ok = True
+    for label, est in runs.items():
+        score = score_estimate(est, truth, nodes)
+        err = score.errors[0]
+        if err is None or not est.success:
+            ok = False
+            out.write(f"{label:36}  not found ({est.status.code}; {len(est.contacts)} sections)\n")
+            continue
+        c = est.contacts[next(i for i, ti in score.matches if ti == 0)]
+        out.write(
+            f"{label:36}  {format_vector(c.force):<30}  {100 * err.relative:6.2g}%  "
+            f"{err.angle_deg:6.2g}°  {1e3 * err.position_m:6.2g} mm\n"
+        )
+    cf = np.asarray(gt.clamp_forces, dtype=float).reshape(-1, 3)
+    est_clamps = [c for c in runs["positions only (svd, twist solved)"].contacts if c.clamp]
+    for k, (piece, f) in enumerate(zip(clamps, cf, strict=False)):
+        line = f"clamp on piece {piece}: true {format_vector(f)}"
+        if k < len(est_clamps):
+            line += f", estimated {format_vector(est_clamps[k].force)}"
+        out.write(line + "\n")
+    return ok
+
+
+def _demo_picture(
+    gt: Any, runs: dict[str, Estimate], shapes: dict[str, np.ndarray], path: Path
+) -> None:
+    """One 3D panel per run: the wire, actual (black), estimated (green) and clamp (red) forces."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    from .plot import plot_forces
+
+    tp, tf = _true_loads(gt)
+    fig = Figure(figsize=(5.5 * len(runs), 4.8), dpi=100)
+    FigureCanvasAgg(fig)
+    for k, (label, est) in enumerate(runs.items()):
+        ax = fig.add_subplot(1, len(runs), k + 1, projection="3d")
+        plot_forces(shapes[label], est, actual_points=tp, actual_forces=tf, ax=ax, title=label)
+    fig.suptitle(
+        "ds2f-opt demo: clamped wire, one push (black actual, green estimated, red clamps)",
+        fontsize=10,
+    )
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120, bbox_inches="tight")
+
+
 def cmd_demo(args: argparse.Namespace, out: TextIO) -> int:
     """``ds2f-opt demo``: simulate, settle, estimate (positions only and with frames), draw."""
     if args.out.suffix.lower() != ".png":
@@ -710,7 +925,8 @@ def cmd_demo(args: argparse.Namespace, out: TextIO) -> int:
     if args.noise < 0:
         raise UsageError(f"--noise must be >= 0 (m), got {args.noise}")
     t_start = time.perf_counter()
-    from .metrics import TrueContact, score_estimate
+    require("mujoco")
+    require("matplotlib")
     from .sim import Load, SceneSpec, simulate
 
     n = 32
@@ -724,79 +940,12 @@ def cmd_demo(args: argparse.Namespace, out: TextIO) -> int:
     for line in _scene_summary(spec, gt):
         out.write(line + "\n")
     out.write(
-        f"force     {_fmt_vec(args.force, '{:+.3f}')} N at the middle of piece {args.piece}\n"
+        f"force     {format_vector(args.force, '{:+.3f}')} N at the middle of piece {args.piece}\n"
     )
     out.write(f"settled   {_settle_summary(gt)}; {t_sim:.1f} s in all\n\n")
-
-    clamps = tuple(int(c) for c in np.atleast_1d(gt.clamp_pieces))
-    kw = {"gravity": np.asarray(gt.gravity, dtype=float), "clamps": clamps}
-    runs = {
-        "positions only (svd, twist solved)": estimate(
-            gt.rod(frames=False), gt.material, "svd", **kw
-        ),
-        "with frames (svd)": estimate(gt.rod(frames=True), gt.material, "svd", **kw),
-    }
-    nodes = np.asarray(gt.nodes, dtype=float)
-    shapes = {label: nodes for label in runs}
-    if args.noise > 0:
-        # A camera-like measurement: noise on the free nodes (clamp poses known), then the
-        # equilibrium-shape fit (the window method breaks at this noise, DESIGN.md section 7).
-        noisy = nodes.copy()
-        free = np.ones(noisy.shape[0], dtype=bool)
-        for c in clamps:
-            free[[c, c + 1]] = False
-        rng = np.random.default_rng(0)
-        noisy[free] += rng.normal(0.0, args.noise, (int(free.sum()), 3))
-        label = f"{1e3 * args.noise:g} mm noise (fit)"
-        runs[label] = estimate(Rod(noisy), gt.material, "fit", noise=args.noise, **kw)
-        shapes[label] = noisy
-    tp = np.asarray(gt.load_points, dtype=float).reshape(-1, 3)
-    tf = np.asarray(gt.load_forces, dtype=float).reshape(-1, 3)
-    tpieces = np.atleast_1d(gt.load_pieces).astype(int)
-    tangents = Rod(nodes).tangents
-    truth = [
-        TrueContact(int(k), p, f, tangents[int(k)]) for k, p, f in zip(tpieces, tp, tf, strict=True)
-    ]
-    out.write(f"{'':36}  {'force (N)':<30}  {'error':>7}  {'angle':>7}  {'point off':>9}\n")
-    out.write(f"{'true':36}  {_fmt_vec(tf[0]):<30}\n")
-    ok = True
-    for label, est in runs.items():
-        score = score_estimate(est, truth, nodes)
-        err = score.errors[0]
-        if err is None or not est.success:
-            ok = False
-            out.write(f"{label:36}  not found ({est.status.code}; {len(est.contacts)} sections)\n")
-            continue
-        c = est.contacts[next(i for i, ti in score.matches if ti == 0)]
-        out.write(
-            f"{label:36}  {_fmt_vec(c.force):<30}  {100 * err.relative:6.2g}%  "
-            f"{err.angle_deg:6.2g}°  {1e3 * err.position_m:6.2g} mm\n"
-        )
-    cf = np.asarray(gt.clamp_forces, dtype=float).reshape(-1, 3)
-    est_pos = runs["positions only (svd, twist solved)"]
-    est_clamps = [c for c in est_pos.contacts if c.clamp]
-    for k, (piece, f) in enumerate(zip(clamps, cf, strict=False)):
-        line = f"clamp on piece {piece}: true {_fmt_vec(f)}"
-        if k < len(est_clamps):
-            line += f", estimated {_fmt_vec(est_clamps[k].force)}"
-        out.write(line + "\n")
-
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-
-    from .plot import plot_forces
-
-    fig = Figure(figsize=(5.5 * len(runs), 4.8), dpi=100)
-    FigureCanvasAgg(fig)
-    for k, (label, est) in enumerate(runs.items()):
-        ax = fig.add_subplot(1, len(runs), k + 1, projection="3d")
-        plot_forces(shapes[label], est, actual_points=tp, actual_forces=tf, ax=ax, title=label)
-    fig.suptitle(
-        "ds2f-opt demo: clamped wire, one push (black actual, green estimated, red clamps)",
-        fontsize=10,
-    )
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(args.out, dpi=120, bbox_inches="tight")
+    runs, shapes, clamps = _demo_runs(gt, args.noise)
+    ok = _demo_table(gt, runs, clamps, out)
+    _demo_picture(gt, runs, shapes, args.out)
     out.write(f"\npicture written to {args.out.resolve()}\n")
     out.write(f"done in {time.perf_counter() - t_start:.1f} s\n")
     return EXIT_OK if ok else EXIT_NOT_SUCCESSFUL
@@ -806,64 +955,84 @@ def cmd_demo(args: argparse.Namespace, out: TextIO) -> int:
 # experiment, live
 # --------------------------------------------------------------------------------------------
 def cmd_experiment(args: argparse.Namespace, out: TextIO) -> int:
-    """``ds2f-opt experiment NAME``."""
-    from . import study
+    """``ds2f-opt experiment NAME`` (``--list``: the available studies)."""
+    from .lab.config import studies
+    from .lab.experiment import run_experiment
 
-    kw: dict[str, Any] = {}
-    if args.cache is not None:
-        kw["cache"] = args.cache
-    if args.recompute:
-        kw["recompute"] = True
-    path = study.run_experiment(
+    if args.list:
+        for name, title in studies().items():
+            out.write(f"{name:14} {title}\n")
+        return EXIT_OK
+    if args.name is None:
+        raise UsageError(f"experiment needs a study NAME or --list; studies: {sorted(studies())}")
+    path = run_experiment(
         args.name,
         quick=args.quick,
         scheduler=args.scheduler,
         workers=args.workers,
         out=args.out,
-        **kw,
+        cache=args.cache,
+        recompute=args.recompute,
+        figures=not args.no_figures,
+        update_docs=args.update_docs,
     )
     out.write(f"results written to {path}\n")
     return EXIT_OK
+
+
+def _live_loads(args: argparse.Namespace) -> list[Any] | None:
+    """The ``--force`` loads of ``live`` (None: none given)."""
+    if not args.force:
+        return None
+    from .sim import Load
+
+    return [Load(piece=p, force=f) for p, f in _forces(args)]
 
 
 def cmd_live(args: argparse.Namespace, out: TextIO) -> int:
     """``ds2f-opt live``."""
     from . import live
 
+    if args.headless and args.frames is None:
+        raise UsageError("--headless needs --frames DIR")
+    loads = _live_loads(args)
+    require("mujoco")
+    common = {
+        "scene": args.scene,
+        "n_pieces": args.pieces,
+        "method": args.method,
+        "frames_given": args.frames_given,
+        "every": args.every,
+    }
     if args.headless:
-        if args.frames is None:
-            raise UsageError("--headless needs --frames DIR")
         paths = live.run_headless(
-            scene=args.scene,
-            n_pieces=args.pieces,
-            method=args.method,
-            frames_given=args.frames_given,
+            **common,
             steps=args.steps,
-            every=args.every,
             frame_every=args.frame_every,
             frames_dir=args.frames,
             size=tuple(args.size),
+            loads=loads,
         )
         out.write(f"{len(paths)} frames written to {args.frames}\n")
         return EXIT_OK
-    live.run_viewer(
-        scene=args.scene,
-        n_pieces=args.pieces,
-        method=args.method,
-        frames_given=args.frames_given,
-        every=args.every,
-    )
+    live.run_viewer(**common, loads=loads or ())
     return EXIT_OK
 
 
 # --------------------------------------------------------------------------------------------
 # main
 # --------------------------------------------------------------------------------------------
+def _warning_line(message: Warning | str, category: type[Warning], *_: Any, **__: Any) -> None:
+    """A warning as one line on stderr (no source line)."""
+    sys.stderr.write(f"{PROG}: warning: {' '.join(str(message).split())}\n")
+
+
 def main(argv: Sequence[str] | None = None, *, stdout: TextIO | None = None) -> int:
     """Run ``ds2f-opt`` with ``argv`` (default ``sys.argv[1:]``); return the exit code.
 
-    Bad usage or input (``ValueError``, ``FileNotFoundError``, other ``OSError``) prints one
-    line ``ds2f-opt: error: ...`` on stderr and returns 2, without a traceback.
+    Bad usage or input (``ValueError``, ``FileNotFoundError``, other ``OSError``) and a missing
+    optional dependency (named with its extra, ``pip install 'ds2f-opt[sim]'``) print one line
+    ``ds2f-opt: error: ...`` on stderr and return 2, without a traceback.
     """
     out = stdout if stdout is not None else sys.stdout
     parser = build_parser()
@@ -872,14 +1041,21 @@ def main(argv: Sequence[str] | None = None, *, stdout: TextIO | None = None) -> 
     except SystemExit as exc:  # --help, --version, usage errors
         return int(exc.code) if isinstance(exc.code, int) else EXIT_BAD_INPUT
     try:
-        return int(args.func(args, out))
+        with warnings.catch_warnings():
+            # The estimate's status is printed (and sets the exit code): no second report.
+            warnings.simplefilter("ignore", EstimationWarning)
+            warnings.simplefilter("always", dio.PointsWarning)
+            warnings.showwarning = _warning_line
+            return int(args.func(args, out))
     except FileNotFoundError as exc:
         msg = str(exc) if exc.filename is None else f"no such file: {exc.filename}"
         sys.stderr.write(f"{PROG}: error: {msg}\n")
-    except (ValueError, OSError) as exc:
+    except (ValueError, TypeError, OSError) as exc:
         sys.stderr.write(f"{PROG}: error: {' '.join(str(exc).split())}\n")
     except ImportError as exc:
-        sys.stderr.write(f"{PROG}: error: a required module is missing ({exc})\n")
+        missing = as_missing_extra(exc)
+        msg = str(missing) if missing is not None else f"a required module is missing ({exc})"
+        sys.stderr.write(f"{PROG}: error: {' '.join(msg.split())}\n")
     except KeyboardInterrupt:
         sys.stderr.write(f"{PROG}: interrupted\n")
         return 130
