@@ -19,6 +19,7 @@ from test_convex_cases import match_contacts, rel_err
 import ds2f_opt as ds
 from ds2f_opt.problem import make_problem
 from ds2f_opt.solvers import convex as cv
+from ds2f_opt.solvers.convex import backends, noise, system
 
 cp = pytest.importorskip("cvxpy")
 
@@ -159,16 +160,16 @@ def test_direct_clarabel_program_equals_cvxpy_program() -> None:
     for twist in ("given", "solve"):
         tq = torques if twist == "given" else None
         prob = make_problem(rod.with_frames(None), mat, torques=tq, clamps=truth.clamp_pieces)
-        sys_ = cv._System.from_problem(prob, "auto")
-        unit = cv._unit_system(sys_)  # as the pipeline solves it
+        sys_ = system.System.from_problem(prob, "auto")
+        unit = sys_.unit()  # as the pipeline solves it
         n = sys_.n
         w = np.linspace(1e-3, 3e-3, n)
         for penalty in ("group", "l1"):
             progs = (
-                cv._ClarabelProgram(sys_.structure, penalty, {}),
-                cv._CvxpyProgram(sys_.structure, penalty, "CLARABEL", {}, "constants"),
+                backends.ClarabelProgram(sys_.structure, penalty, {}),
+                backends.CvxpyProgram(sys_.structure, penalty, "CLARABEL", {}, "constants"),
             )
-            a, b = (cv._solve_unit(p, unit, w, 2 * w, sys_.force_scale) for p in progs)
+            a, b = (backends.solve_unit(p, unit, w, 2 * w, sys_.force_scale) for p in progs)
             assert a.ok and b.ok
             scale = sys_.force_scale
             assert np.abs(a.g - b.g).max() < 1e-4 * scale, (twist, penalty)
@@ -222,11 +223,11 @@ def test_noise_rule() -> None:
     rod, mat, torques, _ = case()
     n = rod.n
     prob = make_problem(rod, mat, torques=torques)
-    scale = cv._System.from_problem(prob).force_scale
+    scale = system.System.from_problem(prob).force_scale
     est = ds.estimate(rod, mat, method="convex", torques=torques)
     # Noise-free couples: the data estimate sits at its floor.
     assert est.diagnostics["sigma_source"] == "data"
-    assert est.diagnostics["sigma"] == pytest.approx(cv._SIGMA_FLOOR * scale)
+    assert est.diagnostics["sigma"] == pytest.approx(noise.SIGMA_FLOOR * scale)
     # torque_noise: σ = σ_c / ℓ̄, λ = α 2σ√n, μ = α 2σ(√3 + √(2 ln n)).
     sc = 1e-4
     est = ds.estimate(rod, mat, method="convex", torques=torques, torque_noise=sc, alpha=1.0)
@@ -240,7 +241,7 @@ def test_noise_rule() -> None:
     for sx in (1e-3, 4e-3):
         est = ds.estimate(rod, mat, method="convex", torques=torques, noise=sx)
         raw = mat.bend_stiffness * np.sqrt(6) * sx / ell**3
-        floor = cv._SMOOTHED_FRACTION * raw * np.sqrt(cv._SMOOTHED_REF / (sx / ell))
+        floor = noise.SMOOTHED_FRACTION * raw * np.sqrt(noise.SMOOTHED_REF / (sx / ell))
         assert est.diagnostics["sigma_source"] == "noise"
         assert est.diagnostics["sigma"] == pytest.approx(floor)
     # lam / mu override.
@@ -269,21 +270,34 @@ def test_unknown_and_missing_solvers_list_the_installed_ones() -> None:
     [
         {"penalty": "l2"},
         {"reweight": -1},
-        {"reweight": 1.5},
         {"lam": -1.0},
         {"alpha": 0.0},
         {"backend": "gpu"},
-        {"refit": "yes"},
         {"twist_method": "fast"},
         {"axial_couples": "none"},
         {"position": "left"},
-        {"solver_options": 3},
-        {"no_such_option": 1},
     ],
 )
 def test_bad_options(options: dict) -> None:
     rod, mat, torques, _ = case()
     with pytest.raises(ValueError):
+        ds.estimate(rod, mat, method="convex", torques=torques, **options)
+
+
+@pytest.mark.parametrize(
+    "options",
+    [
+        {"reweight": 1.5},
+        {"refit": "yes"},
+        {"solver_options": 3},
+        {"solver": 3},
+        {"no_such_option": 1},
+    ],
+)
+def test_options_of_the_wrong_type_or_unknown(options: dict) -> None:
+    """Python's convention for bad keyword arguments: TypeError."""
+    rod, mat, torques, _ = case()
+    with pytest.raises(TypeError):
         ds.estimate(rod, mat, method="convex", torques=torques, **options)
 
 
@@ -327,7 +341,11 @@ def test_estimator_input_validation() -> None:
     _, mat, _, _ = case()
     with pytest.raises(ValueError, match="n must be"):
         cv.ConvexEstimator(2, mat)
-    with pytest.raises(ValueError, match="material"):
+    with pytest.raises(TypeError, match="n must be"):
+        cv.ConvexEstimator(32.0, mat)
+    with pytest.raises(TypeError, match="material"):
         cv.ConvexEstimator(32, "steel")
-    with pytest.raises(ValueError, match="unknown option"):
+    with pytest.raises(TypeError, match="unknown option"):
         cv.ConvexEstimator(32, mat, lambda_=1.0)
+    with pytest.raises(ValueError, match="needs solver='CLARABEL'"):
+        cv.ConvexEstimator(32, mat, solver="ECOS", backend="clarabel")

@@ -1,0 +1,384 @@
+"""Unpenalised refits of the convex method on a fixed support.
+
+The support (a mask of disturbed pieces) splits the rod into undisturbed runs; each has one
+folded force ``G`` for all its pieces, with rows ``[t^i]_× G = b^i`` (:mod:`.system`; a run
+containing piece 0 has ``G = -W`` and one containing piece ``n-1`` has ``G = 0``), so the
+lasso's shrinkage is gone:
+
+- :class:`RunFitter`: independent least squares per run (cached, prefix sums: the clean-up
+  scores many supports), optionally with one twist moment correction per run;
+- :func:`twist_refit`: positions only, all runs jointly with the twist angle ``ψ_j`` of every
+  joint and the couple slacks of the disturbed pieces (Gauss-Newton on the model's couples,
+  :func:`ds2f_opt.solvers.twist.joint_terms`, or one linear step).
+
+Masks as bytes (``mask.tobytes()``: 1 disturbed, 0 undisturbed) let regular expressions find
+their runs (:data:`UNDISTURBED_RUN`, :data:`DISTURBED_RUN`).
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from collections.abc import Iterable
+from dataclasses import dataclass
+
+import numpy as np
+
+from ...mechanics import skew
+from ...rod import FloatArray
+from ..common import runs_from_mask
+from .system import System
+
+__all__ = [
+    "DISTURBED_RUN",
+    "SHORT_RUN",
+    "TWIST_ITERATIONS",
+    "UNDISTURBED_RUN",
+    "RunFitter",
+    "TwistFit",
+    "merge_short_runs",
+    "twist_refit",
+]
+
+#: Runs of a support mask as bytes, and an interior undisturbed run of one piece (what
+#: :func:`merge_short_runs` removes).
+UNDISTURBED_RUN = re.compile(b"\x00+")
+DISTURBED_RUN = re.compile(b"\x01+")
+SHORT_RUN = b"\x01\x00\x01"
+#: Gauss-Newton iterations of the exact twist refit.
+TWIST_ITERATIONS = 8
+
+
+def merge_short_runs(mask: np.ndarray, min_run: int = 2) -> np.ndarray:
+    """Interior undisturbed runs shorter than ``min_run`` join the disturbed pieces around them
+    (one piece does not determine its force: ``[e]_×`` has rank 2)."""
+    out = np.array(mask, dtype=bool)
+    n = out.size
+    for run in UNDISTURBED_RUN.finditer(out.tobytes()):
+        k, l = run.start(), run.end() - 1
+        if k > 0 and l < n - 1 and l - k + 1 < min_run:
+            out[k : l + 1] = True
+    return out
+
+
+class RunFitter:
+    """Unpenalised least-squares force of undisturbed runs, cached.
+
+    A run ``k .. l`` has one ``G`` for all its pieces (rows ``[t^i]_× G = b^i``); a run
+    containing piece 0 has ``G = -W`` and one containing piece ``n-1`` has ``G = 0``.  With
+    ``twist_dir`` (n, 3), an interior run also has one correction of its twist moment along
+    those row directions (the clean-up's runs of a positions-only problem: the twist of the
+    refit it starts from was fitted on another support).
+
+    Parameters
+    ----------
+    sys : System
+    b : ndarray, shape (n, 3)
+        The rows' right-hand sides (N).
+    twist_dir : ndarray, shape (n, 3), optional
+    """
+
+    def __init__(self, sys: System, b: FloatArray, twist_dir: FloatArray | None = None) -> None:
+        self.sys = sys
+        self.b = b
+        self.blocks = skew(sys.t)
+        if twist_dir is not None:
+            self.blocks = np.concatenate([self.blocks, twist_dir[:, :, None]], axis=2)
+        self.p = self.blocks.shape[2]
+        self._cache: dict[tuple[int, int], tuple[FloatArray, float, int]] = {}
+        # From prefetch, not yet fitted: (AᵀA, Aᵀb, bᵀb, x) of interior runs.
+        self._solved: dict[tuple[int, int], tuple[FloatArray, FloatArray, float, FloatArray]] = {}
+        # Prefix sums of the normal equations: a run's fit in O(1) (the clean-up tries many).
+        z = np.zeros((1,))
+        self._ata = np.concatenate(
+            [
+                np.zeros((1, self.p, self.p)),
+                np.cumsum(np.einsum("nkp,nkq->npq", self.blocks, self.blocks), axis=0),
+            ]
+        )
+        self._atb = np.concatenate(
+            [np.zeros((1, self.p)), np.cumsum(np.einsum("nkp,nk->np", self.blocks, b), axis=0)]
+        )
+        self._bb = np.concatenate([z, np.cumsum(np.einsum("nk,nk->n", b, b))])
+
+    def fit(self, k: int, l: int) -> tuple[FloatArray, float, int]:
+        """``(G, rss, free parameters)`` of run ``k .. l`` (N, N², count), from the normal
+        equations (the residual to ~1e-16 of ``Σ|b|²``, far below the noise floor)."""
+        key = (k, l)
+        hit = self._cache.get(key)
+        if hit is not None:
+            return hit
+        n = self.sys.n
+        if k == 0 and l == n - 1:
+            out = (np.zeros(3), math.inf, 0)
+        else:
+            pre = self._solved.pop(key, None)
+            if pre is not None:  # interior run, from prefetch (the same values)
+                ata, atb, bb, x = pre
+                npar = self.p
+            else:
+                ata = self._ata[l + 1] - self._ata[k]
+                atb = self._atb[l + 1] - self._atb[k]
+                bb = float(self._bb[l + 1] - self._bb[k])
+                npar = 0
+                x = np.zeros(self.p)
+                if k == 0:
+                    x[:3] = -self.sys.W
+                elif l < n - 1:
+                    npar = self.p
+                    try:
+                        x = np.linalg.solve(ata, atb)
+                    except np.linalg.LinAlgError:
+                        x = self.exact(k, l)
+            rss = bb - 2.0 * float(x @ atb) + float(x @ ata @ x)
+            out = (x[:3], max(rss, 0.0), npar)
+        self._cache[key] = out
+        return out
+
+    def prefetch(self, pairs: Iterable[tuple[int, int]]) -> None:
+        """Solve the normal equations of the uncached interior runs among ``pairs`` in one
+        batched call (what :meth:`fit` then uses; a singular batch is left to :meth:`fit`)."""
+        n = self.sys.n
+        todo = sorted(
+            {(k, l) for k, l in pairs if 0 < k and l < n - 1}
+            - self._cache.keys()
+            - self._solved.keys()
+        )
+        if not todo:
+            return
+        kl = np.array(todo)
+        ata = self._ata[kl[:, 1] + 1] - self._ata[kl[:, 0]]
+        atb = self._atb[kl[:, 1] + 1] - self._atb[kl[:, 0]]
+        bb = (self._bb[kl[:, 1] + 1] - self._bb[kl[:, 0]]).tolist()
+        try:
+            x = np.linalg.solve(ata, atb[..., None])[..., 0]
+        except np.linalg.LinAlgError:
+            return
+        self._solved.update(zip(todo, zip(ata, atb, bb, x, strict=True), strict=True))
+
+    def exact(self, k: int, l: int) -> FloatArray:
+        """``[G, ...]`` of run ``k .. l`` by an orthogonal least-squares solve (the final
+        forces: no squared condition number)."""
+        n = self.sys.n
+        x = np.zeros(self.p)
+        if k == 0:
+            x[:3] = -self.sys.W
+        elif l < n - 1:
+            a = self.blocks[k : l + 1].reshape(-1, self.p)
+            x = np.linalg.lstsq(a, self.b[k : l + 1].ravel(), rcond=None)[0]
+        return x
+
+
+@dataclass(frozen=True)
+class TwistFit:
+    """Joint refit with the twist: run forces (N), angles (rad, (n-1,)), couples (N·m, (n, 3)),
+    the rows' right-hand sides (N, (n, 3)), Gauss-Newton iterations and convergence."""
+
+    forces: list[FloatArray]
+    angles: FloatArray
+    couples: FloatArray
+    b: FloatArray
+    iterations: int
+    converged: bool
+
+
+@dataclass(frozen=True)
+class _TwistColumns:
+    """The columns of the joint refit on one support: ``G`` of each interior run (``None``
+    for the runs with a boundary value), then ``s_j = k_j δψ_j / ℓ̄`` (N) from ``off_s``, then
+    the slacks; the triplets of the support-fixed entries and, for the twist columns, their
+    rows and columns (values per iteration)."""
+
+    runs: list[tuple[int, int]]
+    g_cols: list[int | None]
+    fixed_rows: FloatArray
+    off_s: int
+    ncol: int
+    rows_all: np.ndarray
+    cols_all: np.ndarray
+    static: FloatArray
+
+
+def _slack_bases(sys: System, mask: np.ndarray) -> list[tuple[int, FloatArray]]:
+    """``(piece, basis (3, m))`` of the couple slack of every disturbed piece: all three
+    components on ``axial`` pieces, else the two normal to the tangent."""
+    t = sys.t
+    slack = []
+    for i in np.flatnonzero(mask):
+        if sys.axial[i]:
+            basis = np.eye(3)
+        else:
+            ref = np.eye(3)[int(np.argmin(np.abs(t[i])))]
+            n1 = np.cross(t[i], ref)
+            n1 /= np.linalg.norm(n1)
+            basis = np.stack([n1, np.cross(t[i], n1)], axis=1)
+        slack.append((int(i), basis))
+    return slack
+
+
+def _twist_columns(sys: System, mask: np.ndarray) -> _TwistColumns:
+    """The column layout and support-fixed entries of :func:`twist_refit`."""
+    n = sys.n
+    runs = runs_from_mask(~mask)
+    col = 0
+    g_cols: list[int | None] = []
+    fixed_rows = np.zeros((n, 3))
+    sk = skew(sys.t)
+    run_of = np.full(n, -1)
+    for r, (k, l) in enumerate(runs):
+        run_of[k : l + 1] = r
+        if k == 0 and l < n - 1:
+            fixed_rows[k : l + 1] = sk[k : l + 1] @ -sys.W
+            g_cols.append(None)
+        elif l == n - 1:
+            g_cols.append(None)
+        else:
+            g_cols.append(col)
+            col += 3
+    off_s = col
+    col += n - 1
+    slack = _slack_bases(sys, mask)
+    off_u = col
+    col += sum(bs.shape[1] for _, bs in slack)
+    # Static entries: G blocks of the interior runs' pieces and the slack bases.
+    rr, cc, vv = [], [], []
+    pieces = np.flatnonzero(run_of >= 0)
+    gcol = np.array([-1 if g_cols[r] is None else g_cols[r] for r in run_of[pieces]])
+    pieces, gcol = pieces[gcol >= 0], gcol[gcol >= 0]
+    ia, ib = np.meshgrid(np.arange(3), np.arange(3), indexing="ij")
+    rr.append((3 * pieces[:, None, None] + ia[None]).ravel())
+    cc.append((gcol[:, None, None] + ib[None]).ravel())
+    vv.append(sk[pieces].ravel())
+    c0 = off_u
+    for i, basis in slack:
+        m = basis.shape[1]
+        ia, ib = np.meshgrid(np.arange(3), np.arange(m), indexing="ij")
+        rr.append((3 * i + ia).ravel())
+        cc.append((c0 + ib).ravel())
+        vv.append(basis.ravel())
+        c0 += m
+    # Twist columns: joint j on the rows of pieces j-1 and j.
+    jj = np.arange(1, n)
+    a3 = np.arange(3)
+    tw_rows = np.concatenate([(3 * (jj - 1))[:, None] + a3, (3 * jj)[:, None] + a3]).ravel()
+    tw_cols = np.concatenate([np.repeat(off_s + jj - 1, 3), np.repeat(off_s + jj - 1, 3)])
+    return _TwistColumns(
+        runs=runs,
+        g_cols=g_cols,
+        fixed_rows=fixed_rows,
+        off_s=off_s,
+        ncol=col,
+        rows_all=np.concatenate([*rr, tw_rows]),
+        cols_all=np.concatenate([*cc, tw_cols]),
+        static=np.concatenate(vv),
+    )
+
+
+def _model_couples(sys: System, psi: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """The model's couples (N·m, (n, 3)) at the twist angles ``psi`` and their derivatives
+    ``dP``, ``dQ`` (N·m/rad, (n-1, 3)) (:func:`ds2f_opt.solvers.twist.joint_terms`)."""
+    from ..twist import joint_terms
+
+    jm = sys.jm
+    p_, q_, dp, dq = joint_terms(jm, np.arange(1, sys.n), psi)
+    c = jm.base.copy()
+    c[:-1] += p_
+    c[1:] += q_
+    return c, dp, dq
+
+
+def _twist_step(
+    sys: System, lay: _TwistColumns, b: FloatArray, dp: FloatArray, dq: FloatArray
+) -> FloatArray:
+    """The least-squares solution (N; twist columns ``s_j``) of the linearised rows ``b``."""
+    import scipy.sparse as sp
+    import scipy.sparse.linalg as spla
+
+    n, ell = sys.n, sys.ell
+    scale_prev = sys.ellbar / sys.jm.stiffness  # δψ_j = s_j ℓ̄ / k_j
+    tw_vals = np.concatenate(
+        [
+            dp * (scale_prev / ell[:-1])[:, None],
+            dq * (scale_prev / ell[1:])[:, None],
+        ]
+    ).ravel()
+    am = sp.csr_matrix(
+        (np.concatenate([lay.static, tw_vals]), (lay.rows_all, lay.cols_all)),
+        shape=(3 * n, lay.ncol),
+    )
+    y = (b - lay.fixed_rows).ravel()
+    # Normal equations on unit columns with a 1e-14 ridge (joints inside disturbed sections
+    # that take axial couples are undetermined: they get no step).
+    norms = np.sqrt(np.asarray(am.multiply(am).sum(axis=0)).ravel())
+    norms[norms == 0] = 1.0
+    an = am @ sp.diags(1.0 / norms)
+    h = (an.T @ an).tocsc()
+    h = h + sp.identity(lay.ncol, format="csc") * 1e-14
+    rhs = an.T @ y
+    # Sparse LU (SuperLU, one thread): a dense LAPACK solve of this size was measured 100×
+    # slower on the shared 2-core machine (BLAS threads contending).
+    return np.asarray(spla.spsolve(h, rhs) / norms)
+
+
+def _run_forces(sys: System, lay: _TwistColumns, x: FloatArray) -> list[FloatArray]:
+    """The force of every run from the refit's solution ``x`` (boundary values: ``-W``, 0)."""
+    forces = []
+    for r, (k, _) in enumerate(lay.runs):
+        gc = lay.g_cols[r]
+        if gc is not None:
+            forces.append(x[gc : gc + 3].copy())
+        elif k == 0:
+            forces.append(-sys.W.copy())
+        else:
+            forces.append(np.zeros(3))
+    return forces
+
+
+def twist_refit(sys: System, mask: np.ndarray, psi0: FloatArray, exact: bool) -> TwistFit:
+    """Least squares on a support with the twist angle of every joint (positions only).
+
+    Unknowns: ``G`` of every interior run, the twist angle ``ψ_j`` of every joint, and the
+    couple slack of every disturbed piece (tangential component only on ``axial`` pieces).
+    Rows: all pieces.  ``exact``: Gauss-Newton on ``ψ`` with the model's couples
+    (:func:`ds2f_opt.solvers.twist.joint_terms`, at most :data:`TWIST_ITERATIONS` steps,
+    converged when no angle moves by 1e-12 rad), else one linear step from ``psi0``.
+
+    Parameters
+    ----------
+    sys : System
+        A positions-only system (its joint model ``sys.jm``).
+    mask : ndarray of bool, shape (n,)
+        The disturbed pieces.
+    psi0 : ndarray, shape (n-1,)
+        Starting twist angles (rad).
+    exact : bool
+
+    Returns
+    -------
+    TwistFit
+    """
+    lay = _twist_columns(sys, mask)
+    gravity_term, ell = sys.jm.gravity_term, sys.ell
+    scale_prev = sys.ellbar / sys.jm.stiffness
+    psi = np.array(psi0, dtype=np.float64)
+    converged = not exact
+    iterations = 0
+    for iterations in range(1, (TWIST_ITERATIONS if exact else 1) + 1):  # noqa: B007
+        c, dp, dq = _model_couples(sys, psi)
+        b = -(c + gravity_term) / ell[:, None]
+        x = _twist_step(sys, lay, b, dp, dq)
+        dpsi = x[lay.off_s : lay.off_s + sys.n - 1] * scale_prev
+        psi = psi + dpsi
+        if exact and float(np.abs(dpsi).max(initial=0.0)) < 1e-12:
+            converged = True
+            break
+    forces = _run_forces(sys, lay, x)
+    if exact:
+        couples = _model_couples(sys, psi)[0]
+    else:
+        # Linearised couples about psi0.
+        couples = c.copy()
+        couples[:-1] += dp * dpsi[:, None]
+        couples[1:] += dq * dpsi[:, None]
+    b = -(couples + gravity_term) / ell[:, None]
+    return TwistFit(forces, psi, couples, b, iterations, converged)

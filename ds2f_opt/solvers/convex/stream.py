@@ -1,0 +1,123 @@
+"""The convex method for a stream of shapes of one rod: one program, many solves."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Iterable
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from ...mechanics import ElasticModel
+from ...problem import make_problem
+from ...results import Estimate
+from ...rod import Material, Rod
+from .method import METHOD
+from .pipeline import ProgramCache, run
+
+__all__ = ["ConvexEstimator"]
+
+
+class ConvexEstimator:
+    """The convex method for a stream of shapes of one rod (one program, many solves).
+
+    The program is built once per rod structure (``n``, the pieces without axial couples)
+    and re-solved per frame: with the direct Clarabel backend (the default here) only the
+    numeric data are refilled; with the CVXPY backend the data are ``cp.Parameter`` s (DPP)
+    for ``n <= dpp_max_n`` and constants otherwise, with only the penalty weights as
+    parameters (the first DPP compile grows as n² with SOC terms, DESIGN.md §7).  Clarabel is
+    an interior-point solver (no warm start); CVXPY passes ``warm_start=True`` to the others.
+
+    Parameters
+    ----------
+    n : int
+        Pieces per rod (a rod of another size builds another program).
+    material : Material
+    gravity, model, twist, noise, clamps
+        As for :func:`ds2f_opt.estimate`.
+    dpp_max_n : int
+        Largest ``n`` whose CVXPY program is fully parametrised.
+    **options
+        The convex method's options (``ds2f_opt.methods()["convex"]``); ``backend``
+        defaults to ``"auto"`` here.
+
+    Raises
+    ------
+    TypeError
+        ``n`` not an integer, ``material`` not a Material, an unknown option or one of the
+        wrong type.
+    ValueError
+        ``n < 3`` or an inadmissible option value.
+
+    Examples
+    --------
+    >>> est = ConvexEstimator(32, material, clamps=(0, 31))
+    >>> for nodes in frames:
+    ...     result = est.estimate(ds.Rod(nodes))
+    """
+
+    def __init__(
+        self,
+        n: int,
+        material: Material,
+        *,
+        gravity: ArrayLike = (0.0, 0.0, -9.81),
+        model: ElasticModel = "cable",
+        twist: str | None = None,
+        noise: float | None = None,
+        clamps: Iterable[int] | None = None,
+        dpp_max_n: int = 100,
+        **options: Any,
+    ) -> None:
+        if isinstance(n, bool) or not isinstance(n, int | np.integer):
+            raise TypeError(f"n must be an integer (pieces), got {type(n).__name__} {n!r}")
+        if n < 3:
+            raise ValueError(f"n must be an integer >= 3 (pieces), got {n!r}")
+        if not isinstance(material, Material):
+            raise TypeError(f"material must be a ds2f_opt.Material, got {type(material).__name__}")
+        self.n = int(n)
+        self.material = material
+        self._given = {"backend": "auto", **options}
+        #: The validated options (what every frame's problem carries).
+        self.options = METHOD.parse_options(self._given)
+        self._common: dict[str, Any] = {
+            "gravity": gravity,
+            "model": model,
+            "twist": twist,
+            "noise": noise,
+            "clamps": clamps,
+        }
+        self.dpp_max_n = int(dpp_max_n)
+        self._programs = ProgramCache(self.options, self.dpp_max_n)
+
+    @property
+    def programs(self) -> int:
+        """Number of programs built so far (one per rod structure)."""
+        return len(self._programs)
+
+    def estimate(self, rod: Rod, torques: ArrayLike | None = None) -> Estimate:
+        """Estimate the contacts of one frame.
+
+        Parameters
+        ----------
+        rod : Rod
+            The frame's shape (nodes (n+1, 3), frames if known).
+        torques : array_like, shape (n, 3), optional
+            Elastic couples overriding the model (N·m).
+
+        Returns
+        -------
+        Estimate
+            ``diagnostics["time_s"]`` is the wall time of the whole call.
+        """
+        t0 = time.perf_counter()
+        problem = make_problem(
+            rod,
+            self.material,
+            torques=torques,
+            method=METHOD,
+            options=self._given,
+            **self._common,
+        )
+        return run(problem, self._programs, started=t0)

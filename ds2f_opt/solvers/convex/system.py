@@ -1,0 +1,261 @@
+"""The data of the convex program for one rod: its balance rows and their structure.
+
+The balance of piece ``i`` (DESIGN.md §4, the paper's torque balance) with the force at the
+piece's centre and row-normalised by ``ℓ_i``::
+
+    r_i = [ e^i × (G^{i-1} + G^i)/2 + s_i - g^i ] / ℓ_i = M_i z - beta_i          (N)
+
+over the unknowns ``z = [G^0 .. G^{n-2}, U]`` (N; ``U_i = s_i / ℓ_i`` the couple slacks),
+with ``G^{-1} = -W`` before the first node and ``G^{n-1} = 0`` beyond the last
+(:func:`~ds2f_opt.mechanics.boundary_forces`) and ``g^i`` the folded right-hand side
+(:func:`~ds2f_opt.mechanics.folded_rhs`).  ``M`` has a fixed sparsity pattern for given ``n``
+(:func:`m_pattern`); a rod only refills its values.  Positions only, the couples are the
+elastic model's at given joint twist angles ``ψ`` (:mod:`ds2f_opt.solvers.twist`), and the
+rows also carry the direction in which one twist moment correction of a run moves them.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from ...mechanics import skew
+from ...problem import Problem
+from ...rod import FloatArray
+
+__all__ = ["Structure", "System", "axial_pieces", "cross3", "m_pattern", "probe_system"]
+
+#: What fixes the program's sparsity pattern: ``n`` and the pieces whose couple slack has no
+#: component along the tangent.
+Structure = tuple[int, tuple[int, ...]]
+
+
+def axial_pieces(problem: Problem, mode: str) -> np.ndarray:
+    """Pieces whose couple slack may have a component along the tangent, (n,) bool.
+
+    ``mode``: ``"any"`` (every piece), ``"clamps"`` (the pieces of ``problem.clamps``) or
+    ``"auto"`` (``"clamps"`` for positions-only input with known clamps, else ``"any"``).
+    """
+    n = problem.n
+    if mode == "auto":
+        mode = "clamps" if problem.twist == "solve" and problem.clamps else "any"
+    if mode == "any":
+        return np.ones(n, dtype=bool)
+    out = np.zeros(n, dtype=bool)
+    out[list(problem.clamps)] = True
+    return out
+
+
+@dataclass(frozen=True, eq=False)
+class System:
+    """The rows of the program for one rod.
+
+    Attributes
+    ----------
+    n : int
+        Pieces.
+    t : ndarray, shape (n, 3)
+        Unit tangents.
+    ell : ndarray, shape (n,)
+        Piece lengths (m); ``ellbar`` their mean.
+    b : ndarray, shape (n, 3)
+        ``g^i / ℓ_i`` (N).
+    W : ndarray, shape (3,)
+        Total weight (N).
+    beta : ndarray, shape (n, 3)
+        The constant part of the rows: ``b`` minus the ``G^{-1} = -W`` term of row 0 (N).
+    twist_dir : ndarray, shape (n, 3)
+        Positions only: the change of row ``i`` per unit change ``T`` (N) of the scaled twist
+        moment ``τ / ℓ̄`` of the run containing piece ``i`` (the linearisation of the couples
+        about ``psi0``); zero with frames or torques given.
+    axial : ndarray of bool, shape (n,)
+        Pieces whose slack may have a tangential component (:func:`axial_pieces`).
+    force_scale : float
+        ``max(max_i |b_i|, |W|)`` (N): the program is solved in these units.
+    jm : JointModel or None
+        Positions only: the joint model of the twist solve.
+    psi0 : ndarray, shape (n-1,)
+        Twist angles (rad) the couples are taken at (zeros when not positions only).
+    couples0 : ndarray, shape (n, 3)
+        The couples of the rows (N·m); ``rhs`` their folded right-hand sides ``g^i`` (N·m).
+    positions_only : bool
+    """
+
+    n: int
+    t: FloatArray
+    ell: FloatArray
+    ellbar: float
+    b: FloatArray
+    W: FloatArray
+    beta: FloatArray
+    twist_dir: FloatArray
+    axial: np.ndarray
+    force_scale: float
+    jm: Any = None
+    psi0: Any = None
+    couples0: Any = None
+    positions_only: bool = False
+    rhs: Any = None
+
+    @classmethod
+    def from_problem(
+        cls, problem: Problem, axial_mode: str = "auto", psi0: FloatArray | None = None
+    ) -> System:
+        """The system of ``problem``; positions only, with the couples at the joint twist
+        angles ``psi0`` (rad, (n-1,); default zero)."""
+        from ..twist import joint_model, joint_terms
+
+        rod = problem.rod
+        n = rod.n
+        t = rod.tangents
+        ell = rod.lengths
+        ellbar = float(ell.mean())
+        couples0 = problem.couples
+        positions_only = problem.twist == "solve"
+        a_next = np.zeros_like(t)
+        a_prev = np.zeros_like(t)
+        jm = None
+        psi = np.zeros(max(n - 1, 0))
+        if positions_only:
+            jm = joint_model(problem)
+            if psi0 is not None:
+                psi = np.asarray(psi0, dtype=np.float64)
+            p_, q_, dp, dq = joint_terms(jm, np.arange(1, n), psi)
+            couples0 = jm.base.copy()
+            couples0[:-1] += p_
+            couples0[1:] += q_
+            k = jm.stiffness[:, None]
+            # Row i moves by a_next_i T_{i+1} - a_prev_i T_i with the joint moments T_j.
+            a_next[:-1] = ellbar * dp / k / ell[:-1, None]
+            a_prev[1:] = -ellbar * dq / k / ell[1:, None]
+        rhs = problem.rhs_for(couples0)
+        b = rhs / ell[:, None]
+        big_w = problem.weights.sum(axis=0)
+        beta = b.copy()
+        beta[0] -= 0.5 * cross3(t[0], -big_w)
+        scale = max(float(np.linalg.norm(b, axis=1).max()), float(np.linalg.norm(big_w)))
+        if scale <= 0:
+            scale = float(problem.material.bend_stiffness / ellbar**2 * 1e-12)
+        return cls(
+            n=n,
+            t=t,
+            ell=ell,
+            ellbar=ellbar,
+            b=b,
+            W=big_w,
+            beta=beta,
+            twist_dir=a_next - a_prev,
+            axial=axial_pieces(problem, axial_mode),
+            force_scale=scale,
+            jm=jm,
+            psi0=psi,
+            couples0=couples0,
+            positions_only=positions_only,
+            rhs=rhs,
+        )
+
+    @property
+    def nz(self) -> int:
+        """Number of unknowns ``[G (3(n-1)), U (3n)]``."""
+        return 3 * (self.n - 1) + 3 * self.n
+
+    @property
+    def structure(self) -> Structure:
+        """What fixes the sparsity pattern: ``n`` and the non-axial pieces."""
+        return self.n, tuple(int(i) for i in np.flatnonzero(~self.axial))
+
+    def unit(self) -> System:
+        """The system divided by its force scale.
+
+        The program is homogeneous of degree one in ``b, W, λ, μ``; in these units the
+        solver's tolerances do not depend on the problem's units (loads of 1e-9 N and of
+        1e9 N are solved alike).
+        """
+        s = self.force_scale
+        return dataclasses.replace(
+            self, b=self.b / s, W=self.W / s, beta=self.beta / s, force_scale=1.0
+        )
+
+    def unpack(self, z: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """``G`` (n, 3) including ``G^{n-1} = 0``, and ``U`` (n, 3), from ``z`` (N)."""
+        n = self.n
+        g = np.zeros((n, 3))
+        g[:-1] = z[: 3 * (n - 1)].reshape(n - 1, 3)
+        u = z[3 * (n - 1) : 3 * (n - 1) + 3 * n].reshape(n, 3)
+        return g, u
+
+    def jumps(self, g: FloatArray) -> FloatArray:
+        """``d_i = G^{i-1} - G^i`` for every piece, shape (n, 3), N."""
+        before = np.vstack([-self.W[None], g[:-1]])
+        return before - g
+
+    @functools.cached_property
+    def m_values(self) -> FloatArray:
+        """The values of :meth:`m_triplets` (computed once per system)."""
+        return self.m_triplets()[2]
+
+    def m_triplets(self) -> tuple[np.ndarray, np.ndarray, FloatArray]:
+        """Row, column and value arrays of ``M`` (3n × nz)."""
+        rows, cols, src = m_pattern(self.n)
+        # The values gathered from one flat source array: [t^i]_× / 2 and 1 (the U identity).
+        flat = np.concatenate([skew(self.t).ravel() * 0.5, np.ones(1)])
+        return rows, cols, flat[src]
+
+
+@functools.lru_cache(maxsize=32)
+def m_pattern(n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Rows, columns and value sources of :meth:`System.m_triplets`.
+
+    The value of entry ``k`` is ``flat[src[k]]`` with ``flat = [skew(t)/2 (9n), 1]``; the
+    arrays are read-only (cached per ``n``).
+    """
+    rows, cols, src = [], [], []
+    ii, aa, bb = np.meshgrid(np.arange(n), np.arange(3), np.arange(3), indexing="ij")
+    # G^{i-1} (i >= 1) and G^i (i <= n-2), each with [t^i]_× / 2 (no diagonal: zero).
+    for shift, sel in ((-1, (ii >= 1) & (aa != bb)), (0, (ii <= n - 2) & (aa != bb))):
+        i, a, b = ii[sel], aa[sel], bb[sel]
+        rows.append(3 * i + a)
+        cols.append(3 * (i + shift) + b)
+        src.append(9 * i + 3 * a + b)
+    off_u = 3 * (n - 1)
+    i3 = np.arange(3 * n)
+    rows.append(i3)
+    cols.append(off_u + i3)
+    src.append(np.full(3 * n, 9 * n))
+    out = tuple(np.concatenate(x).astype(np.int64) for x in (rows, cols, src))
+    for arr in out:
+        arr.setflags(write=False)
+    return out  # type: ignore[return-value]
+
+
+def cross3(a: FloatArray, b: FloatArray) -> FloatArray:
+    """``np.cross`` of two 3-vectors (the same products; numpy's general one costs ~15 µs)."""
+    return np.array(
+        [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
+    )
+
+
+def probe_system(structure: Structure) -> System:
+    """A system with generic (non-zero) data, for building sparsity patterns."""
+    n, non_axial = structure
+    rng = np.random.default_rng(0)
+    t = rng.normal(size=(n, 3))
+    t /= np.linalg.norm(t, axis=1, keepdims=True)
+    axial = np.ones(n, dtype=bool)
+    axial[list(non_axial)] = False
+    return System(
+        n=n,
+        t=t,
+        ell=np.ones(n),
+        ellbar=1.0,
+        b=np.zeros((n, 3)),
+        W=np.zeros(3),
+        beta=np.zeros((n, 3)),
+        twist_dir=np.zeros((n, 3)),
+        axial=axial,
+        force_scale=1.0,
+    )
