@@ -4,8 +4,8 @@
   the test modules share them.
 - :func:`match_contacts`: the one-to-one check "every contact found, no spurious section".
 - :func:`noisy_frame`: the positions-only measurement model of the noise tests — Gaussian node
-  noise except on the clamp pieces (their poses are known), then the bending smoother of
-  :mod:`ds2f_opt.io` with the clamp nodes kept.
+  noise except on the clamp pieces (their poses are known); the raw nodes, which the methods
+  smooth themselves when given ``noise=σ``.
 """
 
 from __future__ import annotations
@@ -61,12 +61,10 @@ def rel_err(a: np.ndarray, b: np.ndarray) -> float:
 
 
 def noisy_frame(gt, sigma: float, rng: np.random.Generator) -> np.ndarray:
-    """Settled nodes + N(0, σ²) per coordinate (clamp-piece nodes exact), then smoothed."""
-    from ds2f_opt import io
-
+    """Settled nodes + N(0, σ²) per coordinate, the clamp-piece nodes exact (their poses are
+    known): the raw measured nodes (the methods smooth them themselves, given ``noise=σ``)."""
     x = np.array(gt.nodes, dtype=np.float64)
     keep = np.zeros(x.shape[0], dtype=bool)
     for c in gt.clamp_pieces:
         keep[c] = keep[c + 1] = True
-    y = x + np.where(keep[:, None], 0.0, rng.normal(scale=sigma, size=x.shape))
-    return io.smooth(y, noise=sigma, clamps=tuple(int(c) for c in gt.clamp_pieces))
+    return x + np.where(keep[:, None], 0.0, rng.normal(scale=sigma, size=x.shape))

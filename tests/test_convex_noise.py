@@ -1,18 +1,24 @@
 """method="convex" on noisy positions-only MuJoCo shapes (issue 4, noise acceptance).
 
 Measurement model (tests/test_convex_cases.noisy_frame): node noise σ per coordinate except
-on the clamp pieces, whose poses are known; the bending smoother of ds2f_opt.io with the clamp
-nodes kept; then both methods on the same smoothed nodes, positions only, ``clamps=`` given,
-``noise=σ``.  The scenes here use their own seeds (not those the defaults were tuned on).
+on the clamp pieces, whose poses are known; the methods get these raw nodes with ``clamps=``
+and ``noise=σ``, positions only, and handle them themselves (``smooth="auto"``: the bending
+smoother of ds2f_opt.io with the clamp nodes kept and the given σ; convex then keeps σ for its
+noise rule, svd drops it from its threshold).  The convex estimates are the same, bit for bit,
+as those of the explicit pipeline these tests used before (``io.smooth`` with the clamps and
+σ, then ``noise=σ``).  The scenes here use their own seeds (not those the defaults were tuned
+on).
 
 - slow: at σ = 0.25 mm on one-contact 32-piece clamped scenes (0.5–1 N, directions at least
   10° from the tangent) the contact is found in >= 90% of the frames with a median relative
   force error <= 30% (16 scenes × 4 draws; measured 95% and 20%, the first 8 scenes alone
   100% and 22%; experiments/convex_noise.py: 94% / 20% and 99% / 18% on 24 scenes × 5 draws
   of two other seed sets).  Sixteen scenes, because one scene whose force lies along the
-  wire between it and a clamp (``tangent_stretch`` there) is missed in every draw and would
-  be 12.5% of an 8-scene recall;
-- slow: at every σ in 0.1–2 mm convex F1 >= svd F1 on the same smoothed frames;
+  wire between it and a clamp (``tangent_stretch`` in experiments/convex_noise.py) is missed
+  in every draw and would be 12.5% of an 8-scene recall;
+- slow: at every σ in 0.1–2 mm convex F1 >= svd F1 on the same raw frames (measured: convex
+  1.00, 0.98, 0.98, 0.77, 0.63 and svd, smoothing itself, 0.50, 0.45, 0.38, 0.44, 0.31 at
+  σ = 0.1, 0.25, 0.5, 1, 2 mm; svd given the smoothed frames and ``noise=σ`` found nothing);
 - slow: three frames at σ = 0.25 mm on one scene (a quick look while editing; the default run
   covers MuJoCo noise-free in test_convex_mujoco.py).
 """
