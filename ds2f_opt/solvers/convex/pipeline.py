@@ -28,7 +28,7 @@ import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -43,6 +43,9 @@ from .cleanup import cleanup
 from .noise import MAX_DATA_SIGMA, noise_level, penalties, window_sigma
 from .refit import RunFitter, merge_short_runs, twist_refit
 from .system import Structure, System
+
+if TYPE_CHECKING:
+    from ..twist import JointModel
 
 __all__ = [
     "CLEAN_DATA",
@@ -99,7 +102,7 @@ class ProgramCache:
         return len(self._programs)
 
 
-def initial_twist(problem: Problem, jm: Any) -> FloatArray:
+def initial_twist(problem: Problem, jm: JointModel) -> FloatArray:
     """Twist angles (rad, (n-1,)) for the first positions-only stage.
 
     The svd method's exact twist solve (window fits, then all undisturbed runs jointly,
@@ -117,7 +120,7 @@ def initial_twist(problem: Problem, jm: Any) -> FloatArray:
     return _window_twist(problem, jm)
 
 
-def _window_twist(problem: Problem, jm: Any) -> FloatArray:
+def _window_twist(problem: Problem, jm: JointModel) -> FloatArray:
     """Twist angles (rad, (n-1,)) from the exact three-piece window fits
     (:func:`ds2f_opt.solvers.twist.exact_window_fit`).
 
@@ -270,6 +273,7 @@ def _first_twist(problem: Problem, axial_couples: str) -> FloatArray | None:
     else ``None`` (zero twist: window fits of noisy shapes give wild angles)."""
     zero = System.from_problem(problem, axial_couples)
     if window_sigma(zero) < CLEAN_DATA * zero.force_scale:
+        assert zero.jm is not None
         return initial_twist(problem, zero.jm)
     return None
 

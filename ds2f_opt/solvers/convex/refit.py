@@ -280,6 +280,7 @@ def _model_couples(sys: System, psi: FloatArray) -> tuple[FloatArray, FloatArray
     from ..twist import joint_terms
 
     jm = sys.jm
+    assert jm is not None
     p_, q_, dp, dq = joint_terms(jm, np.arange(1, sys.n), psi)
     c = jm.base.copy()
     c[:-1] += p_
@@ -288,14 +289,19 @@ def _model_couples(sys: System, psi: FloatArray) -> tuple[FloatArray, FloatArray
 
 
 def _twist_step(
-    sys: System, lay: _TwistColumns, b: FloatArray, dp: FloatArray, dq: FloatArray
+    sys: System,
+    lay: _TwistColumns,
+    b: FloatArray,
+    dp: FloatArray,
+    dq: FloatArray,
+    scale_prev: FloatArray,
 ) -> FloatArray:
-    """The least-squares solution (N; twist columns ``s_j``) of the linearised rows ``b``."""
+    """The least-squares solution (N; twist columns ``s_j``) of the linearised rows ``b``
+    (``dp``, ``dq`` the couples' ψ-derivatives, ``δψ_j = scale_prev_j s_j``)."""
     import scipy.sparse as sp
     import scipy.sparse.linalg as spla
 
     n, ell = sys.n, sys.ell
-    scale_prev = sys.ellbar / sys.jm.stiffness  # δψ_j = s_j ℓ̄ / k_j
     tw_vals = np.concatenate(
         [
             dp * (scale_prev / ell[:-1])[:, None],
@@ -357,16 +363,18 @@ def twist_refit(sys: System, mask: np.ndarray, psi0: FloatArray, exact: bool) ->
     -------
     TwistFit
     """
+    jm = sys.jm
+    assert jm is not None
     lay = _twist_columns(sys, mask)
-    gravity_term, ell = sys.jm.gravity_term, sys.ell
-    scale_prev = sys.ellbar / sys.jm.stiffness
+    gravity_term, ell = jm.gravity_term, sys.ell
+    scale_prev = sys.ellbar / jm.stiffness  # δψ_j = s_j ℓ̄ / k_j
     psi = np.array(psi0, dtype=np.float64)
     converged = not exact
     iterations = 0
     for iterations in range(1, (TWIST_ITERATIONS if exact else 1) + 1):  # noqa: B007
         c, dp, dq = _model_couples(sys, psi)
         b = -(c + gravity_term) / ell[:, None]
-        x = _twist_step(sys, lay, b, dp, dq)
+        x = _twist_step(sys, lay, b, dp, dq, scale_prev)
         dpsi = x[lay.off_s : lay.off_s + sys.n - 1] * scale_prev
         psi = psi + dpsi
         if exact and float(np.abs(dpsi).max(initial=0.0)) < 1e-12:

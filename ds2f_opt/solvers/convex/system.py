@@ -19,13 +19,16 @@ from __future__ import annotations
 import dataclasses
 import functools
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from ...mechanics import skew
 from ...problem import Problem
 from ...rod import FloatArray
+
+if TYPE_CHECKING:
+    from ..twist import JointModel
 
 __all__ = ["Structure", "System", "axial_pieces", "cross3", "m_pattern", "probe_system"]
 
@@ -95,7 +98,7 @@ class System:
     twist_dir: FloatArray
     axial: np.ndarray
     force_scale: float
-    jm: Any = None
+    jm: JointModel | None = None
     psi0: Any = None
     couples0: Any = None
     positions_only: bool = False
