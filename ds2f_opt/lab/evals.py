@@ -93,6 +93,10 @@ class MethodSpec:
         """Raise ``ValueError`` for an unknown method, option or smoother (before a study runs)."""
         from .. import registry
 
+        if self.method not in registry.names():
+            raise ValueError(
+                f"method {self.method!r} of {self.label!r} is not one of {list(registry.names())}"
+            )
         try:
             method = registry.get(self.method)
             # ``model`` is estimate()'s own keyword (the elastic model), not a method option.
