@@ -7,7 +7,7 @@ is built for the first frame and re-solved for the others):
 - ``mujoco-clamped``: the clamped 32-piece MuJoCo scene, two 3D contacts whose forces are
   scaled by 0.8 .. 1.2 over 4 frames (n = 32 only: larger MuJoCo cables settle for minutes);
 - ``cantilever``: one clamp, two 3D loads, gravity, from the static forward model
-  (:func:`ds2f_opt.forward.equilibrium`), 4 frames (3 at n = 1000), n = 32, 100, 1000.
+  (:func:`ds2f_opt.statics.equilibrium`), 4 frames (3 at n = 1000), n = 32, 100, 1000.
 
 Inputs: ``frames`` (the couples from the cable model and the given frames) and ``positions``
 (frames unknown: two twist stages and the exact twist refit).  Configurations:
@@ -45,7 +45,7 @@ import numpy as np
 from bench_common import worst_load_error
 
 import ds2f_opt as ds
-from ds2f_opt import forward as fw
+from ds2f_opt import statics
 from ds2f_opt.solvers.convex import ConvexEstimator
 
 Frame = tuple[ds.Rod, np.ndarray]  # (rod, load forces (k, 3))
@@ -63,11 +63,13 @@ def cantilever(n: int, scales: list[float]) -> tuple[list[Frame], ds.Material, n
     initial = None
     for s in scales:
         forces = base * s
-        loads = [fw.PointLoad(p, f, r) for p, f, r in zip(pieces, forces, (0.5, 0.3), strict=True)]
-        eq = fw.equilibrium(
+        loads = [
+            statics.PointLoad(p, f, r) for p, f, r in zip(pieces, forces, (0.5, 0.3), strict=True)
+        ]
+        eq = statics.equilibrium(
             np.full(n, 0.5 / n),
             mat,
-            [fw.ClampPose(0, np.zeros(3), pose)],
+            [statics.ClampPose(0, np.zeros(3), pose)],
             loads,
             initial=initial,
             max_iter=100,

@@ -6,7 +6,7 @@ Run::
     .venv/bin/python benchmarks/bench_fit.py --frames 20 --sigma 1.0 --init svd
 
 Frames are exact cable equilibria of the MuJoCo clamped scene (32 pieces of 15.6 mm, both end
-pieces clamped) from :mod:`ds2f_opt.forward` (the same mechanics as MuJoCo to ~3e-9 m, so no
+pieces clamped) from :mod:`ds2f_opt.statics` (the same mechanics as MuJoCo to ~3e-9 m, so no
 simulator is needed), a contact force turning slowly from frame to frame, plus Gaussian node
 noise σ off the clamp nodes.  Every frame is estimated twice: cold (no prior) and warm
 (``initial=`` the previous frame's estimate).  The clamp orientations are given
@@ -24,7 +24,7 @@ import time
 import numpy as np
 
 import ds2f_opt as ds
-from ds2f_opt.forward import ClampPose, PointLoad, equilibrium
+from ds2f_opt.statics import ClampPose, PointLoad, equilibrium
 from ds2f_opt.rod import zero_twist_frames
 from ds2f_opt.sim import SceneSpec, initial_nodes
 

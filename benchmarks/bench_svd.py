@@ -6,7 +6,7 @@ loads):
 - ``mujoco-clamped``: the clamped 32-piece MuJoCo scene with two 3D contacts (both clamps,
   twist from the 3D loads), n = 32 only (settling larger MuJoCo cables takes minutes);
 - ``cantilever``: one clamp, two 3D loads, gravity, from the static forward model
-  (:func:`ds2f_opt.forward.equilibrium`), n = 32, 100, 1000.
+  (:func:`ds2f_opt.statics.equilibrium`), n = 32, 100, 1000.
 
 Inputs: ``torques`` (the couples given: the solver alone plus the result assembly),
 ``frames`` (couples from the cable model) and ``positions`` (frames unknown: exact twist
@@ -42,7 +42,7 @@ import numpy as np
 from bench_common import worst_load_error
 
 import ds2f_opt as ds
-from ds2f_opt import forward as fw
+from ds2f_opt import statics
 from ds2f_opt.problem import make_problem
 from ds2f_opt.solvers import svd
 
@@ -68,9 +68,9 @@ def cantilever(n: int) -> tuple[ds.Rod, ds.Material, np.ndarray, list[int], np.n
     frame = np.array([[np.cos(th), 0, -np.sin(th)], [0, 1, 0], [np.sin(th), 0, np.cos(th)]])
     pieces = [int(n * 0.35), int(n * 0.6)]
     forces = np.array([[0.03, 0.05, -0.03], [-0.02, -0.04, 0.05]])
-    loads = [fw.PointLoad(p, f, r) for p, f, r in zip(pieces, forces, (0.5, 0.3), strict=True)]
-    eq = fw.equilibrium(
-        np.full(n, 0.5 / n), mat, [fw.ClampPose(0, np.zeros(3), frame)], loads, max_iter=100
+    loads = [statics.PointLoad(p, f, r) for p, f, r in zip(pieces, forces, (0.5, 0.3), strict=True)]
+    eq = statics.equilibrium(
+        np.full(n, 0.5 / n), mat, [statics.ClampPose(0, np.zeros(3), frame)], loads, max_iter=100
     )
     if not eq.converged:
         raise RuntimeError(f"forward equilibrium did not converge at n={n}")

@@ -97,6 +97,7 @@ _ESTIMATOR_SOURCES = (
     "estimate.py",
     "problem.py",
     "mechanics.py",
+    "statics.py",
     "rod.py",
     "results.py",
     "io.py",

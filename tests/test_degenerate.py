@@ -5,7 +5,7 @@ Known answers come from two generators:
 - ``synthetic.synthetic_case``: any shape, chosen loads, the couples that balance every piece
   exactly, passed as ``torques=`` (methods ``svd`` and ``convex``; ``fit`` computes its own
   couples and refuses ``torques=``);
-- :func:`ds2f_opt.forward.equilibrium`: a true static equilibrium of the discrete cable rod
+- :func:`ds2f_opt.statics.equilibrium`: a true static equilibrium of the discrete cable rod
   between two clamps, given to the estimators as positions only (all three methods).
 
 The universal "no invented forces" check on exact data: every reported section's force equals
@@ -21,7 +21,7 @@ from scipy.spatial.transform import Rotation
 from synthetic import synthetic_case
 
 import ds2f_opt as ds
-from ds2f_opt.forward import ClampPose, PointLoad, equilibrium
+from ds2f_opt.statics import ClampPose, PointLoad, equilibrium
 
 pytestmark = pytest.mark.filterwarnings("error::RuntimeWarning")
 

@@ -9,7 +9,7 @@
    gravity rotated with it), reversed node order, stiffness and load scaling (forces scale by
    ``k``), superposing a gravity-only equilibrium (external contacts unchanged, the clamps
    take the weight) — and recovery of the true loads on every such case.
-3. The same for positions only on true cable equilibria (:mod:`ds2f_opt.forward`), which
+3. The same for positions only on true cable equilibria (:mod:`ds2f_opt.statics`), which
    exercises the twist solve (svd, convex) and the shape fit.
 
 Example counts come from the Hypothesis profile (``tests/conftest.py``): every property here

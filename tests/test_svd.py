@@ -150,13 +150,15 @@ def test_force_at_an_end_node() -> None:
 
 def test_force_at_the_tip_from_positions_only() -> None:
     """Positions only (twist solved): a pull at the tip of a cantilever is found at x_n."""
-    from ds2f_opt import forward as fw
+    from ds2f_opt import statics
 
     n = 24
     mat = ds.Material.round(radius=3e-3, youngs_modulus=3e7, shear_modulus=1e7, density=2000)
     f_tip, f_mid = np.array([0.02, 0.03, 0.04]), np.array([-0.03, 0.05, 0.02])
-    loads = [fw.PointLoad(n - 1, f_tip, 1.0), fw.PointLoad(10, f_mid, 0.5)]
-    eq = fw.equilibrium(np.full(n, 0.4 / n), mat, [fw.ClampPose(0, np.zeros(3), np.eye(3))], loads)
+    loads = [statics.PointLoad(n - 1, f_tip, 1.0), statics.PointLoad(10, f_mid, 0.5)]
+    eq = statics.equilibrium(
+        np.full(n, 0.4 / n), mat, [statics.ClampPose(0, np.zeros(3), np.eye(3))], loads
+    )
     assert eq.converged
     est = ds.estimate(ds.Rod(eq.nodes), mat, gravity=(0, 0, -9.81), clamps=[0])
     assert est.success, est.status

@@ -3,7 +3,7 @@
 Smooth-then-differentiate estimators take second differences of the measured nodes (the
 couples), which amplifies node noise by ``~1/ℓ²`` (DESIGN.md section 7).  This method never
 differentiates the data: it fits the static equilibrium shape of the discrete cable rod
-(:mod:`ds2f_opt.forward`) to the measured nodes, with the contact forces as parameters.
+(:mod:`ds2f_opt.statics`) to the measured nodes, with the contact forces as parameters.
 
 Model
 -----
@@ -29,7 +29,7 @@ Weighted least squares of the model's free nodes against the measured ones::
 
 ``σ`` from ``noise=`` or estimated from third differences of the nodes
 (:func:`ds2f_opt.io.estimate_noise`).  ``x(θ)`` is the forward equilibrium (collocation and
-Newton, :mod:`ds2f_opt.forward`), started from a first-order prediction along the state's
+Newton, :mod:`ds2f_opt.statics`), started from a first-order prediction along the state's
 parameter sensitivity, with continuation when Newton fails; ``∂x/∂θ`` follows from the forward
 Jacobian by the implicit function theorem, so scipy's trust-region least squares (``trf``)
 gets exact derivatives.  The data are never differentiated; the measured shape is smoothed
@@ -125,7 +125,7 @@ from typing import Any
 import numpy as np
 from scipy.optimize import least_squares
 
-from ..forward import ClampPose, StaticRod, _Loads, exp_so3
+from ..statics import ClampPose, StaticRod, _Loads, exp_so3
 from ..mechanics import balance_residual, elastic_torques, folded_rhs, section_moment
 from ..problem import Problem
 from ..results import Contact, Estimate, Status

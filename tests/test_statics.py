@@ -1,4 +1,4 @@
-"""Forward model: static equilibrium of the discrete cable rod (ds2f_opt.forward)."""
+"""Forward model: static equilibrium of the discrete cable rod (ds2f_opt.statics)."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 import ds2f_opt as ds
-from ds2f_opt.forward import (
+from ds2f_opt.statics import (
     ClampPose,
     PointLoad,
     StaticRod,
