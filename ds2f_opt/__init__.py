@@ -12,8 +12,9 @@ The public API (DESIGN.md section 6)::
 the convex method runs.
 """
 
+from .elastic import elastic_torques
 from .estimate import METHODS, estimate
-from .mechanics import elastic_torques, folded_rhs, piece_weights
+from .mechanics import folded_rhs, piece_weights
 from .results import Contact, Estimate, Status
 from .rod import Material, Rod, frames_from_quaternions, zero_twist_frames
 

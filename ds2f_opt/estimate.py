@@ -9,7 +9,7 @@ from typing import Any
 
 from numpy.typing import ArrayLike
 
-from .mechanics import ElasticModel
+from .elastic import ElasticModel
 from .problem import make_problem
 from .results import Estimate
 from .rod import Material, Rod

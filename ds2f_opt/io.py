@@ -51,6 +51,7 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 from numpy.typing import ArrayLike
 
+from .elastic import der_energy
 from .rod import FloatArray, Material
 
 __all__ = [
@@ -675,13 +676,8 @@ def _check_noise(noise: Any) -> float:
 
 
 def _der_energy(x: FloatArray, bend_stiffness: float) -> float:
-    """DER bending energy ``Σ_j EI |κb_j|² / (ℓ_{j-1} + ℓ_j)`` (J) of the nodes ``x``."""
-    e = np.diff(x, axis=0)
-    ell = np.linalg.norm(e, axis=1)
-    e0, e1 = e[:-1], e[1:]
-    denom = ell[:-1] * ell[1:] + np.einsum("ij,ij->i", e0, e1)
-    kb2 = 4.0 * np.sum(np.cross(e0, e1) ** 2, axis=1) / np.maximum(denom, 1e-300) ** 2
-    return float(bend_stiffness * np.sum(kb2 / (ell[:-1] + ell[1:])))
+    """DER bending energy (J) of the nodes ``x`` (:func:`ds2f_opt.elastic.der_energy`)."""
+    return der_energy(np.diff(x, axis=0), bend_stiffness)
 
 
 def smooth_energy(

@@ -8,12 +8,8 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike
 
-from .mechanics import (
-    ElasticModel,
-    elastic_torques,
-    folded_rhs,
-    piece_weights,
-)
+from .elastic import ElasticModel, elastic_torques
+from .mechanics import folded_rhs, piece_weights
 from .rod import MAX_MAGNITUDE, FloatArray, Material, Rod, as_float_array, zero_twist_frames
 
 __all__ = ["Problem", "make_problem"]

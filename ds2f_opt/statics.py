@@ -4,9 +4,10 @@ The rod is the chain of rigid pieces of MuJoCo's cable (DESIGN.md sections 2-3):
 has the frame ``R_i`` (world from piece, column 0 the tangent), its start node ``x_i`` and the
 fixed length ``l_i``, so ``x_{i+1} = x_i + l_i R_i e_x``.  Joint ``j`` (between pieces ``j-1``
 and ``j``) carries the cable moment ``m_j = R_{j-1} diag(GJ, EI, EI) Log(R_{j-1}^T R_j) / l_{j-1}``
-and the elastic couple on piece ``i`` is ``c^i = m_{i+1} - m_i`` (:func:`ds2f_opt.elastic_torques`
-with ``model="cable"``).  Clamp pieces have known poses.  Every other (free) piece satisfies the
-moment balance of DESIGN.md section 4 about its start node::
+and the elastic couple on piece ``i`` is ``c^i = m_{i+1} - m_i`` (the elastic model,
+:func:`ds2f_opt.elastic.cable_joint_moments`).  Clamp pieces have known poses.  Every other
+(free) piece satisfies the moment balance of DESIGN.md section 4 (docs/method.md section 2)
+about its start node::
 
     e^i × F^i + (p_i - x_i) × f_i + τ_i + (e^i / 2) × w_i + c^i = 0,   F^{i-1} = F^i + f_i + w_i,
 
@@ -18,18 +19,15 @@ of free pieces between two clamps, the force ``F^b`` on its last piece from the 
 the residuals are the moment balances of all free pieces and, per run between two clamps, the
 closure ``x_{b+1}(chain) - x_{b+1}(clamp) = 0``.  A run before the first clamp or after the last
 one ends free (``F = 0`` beyond a free end), so its forces follow from the loads alone.  The
-Jacobian is analytic (SO(3) right Jacobians of the joint rotation vectors) and banded apart from
-the run forces and closures (a band factorisation plus a small Schur complement); Newton's
-method with a backtracking line search and chord steps solves the square system, with load
-continuation as a fallback.  The same Jacobian gives the sensitivities of the equilibrium
-nodes to the loads, the clamps' roll and the piece length that the fit needs (implicit function
-theorem: ``dz/dθ = -J⁻¹ ∂r/∂θ`` with :meth:`StaticRod.factor`, :meth:`~StaticRod.load_jacobian`,
+Jacobian is analytic (:func:`ds2f_opt.elastic.cable_moment_jacobians`, SO(3) right Jacobians
+of the joint rotation vectors) and banded apart from the run forces and closures (a band
+factorisation plus a small Schur complement); Newton's method with a backtracking line search
+and chord steps solves the square system, with load continuation as a fallback.  The same
+Jacobian gives the sensitivities of the equilibrium nodes to the loads, the clamps' roll and
+the piece length that the fit needs (implicit function theorem: ``dz/dθ = -J⁻¹ ∂r/∂θ`` with
+:meth:`StaticRod.factor`, :meth:`~StaticRod.load_jacobian`,
 :meth:`~StaticRod.fraction_jacobian`, :meth:`~StaticRod.roll_jacobian`,
 :meth:`~StaticRod.scale_jacobian`, and ``dx/dz`` from :meth:`~StaticRod.node_jacobian`).
-
-Measured: against a settled MuJoCo cable (32 pieces, same loads and clamp poses) the nodes
-agree to 2.9e-9 m (MuJoCo settled to max|qvel| < 1e-9), the clamp reactions to 1e-8 N;
-a cold solve from the guessed shape takes ~10 Newton steps, a warm one 1-3.
 
 The uniform roll of every frame about its own tangent is a symmetry of the model (the bending
 stiffness is isotropic), so a positions-only fit needs only the relative roll of the clamps.
@@ -45,115 +43,22 @@ import numpy as np
 from numpy.typing import ArrayLike
 from scipy.linalg.lapack import get_lapack_funcs
 
-from .mechanics import skew
+from .elastic import add_joint_couples, cable_joint_moments, cable_moment_jacobians
 from .rod import FloatArray, Material, Rod
+from .so3 import cross, exp_so3, skew
 
 __all__ = [
     "ClampPose",
     "Equilibrium",
+    "LoadArrays",
     "PointLoad",
     "StaticRod",
+    "consecutive_runs",
     "equilibrium",
-    "exp_so3",
-    "log_so3",
 ]
 
 _EX = np.array([1.0, 0.0, 0.0])
 _SKEW_EX = skew(_EX)
-
-
-# --------------------------------------------------------------------------------------------
-# SO(3) helpers
-# --------------------------------------------------------------------------------------------
-def exp_so3(v: FloatArray) -> FloatArray:
-    """Rotation matrices ``Exp(v)`` of rotation vectors, shape (m, 3) -> (m, 3, 3) (Rodrigues).
-
-    ``Exp(v) = I + a [v]× + b [v]×²`` with ``a = sin θ / θ``, ``b = (1 - cos θ) / θ²`` and
-    ``[v]×² = v vᵀ - θ² I`` (series below 1e-4 rad).
-    """
-    v = np.asarray(v, dtype=np.float64).reshape(-1, 3)
-    th2 = np.einsum("ij,ij->i", v, v)
-    th = np.sqrt(th2)
-    small = th < 1e-4
-    ths = np.where(small, 1.0, th)
-    a = np.where(small, 1.0 - th2 / 6.0, np.sin(ths) / ths)
-    b = np.where(small, 0.5 - th2 / 24.0, (1.0 - np.cos(ths)) / (ths * ths))
-    out = b[:, None, None] * (v[:, :, None] * v[:, None, :])
-    d = 1.0 - b * th2
-    x, y, z = v[:, 0] * a, v[:, 1] * a, v[:, 2] * a
-    out[:, 0, 0] += d
-    out[:, 1, 1] += d
-    out[:, 2, 2] += d
-    out[:, 0, 1] -= z
-    out[:, 1, 0] += z
-    out[:, 0, 2] += y
-    out[:, 2, 0] -= y
-    out[:, 1, 2] -= x
-    out[:, 2, 1] += x
-    return out
-
-
-def log_so3(r: FloatArray) -> FloatArray:
-    """Rotation vectors ``Log(R)`` (angle in ``[0, π]``), shape (m, 3, 3) -> (m, 3).
-
-    ``θ = atan2(|v|, (tr R - 1)/2)`` with ``v`` the axial vector of ``(R - Rᵀ)/2`` (accurate
-    for small angles); within 1e-6 rad of π the axis comes from ``(R + I)/2``.
-    """
-    r = np.asarray(r, dtype=np.float64).reshape(-1, 3, 3)
-    v = np.empty((r.shape[0], 3))
-    v[:, 0] = r[:, 2, 1] - r[:, 1, 2]
-    v[:, 1] = r[:, 0, 2] - r[:, 2, 0]
-    v[:, 2] = r[:, 1, 0] - r[:, 0, 1]
-    v *= 0.5
-    s = np.sqrt(np.einsum("ij,ij->i", v, v))
-    c = 0.5 * (np.einsum("ijj->i", r) - 1.0)
-    th = np.arctan2(s, c)
-    small = s < 1e-12
-    coef = np.where(small, 1.0 + th * th / 6.0, th / np.where(small, 1.0, s))
-    out = coef[:, None] * v
-    near_pi = (c < 0) & (s < 1e-6)
-    if near_pi.any():
-        for k in np.flatnonzero(near_pi):
-            b = 0.5 * (r[k] + np.eye(3))
-            col = b[:, int(np.argmax(np.diag(b)))]
-            axis = col / np.linalg.norm(col)
-            if axis @ v[k] < 0:
-                axis = -axis
-            out[k] = th[k] * axis
-    return out
-
-
-def _jr_inv(w: FloatArray) -> FloatArray:
-    """Inverse right Jacobians of SO(3): ``Log(Exp(w) Exp(d)) ≈ w + J_r^{-1}(w) d``, (m, 3, 3).
-
-    ``J_r^{-1} = I + [w]×/2 + a(θ) [w]×²`` with ``a = 1/θ² - (1 + cos θ)/(2 θ sin θ)`` and
-    ``[w]×² = w wᵀ - θ² I``.
-    """
-    th2 = np.einsum("ij,ij->i", w, w)
-    th = np.sqrt(th2)
-    small = th < 1e-4
-    ths = np.where(small, 1.0, th)
-    coef = np.where(
-        small,
-        1.0 / 12.0 + th2 / 720.0,
-        1.0 / ths**2 - (1.0 + np.cos(ths)) / (2.0 * ths * np.sin(ths)),
-    )
-    out = 0.5 * skew(w)
-    out += coef[:, None, None] * (w[:, :, None] * w[:, None, :])
-    diag = 1.0 - coef * th2
-    out[:, 0, 0] += diag
-    out[:, 1, 1] += diag
-    out[:, 2, 2] += diag
-    return out
-
-
-def _cross(a: FloatArray, b: FloatArray) -> FloatArray:
-    """Row-wise cross product of (m, 3) arrays (cheaper than :func:`numpy.cross`)."""
-    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
-    out[..., 0] = a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1]
-    out[..., 1] = a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2]
-    out[..., 2] = a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
-    return out
 
 
 #: A chord step (old Jacobian) is kept when it reduces the residual at least this much.
@@ -247,6 +152,20 @@ class _LinearSolver:
 # --------------------------------------------------------------------------------------------
 # Inputs and outputs
 # --------------------------------------------------------------------------------------------
+def _finite_fields(what: str, **fields: tuple[ArrayLike, tuple[int, ...]]) -> list[FloatArray]:
+    """float64 copies of the named ``(value, shape)`` fields; ValueError unless each has its
+    shape and all are finite."""
+    arrays = [np.array(value, dtype=np.float64) for value, _ in fields.values()]
+    shapes = [shape for _, shape in fields.values()]
+    if any(a.shape != shape for a, shape in zip(arrays, shapes, strict=True)):
+        need = ", ".join(f"{name} {shape}" for name, (_, shape) in fields.items())
+        got = ", ".join(str(a.shape) for a in arrays)
+        raise ValueError(f"{what} needs {need}, got {got}")
+    if not all(np.all(np.isfinite(a)) for a in arrays):
+        raise ValueError(f"{what} must be finite")
+    return arrays
+
+
 @dataclass(frozen=True, eq=False)
 class ClampPose:
     """Known pose of a clamped piece.
@@ -265,14 +184,9 @@ class ClampPose:
     frame: FloatArray
 
     def __post_init__(self) -> None:
-        o = np.array(self.origin, dtype=np.float64)
-        f = np.array(self.frame, dtype=np.float64)
-        if o.shape != (3,) or f.shape != (3, 3):
-            raise ValueError(
-                f"a clamp pose needs origin (3,) and frame (3, 3), got {o.shape} and {f.shape}"
-            )
-        if not (np.all(np.isfinite(o)) and np.all(np.isfinite(f))):
-            raise ValueError("clamp pose must be finite")
+        o, f = _finite_fields(
+            "a clamp pose", origin=(self.origin, (3,)), frame=(self.frame, (3, 3))
+        )
         if np.abs(f.T @ f - np.eye(3)).max() > 1e-6 or np.linalg.det(f) < 0:
             raise ValueError("clamp frame must be a rotation matrix")
         u, _, vt = np.linalg.svd(f)
@@ -302,16 +216,16 @@ class PointLoad:
     torque: FloatArray = field(default_factory=lambda: np.zeros(3))
 
     def __post_init__(self) -> None:
-        f = np.array(self.force, dtype=np.float64)
-        t = np.array(self.torque, dtype=np.float64)
-        if f.shape != (3,) or t.shape != (3,):
-            raise ValueError(f"a load needs force (3,) and torque (3,), got {f.shape}, {t.shape}")
-        if not (np.all(np.isfinite(f)) and np.all(np.isfinite(t)) and np.isfinite(self.fraction)):
-            raise ValueError("load must be finite")
+        f, t, r = _finite_fields(
+            "a load",
+            force=(self.force, (3,)),
+            torque=(self.torque, (3,)),
+            fraction=(self.fraction, ()),
+        )
         object.__setattr__(self, "piece", int(self.piece))
         object.__setattr__(self, "force", f)
         object.__setattr__(self, "torque", t)
-        object.__setattr__(self, "fraction", float(self.fraction))
+        object.__setattr__(self, "fraction", float(r))
 
 
 @dataclass(frozen=True, eq=False)
@@ -371,10 +285,23 @@ class _Joints:
 
 
 @dataclass
-class _Loads:
-    f: FloatArray  # (n, 3) force per piece
-    rf: FloatArray  # (n, 3) Σ fraction · force per piece
-    tau: FloatArray  # (n, 3)
+class LoadArrays:
+    """Dead loads per piece (:meth:`StaticRod.load_arrays` of a list of :class:`PointLoad`).
+
+    Attributes
+    ----------
+    f : ndarray, shape (n, 3)
+        Total force on each piece (N).
+    rf : ndarray, shape (n, 3)
+        ``Σ fraction · force`` on each piece (N): the moment arm along the piece in units of
+        its edge, ``(p - x_i) × f = e^i × (r f)``.
+    tau : ndarray, shape (n, 3)
+        External couple on each piece (N·m).
+    """
+
+    f: FloatArray
+    rf: FloatArray
+    tau: FloatArray
 
 
 class StaticRod:
@@ -425,9 +352,6 @@ class StaticRod:
         self.material = material
         self.gravity = g
         self.clamp_pieces = tuple(pieces)
-        self.stiffness = np.array(
-            [material.twist_stiffness, material.bend_stiffness, material.bend_stiffness]
-        )
         is_clamp = np.zeros(n, dtype=bool)
         is_clamp[pieces] = True
         self.is_clamp = is_clamp
@@ -436,13 +360,8 @@ class StaticRod:
         self.free_index[self.free] = np.arange(self.free.size)
         self.n_free = int(self.free.size)
         # Clamp runs (maximal consecutive clamp pieces) and free segments.
-        runs: list[tuple[int, int]] = []
-        for p in pieces:
-            if runs and p == runs[-1][1] + 1:
-                runs[-1] = (runs[-1][0], p)
-            else:
-                runs.append((p, p))
-        self.clamp_runs = tuple(runs)
+        runs = consecutive_runs(pieces)
+        self.clamp_runs = runs
         segs: list[_Segment] = []
         if runs[0][0] > 0:
             segs.append(_Segment("start", 0, runs[0][0] - 1))
@@ -474,7 +393,6 @@ class StaticRod:
         self.moment_scale = self.material.bend_stiffness / self.length_scale
         self.force_scale = self.material.bend_stiffness / self.length_scale**2
         self.weights = self.material.mass_per_length * ell[:, None] * self.gravity[None]
-        self._kl = self.stiffness[None, :] / ell[:-1, None]
         self.clamp_frames = np.stack([c.frame for c in clamps])
         self.clamp_origins = np.stack([c.origin for c in clamps])
         fx = np.zeros((self.n + 1, 3))
@@ -560,7 +478,7 @@ class StaticRod:
         self._band = _band_indices(3 * self.n_free, 5)
 
     # ---------------------------------------------------------------- construction helpers
-    def load_arrays(self, loads: Iterable[PointLoad]) -> _Loads:
+    def load_arrays(self, loads: Iterable[PointLoad]) -> LoadArrays:
         """Per-piece load arrays of a load list."""
         f = np.zeros((self.n, 3))
         rf = np.zeros((self.n, 3))
@@ -571,7 +489,7 @@ class StaticRod:
             f[ld.piece] += ld.force
             rf[ld.piece] += ld.fraction * ld.force
             tau[ld.piece] += ld.torque
-        return _Loads(f, rf, tau)
+        return LoadArrays(f, rf, tau)
 
     def initial_frames(self, nodes: ArrayLike | None = None) -> FloatArray:
         """Frames to start Newton from: clamp frames, free pieces from ``nodes``.
@@ -662,25 +580,21 @@ class StaticRod:
         return end - self._fixed_x[self._closure_target]
 
     def _joints(self, frames: FloatArray, derivatives: bool = False) -> _Joints:
-        r0 = frames[:-1]
-        rel = np.matmul(np.transpose(r0, (0, 2, 1)), frames[1:])
-        omega = log_so3(rel)
-        mloc = self._kl * omega
-        m = np.einsum("nij,nj->ni", r0, mloc)
+        mat = self.material
+        omega, mloc, m = cable_joint_moments(
+            frames, self.lengths, mat.twist_stiffness, mat.bend_stiffness
+        )
         jt = _Joints(omega, mloc, m, None, None)
         return self._joint_derivatives(frames, jt) if derivatives else jt
 
     def _joint_derivatives(self, frames: FloatArray, jt: _Joints) -> _Joints:
-        r0 = frames[:-1]
-        omega, mloc, m = jt.omega, jt.mloc, jt.m
-        jr = _jr_inv(omega)
-        kjr = self._kl[:, :, None] * jr  # diag(K/l) J_r^{-1}
-        kjl = self._kl[:, :, None] * np.transpose(jr, (0, 2, 1))  # diag(K/l) J_l^{-1}
-        right = np.matmul(r0, kjr)
-        left = -np.matmul(r0, skew(mloc) + kjl)
-        return _Joints(omega, mloc, m, left, right)
+        mat = self.material
+        left, right = cable_moment_jacobians(
+            frames, jt.omega, jt.mloc, self.lengths, mat.twist_stiffness, mat.bend_stiffness
+        )
+        return _Joints(jt.omega, jt.mloc, jt.m, left, right)
 
-    def piece_forces(self, run_forces: FloatArray, loads: _Loads) -> FloatArray:
+    def piece_forces(self, run_forces: FloatArray, loads: LoadArrays) -> FloatArray:
         """Unfolded ``F^i`` of every piece (n, 3), N (clamp pieces: see below).
 
         The force from beyond the last piece of a clamp run is that of the next (free) piece
@@ -695,7 +609,7 @@ class StaticRod:
             forces[s : e + 1] = forces[e + 1] + q[e + 1] if e + 1 < n else 0.0
         return forces
 
-    def _free_forces(self, run_forces: FloatArray, loads: _Loads) -> FloatArray:
+    def _free_forces(self, run_forces: FloatArray, loads: LoadArrays) -> FloatArray:
         q = loads.f + self.weights
         forces = self._fcoef @ q
         if self.n_inner:
@@ -703,18 +617,17 @@ class StaticRod:
         return forces
 
     # ---------------------------------------------------------------- residual and Jacobian
-    def residual(self, frames: FloatArray, run_forces: FloatArray, loads: _Loads) -> FloatArray:
+    def residual(self, frames: FloatArray, run_forces: FloatArray, loads: LoadArrays) -> FloatArray:
         """Scaled residual vector, shape (size,)."""
         return self._residual(frames, run_forces, loads, self._joints(frames))
 
     def _residual(
-        self, frames: FloatArray, run_forces: FloatArray, loads: _Loads, jt: _Joints
+        self, frames: FloatArray, run_forces: FloatArray, loads: LoadArrays, jt: _Joints
     ) -> FloatArray:
         e = self.lengths[:, None] * frames[:, :, 0]
         v = self._free_forces(run_forces, loads) + 0.5 * self.weights + loads.rf
-        r = _cross(e, v) + loads.tau
-        r[:-1] += jt.m
-        r[1:] -= jt.m
+        r = cross(e, v) + loads.tau
+        add_joint_couples(r, jt.m, -jt.m)
         out = r[self.free].ravel() / self.moment_scale
         if self.n_inner:
             clo = self._closure_residual(frames).ravel() / self.length_scale
@@ -722,7 +635,11 @@ class StaticRod:
         return out
 
     def jacobian(
-        self, frames: FloatArray, run_forces: FloatArray, loads: _Loads, jt: _Joints | None = None
+        self,
+        frames: FloatArray,
+        run_forces: FloatArray,
+        loads: LoadArrays,
+        jt: _Joints | None = None,
     ) -> FloatArray:
         """Jacobian of :meth:`residual` w.r.t. the scaled unknowns, shape (size, size)."""
         nf = self.n_free
@@ -770,7 +687,7 @@ class StaticRod:
         rf = run_forces + step[3 * nf :].reshape(self.n_inner, 3) * self.force_scale
         return out, rf
 
-    def initial_run_forces(self, frames: FloatArray, loads: _Loads) -> FloatArray:
+    def initial_run_forces(self, frames: FloatArray, loads: LoadArrays) -> FloatArray:
         """Run forces minimising the moment residuals of the given frames (linear LSQ)."""
         if not self.inner:
             return np.zeros((0, 3))
@@ -782,7 +699,7 @@ class StaticRod:
 
     def newton(
         self,
-        loads: _Loads,
+        loads: LoadArrays,
         frames: FloatArray,
         run_forces: FloatArray | None = None,
         *,
@@ -860,13 +777,13 @@ class StaticRod:
 
     def solve(
         self,
-        loads: Iterable[PointLoad] | _Loads,
+        loads: Iterable[PointLoad] | LoadArrays,
         frames: FloatArray | None = None,
         run_forces: FloatArray | None = None,
         *,
         tol: float = 1e-11,
         max_iter: int = 40,
-        from_loads: _Loads | None = None,
+        from_loads: LoadArrays | None = None,
         max_halvings: int = 8,
     ) -> tuple[FloatArray, FloatArray, bool, int, float]:
         """Equilibrium for ``loads`` from a start state, with load continuation on failure.
@@ -875,7 +792,7 @@ class StaticRod:
         contact loads, gravity only); continuation moves from them to ``loads`` in steps,
         halving a step that fails.
         """
-        la = loads if isinstance(loads, _Loads) else self.load_arrays(loads)
+        la = loads if isinstance(loads, LoadArrays) else self.load_arrays(loads)
         if frames is None:
             frames = self.initial_frames()
         out = self.newton(la, frames, run_forces, tol=tol, max_iter=max_iter)
@@ -886,7 +803,7 @@ class StaticRod:
         base = (
             from_loads
             if from_loads is not None
-            else _Loads(np.zeros_like(la.f), np.zeros_like(la.rf), np.zeros_like(la.tau))
+            else LoadArrays(np.zeros_like(la.f), np.zeros_like(la.rf), np.zeros_like(la.tau))
         )
         f0, rf0, ok, it, res = self.newton(base, frames, run_forces, tol=tol, max_iter=max_iter)
         total_it += it
@@ -896,7 +813,7 @@ class StaticRod:
         halvings = 0
         while s < 1.0:
             s_try = min(1.0, s + ds)
-            mix = _Loads(
+            mix = LoadArrays(
                 base.f + s_try * (la.f - base.f),
                 base.rf + s_try * (la.rf - base.rf),
                 base.tau + s_try * (la.tau - base.tau),
@@ -918,7 +835,7 @@ class StaticRod:
         self,
         frames: FloatArray,
         run_forces: FloatArray,
-        loads: _Loads,
+        loads: LoadArrays,
         converged: bool,
         iterations: int,
         residual: float,
@@ -939,7 +856,7 @@ class StaticRod:
             residual=float(residual),
         )
 
-    def clamp_forces(self, run_forces: FloatArray, loads: _Loads) -> FloatArray:
+    def clamp_forces(self, run_forces: FloatArray, loads: LoadArrays) -> FloatArray:
         """Force each clamp run applies to the rod, (k, 3), N (affine in forces and loads).
 
         Force balance of the run ``s..e``: ``F^{s-1} = F^e + Σ (f + w) + f_clamp``.
@@ -1012,32 +929,27 @@ class StaticRod:
         s, e = self.clamp_runs[run]
         out = np.zeros(self.size)
         if s > 0 and not self.is_clamp[s - 1]:
-            right = self._joint_right(frames, s)
+            right = self._joint_jacobians(frames, s)[1]
             rr = self.free_index[s - 1]
             out[3 * rr : 3 * rr + 3] += right @ _EX  # +m_s on piece s-1 (right piece s)
         if e + 1 < self.n and not self.is_clamp[e + 1]:
-            left = self._joint_left(frames, e + 1)
+            left = self._joint_jacobians(frames, e + 1)[0]
             rr = self.free_index[e + 1]
             out[3 * rr : 3 * rr + 3] -= left @ _EX  # -m_{e+1} on piece e+1 (left piece e)
         return out / self.moment_scale
 
-    def _joint_right(self, frames: FloatArray, j: int) -> FloatArray:
-        """``∂m_j/∂δ_j`` of joint ``j`` (3, 3)."""
-        r0 = frames[j - 1]
-        w = log_so3(r0.T @ frames[j])
-        kl = self._kl[j - 1]
-        return r0 @ (kl[:, None] * _jr_inv(w)[0])
-
-    def _joint_left(self, frames: FloatArray, j: int) -> FloatArray:
-        """``∂m_j/∂δ_{j-1}`` of joint ``j`` (3, 3)."""
-        r0 = frames[j - 1]
-        w = log_so3(r0.T @ frames[j])
-        kl = self._kl[j - 1]
-        mloc = kl * w[0]
-        return -r0 @ (skew(mloc) + kl[:, None] * _jr_inv(w)[0].T)
+    def _joint_jacobians(self, frames: FloatArray, j: int) -> tuple[FloatArray, FloatArray]:
+        """``∂m_j/∂δ_{j-1}`` and ``∂m_j/∂δ_j`` of joint ``j``, (3, 3) each."""
+        mat = self.material
+        pair, ell = frames[j - 1 : j + 1], self.lengths[j - 1 : j + 1]
+        omega, mloc, _ = cable_joint_moments(pair, ell, mat.twist_stiffness, mat.bend_stiffness)
+        left, right = cable_moment_jacobians(
+            pair, omega, mloc, ell, mat.twist_stiffness, mat.bend_stiffness
+        )
+        return left[0], right[0]
 
     def scale_jacobian(
-        self, frames: FloatArray, run_forces: FloatArray, loads: _Loads, base: ArrayLike
+        self, frames: FloatArray, run_forces: FloatArray, loads: LoadArrays, base: ArrayLike
     ) -> tuple[FloatArray, FloatArray]:
         """Derivatives w.r.t. a scale ``s`` of the free pieces' lengths ``l_i = s · base_i``.
 
@@ -1056,7 +968,7 @@ class StaticRod:
         dforce = self._fcoef @ dw
         e = self.lengths[:, None] * t
         de = b[:, None] * t
-        dres = _cross(de, v) + _cross(e, dforce + 0.5 * dw)
+        dres = cross(de, v) + cross(e, dforce + 0.5 * dw)
         dm = -jt.m * (b[:-1] / self.lengths[:-1])[:, None]  # ∂m_j/∂s
         dres[:-1] += dm
         dres[1:] -= dm
@@ -1067,7 +979,9 @@ class StaticRod:
         dx[self.fixed_nodes] = 0.0
         return out, dx
 
-    def factor(self, frames: FloatArray, run_forces: FloatArray, loads: _Loads) -> _LinearSolver:
+    def factor(
+        self, frames: FloatArray, run_forces: FloatArray, loads: LoadArrays
+    ) -> _LinearSolver:
         """A solver with the Jacobian at a state (``.solve(rhs)``, for the sensitivities)."""
         return _LinearSolver(self.jacobian(frames, run_forces, loads), 3 * self.n_free, self._band)
 
@@ -1125,6 +1039,17 @@ def _hermite_run(
     out = np.stack([np.interp(targets, cum, pts[:, k]) for k in range(3)], axis=1)
     out[-1] = p1
     return out
+
+
+def consecutive_runs(pieces: Iterable[int]) -> tuple[tuple[int, int], ...]:
+    """Maximal runs ``(first, last)`` (inclusive) of consecutive indices in sorted ``pieces``."""
+    runs: list[tuple[int, int]] = []
+    for p in pieces:
+        if runs and p == runs[-1][1] + 1:
+            runs[-1] = (runs[-1][0], p)
+        else:
+            runs.append((p, p))
+    return tuple(runs)
 
 
 def equilibrium(

@@ -97,6 +97,8 @@ _ESTIMATOR_SOURCES = (
     "estimate.py",
     "problem.py",
     "mechanics.py",
+    "elastic.py",
+    "so3.py",
     "statics.py",
     "rod.py",
     "results.py",

@@ -27,8 +27,9 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 import ds2f_opt as ds
-from ds2f_opt.mechanics import piece_weights, skew, weight_beyond
+from ds2f_opt.mechanics import piece_weights, weight_beyond
 from ds2f_opt.rod import zero_twist_frames
+from ds2f_opt.so3 import skew
 
 __all__ = ["SyntheticTruth", "smooth_nodes", "synthetic_case"]
 

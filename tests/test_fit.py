@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 
 import ds2f_opt as ds
-from ds2f_opt.statics import ClampPose, PointLoad, equilibrium
 from ds2f_opt.rod import zero_twist_frames
 from ds2f_opt.sim import SceneSpec, initial_nodes
+from ds2f_opt.statics import ClampPose, PointLoad, equilibrium
 
 SPEC = SceneSpec(kind="clamped", n_pieces=16)
 MAT = SPEC.material

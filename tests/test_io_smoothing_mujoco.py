@@ -15,8 +15,8 @@ import pytest
 
 import ds2f_opt as ds
 from ds2f_opt import io
-from ds2f_opt.mechanics import skew
 from ds2f_opt.problem import make_problem
+from ds2f_opt.so3 import skew
 
 pytest.importorskip("mujoco")
 

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from ds2f_opt import mechanics
+from ds2f_opt import so3
 from ds2f_opt._jit import kernel
 from ds2f_opt.solvers import common, svd
 
@@ -98,7 +98,7 @@ def test_compiled_kernels_agree_with_their_python_source() -> None:
         assert tol_c[1] == tol_p[1]
     frames = Rotation.random(40, random_state=6).as_matrix()
     np.testing.assert_allclose(
-        mechanics._joint_rotvecs(frames), mechanics._joint_rotvecs.py_func(frames), atol=1e-15
+        so3._joint_rotvecs(frames), so3._joint_rotvecs.py_func(frames), atol=1e-15
     )
 
 
@@ -107,7 +107,7 @@ def test_joint_rotation_vectors_match_scipy_up_to_pi() -> None:
     frames = Rotation.random(500, random_state=7).as_matrix()
     rel = np.einsum("nki,nkj->nij", frames[:-1], frames[1:])
     expected = Rotation.from_matrix(rel).as_rotvec()
-    got = mechanics.joint_rotation_vectors(frames)
+    got = so3.joint_rotation_vectors(frames)
     angle = np.linalg.norm(expected, axis=1)
     assert np.any(angle > np.pi / 2) and np.any(angle < np.pi / 2)
     ok = angle < np.pi - 1e-6  # at π the axis sign is arbitrary

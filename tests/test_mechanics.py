@@ -7,10 +7,10 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 import ds2f_opt as ds
+from ds2f_opt.elastic import der_bending_energy
 from ds2f_opt.mechanics import (
     balance_residual,
     boundary_forces,
-    der_bending_energy,
     folded_rhs,
     piece_weights,
     section_moment,

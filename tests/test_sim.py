@@ -161,7 +161,7 @@ def test_cable_model_matches_plugin_on_random_twisted_shapes() -> None:
         d.qvel[:] = rng.normal(0.0, 0.1, m.nv)  # damping must not leak into the couples
         mujoco.mj_forward(m, d)
         rod = ds.Rod(sim.nodes(), sim.frames())
-        twist = ds.mechanics.joint_rotation_vectors(rod.frames)[:, 0]
+        twist = ds.so3.joint_rotation_vectors(rod.frames)[:, 0]
         assert np.abs(twist).max() > 0.2  # really twisted
         c_sim = simulator_couples(m, d)
         c = ds.elastic_torques(rod, spec.material, model="cable")
@@ -266,7 +266,7 @@ def test_settled_balance_one_force_with_couple() -> None:
     # Measured ~1e-9 of max|c| at tol 1e-8.
     check_statics(gt, rel=1e-8)
     # The 3D load twists the wire: the check is not a planar special case.
-    twist = ds.mechanics.joint_rotation_vectors(gt.frames)[:, 0]
+    twist = ds.so3.joint_rotation_vectors(gt.frames)[:, 0]
     assert np.abs(twist).max() > 1e-3
     # Exact clamps: the clamp pieces sit at their start poses (welds' compliance cancelled).
     assert gt.clamp_position_error <= 1e-9 and gt.clamp_angle_error <= 1e-9

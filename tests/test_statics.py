@@ -6,17 +6,11 @@ import numpy as np
 import pytest
 
 import ds2f_opt as ds
-from ds2f_opt.statics import (
-    ClampPose,
-    PointLoad,
-    StaticRod,
-    equilibrium,
-    exp_so3,
-    log_so3,
-)
 from ds2f_opt.mechanics import balance_residual, folded_rhs, piece_weights
 from ds2f_opt.rod import zero_twist_frames
 from ds2f_opt.sim import SceneSpec, initial_nodes
+from ds2f_opt.so3 import exp_so3, log_so3
+from ds2f_opt.statics import ClampPose, PointLoad, StaticRod, equilibrium
 
 SPEC = SceneSpec(kind="clamped", n_pieces=16)
 MAT = SPEC.material

@@ -196,7 +196,7 @@ def test_rigid_motion_rotates_forces() -> None:
     base = estimate(rod, mat, torques, truth)
     a = np.array([0.3, -1.1, 0.7])
     th = np.linalg.norm(a)
-    k = ds.mechanics.skew(a / th)
+    k = ds.so3.skew(a / th)
     r = np.eye(3) + np.sin(th) * k + (1 - np.cos(th)) * k @ k
     moved = rod.transformed(r, (0.4, -2.0, 1.5))
     est = ds.estimate(
@@ -290,7 +290,7 @@ def test_window_fit_matches_pseudo_inverse() -> None:
     forces, rows = svd.window_fit(rod.edges, p.rhs)
     e, g = rod.edges, p.rhs
     for w in range(rod.n - 2):
-        a = np.vstack([ds.mechanics.skew(e[w + k]) for k in range(3)])
+        a = np.vstack([ds.so3.skew(e[w + k]) for k in range(3)])
         c = g[w : w + 3].ravel()
         gs = np.linalg.pinv(a) @ c
         assert np.linalg.norm(forces[w] - gs) <= 1e-9 * max(1.0, np.linalg.norm(gs))

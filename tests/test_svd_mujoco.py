@@ -278,7 +278,7 @@ def test_rigid_motion_of_a_mujoco_scene() -> None:
     gt = scene("dangling", 2)
     a = np.array([0.4, 0.9, -0.3])
     th = np.linalg.norm(a)
-    k = ds.mechanics.skew(a / th)
+    k = ds.so3.skew(a / th)
     r = np.eye(3) + np.sin(th) * k + (1 - np.cos(th)) * k @ k
     base = run(gt, frames=True)
     for frames in (True, False):

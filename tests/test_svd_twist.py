@@ -7,6 +7,7 @@ import pytest
 from synthetic import DEFAULT_MATERIAL, smooth_nodes
 
 import ds2f_opt as ds
+from ds2f_opt import elastic
 from ds2f_opt.problem import make_problem
 from ds2f_opt.solvers import twist as tw
 
@@ -36,10 +37,10 @@ def test_joint_term_derivatives(model: str, psi0: float) -> None:
     jm = tw.joint_model(p)
     j = np.arange(1, p.n)
     psi = np.full(p.n - 1, psi0)
-    _, _, dp, dq = tw.joint_terms(jm, j, psi)
+    _, _, dp, dq = elastic.joint_terms(jm, j, psi)
     h = 1e-6
-    p1, q1, _, _ = tw.joint_terms(jm, j, psi + h)
-    p0, q0, _, _ = tw.joint_terms(jm, j, psi - h)
+    p1, q1, _, _ = elastic.joint_terms(jm, j, psi + h)
+    p0, q0, _, _ = elastic.joint_terms(jm, j, psi - h)
     scale = np.abs(dp).max()
     assert np.abs((p1 - p0) / (2 * h) - dp).max() <= 1e-7 * scale
     assert np.abs((q1 - q0) / (2 * h) - dq).max() <= 1e-7 * scale

@@ -162,10 +162,11 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike
 
-from ..mechanics import ElasticModel, skew
+from ..elastic import ElasticModel, joint_terms
 from ..problem import Problem, make_problem
 from ..results import Estimate, Status
 from ..rod import FloatArray, Material, Rod
+from ..so3 import skew
 from .common import (
     Run,
     build_estimate,
@@ -484,7 +485,7 @@ class _System:
         jm = None
         psi = np.zeros(max(n - 1, 0))
         if positions_only:
-            from .twist import joint_model, joint_terms
+            from .twist import joint_model
 
             jm = joint_model(problem)
             if psi0 is not None:
@@ -1258,12 +1259,10 @@ def _twist_refit(
     Unknowns: ``G`` of every interior run, the twist angle ``ψ_j`` of every joint, and the
     couple slack of every disturbed piece (tangential component only on ``axial`` pieces).
     Rows: all pieces.  ``exact``: Gauss-Newton on ``ψ`` with the model's couples
-    (:func:`ds2f_opt.solvers.twist.joint_terms`), else one linear step from ``psi0``.
+    (:func:`ds2f_opt.elastic.joint_terms`), else one linear step from ``psi0``.
     """
     import scipy.sparse as sp
     import scipy.sparse.linalg as spla
-
-    from .twist import joint_terms
 
     jm = sys.jm
     n = sys.n

@@ -125,11 +125,13 @@ from typing import Any
 import numpy as np
 from scipy.optimize import least_squares
 
-from ..statics import ClampPose, StaticRod, _Loads, exp_so3
-from ..mechanics import balance_residual, elastic_torques, folded_rhs, section_moment
+from ..elastic import elastic_torques
+from ..mechanics import balance_residual, folded_rhs, section_moment
 from ..problem import Problem
 from ..results import Contact, Estimate, Status
 from ..rod import FloatArray, Rod, zero_twist_frames
+from ..so3 import exp_so3
+from ..statics import ClampPose, LoadArrays, StaticRod, consecutive_runs
 from .common import (
     check_options,
     observability_status,
@@ -358,7 +360,7 @@ def _parse_clamp_frames(problem: Problem, value: Any) -> dict[int, FloatArray] |
 class _State:
     frames: FloatArray
     run_forces: FloatArray
-    loads: _Loads
+    loads: LoadArrays
     rod: StaticRod
     rolls: FloatArray
     scale: float
@@ -563,7 +565,7 @@ class _Fitter:
         if not np.all(np.isfinite(p)):
             return self.last, False
         forces, fr, rolls, scale = self.unpack(np.asarray(p, float), k)
-        la = _Loads(np.zeros((self.n, 3)), np.zeros((self.n, 3)), np.zeros((self.n, 3)))
+        la = LoadArrays(np.zeros((self.n, 3)), np.zeros((self.n, 3)), np.zeros((self.n, 3)))
         for j, piece in enumerate(pieces):
             la.f[piece] += forces[j]
             la.rf[piece] += fr[j] * forces[j]
@@ -598,15 +600,15 @@ class _Fitter:
         return state, ok
 
     def _homotopy(
-        self, start: _State, la: _Loads, rolls: FloatArray, scale: float
+        self, start: _State, la: LoadArrays, rolls: FloatArray, scale: float
     ) -> tuple[_State, bool]:
         """Equilibrium at (loads, rolls, scale) by Newton from ``start``, else by continuation
         along the straight line from the start's parameters (steps halved on failure)."""
 
-        def at(s: float) -> tuple[StaticRod, _Loads, FloatArray, float]:
+        def at(s: float) -> tuple[StaticRod, LoadArrays, FloatArray, float]:
             r_s = start.rolls + s * (rolls - start.rolls)
             sc = start.scale + s * (scale - start.scale)
-            l_s = _Loads(
+            l_s = LoadArrays(
                 start.loads.f + s * (la.f - start.loads.f),
                 start.loads.rf + s * (la.rf - start.loads.rf),
                 start.loads.tau + s * (la.tau - start.loads.tau),
@@ -1263,16 +1265,6 @@ def _auto_lengths(problem: Problem, smoothed: FloatArray) -> str:
     return "clamps" if agree and close else "fit"
 
 
-def _clamp_runs(clamps: tuple[int, ...]) -> list[tuple[int, int]]:
-    runs: list[tuple[int, int]] = []
-    for p in clamps:
-        if runs and p == runs[-1][1] + 1:
-            runs[-1] = (runs[-1][0], p)
-        else:
-            runs.append((p, p))
-    return runs
-
-
 def _twist_angles(frames: FloatArray) -> FloatArray:
     """Twist angle at each joint: frame j against the parallel transport of frame j-1."""
     from ..rod import minimal_rotations
@@ -1485,7 +1477,7 @@ def _clamp_force_std(fitter: _Fitter, r: _FitResult, cov: FloatArray) -> list[Fl
     forces, fr, _, _ = fitter.unpack(p, k)
     for i, piece in enumerate(r.pieces):
         for d in range(3):
-            la = _Loads(state.loads.f.copy(), state.loads.rf.copy(), state.loads.tau.copy())
+            la = LoadArrays(state.loads.f.copy(), state.loads.rf.copy(), state.loads.tau.copy())
             la.f[piece, d] += 1.0
             la.rf[piece, d] += fr[i]
             cf = model.equilibrium_result(
@@ -1561,7 +1553,7 @@ def solve(problem: Problem, **options: Any) -> Estimate:
         if not rod.frames_given and len(problem.clamps) >= 2:
             roll0 = None if twist0 == 0.0 else np.array([twist0])
     known = rod.frames_given or opts.clamp_frames is not None or problem.twist == "zero"
-    n_roll = 0 if known else max(len(_clamp_runs(problem.clamps)) - 1, 0)
+    n_roll = 0 if known else max(len(consecutive_runs(problem.clamps)) - 1, 0)
     if roll0 is not None and roll0.size != n_roll:
         roll0 = None
     if opts.lengths == "auto":

@@ -875,6 +875,6 @@ def solve(problem: Problem, **options: Any) -> Estimate:
 def _window_rows_twist(problem: Problem, jm: tw.JointModel, fit: tw.WindowFit) -> FloatArray:
     """Residual rows ``e^i × G - g^i(ψ)`` (W, 3, 3) of the twist window fits (N·m)."""
     n = problem.n
-    pieces, joints, valid = tw._window_index(n, WINDOW)
-    r, _, _ = tw._window_residuals(jm, pieces, joints, valid, fit.forces, fit.angles)
+    pieces, joints, valid = tw.window_index(n, WINDOW)
+    r, _, _ = tw.window_residuals(jm, pieces, joints, valid, fit.forces, fit.angles)
     return r * jm.lengths[pieces][..., None]

@@ -4,29 +4,18 @@ A camera sees the nodes, not the material frames.  With zero-twist frames the el
 miss the twist moment that a 3D load between two clamps puts into the wire (DESIGN.md section
 4, "Positions only").  This module solves for it from the balance of the undisturbed pieces.
 
-Parametrisation
----------------
-Frame ``j`` is the parallel transport ``T_j`` of frame ``j-1`` turned by the twist angle
-``ψ_j`` about the tangent (:func:`ds2f_opt.rod.zero_twist_frames` with ``twist=ψ``).  In the
-cable model (DESIGN.md section 3) the world rotation from piece ``j-1`` to piece ``j`` is then
-``T_j Rot(t^{j-1}, ψ_j)``, whose rotation vector ``Ω_j`` has the closed form (unit quaternion
-``q = q_T ⊗ q_ψ`` in the basis ``a = t^{j-1}``, ``b = unit(t^{j-1} × t^j)``, ``c = b × a``)::
-
-    w = cos(φ/2) cos(ψ/2),   v = (cos(φ/2) sin(ψ/2), sin(φ/2) cos(ψ/2), sin(φ/2) sin(ψ/2)),
-    Ω_j = 2 atan2(|v|, w) v / |v|,
-
-``φ_j`` the turning angle, and the joint moment ``m_j = (GJ Ω_a a + EI (Ω_b b + Ω_c c)) /
-ℓ_{j-1}`` depends on ``ψ_j`` alone (the bending stiffness is isotropic, so the cumulative
-twist before joint ``j`` drops out).  Each joint contributes ``P_j`` to the couple of piece
-``j-1`` and ``Q_j`` to that of piece ``j`` (cable: ``P_j = m_j = -Q_j``); in the DER model
-(Bergou et al. 2008) the twist part is linear in ``ψ_j`` and the bending part does not depend
-on it.  Derivatives ``dP/dψ``, ``dQ/dψ`` are analytic, so the Gauss-Newton solves below need
-no finite differences.
+Model
+-----
+Frame ``j`` is the parallel transport of frame ``j-1`` turned by the twist angle ``ψ_j``
+about the tangent; the couples ``c^i(ψ)`` and their derivatives come from the elastic model
+(:func:`ds2f_opt.elastic.joint_terms`, closed form in :mod:`ds2f_opt.elastic`): joint ``j``
+adds ``P_j(ψ_j)`` to ``c^{j-1}`` and ``Q_j(ψ_j)`` to ``c^j``, so the Gauss-Newton solves below
+need no finite differences.
 
 Solves
 ------
 Undisturbed piece ``i`` of a run with folded force ``G``: ``r_i = (e^i × G - g^i(ψ)) / ℓ_i = 0``
-(N) with ``g^i(ψ) = -c^i(ψ) - e^i × (Σ_{j>i} w_j + w_i/2)``.
+(N) with ``g^i(ψ) = -c^i(ψ) - e^i × (Σ_{j>i} w_j + w_i/2)`` (DESIGN.md section 4).
 
 - :func:`linear_window_fit`, :func:`linear_twist`: the linear model, one twist moment ``τ``
   per window or run, ``ψ_j = τ / k_j`` with ``k_j`` the twist stiffness of the joint, and the
@@ -47,9 +36,11 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.linalg import get_lapack_funcs
 
-from ..mechanics import boundary_forces, cross, folded_rhs
+from ..elastic import TwistJoints, add_joint_couples, couples_at_twist, joint_terms, twist_joints
+from ..mechanics import boundary_forces, folded_rhs
 from ..problem import Problem
 from ..rod import FloatArray
+from ..so3 import cross, skew
 
 __all__ = [
     "JointModel",
@@ -61,61 +52,25 @@ __all__ = [
     "linear_window_fit",
     "solve_twist",
     "twist_couples",
+    "window_index",
+    "window_residuals",
 ]
-
-#: Below this |v| (sine of half the joint rotation) the series forms of atan2(s, w)/s are used.
-_SERIES_S = 1e-2
 
 
 @dataclass(frozen=True, eq=False)
-class JointModel:
-    """Per-joint geometry and stiffness of a rod for the twist solve (joints ``1 .. n-1``).
+class JointModel(TwistJoints):
+    """The joints of a problem's rod for the twist solve: the elastic model's
+    :class:`~ds2f_opt.elastic.TwistJoints` and the gravity part of the balance.
 
-    Arrays are indexed by ``j - 1``.  Built once per problem by :func:`joint_model`.
+    Built once per problem by :func:`joint_model`.
 
     Attributes
     ----------
-    model : {"cable", "der"}
-    a, b, c : ndarray, shape (n-1, 3)
-        ``a = t^{j-1}``, ``b = unit(t^{j-1} × t^j)`` (any normal when straight), ``c = b × a``.
-    cos_half, sin_half : ndarray, shape (n-1,)
-        ``cos(φ_j/2)``, ``sin(φ_j/2)`` of the turning angle.
-    inv_len : ndarray, shape (n-1,)
-        ``1 / ℓ_{j-1}`` (cable), 1/m.
-    stiffness : ndarray, shape (n-1,)
-        Twist moment per radian of twist at zero twist, N·m/rad.
-    der_prev, der_next : ndarray, shape (n-1, 3)
-        DER only: ``dP/dψ`` and ``dQ/dψ`` (N·m/rad), constant.
-    bend, twist_k : float
-        ``EI`` and ``GJ`` (N·m²).
-    base : ndarray, shape (n, 3)
-        Couples that do not depend on ``ψ`` (zero for the cable model, the DER bending couples).
-    edges : ndarray, shape (n, 3)
-    lengths : ndarray, shape (n,)
     gravity_term : ndarray, shape (n, 3)
         ``e^i × (Σ_{j>i} w_j + w_i / 2)`` (N·m), so ``g^i = -c^i - gravity_term^i``.
     """
 
-    model: str
-    a: FloatArray
-    b: FloatArray
-    c: FloatArray
-    cos_half: FloatArray
-    sin_half: FloatArray
-    inv_len: FloatArray
-    stiffness: FloatArray
-    der_prev: FloatArray
-    der_next: FloatArray
-    bend: float
-    twist_k: float
-    base: FloatArray
-    edges: FloatArray
-    lengths: FloatArray
     gravity_term: FloatArray
-
-    @property
-    def n(self) -> int:
-        return self.edges.shape[0]
 
 
 def joint_model(problem: Problem) -> JointModel:
@@ -133,146 +88,18 @@ def joint_model(problem: Problem) -> JointModel:
     JointModel
     """
     rod = problem.rod
-    e = rod.edges
-    ell = np.sqrt(np.einsum("ij,ij->i", e, e))
-    t = e / ell[:, None]
-    t0, t1 = t[:-1], t[1:]
-    bn = cross(t0, t1)
-    sn = np.sqrt(np.einsum("ij,ij->i", bn, bn))
-    cs = np.einsum("ij,ij->i", t0, t1)
-    # Any unit normal for (nearly) straight joints; b only matters through sin(φ/2).
-    alt = cross(t0, np.where(np.abs(t0[:, :1]) < 0.9, [[1.0, 0.0, 0.0]], [[0.0, 1.0, 0.0]]))
-    alt /= np.linalg.norm(alt, axis=1, keepdims=True)
-    straight = sn < 1e-14
-    b = np.where(straight[:, None], alt, bn / np.where(straight, 1.0, sn)[:, None])
-    c = cross(b, t0)
-    phi = np.arctan2(sn, cs)
-    ch, sh = np.cos(0.5 * phi), np.sin(0.5 * phi)
-    ei, gj = problem.material.bend_stiffness, problem.material.twist_stiffness
-    w = problem.weights
-    grav = -folded_rhs(rod, np.zeros((rod.n, 3)), w)  # e^i × (Σ_{j>i} w_j + w_i / 2)
-    n = rod.n
-    if problem.model == "cable":
-        inv_len = 1.0 / ell[:-1]
-        stiff = gj * inv_len
-        zeros = np.zeros((n - 1, 3))
-        return JointModel(
-            "cable",
-            t0,
-            b,
-            c,
-            ch,
-            sh,
-            inv_len,
-            stiff,
-            zeros,
-            zeros,
-            ei,
-            gj,
-            np.zeros((n, 3)),
-            e,
-            ell,
-            grav,
-        )
-    if problem.model == "der":
-        kb = (
-            2.0
-            * cross(e[:-1], e[1:])
-            / (ell[:-1] * ell[1:] + np.einsum("ij,ij->i", e[:-1], e[1:]))[:, None]
-        )
-        k = 2.0 * gj / (ell[:-1] + ell[1:])
-        # mechanics._der_twist_couples: dE/dm = k m; piece j gets -dE/dm (t^j + t^j × κb / 2),
-        # piece j-1 gets -dE/dm (-t^{j-1} + t^{j-1} × κb / 2).
-        d_prev = -k[:, None] * (-t0 + 0.5 * cross(t0, kb))
-        d_next = -k[:, None] * (t1 + 0.5 * cross(t1, kb))
-        base = np.array(problem.couples, dtype=np.float64)
-        return JointModel(
-            "der", t0, b, c, ch, sh, 1.0 / ell[:-1], k, d_prev, d_next, ei, gj, base, e, ell, grav
-        )
-    raise ValueError(f"model must be 'cable' or 'der', got {problem.model!r}")
-
-
-def _atan_ratio(s: FloatArray, w: FloatArray) -> tuple[FloatArray, FloatArray]:
-    """``k = 2 atan2(s, w) / s`` and ``R = (2 w - k) / s²`` for ``s² + w² = 1``, ``w > 0``."""
-    small = s < _SERIES_S
-    if not small.any():
-        k = 2.0 * np.arctan2(s, w) / s
-        return k, (2.0 * w - k) / (s * s)
-    s_safe = np.where(small, 1.0, s)
-    k_direct = 2.0 * np.arctan2(s, w) / s_safe
-    r_direct = (2.0 * w - k_direct) / s_safe**2
-    # Series: atan(x)/x = Σ (-1)^m x^{2m} / (2m+1), x = s / w.
-    x2 = (s / w) ** 2
-    ser = 1.0 - x2 / 3.0 + x2**2 / 5.0 - x2**3 / 7.0 + x2**4 / 9.0
-    k_series = 2.0 / w * ser
-    # (2w - k)/s² = -2/w + (2/w) Σ_{m>=1} (-1)^{m+1} s^{2m-2} / (w^{2m} (2m+1))
-    w2 = w * w
-    r_series = -2.0 / w + 2.0 / w * (
-        1.0 / (3.0 * w2) - x2 / (5.0 * w2) + x2**2 / (7.0 * w2) - x2**3 / (9.0 * w2)
-    )
-    return np.where(small, k_series, k_direct), np.where(small, r_series, r_direct)
-
-
-def joint_terms(
-    jm: JointModel, joints: FloatArray | np.ndarray, psi: FloatArray
-) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
-    """Contributions of joints to the couples of their two pieces, and their ψ-derivatives.
-
-    Parameters
-    ----------
-    jm : JointModel
-    joints : ndarray of int, shape (...)
-        Joint indices in ``1 .. n-1``.
-    psi : ndarray, shape (...)
-        Twist angles (rad) at those joints.
-
-    Returns
-    -------
-    P, Q, dP, dQ : ndarray, shape (..., 3)
-        Joint ``j`` adds ``P`` to ``c^{j-1}`` and ``Q`` to ``c^j`` (N·m); ``dP = ∂P/∂ψ`` and
-        ``dQ = ∂Q/∂ψ`` (N·m/rad).
-    """
-    idx = np.asarray(joints) - 1
-    if jm.model == "der":
-        dp, dq = jm.der_prev[idx], jm.der_next[idx]
-        return psi[..., None] * dp, psi[..., None] * dq, dp, dq
-    ch, sh = jm.cos_half[idx], jm.sin_half[idx]
-    cp, sp = np.cos(0.5 * psi), np.sin(0.5 * psi)
-    w = ch * cp
-    va, vb, vc = ch * sp, sh * cp, sh * sp
-    s = np.sqrt(va * va + sh * sh)
-    k, ratio = _atan_ratio(s, w)
-    # Derivatives with respect to ψ.
-    dva, dvb, dvc = 0.5 * ch * cp, -0.5 * sh * sp, 0.5 * sh * cp
-    dw = -0.5 * ch * sp
-    dk = 0.5 * ch * ch * sp * cp * ratio - 2.0 * dw
-    il = jm.inv_len[idx]
-    ga, eb = jm.twist_k * il, jm.bend * il
-    a, b, c = jm.a[idx], jm.b[idx], jm.c[idx]
-    m = (ga * k * va)[..., None] * a + (eb * k * vb)[..., None] * b + (eb * k * vc)[..., None] * c
-    dm = (
-        (ga * (dk * va + k * dva))[..., None] * a
-        + (eb * (dk * vb + k * dvb))[..., None] * b
-        + (eb * (dk * vc + k * dvc))[..., None] * c
-    )
-    return m, -m, dm, -dm
-
-
-def _assemble_couples(jm: JointModel, psi: FloatArray) -> FloatArray:
-    n = jm.n
-    joints = np.arange(1, n)
-    p, q, _, _ = joint_terms(jm, joints, psi)
-    c = jm.base.copy()
-    c[:-1] += p
-    c[1:] += q
-    return c
+    base = problem.couples if problem.model == "der" else None
+    joints = twist_joints(rod.edges, problem.material, problem.model, base)
+    grav = -folded_rhs(rod, np.zeros((rod.n, 3)), problem.weights)  # e^i × (Σ_{j>i} w_j + w_i/2)
+    return JointModel(**vars(joints), gravity_term=grav)
 
 
 def twist_couples(problem: Problem, angles: FloatArray, jm: JointModel | None = None) -> FloatArray:
     """Model couples of ``problem.rod``'s nodes with twist angles ``angles`` at the joints.
 
     The same as ``problem.couples_with_twist(angles)`` (frames rebuilt by
-    :func:`~ds2f_opt.rod.zero_twist_frames`), from the closed form above, without frames.
+    :func:`~ds2f_opt.rod.zero_twist_frames`), from the closed form of
+    :mod:`ds2f_opt.elastic`, without frames.
 
     Parameters
     ----------
@@ -290,7 +117,7 @@ def twist_couples(problem: Problem, angles: FloatArray, jm: JointModel | None = 
     psi = np.asarray(angles, dtype=np.float64)
     if psi.shape != (problem.n - 1,):
         raise ValueError(f"angles must have shape ({problem.n - 1},), got {psi.shape}")
-    return _assemble_couples(joint_model(problem) if jm is None else jm, psi)
+    return couples_at_twist(joint_model(problem) if jm is None else jm, psi)
 
 
 # --------------------------------------------------------------------------------------------
@@ -323,7 +150,18 @@ class WindowFit:
     converged: bool
 
 
-def _window_index(n: int, size: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def window_index(n: int, size: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Pieces and joints of the windows of ``size`` pieces of an ``n``-piece rod.
+
+    Returns
+    -------
+    pieces : ndarray of int, shape (W, size)
+        Window ``w`` has the pieces ``w .. w+size-1`` (``W = n - size + 1``).
+    joints : ndarray of int, shape (W, size+1)
+        Its joints ``w .. w+size``, clipped to ``1 .. n-1``.
+    valid : ndarray of bool, shape (W, size+1)
+        Whether the joint exists (joints 0 and n do not).
+    """
     starts = np.arange(n - size + 1)
     pieces = starts[:, None] + np.arange(size)[None]
     joints = starts[:, None] + np.arange(size + 1)[None]
@@ -331,15 +169,26 @@ def _window_index(n: int, size: int) -> tuple[np.ndarray, np.ndarray, np.ndarray
     return pieces, np.clip(joints, 1, n - 1), valid
 
 
-def _twist_directions(jm: JointModel) -> FloatArray:
-    """``d^i`` of the linear model: ``c^i ≈ c^i(0) + τ d^i`` for a constant twist moment τ."""
+def _linear_terms(jm: JointModel) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+    """The couples linearised about zero twist: ``c^i ≈ c^i(0) + Σ_j (dP_j, dQ_j)(0) ψ_j``.
+
+    Returns
+    -------
+    c0 : ndarray, shape (n, 3)
+        ``c^i(0)`` (N·m).
+    dp0, dq0 : ndarray, shape (n-1, 3)
+        ``dP/dψ``, ``dQ/dψ`` at zero twist (N·m/rad).
+    d : ndarray, shape (n, 3)
+        ``d^i`` of the linear model, ``c^i ≈ c^i(0) + τ d^i`` for a constant twist moment
+        ``τ`` (``ψ_j = τ / k_j``; dimensionless).
+    """
     n = jm.n
-    joints = np.arange(1, n)
-    _, _, dp, dq = joint_terms(jm, joints, np.zeros(n - 1))
+    p0, q0, dp0, dq0 = joint_terms(jm, np.arange(1, n), np.zeros(n - 1))
+    c0 = jm.base.copy()
+    add_joint_couples(c0, p0, q0)
     d = np.zeros((n, 3))
-    d[:-1] += dp / jm.stiffness[:, None]
-    d[1:] += dq / jm.stiffness[:, None]
-    return d
+    add_joint_couples(d, dp0 / jm.stiffness[:, None], dq0 / jm.stiffness[:, None])
+    return c0, dp0, dq0, d
 
 
 def linear_window_fit(problem: Problem, size: int = 3, jm: JointModel | None = None) -> WindowFit:
@@ -350,10 +199,9 @@ def linear_window_fit(problem: Problem, size: int = 3, jm: JointModel | None = N
     """
     jm = joint_model(problem) if jm is None else jm
     n = jm.n
-    c0 = _assemble_couples(jm, np.zeros(n - 1))
-    d = _twist_directions(jm)
+    c0, _, _, d = _linear_terms(jm)
     rows, rhs = _linear_rows(jm, c0, d)
-    pieces, joints, valid = _window_index(n, size)
+    pieces, joints, valid = window_index(n, size)
     a = rows[pieces].reshape(len(pieces), 3 * size, 4)
     y = rhs[pieces].reshape(len(pieces), 3 * size)
     x, res = _batched_lstsq(a, y, jm.lengths[pieces])
@@ -364,8 +212,6 @@ def linear_window_fit(problem: Problem, size: int = 3, jm: JointModel | None = N
 
 def _linear_rows(jm: JointModel, c0: FloatArray, d: FloatArray) -> tuple[FloatArray, FloatArray]:
     """Row-normalised linear-model rows ``[[e^i]_× / ℓ_i, d^i / ℓ_i]`` (n, 3, 4) and rhs (n, 3)."""
-    from ..mechanics import skew
-
     il = 1.0 / jm.lengths
     rows = np.empty((jm.n, 3, 4))
     rows[:, :, :3] = skew(jm.edges) * il[:, None, None]
@@ -387,7 +233,7 @@ def _batched_lstsq(
     return x, np.sqrt(np.einsum("wkc,wkc->w", r, r))
 
 
-def _window_residuals(
+def window_residuals(
     jm: JointModel,
     pieces: np.ndarray,
     joints: np.ndarray,
@@ -395,7 +241,26 @@ def _window_residuals(
     g: FloatArray,
     psi: FloatArray,
 ) -> tuple[FloatArray, FloatArray, FloatArray]:
-    """Row-normalised residuals (W, L, 3) and their ψ-derivatives dQ/ℓ, dP/ℓ (W, L, 3)."""
+    """Row-normalised residuals of windows with forces ``g`` and angles ``psi``.
+
+    Parameters
+    ----------
+    jm : JointModel
+    pieces, joints, valid : ndarray
+        From :func:`window_index` (or a subset of its windows).
+    g : ndarray, shape (W, 3)
+        Folded force of each window (N).
+    psi : ndarray, shape (W, L+1)
+        Twist angles of the windows' joints (rad).
+
+    Returns
+    -------
+    r : ndarray, shape (W, L, 3)
+        ``(e^i × G - g^i(ψ)) / ℓ_i`` (N).
+    da, db : ndarray, shape (W, L, 3)
+        Their derivatives with respect to the angle of the piece's first and second joint,
+        ``dQ/ℓ`` and ``dP/ℓ`` (N/rad).
+    """
     p, q, dp, dq = joint_terms(jm, joints, psi)
     vm = valid[..., None]
     p, q, dp, dq = p * vm, q * vm, dp * vm, dq * vm
@@ -434,18 +299,16 @@ def exact_window_fit(
     -------
     WindowFit
     """
-    from ..mechanics import skew
-
     jm = joint_model(problem) if jm is None else jm
     n = jm.n
-    pieces, joints, valid = _window_index(n, size)
+    pieces, joints, valid = window_index(n, size)
     nw, nj = pieces.shape[0], size + 1
     fit0 = linear_window_fit(problem, size, jm) if start is None else start
     g = fit0.forces.copy()
     psi = np.where(valid, fit0.angles, 0.0)
     sk = skew(jm.edges[pieces]) * (1.0 / jm.lengths[pieces])[..., None, None]  # (W, L, 3, 3)
     lam = np.full(nw, 1e-6)
-    r, da, db = _window_residuals(jm, pieces, joints, valid, g, psi)
+    r, da, db = window_residuals(jm, pieces, joints, valid, g, psi)
     cost = np.einsum("wlc,wlc->w", r, r)
     nu = 3 + nj
     diag_idx = np.arange(nu)
@@ -478,7 +341,7 @@ def exact_window_fit(
         step = -np.linalg.solve(h, grad[..., None])[..., 0]
         g_try = g[act] + step[:, :3]
         psi_try = psi[act] + step[:, 3:] * scale_psi[act]
-        r_try, da_try, db_try = _window_residuals(
+        r_try, da_try, db_try = window_residuals(
             jm, pieces[act], joints[act], valid[act], g_try, psi_try
         )
         cost_try = np.einsum("wlc,wlc->w", r_try, r_try)
@@ -622,12 +485,7 @@ def linear_twist(
     n = jm.n
     pieces, rid = _run_arrays(runs, n)
     nr = len(runs)
-    joints = np.arange(1, n)
-    c0 = _assemble_couples(jm, np.zeros(n - 1))
-    _, _, dp0, dq0 = joint_terms(jm, joints, np.zeros(n - 1))
-    d = np.zeros((n, 3))
-    d[:-1] += dp0 / jm.stiffness[:, None]
-    d[1:] += dq0 / jm.stiffness[:, None]
+    c0, dp0, dq0, d = _linear_terms(jm)
     rows, rhs = _linear_rows(jm, c0, d)
     pinned, values = _pins(problem, runs, pin_ends)
     forces = np.zeros((nr, 3))
@@ -654,8 +512,7 @@ def linear_twist(
     psi = np.where(known, tau_j / np.maximum(count, 1) / jm.stiffness, 0.0)
     psi = _fill_angles(jm, psi, known)
     couples = c0.copy()
-    couples[:-1] += dp0 * psi[:, None]
-    couples[1:] += dq0 * psi[:, None]
+    add_joint_couples(couples, dp0 * psi[:, None], dq0 * psi[:, None])
     rr = cross(jm.edges[pieces], forces[rid]) + couples[pieces] + jm.gravity_term[pieces]
     resid = float(np.sqrt(np.einsum("ij,ij->i", rr, rr)).max()) if len(pieces) else 0.0
     return TwistSolution(psi, couples, forces, jm.stiffness * psi, resid, 1, True, "linear")
@@ -695,8 +552,6 @@ def solve_twist(
     -------
     TwistSolution
     """
-    from ..mechanics import skew
-
     jm = joint_model(problem) if jm is None else jm
     n = jm.n
     runs = [(int(a), int(b)) for a, b in runs]
@@ -716,7 +571,7 @@ def solve_twist(
         )
     g[pinned] = values[pinned]
     if nr == 0:
-        couples = _assemble_couples(jm, psi)
+        couples = couples_at_twist(jm, psi)
         return TwistSolution(psi, couples, g, jm.stiffness * psi, 0.0, 0, True, "exact")
 
     e = jm.edges[pieces]
@@ -736,8 +591,7 @@ def solve_twist(
     def residuals(psi_: FloatArray, g_: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
         p, q, dp, dq = joint_terms(jm, joints, psi_)
         c = jm.base.copy()
-        c[:-1] += p
-        c[1:] += q
+        add_joint_couples(c, p, q)
         r = (cross(e, g_[rid]) + c[pieces] + jm.gravity_term[pieces]) * il[:, None]
         da = np.where(has_a[:, None], dq[ja], 0.0) * il[:, None]
         db = np.where(has_b[:, None], dp[jb], 0.0) * il[:, None]
@@ -822,7 +676,7 @@ def solve_twist(
                 converged = step < 1e-9 or cost <= tiny
                 break
     psi = _fill_angles(jm, psi, known)
-    couples = _assemble_couples(jm, psi)
+    couples = couples_at_twist(jm, psi)
     rr = r / il[:, None]
     resid = float(np.sqrt(np.einsum("ij,ij->i", rr, rr)).max()) if len(pieces) else 0.0
     return TwistSolution(psi, couples, g, jm.stiffness * psi, resid, it, converged, "exact")
