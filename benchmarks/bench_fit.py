@@ -24,9 +24,9 @@ import time
 import numpy as np
 
 import ds2f_opt as ds
-from ds2f_opt.statics import ClampPose, PointLoad, equilibrium
 from ds2f_opt.rod import zero_twist_frames
 from ds2f_opt.sim import SceneSpec, initial_nodes
+from ds2f_opt.statics import ClampPose, PointLoad, equilibrium
 
 
 def sequence(n_contacts: int, frames: int, sigma: float, seed: int = 0):
