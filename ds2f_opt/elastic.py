@@ -444,7 +444,18 @@ def twist_joints(
     if model == "cable":
         zeros = np.zeros((n - 1, 3))
         return TwistJoints(
-            "cable", basis, ch, sh, gj / ell[:-1], zeros, zeros, ei, gj, np.zeros((n, 3)), e, ell
+            "cable",
+            basis,
+            ch,
+            sh,
+            gj * (1.0 / ell[:-1]),
+            zeros,
+            zeros,
+            ei,
+            gj,
+            np.zeros((n, 3)),
+            e,
+            ell,
         )
     if model == "der":
         kb, _ = _curvature_binormals(e)

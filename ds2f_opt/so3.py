@@ -13,7 +13,7 @@ twist, ``ω_y, ω_z`` bending).  Increments act on the right, ``R <- R Exp(δ)``
 ``Log(Exp(w) Exp(δ)) = w + J_r⁻¹(w) δ`` with the inverse right Jacobian
 (:func:`right_jacobian_inverse`) and ``Log(Exp(δ) Exp(w)) = w + J_r⁻ᵀ(w) δ``.
 
-``Log`` is a compiled kernel (:mod:`ds2f_opt._jit`); the rest is numpy.
+``Exp`` and ``Log`` are compiled kernels (:mod:`ds2f_opt._jit`); the rest is numpy.
 """
 
 from __future__ import annotations
@@ -81,6 +81,36 @@ def cross(a: ArrayLike, b: ArrayLike) -> NDArray[np.float64]:
     return out
 
 
+@kernel
+def _exp_rows(v: FloatArray) -> FloatArray:
+    """``Exp`` (m, 3, 3) of rotation vectors (m, 3); see :func:`exp_so3`."""
+    m = v.shape[0]
+    out = np.empty((m, 3, 3))
+    for j in range(m):
+        x, y, z = v[j, 0], v[j, 1], v[j, 2]
+        th2 = x * x + y * y + z * z
+        th = math.sqrt(th2)
+        if th < _SERIES_ANGLE:
+            a, b = 1.0 - th2 / 6.0, 0.5 - th2 / 24.0
+        else:
+            a, b = math.sin(th) / th, (1.0 - math.cos(th)) / (th * th)
+        for i in range(3):
+            for k in range(3):
+                out[j, i, k] = b * (v[j, i] * v[j, k])
+        d = 1.0 - b * th2
+        ax, ay, az = x * a, y * a, z * a
+        out[j, 0, 0] += d
+        out[j, 1, 1] += d
+        out[j, 2, 2] += d
+        out[j, 0, 1] -= az
+        out[j, 1, 0] += az
+        out[j, 0, 2] += ay
+        out[j, 2, 0] -= ay
+        out[j, 1, 2] -= ax
+        out[j, 2, 1] += ax
+    return out
+
+
 def exp_so3(v: ArrayLike) -> FloatArray:
     """Rotation matrices ``Exp(v)`` of rotation vectors (Rodrigues' formula).
 
@@ -96,32 +126,12 @@ def exp_so3(v: ArrayLike) -> FloatArray:
     -------
     ndarray, shape (m, 3, 3)
     """
-    v = np.asarray(v, dtype=np.float64).reshape(-1, 3)
-    th2 = np.einsum("ij,ij->i", v, v)
-    th = np.sqrt(th2)
-    small = th < _SERIES_ANGLE
-    ths = np.where(small, 1.0, th)
-    a = np.where(small, 1.0 - th2 / 6.0, np.sin(ths) / ths)
-    b = np.where(small, 0.5 - th2 / 24.0, (1.0 - np.cos(ths)) / (ths * ths))
-    out = b[:, None, None] * (v[:, :, None] * v[:, None, :])
-    d = 1.0 - b * th2
-    x, y, z = v[:, 0] * a, v[:, 1] * a, v[:, 2] * a
-    out[:, 0, 0] += d
-    out[:, 1, 1] += d
-    out[:, 2, 2] += d
-    out[:, 0, 1] -= z
-    out[:, 1, 0] += z
-    out[:, 0, 2] += y
-    out[:, 2, 0] -= y
-    out[:, 1, 2] -= x
-    out[:, 2, 1] += x
-    return out
+    return _exp_rows(np.ascontiguousarray(np.reshape(v, (-1, 3)), dtype=np.float64))
 
 
 @kernel
-def _relative_rotvecs(left: FloatArray, right: FloatArray) -> FloatArray:
-    """Rotation vectors ``Log(A_jᵀ B_j)`` (m, 3) of ``A = left``, ``B = right`` (m, 3, 3) each,
-    angle in [0, π].
+def _joint_rotvecs(frames: FloatArray) -> FloatArray:
+    """Rotation vectors ``Log(R_{j-1}^T R_j)`` (n-1, 3) of frames (n, 3, 3), angle in [0, π].
 
     For angles up to about π/2 (``1 + tr`` the largest pivot, the rule for the joints of a
     rod): ``R - Rᵀ = 2 sin θ [a]_×`` gives ``v = 2 sin θ a`` and ``θ = atan2(|v|, tr - 1)``, so
@@ -129,12 +139,12 @@ def _relative_rotvecs(left: FloatArray, right: FloatArray) -> FloatArray:
     angles: the unit quaternion by Shepperd's method (the largest of ``1 + 2 r_kk - tr`` as
     pivot), ``w >= 0``, then ``θ = 2 atan2(|q_v|, w)`` (as scipy's ``as_rotvec``).
     """
-    m = left.shape[0]
+    m = frames.shape[0] - 1
     out = np.empty((m, 3))
     r = np.empty((3, 3))
     q = np.empty(4)
     for j in range(m):
-        a, b = left[j], right[j]
+        a, b = frames[j], frames[j + 1]
         for i in range(3):
             for k in range(3):
                 r[i, k] = a[0, i] * b[0, k] + a[1, i] * b[1, k] + a[2, i] * b[2, k]
@@ -166,12 +176,6 @@ def _relative_rotvecs(left: FloatArray, right: FloatArray) -> FloatArray:
     return out
 
 
-@kernel
-def _joint_rotvecs(frames: FloatArray) -> FloatArray:
-    """Rotation vectors ``Log(R_{j-1}^T R_j)`` (n-1, 3) of frames (n, 3, 3), angle in [0, π]."""
-    return _relative_rotvecs(frames[:-1], frames[1:])
-
-
 def log_so3(r: ArrayLike) -> FloatArray:
     """Rotation vectors ``Log(R)`` of rotation matrices, angle in ``[0, π]``.
 
@@ -184,8 +188,12 @@ def log_so3(r: ArrayLike) -> FloatArray:
     ndarray, shape (m, 3)
         rad.  At an angle of π the sign of the axis is arbitrary.
     """
-    rs = np.ascontiguousarray(np.reshape(r, (-1, 3, 3)), dtype=np.float64)
-    return _relative_rotvecs(np.tile(np.eye(3), (rs.shape[0], 1, 1)), rs)
+    rs = np.reshape(np.asarray(r, dtype=np.float64), (-1, 3, 3))
+    # The chain I, R_0, I, R_1, ...: its even joints are Log(Iᵀ R_k).
+    chain = np.empty((2 * rs.shape[0], 3, 3))
+    chain[0::2] = np.eye(3)
+    chain[1::2] = rs
+    return _joint_rotvecs(chain)[0::2]
 
 
 def joint_rotation_vectors(frames: ArrayLike) -> FloatArray:
@@ -203,7 +211,37 @@ def joint_rotation_vectors(frames: ArrayLike) -> FloatArray:
     return _joint_rotvecs(np.ascontiguousarray(frames, dtype=np.float64))
 
 
-def right_jacobian_inverse(w: FloatArray) -> FloatArray:
+@kernel
+def _jr_inv_rows(w: FloatArray) -> FloatArray:
+    """``J_r⁻¹`` (m, 3, 3) of rotation vectors (m, 3); see :func:`right_jacobian_inverse`."""
+    m = w.shape[0]
+    out = np.empty((m, 3, 3))
+    for j in range(m):
+        x, y, z = w[j, 0], w[j, 1], w[j, 2]
+        th2 = x * x + y * y + z * z
+        th = math.sqrt(th2)
+        if th < _SERIES_ANGLE:
+            coef = 1.0 / 12.0 + th2 / 720.0
+        else:
+            coef = 1.0 / th**2 - (1.0 + math.cos(th)) / (2.0 * th * math.sin(th))
+        for i in range(3):
+            for k in range(3):
+                out[j, i, k] = coef * (w[j, i] * w[j, k])
+        hx, hy, hz = 0.5 * x, 0.5 * y, 0.5 * z
+        out[j, 0, 1] -= hz
+        out[j, 1, 0] += hz
+        out[j, 0, 2] += hy
+        out[j, 2, 0] -= hy
+        out[j, 1, 2] -= hx
+        out[j, 2, 1] += hx
+        diag = 1.0 - coef * th2
+        out[j, 0, 0] += diag
+        out[j, 1, 1] += diag
+        out[j, 2, 2] += diag
+    return out
+
+
+def right_jacobian_inverse(w: ArrayLike) -> FloatArray:
     """Inverse right Jacobians ``J_r⁻¹(w)``: ``Log(Exp(w) Exp(d)) ≈ w + J_r⁻¹(w) d``.
 
     ``J_r⁻¹ = I + [w]×/2 + a(θ) [w]×²`` with ``a = 1/θ² - (1 + cos θ)/(2 θ sin θ)`` and
@@ -212,26 +250,11 @@ def right_jacobian_inverse(w: FloatArray) -> FloatArray:
 
     Parameters
     ----------
-    w : ndarray, shape (m, 3)
+    w : array_like, shape (m, 3)
         Rotation vectors (rad), angles below π.
 
     Returns
     -------
     ndarray, shape (m, 3, 3)
     """
-    th2 = np.einsum("ij,ij->i", w, w)
-    th = np.sqrt(th2)
-    small = th < _SERIES_ANGLE
-    ths = np.where(small, 1.0, th)
-    coef = np.where(
-        small,
-        1.0 / 12.0 + th2 / 720.0,
-        1.0 / ths**2 - (1.0 + np.cos(ths)) / (2.0 * ths * np.sin(ths)),
-    )
-    out = 0.5 * skew(w)
-    out += coef[:, None, None] * (w[:, :, None] * w[:, None, :])
-    diag = 1.0 - coef * th2
-    out[:, 0, 0] += diag
-    out[:, 1, 1] += diag
-    out[:, 2, 2] += diag
-    return out
+    return _jr_inv_rows(np.ascontiguousarray(np.reshape(w, (-1, 3)), dtype=np.float64))
