@@ -82,15 +82,27 @@ def cross(a: ArrayLike, b: ArrayLike) -> NDArray[np.float64]:
 
 
 @kernel
-def _exp_rows(v: FloatArray) -> FloatArray:
-    """``Exp`` (m, 3, 3) of rotation vectors (m, 3); see :func:`exp_so3`."""
+def _series_rows(v: FloatArray, jacobian: bool) -> FloatArray:
+    """``a [v]× + b v vᵀ + (1 - b θ²) I`` (m, 3, 3) for rotation vectors ``v`` (m, 3).
+
+    ``Exp`` (:func:`exp_so3`): ``a = sin θ / θ``, ``b = (1 - cos θ) / θ²``.  ``J_r⁻¹``
+    (``jacobian``, :func:`right_jacobian_inverse`): ``a = 1/2``,
+    ``b = 1/θ² - (1 + cos θ)/(2 θ sin θ)``.  Taylor series below 1e-4 rad.
+    """
     m = v.shape[0]
     out = np.empty((m, 3, 3))
     for j in range(m):
         x, y, z = v[j, 0], v[j, 1], v[j, 2]
         th2 = x * x + y * y + z * z
         th = math.sqrt(th2)
-        if th < _SERIES_ANGLE:
+        small = th < _SERIES_ANGLE
+        if jacobian:
+            a = 0.5
+            if small:
+                b = 1.0 / 12.0 + th2 / 720.0
+            else:
+                b = 1.0 / th**2 - (1.0 + math.cos(th)) / (2.0 * th * math.sin(th))
+        elif small:
             a, b = 1.0 - th2 / 6.0, 0.5 - th2 / 24.0
         else:
             a, b = math.sin(th) / th, (1.0 - math.cos(th)) / (th * th)
@@ -126,7 +138,7 @@ def exp_so3(v: ArrayLike) -> FloatArray:
     -------
     ndarray, shape (m, 3, 3)
     """
-    return _exp_rows(np.ascontiguousarray(np.reshape(v, (-1, 3)), dtype=np.float64))
+    return _series_rows(np.ascontiguousarray(np.reshape(v, (-1, 3)), dtype=np.float64), False)
 
 
 @kernel
@@ -211,36 +223,6 @@ def joint_rotation_vectors(frames: ArrayLike) -> FloatArray:
     return _joint_rotvecs(np.ascontiguousarray(frames, dtype=np.float64))
 
 
-@kernel
-def _jr_inv_rows(w: FloatArray) -> FloatArray:
-    """``J_r⁻¹`` (m, 3, 3) of rotation vectors (m, 3); see :func:`right_jacobian_inverse`."""
-    m = w.shape[0]
-    out = np.empty((m, 3, 3))
-    for j in range(m):
-        x, y, z = w[j, 0], w[j, 1], w[j, 2]
-        th2 = x * x + y * y + z * z
-        th = math.sqrt(th2)
-        if th < _SERIES_ANGLE:
-            coef = 1.0 / 12.0 + th2 / 720.0
-        else:
-            coef = 1.0 / th**2 - (1.0 + math.cos(th)) / (2.0 * th * math.sin(th))
-        for i in range(3):
-            for k in range(3):
-                out[j, i, k] = coef * (w[j, i] * w[j, k])
-        hx, hy, hz = 0.5 * x, 0.5 * y, 0.5 * z
-        out[j, 0, 1] -= hz
-        out[j, 1, 0] += hz
-        out[j, 0, 2] += hy
-        out[j, 2, 0] -= hy
-        out[j, 1, 2] -= hx
-        out[j, 2, 1] += hx
-        diag = 1.0 - coef * th2
-        out[j, 0, 0] += diag
-        out[j, 1, 1] += diag
-        out[j, 2, 2] += diag
-    return out
-
-
 def right_jacobian_inverse(w: ArrayLike) -> FloatArray:
     """Inverse right Jacobians ``J_r⁻¹(w)``: ``Log(Exp(w) Exp(d)) ≈ w + J_r⁻¹(w) d``.
 
@@ -257,4 +239,4 @@ def right_jacobian_inverse(w: ArrayLike) -> FloatArray:
     -------
     ndarray, shape (m, 3, 3)
     """
-    return _jr_inv_rows(np.ascontiguousarray(np.reshape(w, (-1, 3)), dtype=np.float64))
+    return _series_rows(np.ascontiguousarray(np.reshape(w, (-1, 3)), dtype=np.float64), True)
