@@ -13,8 +13,9 @@ The public API (DESIGN.md section 6)::
 the convex method runs.
 """
 
+from .elastic import elastic_torques
 from .estimate import estimate
-from .mechanics import elastic_torques, folded_rhs, piece_weights
+from .mechanics import folded_rhs, piece_weights
 from .registry import methods
 from .results import (
     Contact,

@@ -10,7 +10,7 @@ from typing import Any
 from numpy.typing import ArrayLike
 
 from . import registry
-from .mechanics import ElasticModel
+from .elastic import ElasticModel
 from .problem import make_problem
 from .results import Estimate, EstimationWarning, WeakEstimateWarning
 from .rod import Material, Rod

@@ -11,12 +11,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike
 
-from .mechanics import (
-    ElasticModel,
-    elastic_torques,
-    folded_rhs,
-    piece_weights,
-)
+from .elastic import ElasticModel, elastic_torques
+from .mechanics import folded_rhs, piece_weights
 from .registry import Method, Options, choice, number
 from .rod import (
     MAX_MAGNITUDE,

@@ -22,7 +22,7 @@ from synthetic import synthetic_case
 
 import ds2f_opt as ds
 from ds2f_opt import registry
-from ds2f_opt.forward import ClampPose, PointLoad, equilibrium
+from ds2f_opt.statics import ClampPose, PointLoad, equilibrium
 
 NAMES = registry.names()
 MAT = ds.Material(bend_stiffness=2.0e-4, twist_stiffness=1.5e-4, mass_per_length=0.04)

@@ -113,7 +113,7 @@ def test_six_contacts_four_pieces_apart() -> None:
 
 def test_agrees_with_svd_on_well_posed_case() -> None:
     """Both methods pool the same undisturbed runs: identical forces to rounding."""
-    from ds2f_opt.solvers.common import Run  # noqa: F401  (the shared result path)
+    from ds2f_opt.sections import Run  # noqa: F401  (the shared result path)
 
     contacts = [(9, (0.2, 0.3, -0.4), 0.5), (20, (-0.3, 0.2, 0.1), 0.3)]
     rod, mat, torques, truth = case(contacts, seed=5)

@@ -111,13 +111,14 @@ def test_mujoco_positions_only_exact_twist() -> None:
 
 def test_twist_solve_from_known_runs() -> None:
     """solve_twist(problem, runs) alone: the simulator's twist and internal forces."""
+    from ds2f_opt import sections
     from ds2f_opt.mechanics import weight_beyond
     from ds2f_opt.problem import make_problem
-    from ds2f_opt.solvers import common, twist
+    from ds2f_opt.solvers import twist
 
     gt = two_contacts()
     p = make_problem(gt.rod(frames=False), gt.material, gravity=gt.gravity)
-    runs = common.runs_from_mask(gt.unloaded_pieces)
+    runs = sections.runs_from_mask(gt.unloaded_pieces)
     sol = twist.solve_twist(p, runs)
     assert sol.converged and sol.method == "exact"
     folded = gt.internal_forces - weight_beyond(p.weights)
@@ -278,7 +279,7 @@ def test_rigid_motion_of_a_mujoco_scene() -> None:
     gt = scene("dangling", 2)
     a = np.array([0.4, 0.9, -0.3])
     th = np.linalg.norm(a)
-    k = ds.mechanics.skew(a / th)
+    k = ds.so3.skew(a / th)
     r = np.eye(3) + np.sin(th) * k + (1 - np.cos(th)) * k @ k
     base = run(gt, frames=True)
     for frames in (True, False):

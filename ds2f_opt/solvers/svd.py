@@ -32,7 +32,7 @@ External Disturbances"; DESIGN.md sections 4-5), vectorised over all windows at 
    tangential forces (measured: a cantilever of the held-out PyElastica scenes turning 0.35°
    per joint, reported unobservable with 14 % error by it, is recovered to 1e-4 without it).
 5. Contacts, forces from jumps, positions or couples (``position=``) and diagnostics:
-   :func:`ds2f_opt.solvers.common.build_estimate`.
+   :func:`ds2f_opt.sections.build_estimate`.
 
 Positions only (``problem.twist == "solve"``): the twist angle at each joint is solved
 (:mod:`ds2f_opt.solvers.twist`): on every window (exact: 4 angles + ``G`` by batched
@@ -124,8 +124,7 @@ from ..problem import SMOOTH, SMOOTH_WEIGHT, TWIST_METHOD, Problem, smooth_input
 from ..registry import Capabilities, Method, choice, flag, integer, number
 from ..results import Estimate, Status, StatusCode
 from ..rod import FloatArray
-from . import twist as tw
-from .common import (
+from ..sections import (
     POSITION,
     UNOBSERVABLE_CONDITIONING,
     Run,
@@ -134,6 +133,7 @@ from .common import (
     run_residual,
     run_sums,
 )
+from . import twist as tw
 
 __all__ = ["METHOD", "classify_windows", "solve", "window_fit"]
 
@@ -313,7 +313,7 @@ def _threshold(
 ) -> tuple[FloatArray, str]:
     """Per-window detection thresholds on the window residuals (N·m), and the rule that set
     most of them ("absolute", "floor", "local" or "noise"); see the module docstring.
-    ``fmin``: :func:`~ds2f_opt.solvers.common.rounding_force` of the problem (N)."""
+    ``fmin``: :func:`~ds2f_opt.sections.rounding_force` of the problem (N)."""
     nw = residuals.size
     if o["tol_c3"] is not None:
         return np.full(nw, float(o["tol_c3"])), "absolute"
@@ -489,7 +489,7 @@ def _parallel_runs(
     of ``Σ [t]_×ᵀ [t]_×`` below which their rank-deficient solve drops a direction.
 
     ``pc``: the paper's parallel test on consecutive pieces; ``None``: conditioning below
-    :data:`~ds2f_opt.solvers.common.UNOBSERVABLE_CONDITIONING`, from the eigenvalues ``w``
+    :data:`~ds2f_opt.sections.UNOBSERVABLE_CONDITIONING`, from the eigenvalues ``w``
     (R, 3) of the runs' normal matrices (:func:`_run_normal_equations`).
     """
     if pc is not None:
@@ -803,8 +803,8 @@ def solve(problem: Problem) -> Estimate:
 def _window_rows_twist(problem: Problem, jm: tw.JointModel, fit: tw.WindowFit) -> FloatArray:
     """Residual rows ``e^i × G - g^i(ψ)`` (W, 3, 3) of the twist window fits (N·m)."""
     n = problem.n
-    pieces, joints, valid = tw._window_index(n, WINDOW)
-    r, _, _ = tw._window_residuals(jm, pieces, joints, valid, fit.forces, fit.angles)
+    pieces, joints, valid = tw.window_index(n, WINDOW)
+    r, _, _ = tw.window_residuals(jm, pieces, joints, valid, fit.forces, fit.angles)
     return r * jm.lengths[pieces][..., None]
 
 

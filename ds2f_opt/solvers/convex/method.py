@@ -8,7 +8,7 @@ from typing import Any
 from ... import registry
 from ...problem import SMOOTH, SMOOTH_WEIGHT, TWIST_METHOD
 from ...registry import Method, choice, flag, integer, number, value
-from ..common import POSITION
+from ...sections import POSITION
 from .backends import check_clarabel_settings, check_solver
 from .pipeline import solve
 

@@ -25,9 +25,9 @@ import math
 
 import numpy as np
 
-from ...mechanics import skew
 from ...problem import Problem
 from ...rod import FloatArray
+from ...so3 import skew
 from .system import System
 
 __all__ = [

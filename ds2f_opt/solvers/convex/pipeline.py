@@ -15,7 +15,7 @@
 5. ``refit`` (:mod:`.refit`): unpenalised least squares on the support, positions only jointly
    with the twist; ``cleanup`` (:mod:`.cleanup`) first (positions only on clean data also
    before one-piece runs are merged away for the twist refit).
-6. :func:`~ds2f_opt.solvers.common.build_estimate`: contacts from the jumps between runs,
+6. :func:`~ds2f_opt.sections.build_estimate`: contacts from the jumps between runs,
    points or couples (``position=``), diagnostics.  A failed or inaccurate solve gives
    ``success=False`` with the solver's status, never an exception; a data noise level above
    ``MAX_DATA_SIGMA`` of the force scale is flagged ``inaccurate``.
@@ -37,7 +37,7 @@ from ...problem import Problem, smooth_input
 from ...registry import Options
 from ...results import Estimate, Status, StatusCode
 from ...rod import FloatArray
-from ..common import Run, build_estimate, rounding_force, runs_from_mask
+from ...sections import Run, build_estimate, rounding_force, runs_from_mask
 from .backends import PassResult, Program, failed_pass, make_program, solve_unit
 from .cleanup import cleanup
 from .noise import MAX_DATA_SIGMA, noise_level, penalties, window_sigma

@@ -24,9 +24,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ...mechanics import skew
 from ...rod import FloatArray
-from ..common import runs_from_mask
+from ...sections import runs_from_mask
+from ...so3 import skew
 from .system import System
 
 __all__ = [
@@ -277,7 +277,7 @@ def _twist_columns(sys: System, mask: np.ndarray) -> _TwistColumns:
 def _model_couples(sys: System, psi: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
     """The model's couples (N·m, (n, 3)) at the twist angles ``psi`` and their derivatives
     ``dP``, ``dQ`` (N·m/rad, (n-1, 3)) (:func:`ds2f_opt.solvers.twist.joint_terms`)."""
-    from ..twist import joint_terms
+    from ...elastic import joint_terms
 
     jm = sys.jm
     assert jm is not None

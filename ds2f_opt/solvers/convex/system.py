@@ -23,9 +23,9 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from ...mechanics import skew
 from ...problem import Problem
 from ...rod import FloatArray
+from ...so3 import skew
 
 if TYPE_CHECKING:
     from ..twist import JointModel
@@ -110,7 +110,8 @@ class System:
     ) -> System:
         """The system of ``problem``; positions only, with the couples at the joint twist
         angles ``psi0`` (rad, (n-1,); default zero)."""
-        from ..twist import joint_model, joint_terms
+        from ...elastic import joint_terms
+        from ..twist import joint_model
 
         rod = problem.rod
         n = rod.n

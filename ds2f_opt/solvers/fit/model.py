@@ -29,10 +29,11 @@ from typing import Any
 import numpy as np
 from scipy.optimize import least_squares
 
-from ...forward import ClampPose, StaticRod, _Loads, exp_so3
 from ...problem import Problem
 from ...registry import Options
 from ...rod import FloatArray, zero_twist_frames
+from ...so3 import exp_so3
+from ...statics import ClampPose, LoadArrays, StaticRod
 
 __all__ = [
     "FORCE_TYPICAL",
@@ -61,7 +62,7 @@ class State:
 
     frames: FloatArray
     run_forces: FloatArray
-    loads: _Loads
+    loads: LoadArrays
     rod: StaticRod
     rolls: FloatArray
     scale: float
@@ -324,7 +325,7 @@ class Fitter:
         if not np.all(np.isfinite(p)):
             return self.last, False
         forces, fr, rolls, scale = self.unpack(np.asarray(p, float), k)
-        la = _Loads(np.zeros((self.n, 3)), np.zeros((self.n, 3)), np.zeros((self.n, 3)))
+        la = LoadArrays(np.zeros((self.n, 3)), np.zeros((self.n, 3)), np.zeros((self.n, 3)))
         for j, piece in enumerate(pieces):
             la.f[piece] += forces[j]
             la.rf[piece] += fr[j] * forces[j]
@@ -342,7 +343,12 @@ class Fitter:
         return state, ok
 
     def _predicted(
-        self, p: FloatArray, pieces: tuple[int, ...], la: _Loads, rolls: FloatArray, scale: float
+        self,
+        p: FloatArray,
+        pieces: tuple[int, ...],
+        la: LoadArrays,
+        rolls: FloatArray,
+        scale: float,
     ) -> tuple[State | None, bool]:
         """Newton from the first-order step of the anchor state along its parameter
         sensitivity (same pieces only); ``(None, False)`` when not possible or not converged."""
@@ -355,7 +361,7 @@ class Fitter:
         ):
             return None, False
         model = self.rod_for(rolls, scale)
-        frames, rf = model._apply(last.frames, last.run_forces, last.dz_dp @ (p - last.params))
+        frames, rf = model.apply_step(last.frames, last.run_forces, last.dz_dp @ (p - last.params))
         frames, rf, ok, it, _res = model.newton(
             la, frames, rf, tol=self.tol, max_iter=12, solver=last.solver
         )
@@ -367,15 +373,15 @@ class Fitter:
         return State(frames, rf, la, model, rolls, scale), True
 
     def _homotopy(
-        self, start: State, la: _Loads, rolls: FloatArray, scale: float
+        self, start: State, la: LoadArrays, rolls: FloatArray, scale: float
     ) -> tuple[State, bool]:
         """Equilibrium at (loads, rolls, scale) by Newton from ``start``, else by continuation
         along the straight line from the start's parameters (steps halved on failure)."""
 
-        def at(s: float) -> tuple[StaticRod, _Loads, FloatArray, float]:
+        def at(s: float) -> tuple[StaticRod, LoadArrays, FloatArray, float]:
             r_s = start.rolls + s * (rolls - start.rolls)
             sc = start.scale + s * (scale - start.scale)
-            l_s = _Loads(
+            l_s = LoadArrays(
                 start.loads.f + s * (la.f - start.loads.f),
                 start.loads.rf + s * (la.rf - start.loads.rf),
                 start.loads.tau + s * (la.tau - start.loads.tau),

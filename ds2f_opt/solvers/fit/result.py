@@ -5,9 +5,9 @@ when σ was estimated).  Each contact's per-component standard errors go into
 ``Contact.force_std``; the clamp reactions get theirs by the chain rule through the forward
 state.  ``tangential_weak`` is set when the standard error of the force along the local tangent
 exceeds a quarter of the force magnitude (the rule of
-:func:`~ds2f_opt.solvers.common.build_estimate`), or when that component is at least
+:func:`~ds2f_opt.sections.build_estimate`), or when that component is at least
 :data:`TANGENTIAL_STD_RATIO` times worse determined than the normal ones.  Straight runs
-between disturbances are reported as unobservable (:func:`~ds2f_opt.solvers.common.
+between disturbances are reported as unobservable (:func:`~ds2f_opt.sections.
 unobservable_runs`).
 """
 
@@ -18,17 +18,18 @@ from typing import Any
 
 import numpy as np
 
-from ...forward import Equilibrium, _Loads
-from ...mechanics import balance_residual, elastic_torques, folded_rhs, section_moment
+from ...elastic import elastic_torques
+from ...mechanics import balance_residual, folded_rhs, section_moment
 from ...problem import Problem
 from ...results import Contact, Estimate, Status
 from ...rod import FloatArray, Rod, minimal_rotations
-from ..common import (
+from ...sections import (
     observability_status,
     run_conditioning,
     runs_from_mask,
     unobservable_runs,
 )
+from ...statics import Equilibrium, LoadArrays
 from .model import FitResult, Fitter
 from .start import FitState
 
@@ -282,7 +283,7 @@ def clamp_force_std(fitter: Fitter, r: FitResult, cov: FloatArray) -> list[Float
     dz = -lu.solve(jp)  # (size, q)
     d_run = dz[3 * model.n_free :].reshape(model.n_inner, 3, dz.shape[1]) * model.force_scale
 
-    def reactions(run_forces: FloatArray, loads: _Loads) -> FloatArray:
+    def reactions(run_forces: FloatArray, loads: LoadArrays) -> FloatArray:
         return model.equilibrium_result(state.frames, run_forces, loads, True, 0, 0.0).clamp_forces
 
     base_cf = reactions(state.run_forces, state.loads)
@@ -297,7 +298,7 @@ def clamp_force_std(fitter: Fitter, r: FitResult, cov: FloatArray) -> list[Float
     _, fr, _, _ = fitter.unpack(p, len(r.pieces))
     for i, piece in enumerate(r.pieces):
         for d in range(3):
-            la = _Loads(state.loads.f.copy(), state.loads.rf.copy(), state.loads.tau.copy())
+            la = LoadArrays(state.loads.f.copy(), state.loads.rf.copy(), state.loads.tau.copy())
             la.f[piece, d] += 1.0
             la.rf[piece, d] += fr[i]
             grad[:, :, 3 * i + d] += reactions(state.run_forces, la) - base_cf

@@ -1,4 +1,4 @@
-"""What every estimator shares: undisturbed runs, contacts from force jumps, point/torque modes.
+"""Sections of the rod: undisturbed runs, contacts from force jumps, point/torque modes.
 
 A solver decides which pieces form undisturbed runs and the folded internal force ``G`` of
 each run; :func:`build_estimate` turns that into the :class:`~ds2f_opt.results.Estimate`:
@@ -18,12 +18,12 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike
 
-from .._jit import kernel
-from ..mechanics import boundary_forces
-from ..problem import Problem
-from ..registry import value
-from ..results import Contact, Estimate, Status, StatusCode
-from ..rod import FloatArray, Rod
+from ._jit import kernel
+from .mechanics import boundary_forces
+from .problem import Problem
+from .registry import value
+from .results import Contact, Estimate, Status, StatusCode
+from .rod import FloatArray, Rod
 
 __all__ = [
     "UNOBSERVABLE_CONDITIONING",

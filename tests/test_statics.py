@@ -1,4 +1,4 @@
-"""Forward model: static equilibrium of the discrete cable rod (ds2f_opt.forward)."""
+"""Forward model: static equilibrium of the discrete cable rod (ds2f_opt.statics)."""
 
 from __future__ import annotations
 
@@ -6,17 +6,11 @@ import numpy as np
 import pytest
 
 import ds2f_opt as ds
-from ds2f_opt.forward import (
-    ClampPose,
-    PointLoad,
-    StaticRod,
-    equilibrium,
-    exp_so3,
-    log_so3,
-)
 from ds2f_opt.mechanics import balance_residual, folded_rhs, piece_weights
 from ds2f_opt.rod import zero_twist_frames
 from ds2f_opt.sim import SceneSpec, initial_nodes
+from ds2f_opt.so3 import exp_so3, log_so3
+from ds2f_opt.statics import ClampPose, PointLoad, StaticRod, equilibrium
 
 SPEC = SceneSpec(kind="clamped", n_pieces=16)
 MAT = SPEC.material
@@ -54,8 +48,8 @@ def test_jacobian_matches_finite_differences() -> None:
     for k in range(model.size):
         step = np.zeros(model.size)
         step[k] = h
-        rp = model.residual(*model._apply(frames, run_forces, step), la)
-        rm = model.residual(*model._apply(frames, run_forces, -step), la)
+        rp = model.residual(*model.apply_step(frames, run_forces, step), la)
+        rm = model.residual(*model.apply_step(frames, run_forces, -step), la)
         num[:, k] = (rp - rm) / (2 * h)
     # Central differences: truncation ~h² |r'''| and rounding ~eps/h relative to |J| ~ 1-10.
     assert np.abs(jac - num).max() < 1e-7 * max(1.0, np.abs(jac).max())
