@@ -26,8 +26,7 @@ from .results import (
     WeakEstimateWarning,
 )
 from .rod import Material, Rod, frames_from_quaternions, zero_twist_frames
-
-__version__ = "0.1.0"
+from .version import __version__
 
 __all__ = [
     "Contact",

@@ -487,7 +487,7 @@ def _add_live(sub: Any) -> None:
 
 def build_parser() -> argparse.ArgumentParser:
     """The ``ds2f-opt`` argument parser."""
-    from . import __version__
+    from .version import __version__
 
     parser = _Parser(prog=PROG, description="Forces along a wire from its 3D shape.")
     parser.add_argument("--version", action="version", version=f"{PROG} {__version__}")

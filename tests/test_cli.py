@@ -137,12 +137,12 @@ def test_resample_and_smooth_pipeline_runs(simulated: tuple[Path, Path, Path]) -
             assert {0, 23} & set(range(c["first_piece"], c["last_piece"] + 1)), c
 
 
-@pytest.mark.parametrize(("method", "passed"), [("svd", False), ("convex", True)])
-def test_noise_after_smoothing_goes_to_convex_not_svd(
-    simulated: tuple[Path, Path, Path], monkeypatch: pytest.MonkeyPatch, method: str, passed: bool
+@pytest.mark.parametrize("method", ["svd", "convex", "fit"])
+def test_noise_and_smoothing_go_to_the_method_unchanged(
+    simulated: tuple[Path, Path, Path], monkeypatch: pytest.MonkeyPatch, method: str
 ) -> None:
-    """After --smooth the window method must not get the raw σ (its threshold would pass every
-    window); the convex method's noise rule is made for smoothed nodes and gets it."""
+    """The CLI encodes no method rule: the raw nodes, σ and --smooth reach every method as
+    given, and the method decides (svd and convex smooth noisy nodes themselves)."""
     gt, _, noisy = simulated
     seen: dict = {}
     real = cli.estimate
@@ -152,13 +152,21 @@ def test_noise_after_smoothing_goes_to_convex_not_svd(
         return real(rod, material, **kw)
 
     monkeypatch.setattr(cli, "estimate", spy)
-    code, _ = _run(
+    code, out = _run(
         ["estimate", str(noisy), "--units", "mm", "--truth", str(gt), "--method", method,
-         "--smooth", "bending", "--noise", str(SIGMA), "--json"]
+         "--noise", str(SIGMA), "--json"]
     )  # fmt: skip
     assert code in (0, 1)
-    assert seen["method"] == method
-    assert seen["noise"] == (SIGMA if passed else None)
+    assert seen["method"] == method and seen["noise"] == SIGMA and "smooth" not in seen
+    if method != "fit":
+        assert json.loads(out)["diagnostics"]["smooth"] == "bending"
+    seen.clear()
+    code, out = _run(
+        ["estimate", str(noisy), "--units", "mm", "--truth", str(gt), "--method", method,
+         "--noise", str(SIGMA), "--smooth", "none", "--json"]
+    )  # fmt: skip
+    assert seen["smooth"] == "none" and seen["noise"] == SIGMA
+    assert "smooth" not in json.loads(out)["diagnostics"] or method == "fit"
 
 
 def test_sequence_json_lines_and_plot(tmp_path: Path, simulated: tuple[Path, Path, Path]) -> None:

@@ -54,8 +54,10 @@ def _check_one_line(capsys: pytest.CaptureFixture[str], code: int, fragment: str
 def test_bad_point_files(
     tmp_path: Path, capsys: pytest.CaptureFixture[str], content: str, fragment: str
 ) -> None:
+    # --order given: the rows are trusted as the wire's order, so they must be a valid list
+    # (--order auto would merge a repeated row while ordering the points).
     path = _write(tmp_path / "p.csv", content)
-    code = cli.main(["estimate", str(path), "--units", "mm", *MATERIAL])
+    code = cli.main(["estimate", str(path), "--units", "mm", "--order", "given", *MATERIAL])
     _check_one_line(capsys, code, fragment)
 
 

@@ -2,8 +2,8 @@
 
 Layers, lowest first (a module imports only from its own layer or below):
 
-0. rod, results, _jit, so3: data types and kernels;
-1. mechanics, io: the elastic model and measured shapes;
+0. rod, results, _jit, so3, extras: data types, kernels, optional dependencies;
+1. elastic, mechanics, io: the elastic model, loads and balance, measured shapes;
 2. registry, problem, sections, statics: the method contract, the problem, sections and the
    forward model;
 3. solvers.*: the methods;
@@ -32,6 +32,9 @@ LAYERS: dict[str, int] = {
     "ds2f_opt.results": 0,
     "ds2f_opt._jit": 0,
     "ds2f_opt.so3": 0,
+    "ds2f_opt.extras": 0,
+    "ds2f_opt.version": 0,
+    "ds2f_opt.elastic": 1,
     "ds2f_opt.mechanics": 1,
     "ds2f_opt.io": 1,
     "ds2f_opt.registry": 2,
@@ -116,6 +119,7 @@ def test_imports_point_down(name: str) -> None:
 ENTRY = {
     "ds2f_opt",
     "ds2f_opt.estimate",
+    "ds2f_opt.elastic",
     "ds2f_opt.mechanics",
     "ds2f_opt.problem",
     "ds2f_opt.registry",
@@ -124,6 +128,7 @@ ENTRY = {
     "ds2f_opt._jit",
     "ds2f_opt.so3",
     "ds2f_opt.io",
+    "ds2f_opt.version",
 }
 HEAVY = ("mujoco", "cvxpy", "numba", "matplotlib", "dask", "tqdm", "clarabel", "osqp")
 

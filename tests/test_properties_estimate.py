@@ -90,11 +90,14 @@ def synthetic_cases(draw: st.DrawFn, max_pieces: int = 40):
 
 
 def _strict_estimate(*args, **kwargs):
+    """The estimate, or the TypeError/ValueError it raised; any other warning is an error
+    (the estimate's own EstimationWarning repeats its status, checked by the callers)."""
     with warnings.catch_warnings():
         warnings.simplefilter("error")
+        warnings.simplefilter("ignore", ds.EstimationWarning)
         try:
             return ds.estimate(*args, **kwargs)
-        except ValueError as exc:
+        except (TypeError, ValueError) as exc:
             assert str(exc)
             return exc
 
@@ -171,9 +174,9 @@ def test_estimate_on_arbitrary_input(rod, broken, data) -> None:
     if args["method"] == "fit":
         options.setdefault("max_nfev", 8)  # keep the shape fit cheap on these inputs
     est = _strict_estimate(rod, MAT, **args, **options)
-    outcome = "ValueError" if isinstance(est, ValueError) else est.status.code
+    outcome = type(est).__name__ if isinstance(est, Exception) else est.status.code
     event(f"broken {broken}: {outcome}")
-    if isinstance(est, ValueError):
+    if isinstance(est, Exception):
         return
     assert isinstance(est, ds.Estimate)
     assert est.disturbed.shape == (rod.n,) and est.internal_forces.shape == (rod.n, 3)

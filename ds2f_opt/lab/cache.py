@@ -50,6 +50,7 @@ ESTIMATOR_SOURCES = (
     "results.py",
     "io.py",
     "_jit.py",
+    "version.py",
     "solvers",
 )
 #: Source of the simulator: a change invalidates cached equilibria.

@@ -191,7 +191,7 @@ def _run_info(
     scheduler: str | None,
 ) -> dict[str, Any]:
     """``run.json``: the study, config, seed, version, commit, counts and timings."""
-    from .. import __version__
+    from ..version import __version__
 
     return {
         "study": cfg["name"],
