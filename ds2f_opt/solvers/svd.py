@@ -17,7 +17,7 @@ External Disturbances"; DESIGN.md sections 4-5), vectorised over all windows at 
    window covers are disturbed.  A piece covered by two chains that a failing window
    separates (consistent with both forces: a load along its tangent) is disturbed.
 4. The force ``G`` of each run by least squares over all its pieces (``pooling="pooled"``,
-   measured better than the paper's average of window solutions, ``pooling="average"``).  A
+   better than the paper's average of window solutions, ``pooling="average"``).  A
    run containing the last piece has ``G = 0`` and one containing the first ``G = -W`` exactly
    (nothing acts on those pieces); ``pin_ends=True`` uses these values, unless the run fits
    its own force ten times better than the pinned one: then a load acts at the end node
@@ -28,9 +28,8 @@ External Disturbances"; DESIGN.md sections 4-5), vectorised over all windows at 
    unobservable runs by); nearly straight runs are solved in full and their contacts'
    tangential components flagged (``Contact.tangential_weak``, ``Contact.conditioning``).
    The paper's parallel test, ``|t^i·t^{i+1}| > parallel_cos`` for all pieces of the run
-   (authors: 0.9999, 0.81° per joint), is an option: on exact data it drops determined
-   tangential forces (measured: a cantilever of the held-out PyElastica scenes turning 0.35°
-   per joint, reported unobservable with 14 % error by it, is recovered to 1e-4 without it).
+   (authors: 0.9999, 0.81° per joint), is an option; on exact data it drops determined
+   tangential forces (docs/method.md, "Implementation history: svd method").
 5. Contacts, forces from jumps, positions or couples (``position=``) and diagnostics:
    :func:`ds2f_opt.sections.build_estimate`.
 
@@ -52,7 +51,7 @@ Detection threshold (the default rule)
   units, piece length and stiffness, so detection does not depend on them;
 - ``r_v`` are the window residuals ``|A G* - C|``; ``L_w`` and ``R_w`` are the smallest within
   ``h = tol_neighbours`` windows (3) before and after ``w``: the *local* fit quality of the
-  model, measured on undisturbed windows next to a contact (a contact fails 3 consecutive
+  model, seen on undisturbed windows next to a contact (a contact fails 3 consecutive
   windows, so with contacts at least 4 pieces apart each side reaches an undisturbed window).
   Taking the larger side follows a misfit that grows or decays along the rod; at a rod end the
   missing side is ignored.  The median ``P_p(r)`` (``tol_percentile``) and ``1e-3 S`` cap the
@@ -63,29 +62,16 @@ Detection threshold (the default rule)
   freedom per window (2 when the twist is solved), ``z = 3``.
 - The floor is never below the rounding level of the balance (a straight unloaded rod).
 
-Why: an exact-model simulator leaves undisturbed window residuals ~1e-9 of ``S``, while a model
-mismatch (couples from another rod model) leaves up to ~1e-2 of ``S`` (DESIGN.md section 7).
-An absolute threshold (the authors' 3e-4 N·m) depends on units and misses weak forces on short
-pieces; a purely scale-relative ``1e-5 S`` merges nearby contacts under mismatch (every window
-fails).  With an exact model the floor applies (a 0.05 N force on a 15.6 mm piece is detected
-with a 1000× margin); with a mismatched one the threshold rises above the mismatch.  The
-mismatch is uneven: it grows with the curvature (~φ³), so in the dangling scene under DER
-couples the nearly straight free ends fit to 1e-9 while the sagging span misfits by 1e-4 N·m.
-A global low percentile (first prototype: 30 × the 20th percentile) then lands on the free
-ends and every window of the span fails (measured: one disturbed section from clamp to clamp);
-the local baseline follows the misfit along the rod.  Measured on 16 MuJoCo scenes (both kinds,
-1-5 contacts) with DER couples, frames and positions only: 27 of 32 estimates find exactly
-the loads with the two-sided baseline and ``tol_multiple = 20`` (24 with a plain ±3 minimum and
-30, 18 with 30 × the global 20th percentile); every exact-model scene, and every PyElastica
-held-out scene but the straight cantilever (a zero-force section at its tip), in all three.
-It cannot separate what the model error hides: a contact whose signal is below the local
-misfit (e.g. a nearly tangential force next to a clamp under DER couples).
+The rule serves an exact-model simulator (undisturbed residuals ~1e-9 of ``S``) and a model
+mismatch (up to ~1e-2 of ``S``, uneven along the rod) with one default; docs/method.md
+("Implementation history: svd method") has the measurements behind it.
+
 Passing ``tol_c3`` (and ``tol_c2``) in N·m gives the paper's absolute rule instead.  Condition A
 is implied by condition B (``|A| ≤ √2 |r|`` for the normalised form), so by default it is not
 applied separately (``tol_c2=None``).
 
-Options
--------
+Options (declared in :data:`METHOD`; ``ds.methods()["svd"].describe()`` lists them)
+-----------------------------------------------------------------------------------
 tol_c3 : float, optional
     Absolute threshold on the window residual ``|A G* - C|`` (N·m); default: the rule above.
 tol_c2 : float, optional
@@ -107,6 +93,12 @@ twist_method : {"exact", "linear"}
     Positions-only twist solve (default ``"exact"``).
 max_iter : int
     Iteration limit of the exact twist solves (30).
+smooth : {"auto", "bending", "energy", "none"}
+    Smoothing of measured nodes first (:func:`ds2f_opt.problem.smooth_input`); ``"auto"``
+    smooths by the bending fit when ``noise=`` is given.  The threshold then leaves out the
+    raw ``σ`` (smoothed nodes carry far less noise).
+smooth_weight : float, optional
+    The smoother's weight (bending ``λ``, energy ``m_p`` in N); default: its own rule.
 """
 
 from __future__ import annotations

@@ -3,7 +3,7 @@
 Smooth-then-differentiate estimators take second differences of the measured nodes (the
 couples), which amplifies node noise by ``~1/ℓ²`` (DESIGN.md section 7).  This method never
 differentiates the data: it fits the static equilibrium shape of the discrete cable rod
-(:mod:`ds2f_opt.forward`) to the measured nodes, with the contact forces as parameters
+(:mod:`ds2f_opt.statics`) to the measured nodes, with the contact forces as parameters
 (DESIGN.md section 5, ``fit``; beyond the paper, docs/method.md section 7: the paper's balance
 of each piece, its section "Formulation" and DESIGN.md section 4, is solved for the shape
 instead of evaluated on the measured one).

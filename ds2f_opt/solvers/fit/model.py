@@ -1,7 +1,7 @@
 """The fitted model of ``method="fit"``: parameters, residuals and Jacobians of the shape fit.
 
 The model (DESIGN.md section 5, ``fit``) is the static equilibrium of the discrete cable rod
-(:class:`ds2f_opt.forward.StaticRod`) with the clamp pieces held at their known poses and the
+(:class:`ds2f_opt.statics.StaticRod`) with the clamp pieces held at their known poses and the
 parameters ``θ = (f_1, r_1, ..., f_K, r_K, ψ, s)``:
 
 - ``f_k`` (N), a dead point force on contact piece ``p_k`` at ``x_{p_k} + r_k e^{p_k}``, each
