@@ -105,7 +105,8 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -618,62 +619,14 @@ def solve(problem: Problem) -> Estimate:
     if smoother != "none":
         # The threshold's noise rule is for raw nodes: smoothed ones carry far less noise.
         problem = dataclasses.replace(problem, noise=None)
-    n = problem.n
-    solve_twist = problem.twist == "solve"
     geo = _Geometry(problem, problem.couples)
-    scale = geo.scale
     diag: dict[str, Any] = {}
     if smoother != "none":
         diag.update(smooth=smoother, smooth_time_s=smooth_s)
-
-    jm = None
-    if solve_twist:
-        jm = tw.joint_model(problem)
-        lin = tw.linear_window_fit(problem, WINDOW, jm)
-        if o["twist_method"] == "exact":
-            # Residuals far below any threshold the rule can give need not converge further.
-            atol = 1e-3 * (o["tol_floor"] * scale if o["tol_c3"] is None else o["tol_c3"])
-            fit = tw.exact_window_fit(
-                problem, WINDOW, start=lin, max_iter=o["max_iter"], atol=atol, jm=jm
-            )
-        else:
-            fit = lin
-        wforces, wres = fit.forces, fit.residuals
-        rows = _window_rows_twist(problem, jm, fit) if o["tol_c2"] is not None else None
-        dof = 3 * WINDOW - (3 + WINDOW + 1) if o["twist_method"] == "exact" else 3 * WINDOW - 4
-        diag["window_iterations"] = fit.iterations
-    else:
-        wforces, rows, wres = _window_fit(geo.edges, geo.lengths, geo.rhs, geo.q, WINDOW)
-        dof = 3 * WINDOW - 3
-
+    win = _window_stage(problem, geo, o, diag)
     fmin = rounding_force(problem)
-    tol, source = _threshold(wres, scale, problem, o, dof, fmin)
-    passing = wres <= tol
-    if o["tol_c2"] is not None:
-        assert rows is not None
-        passing &= _condition_a(geo.edges, geo.lengths, rows) <= o["tol_c2"]
-    if problem.clamps:
-        # A clamped piece is held: disturbed by definition, whatever its window shows.
-        for c in problem.clamps:
-            passing[max(c - WINDOW + 1, 0) : c + 1] = False
-    pc = o["parallel_cos"]
-    run_rows = _classify(passing, WINDOW)
+    tol, passing, run_rows = _detect(problem, geo, o, win, fmin, diag)
     runs = [(a, b) for a, b in run_rows.tolist()]  # as classify_windows
-    # Windows of three parallel pieces (diagnostic; by default turns below 1e-6 rad).
-    cos_cut = math.cos(UNOBSERVABLE_CONDITIONING) if pc is None else pc
-    lo, hi, n_pass, n_par, max_pass, min_fail = _window_summary(
-        wres, tol, passing, geo.cos, cos_cut
-    )
-    diag.update(
-        threshold=float(np.partition(tol, tol.size // 2)[tol.size // 2]),
-        threshold_range=(lo, hi),
-        threshold_rule=source,
-        windows=int(wres.size),
-        windows_passing=n_pass,
-        parallel_windows=n_par,
-        max_passing_residual=max_pass,
-        min_failing_residual=min_fail,
-    )
     if not runs:
         return build_estimate(
             problem,
@@ -683,58 +636,21 @@ def solve(problem: Problem) -> Estimate:
             diagnostics=diag,
             status=Status(StatusCode.NO_UNDISTURBED_SECTION, "no window of three pieces passed"),
         )
-
-    couples = None
-    angles = None
-    status = Status()
     run_b, run_counts, run_w, run_v = _run_normal_equations(geo, run_rows)
-    parallel, rank_cut = _parallel_runs(geo, runs, pc, run_w)
-    # Ends whose run is pinned (G = -W, G = 0), and ends with a load at the end node.
-    end_loads = (False, False)
-    if solve_twist:
-        assert jm is not None
-        start_psi = start_g = None
-        if o["twist_method"] == "exact":
-            start_psi = _joint_average(fit.angles, passing, n)
-            start_g = _average_forces(wforces, runs)
-            if start_g is None:
-                start_g = _pooled_forces(run_b, run_counts, run_w, run_v, parallel, rank_cut)
+    parallel, rank_cut = _parallel_runs(geo, runs, o["parallel_cos"], run_w)
 
-        def twist_solution(pins: tw.PinEnds) -> tw.TwistSolution:
-            if o["twist_method"] == "linear":
-                return tw.linear_twist(problem, runs, pin_ends=pins, jm=jm)
-            return tw.solve_twist(
-                problem,
-                runs,
-                start_angles=start_psi,
-                start_forces=start_g,
-                pin_ends=pins,
-                max_iter=o["max_iter"],
-                jm=jm,
-            )
+    def pooled() -> FloatArray:
+        return _pooled_forces(run_b, run_counts, run_w, run_v, parallel, rank_cut)
 
-        sol = twist_solution(o["pin_ends"])
-        if o["pin_ends"]:
-            rhs_twist = problem.rhs_for(sol.couples)
-            loaded = [False, False]
-            for end, k, worst in _end_load_candidates(
-                problem, runs, sol.forces, rhs_twist, tol, parallel
-            ):
-                # Re-solve with this end free: a load at the end node fits far better.
-                trial = loaded.copy()
-                trial[end] = True
-                alt = twist_solution((not trial[0], not trial[1]))
-                a, b = runs[k]
-                own = run_residual(problem.rod, a, b, alt.forces[k], problem.rhs_for(alt.couples))
-                if worst > END_LOAD_RATIO * own:
-                    loaded, sol = trial, alt
-            end_loads = (loaded[0], loaded[1])
-        if o["twist_method"] == "exact":
-            if not sol.converged:
-                status = Status(StatusCode.NOT_CONVERGED, "the exact twist solve did not converge")
+    couples = angles = None
+    status = Status()
+    if problem.twist == "solve":
+        sol, end_loads = _twist_runs(problem, o, win, passing, runs, tol, parallel, pooled)
         couples, angles, forces = sol.couples, sol.angles, sol.forces
+        if o["twist_method"] == "exact" and not sol.converged:
+            status = Status(StatusCode.NOT_CONVERGED, "the exact twist solve did not converge")
         if o["pooling"] == "average":
-            avg = _average_forces(wforces, runs)
+            avg = _average_forces(win.forces, runs)
             forces = forces if avg is None else avg
         diag.update(
             twist_method=o["twist_method"],
@@ -743,37 +659,10 @@ def solve(problem: Problem) -> Estimate:
             twist_residual=sol.residual,
         )
     else:
-        forces = None
-        if o["pooling"] == "average":
-            forces = _average_forces(wforces, runs)
-        if forces is None:
-            forces = _pooled_forces(run_b, run_counts, run_w, run_v, parallel, rank_cut)
-        if o["pin_ends"]:
-            loaded = [False, False]
-            pinned = _pin(problem, runs, forces)
-            for end, k, worst in _end_load_candidates(
-                problem, runs, pinned, geo.rhs, tol, parallel
-            ):
-                a, b = runs[k]
-                if worst > END_LOAD_RATIO * run_residual(problem.rod, a, b, forces[k], geo.rhs):
-                    loaded[end] = True
-            end_loads = (loaded[0], loaded[1])
+        forces, end_loads = _frames_runs(problem, geo, o, win, runs, tol, parallel, pooled)
     pins = (o["pin_ends"] and not end_loads[0], o["pin_ends"] and not end_loads[1])
     forces = _pin(problem, runs, forces, pins)
-    # A parallel run was solved rank-2: its force along the tangent is not determined unless
-    # a free end pins it, and the forces of the sections beside it are then not either.
-    unpinned = [
-        (a, b)
-        for k, (a, b) in enumerate(runs)
-        if parallel[k] and not ((a == 0 and pins[0]) != (b == n - 1 and pins[1]))
-    ]
-    if parallel.all() or unpinned:
-        where = ", ".join(f"{a}-{b}" for a, b in unpinned) or "all"
-        status = Status(
-            StatusCode.UNOBSERVABLE,
-            f"undisturbed run(s) {where} straight (parallel pieces): the force along them is "
-            "not determined",
-        )
+    status = _straight_runs_status(runs, parallel, pins, problem.n) or status
     diag["parallel_runs"] = int(parallel.sum())
     run_objs = [Run(a, b, forces[k]) for k, (a, b) in enumerate(runs)]
     return build_estimate(
@@ -789,6 +678,178 @@ def solve(problem: Problem) -> Estimate:
         status=status,
         twist_angles=angles,
         diagnostics=diag,
+    )
+
+
+@dataclass(frozen=True, eq=False)
+class _Windows:
+    """The window fits: forces ``G*`` (W, 3) N, residuals (W,) N·m, condition-A rows (or
+    None), the residual's degrees of freedom, and with a twist solve its fit and joints."""
+
+    forces: FloatArray
+    residuals: FloatArray
+    rows: FloatArray | None
+    dof: int
+    fit: tw.WindowFit | None = None
+    jm: tw.JointModel | None = None
+
+
+def _window_stage(
+    problem: Problem, geo: _Geometry, o: Mapping[str, Any], diag: dict[str, Any]
+) -> _Windows:
+    """Condition B on every window of three pieces (with the twist solved per window for
+    positions-only input)."""
+    if problem.twist != "solve":
+        wforces, rows, wres = _window_fit(geo.edges, geo.lengths, geo.rhs, geo.q, WINDOW)
+        return _Windows(wforces, wres, rows, 3 * WINDOW - 3)
+    jm = tw.joint_model(problem)
+    fit = tw.linear_window_fit(problem, WINDOW, jm)
+    exact = o["twist_method"] == "exact"
+    if exact:
+        # Residuals far below any threshold the rule can give need not converge further.
+        atol = 1e-3 * (o["tol_floor"] * geo.scale if o["tol_c3"] is None else o["tol_c3"])
+        fit = tw.exact_window_fit(
+            problem, WINDOW, start=fit, max_iter=o["max_iter"], atol=atol, jm=jm
+        )
+    rows = _window_rows_twist(problem, jm, fit) if o["tol_c2"] is not None else None
+    dof = 3 * WINDOW - (3 + WINDOW + 1) if exact else 3 * WINDOW - 4
+    diag["window_iterations"] = fit.iterations
+    return _Windows(fit.forces, fit.residuals, rows, dof, fit, jm)
+
+
+def _detect(
+    problem: Problem,
+    geo: _Geometry,
+    o: Mapping[str, Any],
+    win: _Windows,
+    fmin: float,
+    diag: dict[str, Any],
+) -> tuple[FloatArray, np.ndarray, np.ndarray]:
+    """Thresholds (W,), passing windows (W,) and the undisturbed runs (k, 2) they chain."""
+    wres = win.residuals
+    tol, source = _threshold(wres, geo.scale, problem, o, win.dof, fmin)
+    passing = wres <= tol
+    if o["tol_c2"] is not None:
+        assert win.rows is not None
+        passing &= _condition_a(geo.edges, geo.lengths, win.rows) <= o["tol_c2"]
+    for c in problem.clamps:
+        # A clamped piece is held: disturbed by definition, whatever its window shows.
+        passing[max(c - WINDOW + 1, 0) : c + 1] = False
+    run_rows = _classify(passing, WINDOW)
+    # Windows of three parallel pieces (diagnostic; by default turns below 1e-6 rad).
+    pc = o["parallel_cos"]
+    cos_cut = math.cos(UNOBSERVABLE_CONDITIONING) if pc is None else pc
+    lo, hi, n_pass, n_par, max_pass, min_fail = _window_summary(
+        wres, tol, passing, geo.cos, cos_cut
+    )
+    diag.update(
+        threshold=float(np.partition(tol, tol.size // 2)[tol.size // 2]),
+        threshold_range=(lo, hi),
+        threshold_rule=source,
+        windows=int(wres.size),
+        windows_passing=n_pass,
+        parallel_windows=n_par,
+        max_passing_residual=max_pass,
+        min_failing_residual=min_fail,
+    )
+    return tol, passing, run_rows
+
+
+def _twist_runs(
+    problem: Problem,
+    o: Mapping[str, Any],
+    win: _Windows,
+    passing: np.ndarray,
+    runs: list[tuple[int, int]],
+    tol: FloatArray,
+    parallel: np.ndarray,
+    pooled: Callable[[], FloatArray],
+) -> tuple[tw.TwistSolution, tuple[bool, bool]]:
+    """Positions only: the twist solved on the runs jointly, started from the window fits;
+    an end run is freed when a load at its end node fits far better."""
+    assert win.jm is not None
+    jm = win.jm
+    start_psi = start_g = None
+    if o["twist_method"] == "exact":
+        assert win.fit is not None
+        start_psi = _joint_average(win.fit.angles, passing, problem.n)
+        start_g = _average_forces(win.forces, runs)
+        if start_g is None:
+            start_g = pooled()
+
+    def twist_solution(pins: tw.PinEnds) -> tw.TwistSolution:
+        if o["twist_method"] == "linear":
+            return tw.linear_twist(problem, runs, pin_ends=pins, jm=jm)
+        return tw.solve_twist(
+            problem,
+            runs,
+            start_angles=start_psi,
+            start_forces=start_g,
+            pin_ends=pins,
+            max_iter=o["max_iter"],
+            jm=jm,
+        )
+
+    sol = twist_solution(o["pin_ends"])
+    if not o["pin_ends"]:
+        return sol, (False, False)
+    rhs_twist = problem.rhs_for(sol.couples)
+    loaded = [False, False]
+    for end, k, worst in _end_load_candidates(problem, runs, sol.forces, rhs_twist, tol, parallel):
+        # Re-solve with this end free: a load at the end node fits far better.
+        trial = loaded.copy()
+        trial[end] = True
+        alt = twist_solution((not trial[0], not trial[1]))
+        a, b = runs[k]
+        own = run_residual(problem.rod, a, b, alt.forces[k], problem.rhs_for(alt.couples))
+        if worst > END_LOAD_RATIO * own:
+            loaded, sol = trial, alt
+    return sol, (loaded[0], loaded[1])
+
+
+def _frames_runs(
+    problem: Problem,
+    geo: _Geometry,
+    o: Mapping[str, Any],
+    win: _Windows,
+    runs: list[tuple[int, int]],
+    tol: FloatArray,
+    parallel: np.ndarray,
+    pooled: Callable[[], FloatArray],
+) -> tuple[FloatArray, tuple[bool, bool]]:
+    """Known couples: each run's force by least squares; an end run is freed when a load at
+    its end node fits far better than the pinned value."""
+    forces = _average_forces(win.forces, runs) if o["pooling"] == "average" else None
+    if forces is None:
+        forces = pooled()
+    if not o["pin_ends"]:
+        return forces, (False, False)
+    loaded = [False, False]
+    pinned = _pin(problem, runs, forces)
+    for end, k, worst in _end_load_candidates(problem, runs, pinned, geo.rhs, tol, parallel):
+        a, b = runs[k]
+        if worst > END_LOAD_RATIO * run_residual(problem.rod, a, b, forces[k], geo.rhs):
+            loaded[end] = True
+    return forces, (loaded[0], loaded[1])
+
+
+def _straight_runs_status(
+    runs: list[tuple[int, int]], parallel: np.ndarray, pins: tuple[bool, bool], n: int
+) -> Status | None:
+    """``unobservable`` when a straight run (solved rank-2) leaves a force along it undetermined:
+    unless a free end pins it, the forces of the sections beside it are not determined either."""
+    unpinned = [
+        (a, b)
+        for k, (a, b) in enumerate(runs)
+        if parallel[k] and not ((a == 0 and pins[0]) != (b == n - 1 and pins[1]))
+    ]
+    if not (parallel.all() or unpinned):
+        return None
+    where = ", ".join(f"{a}-{b}" for a, b in unpinned) or "all"
+    return Status(
+        StatusCode.UNOBSERVABLE,
+        f"undisturbed run(s) {where} straight (parallel pieces): the force along them is "
+        "not determined",
     )
 
 
