@@ -714,6 +714,112 @@ def _assign_points(
     return out
 
 
+def _ordered_runs(
+    problem: Problem, runs: Sequence[Run], rhs: FloatArray, fmin: float
+) -> tuple[list[Run], FloatArray, bool]:
+    """The runs in order (overlaps are a bug of the caller), gaps whose jump is rounding
+    merged, the force table (the runs' forces, then ``G^{-1} = -W`` and ``0``) and whether a
+    run was merged or extended."""
+    ordered = sorted(runs, key=lambda r: r.first)
+    for a, b in pairwise(ordered):
+        if b.first <= a.last:
+            raise RuntimeError(
+                f"overlapping undisturbed runs {a.first}-{a.last} and {b.first}-{b.last}"
+            )
+    bounds = boundary_forces(problem.weights)
+    table = np.array([*(r.force for r in ordered), *bounds])
+    merged = _merge_rounding_gaps(problem, ordered, rhs, fmin, table)
+    if merged is ordered:  # the same list when every gap is loaded (the rule)
+        return ordered, table, False
+    return merged, np.array([*(r.force for r in merged), *bounds]), True
+
+
+def _given_points(
+    rod: Rod,
+    position: str | FloatArray,
+    span_arr: np.ndarray,
+    in_clamps: np.ndarray,
+    modes: np.ndarray,
+) -> FloatArray:
+    """Points (s, 3) of the sections that take a given point (``position`` as points: each to
+    the nearest non-clamp section, whose mode becomes "given"); zeros elsewhere."""
+    points = np.zeros((span_arr.shape[0], 3))
+    if isinstance(position, str):
+        return points
+    given = np.asarray(position, dtype=np.float64)
+    first, last = span_arr[:, 0], span_arr[:, 1]
+    kw = np.flatnonzero(last >= first)
+    is_clamp = in_clamps[kw] > 0
+    for i, k in zip(kw, _assign_points(rod, given, first[kw], last[kw], is_clamp), strict=True):
+        if k >= 0:
+            modes[i], points[i] = _GIVEN, given[k]
+    return points
+
+
+def _contacts(
+    block: FloatArray,
+    span_arr: np.ndarray,
+    weak_ratio: np.ndarray,
+    sec_res: FloatArray,
+    sec_cond: FloatArray,
+    in_clamps: np.ndarray,
+    n: int,
+    force_std: dict[int, FloatArray] | None,
+) -> list[Contact]:
+    """One :class:`Contact` per section from the rows of the read-only ``block`` (s, 4, 3)."""
+    weak_all = weak_ratio.tolist()
+    res, cond, clamps = sec_res.tolist(), sec_cond.tolist(), in_clamps.tolist()
+    contacts: list[Contact] = []
+    for i, (s, e, _, _) in enumerate(span_arr.tolist()):
+        node = e < s
+        lo_i, hi_i = (min(max(s - 1, 0), n - 1), min(s, n - 1)) if node else (s, e)
+        std = None if force_std is None else force_std.get(lo_i)
+        weak = weak_all[i]
+        if std is not None:
+            weak = weak or float(np.abs(std @ block[i, 3])) > 0.25 * max(
+                float(np.linalg.norm(block[i, 1])), 1e-300
+            )
+        nc = clamps[i]
+        free_pieces = 0 if node else hi_i - lo_i + 1 - nc
+        contacts.append(
+            Contact.from_block(
+                block[i],
+                first_piece=lo_i,
+                last_piece=hi_i,
+                at_end=(lo_i <= 0 or hi_i >= n - 1) and (not node or lo_i == hi_i),
+                clamp=nc > 0,
+                at_node=node,
+                residual=res[i],
+                conditioning=cond[i],
+                tangential_weak=weak,
+                force_std=std,
+                # Wider than one load needs: may hold several contacts (Contact.multiple).
+                multiple=free_pieces >= 2 or (nc > 0 and free_pieces >= 1),
+            )
+        )
+    return contacts
+
+
+def _straight_runs(
+    rod: Rod, runs: Sequence[Run], run_cond: list[float], run_w: FloatArray
+) -> list[tuple[int, int]]:
+    """The unobservable (straight) runs, or the whole rod when it is straight everywhere."""
+    n = rod.n
+    straight = unobservable_runs([(r.first, r.last) for r in runs], run_cond, n)
+    # The whole rod's Σ [t]_×^T [t]_× is at least each run's and at most n I, so its
+    # conditioning is at least sqrt(max_k λ_min,k / n): only a rod whose runs are all nearly
+    # straight needs the full check (with a tenfold margin for rounding).
+    surely_bent = float(run_w[:, 0].max()) / n >= (10.0 * UNOBSERVABLE_CONDITIONING) ** 2
+    if (
+        not straight
+        and len(runs) > 1
+        and not surely_bent
+        and run_conditioning(rod.edges, 0, n - 1) < (UNOBSERVABLE_CONDITIONING)
+    ):
+        straight = [(0, n - 1)]  # a rod straight everywhere, however the solver split it
+    return straight
+
+
 def build_estimate(
     problem: Problem,
     runs: Sequence[Run],
@@ -776,22 +882,9 @@ def build_estimate(
     if rhs is None:
         rhs = problem.rhs_for(c)
     diag = dict(diagnostics or {})
-    runs = sorted(runs, key=lambda r: r.first)
-    for a, b in pairwise(runs):
-        if b.first <= a.last:
-            raise RuntimeError(
-                f"overlapping undisturbed runs {a.first}-{a.last} and {b.first}-{b.last}"
-            )
     fmin = rounding_force(problem) if rounding is None else rounding
     weights = problem.weights
-    # Rows of `table`: the runs' forces, then G^{-1} = -W before the first node and G = 0
-    # beyond the last.
-    table = np.array([*(r.force for r in runs), *boundary_forces(weights)])
-    merged = _merge_rounding_gaps(problem, runs, rhs, fmin, table)
-    changed = merged is not runs  # the same list when every gap is loaded (the rule)
-    if changed:
-        runs = merged
-        table = np.array([*(r.force for r in runs), *boundary_forces(weights)])
+    runs, table, changed = _ordered_runs(problem, runs, rhs, fmin)
 
     if not runs:
         return Estimate(
@@ -812,7 +905,6 @@ def build_estimate(
     run_first = np.array([r.first for r in runs], dtype=np.intp)
     run_last = np.array([r.last for r in runs], dtype=np.intp)
     span_arr = _spans(run_first, run_last, n, bool(end_nodes[0]), bool(end_nodes[1]))
-    ns = span_arr.shape[0]
     internal, disturbed, run_max, scale = _run_fields(
         rod.edges, rhs, run_first, run_last, table, span_arr
     )
@@ -830,15 +922,7 @@ def build_estimate(
 
     # Points, couples and tangents of the sections: a jump at node x_k acts at x_k; the others
     # follow the paper's three modes (clamp sections: the midpoint).
-    points = np.zeros((ns, 3))
-    if not isinstance(position, str):
-        given = np.asarray(position, dtype=np.float64)
-        first, last = span_arr[:, 0], span_arr[:, 1]
-        kw = np.flatnonzero(last >= first)
-        is_clamp = in_clamps[kw] > 0
-        for i, k in zip(kw, _assign_points(rod, given, first[kw], last[kw], is_clamp), strict=True):
-            if k >= 0:
-                modes[i], points[i] = _GIVEN, given[k]
+    points = _given_points(rod, position, span_arr, in_clamps, modes)
     lbar = float(rod.lengths.sum()) / n
     tiny2 = (1e-12 * scale / lbar) ** 2  # |f|² below this: no line of action
     block, ratio = _section_vectors(
@@ -856,52 +940,13 @@ def build_estimate(
         bounding,
         tiny2,
     )
-    weak_all = (ratio < TANGENTIAL_WEAK_RATIO).tolist()
-    spans = span_arr.tolist()
-    sec_res, sec_cond, in_clamps = sec_res.tolist(), sec_cond.tolist(), in_clamps.tolist()
-    run_res, run_cond = run_res.tolist(), run_cond.tolist()
     # One read-only block holds every contact's vectors (Contact keeps read-only views).
     block.setflags(write=False)
-    contacts: list[Contact] = []
-    for i, (s, e, _, _) in enumerate(spans):
-        node = e < s
-        lo_i, hi_i = (min(max(s - 1, 0), n - 1), min(s, n - 1)) if node else (s, e)
-        std = None if force_std is None else force_std.get(lo_i)
-        weak = weak_all[i]
-        if std is not None:
-            weak = weak or float(np.abs(std @ block[i, 3])) > 0.25 * max(
-                float(np.linalg.norm(block[i, 1])), 1e-300
-            )
-        nc = in_clamps[i]
-        free_pieces = 0 if node else hi_i - lo_i + 1 - nc
-        contacts.append(
-            Contact.from_block(
-                block[i],
-                first_piece=lo_i,
-                last_piece=hi_i,
-                at_end=(lo_i <= 0 or hi_i >= n - 1) and (not node or lo_i == hi_i),
-                clamp=nc > 0,
-                at_node=node,
-                residual=sec_res[i],
-                conditioning=sec_cond[i],
-                tangential_weak=weak,
-                force_std=std,
-                # Wider than one load needs: may hold several contacts (Contact.multiple).
-                multiple=free_pieces >= 2 or (nc > 0 and free_pieces >= 1),
-            )
-        )
-    straight = unobservable_runs([(r.first, r.last) for r in runs], run_cond, n)
-    # The whole rod's Σ [t]_×^T [t]_× is at least each run's and at most n I, so its
-    # conditioning is at least sqrt(max_k λ_min,k / n): only a rod whose runs are all nearly
-    # straight needs the full check (with a tenfold margin for rounding).
-    surely_bent = float(run_w[:, 0].max()) / n >= (10.0 * UNOBSERVABLE_CONDITIONING) ** 2
-    if (
-        not straight
-        and len(runs) > 1
-        and not surely_bent
-        and run_conditioning(rod.edges, 0, n - 1) < (UNOBSERVABLE_CONDITIONING)
-    ):
-        straight = [(0, n - 1)]  # a rod straight everywhere, however the solver split it
+    contacts = _contacts(
+        block, span_arr, ratio < TANGENTIAL_WEAK_RATIO, sec_res, sec_cond, in_clamps, n, force_std
+    )
+    run_res, run_cond = run_res.tolist(), run_cond.tolist()
+    straight = _straight_runs(rod, runs, run_cond, run_w)
     diag.setdefault("max_run_residual", max(run_res))
     diag.setdefault("min_run_conditioning", min(run_cond))
     diag.setdefault("unobservable_runs", straight)
