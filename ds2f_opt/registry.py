@@ -61,10 +61,14 @@ def _is_bool(v: Any) -> bool:
 
 
 def _is_integer(v: Any) -> bool:
+    if type(v) is int:  # the common case, without the ABC check
+        return True
     return isinstance(v, numbers.Integral) and not _is_bool(v)
 
 
 def _is_number(v: Any) -> bool:
+    if type(v) is float or type(v) is int:
+        return True
     return isinstance(v, numbers.Real) and not _is_bool(v)
 
 
@@ -245,6 +249,10 @@ class Options(Mapping[str, Any]):
     def __repr__(self) -> str:
         return f"Options({self._values!r})"
 
+    def to_dict(self) -> dict[str, Any]:
+        """The values as a new plain dict."""
+        return dict(self._values)
+
     def replace(self, **changes: Any) -> Options:
         """A copy with some values replaced (not re-validated: for the method's own use)."""
         return Options({**self._values, **changes})
@@ -317,6 +325,7 @@ class Method:
         if self.check is not None:
             defaults = self.check(defaults)
         object.__setattr__(self, "_defaults", Options(defaults))
+        object.__setattr__(self, "_by_name", {o.name: o for o in self.options})
 
     @property
     def option_names(self) -> tuple[str, ...]:
@@ -339,14 +348,14 @@ class Method:
         """
         if not given:
             return self.defaults
-        unknown = sorted(set(given) - set(self.option_names))
+        by_name = self._by_name  # type: ignore[attr-defined]
+        unknown = sorted(k for k in given if k not in by_name)
         if unknown:
             raise TypeError(
                 f"method {self.name!r} got unknown option(s) {unknown}; "
                 f"its options are {sorted(self.option_names)}"
             )
-        values = dict(self.defaults)
-        by_name = {o.name: o for o in self.options}
+        values = self.defaults.to_dict()
         for key, v in given.items():
             values[key] = by_name[key].validate(v, self.name)
         if self.check is not None:
