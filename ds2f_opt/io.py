@@ -1439,33 +1439,6 @@ def smooth_bending(
     Returns
     -------
     SmoothResult
-
-    Notes
-    -----
-    Alternatives measured and not adopted (December 2026): ``method="convex"`` on the smoothed
-    nodes with ``noise=σ`` and ``clamps=``, clamped 32-piece MuJoCo scenes of
-    ``experiments/convex_noise.py`` with K contacts, 24 scenes × 3 draws per cell; F1 on the
-    seed-offset 5000 / 7000 sets, and the median relative force error at K = 1, σ = 0.25 mm:
-
-    ==========================================  =========  =========  =========  =========  =======
-    smoother (λ rule)                           K=1 .25mm  K=1 1mm    K=2 .25mm  K=2 1mm    error
-    ==========================================  =========  =========  =========  =========  =======
-    this one: second differences (discrepancy)  0.89/0.98  0.82/0.93  0.85/0.92  0.65/0.77  14/13 %
-    third differences (discrepancy)             0.91/0.94  0.73/0.89  0.86/0.90  0.64/0.75  23/26 %
-    fourth differences (discrepancy)            0.88/0.90  0.69/0.87  0.92/0.89  0.64/0.73  22/22 %
-    second differences, λ minimising SURE of    0.86/0.96  0.72/0.81  0.80/0.86  0.55/0.66  15/16 %
-    the second-difference (couple) error
-    ==========================================  =========  =========  =========  =========  =======
-
-    A penalty of order 3 or 4 (whose null space holds the linear-curvature or cubic shapes of
-    an unloaded stretch) wins two cells of eight but loses the others, at σ = 1 mm by up to
-    0.12, and raises the force error by 60–100 %; the SURE rule finds fewer contacts.
-    The systematic miss of the offset-5000 set (seed 6005: a 0.93 N force within 4–9° of the
-    tangents of the five pieces between it and the clamp) is missed by every smoother above
-    and even on the exact nodes with ``noise=σ``: the convex program's noise floor places the
-    jump 4–5 pieces off, while a best single split of the same smoothed nodes (two runs of
-    constant ``G``, zero twist) finds the contact piece ±1 in 6 of 6 draws.  Recall at K = 1,
-    σ = 0.25 mm with this smoother, 24 scenes × 5 draws: 0.94 (offset 5000), 0.99 (7000).
     """
     y = validate_points(nodes, name="nodes")
     if y.ndim != 2:
