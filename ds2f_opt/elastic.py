@@ -1,21 +1,26 @@
 """The elastic model of the rod: couples of the cable and DER models and their derivatives.
 
-Cable model (the default: MuJoCo's <= 3.x cable plugin, ``mujoco.elasticity.cable``, with a
-straight rest shape; DESIGN.md section 3, docs/method.md section 1).  Joint ``j = 1 .. n-1``
-between pieces ``j-1`` and ``j`` has the rotation vector ``ω_j = Log(R_{j-1}ᵀ R_j)``
-(:func:`ds2f_opt.so3.joint_rotation_vectors`; ``ω_x`` twist, ``ω_y, ω_z`` bending), the local
-moment and the world moment::
+Cable model (the default: MuJoCo's <= 3.x cable plugin, ``mujoco.elasticity.cable``;
+DESIGN.md section 3, docs/method.md sections 1 and "Curved rest shapes").  Joint
+``j = 1 .. n-1`` between pieces ``j-1`` and ``j`` has the rotation vector
+``ω_j = Log(R_{j-1}ᵀ R_j)`` (:func:`ds2f_opt.so3.joint_rotation_vectors`; ``ω_x`` twist,
+``ω_y, ω_z`` bending), the local moment and the world moment::
 
-    M_j = K_j ω_j,   K_j = diag(GJ, EI, EI) / ℓ_{j-1},   m_j = R_{j-1} M_j,
+    M_j = K_j (ω_j - ω^rest_j),   K_j = diag(GJ, EI, EI) / ℓ_{j-1},   m_j = R_{j-1} M_j,
 
-and the couple on piece ``b`` is ``c^b = m_{b+1} - m_b`` (``m_0 = m_n = 0``).
+and the couple on piece ``b`` is ``c^b = m_{b+1} - m_b`` (``m_0 = m_n = 0``).  ``ω^rest`` are
+the joint rotation vectors of the rest shape's material frames (:func:`rest_shape`; zero for a
+straight rest shape, the plugin's ``flat="true"``; the plugin's ``flat="false"`` subtracts the
+compiled configuration's joint rotation vectors the same way).
 
 DER model (Bergou et al. 2008, as the paper's authors used it).  Curvature binormals
 ``κb_j = 2 e^{j-1} × e^j / (ℓ_{j-1} ℓ_j + e^{j-1}·e^j)`` (``|κb_j| = 2 tan(φ_j/2)``), bending
 energy ``E_b = Σ_j EI |κb_j|² / (ℓ_{j-1} + ℓ_j)`` and couples ``c^i = -e^i × ∇_{e^i} E_b``
 (isotropic, zero twist).  With material frames also the twist energy
 ``E_t = Σ_j GJ m_j² / (ℓ_{j-1} + ℓ_j)``, ``m_j`` the angle about ``t^j`` from the parallel
-transport of frame ``j-1`` to frame ``j``.  It agrees with the cable model to first order in
+transport of frame ``j-1`` to frame ``j``.  With a rest shape ``κb_j`` becomes
+``κb_j - κb^rest_j`` (the rest binormal carried by the frame of piece ``j-1``) and ``m_j``
+becomes ``m_j - m^rest_j``.  It agrees with the cable model to first order in
 the turning angles.
 
 Both models are sums over joints: joint ``j`` adds ``P_j`` to the couple of piece ``j-1`` and
@@ -57,13 +62,15 @@ from dataclasses import dataclass
 from typing import Literal
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from ._jit import kernel
-from .rod import FloatArray, Material, Rod, minimal_rotations
+from .rod import FloatArray, Material, Rod, as_float_array, minimal_rotations
 from .so3 import cross, joint_rotation_vectors, right_jacobian_inverse, skew
 
 __all__ = [
     "ElasticModel",
+    "RestShape",
     "TwistJoints",
     "add_joint_couples",
     "cable_joint_moments",
@@ -73,6 +80,7 @@ __all__ = [
     "der_energy",
     "elastic_torques",
     "joint_terms",
+    "rest_shape",
     "twist_joints",
 ]
 
@@ -96,6 +104,99 @@ def add_joint_couples(couples: FloatArray, on_prev: FloatArray, on_next: FloatAr
     """
     couples[:-1] += on_prev
     couples[1:] += on_next
+
+
+# --------------------------------------------------------------------------------------------
+# Rest shape
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True, eq=False)
+class RestShape:
+    """The unloaded wire, as the elastic model uses it (built by :func:`rest_shape`).
+
+    Attributes
+    ----------
+    nodes : ndarray, shape (n+1, 3)
+        Rest nodes (m), in the placement they were given in.
+    frames : ndarray, shape (n, 3, 3)
+        Material frames at rest in that placement: the given ones, else the zero-twist frames
+        of the rest nodes (:func:`rest_shape`).
+    rotations : ndarray, shape (n-1, 3)
+        ``ω^rest_j = Log(S_{j-1}ᵀ S_j)`` (rad), in the frame of piece ``j-1``: the cable
+        model's rest joint rotation vectors (twist component zero unless frames were given).
+    frames_given : bool
+        Whether the rest frames were given (a rest twist); else the rest twist is zero.
+    """
+
+    nodes: FloatArray
+    frames: FloatArray
+    rotations: FloatArray
+    frames_given: bool
+
+    @property
+    def n(self) -> int:
+        return self.frames.shape[0]
+
+
+def rest_shape(rest: RestShape | Rod | ArrayLike, rod: Rod | None = None) -> RestShape:
+    """Validate a rest shape and fix its material frames.
+
+    Parameters
+    ----------
+    rest : Rod or array_like, shape (n+1, 3)
+        The unloaded wire's nodes (m) in any rigid placement, with the pieces of ``rod``; a
+        :class:`~ds2f_opt.Rod` with frames also gives the rest twist and the material roll.
+        A :class:`RestShape` is returned unchanged (after the shape check).
+    rod : Rod, optional
+        The observed rod: the rest shape must have its pieces.
+
+    Without rest frames the rest twist is zero and the material frames at rest are the
+    zero-twist frames of the rest nodes (:func:`~ds2f_opt.zero_twist_frames`): column 2 of
+    the first along the binormal ``t^0 × t^1`` of the first joint, as MuJoCo's cable composite
+    builds them.  That is intrinsic to the curve (the same in every rigid placement) when the
+    first joint is bent; a rest shape straight at its first joint leaves the roll to the
+    placement (give frames).  Either way the observed rod's frames (given, or zero-twist for
+    positions-only input) are taken as the same material frames.
+
+    Returns
+    -------
+    RestShape
+
+    Raises
+    ------
+    ValueError
+        Not an (n+1, 3) array of finite reals with ``rod``'s ``n``, or a zero-length piece.
+    """
+    n = None if rod is None else rod.n
+    if isinstance(rest, RestShape):
+        if n is not None and rest.n != n:
+            raise ValueError(
+                f"rest must have shape ({n + 1}, 3) (the rod's {n} pieces), got ({rest.n + 1}, 3)"
+            )
+        return rest
+    if isinstance(rest, Rod):
+        nodes, given = rest.nodes, rest.frames_given
+    else:
+        nodes = as_float_array(rest, "rest")
+        given = False
+    want = "(n+1, 3), n >= 3" if n is None else f"({n + 1}, 3)"
+    if nodes.ndim != 2 or nodes.shape[1] != 3 or (n is not None and nodes.shape[0] != n + 1):
+        raise ValueError(f"rest must have shape {want} (the rest nodes), got {nodes.shape}")
+    if not isinstance(rest, Rod):
+        try:
+            rest = Rod(nodes)
+        except ValueError as exc:
+            raise ValueError(f"rest: {exc}") from exc
+    assert isinstance(rest, Rod)
+    frames = np.array(rest.frames, dtype=np.float64)
+    omega = joint_rotation_vectors(np.ascontiguousarray(frames))
+    if not given:
+        omega[:, 0] = 0.0  # parallel transport: no twist (exactly)
+    nodes = np.array(rest.nodes, dtype=np.float64)
+    for a in (nodes, frames, omega):
+        a.setflags(write=False)
+    return RestShape(nodes, frames, omega, given)
 
 
 # --------------------------------------------------------------------------------------------
@@ -124,7 +225,11 @@ def _joint_moments(
 
 
 def cable_joint_moments(
-    frames: FloatArray, lengths: FloatArray, twist_stiffness: float, bend_stiffness: float
+    frames: FloatArray,
+    lengths: FloatArray,
+    twist_stiffness: float,
+    bend_stiffness: float,
+    rest: FloatArray | None = None,
 ) -> tuple[FloatArray, FloatArray, FloatArray]:
     """Cable joint rotation vectors and moments of a chain of frames.
 
@@ -136,13 +241,16 @@ def cable_joint_moments(
         Piece lengths ``ℓ_i`` (m); joint ``j`` uses ``ℓ_{j-1}``.
     twist_stiffness, bend_stiffness : float
         ``GJ`` and ``EI`` (N·m²).
+    rest : ndarray, shape (n-1, 3), optional
+        Rest joint rotation vectors ``ω^rest_j`` (rad, :attr:`RestShape.rotations`);
+        default zero (straight at rest).
 
     Returns
     -------
     omega : ndarray, shape (n-1, 3)
         ``ω_j = Log(R_{j-1}ᵀ R_j)`` (rad).
     local : ndarray, shape (n-1, 3)
-        ``M_j = K_j ω_j`` in the frame of piece ``j-1`` (N·m).
+        ``M_j = K_j (ω_j - ω^rest_j)`` in the frame of piece ``j-1`` (N·m).
     world : ndarray, shape (n-1, 3)
         ``m_j = R_{j-1} M_j`` (N·m).
     """
@@ -150,7 +258,7 @@ def cable_joint_moments(
     omega = joint_rotation_vectors(f)
     local, world = _joint_moments(
         f,
-        omega,
+        omega if rest is None else omega - rest,
         np.asarray(lengths, dtype=np.float64),
         float(twist_stiffness),
         float(bend_stiffness),
@@ -172,7 +280,7 @@ def cable_moment_jacobians(
     ----------
     frames : ndarray, shape (n, 3, 3)
     omega, local : ndarray, shape (n-1, 3)
-        From :func:`cable_joint_moments`.
+        From :func:`cable_joint_moments` (the rest shape, if any, is in ``local``).
     lengths : ndarray, shape (n,) or (n-1,)
         m.
     twist_stiffness, bend_stiffness : float
@@ -210,12 +318,13 @@ def _couples_from_rotvecs(
     return c
 
 
-def _cable_couples(rod: Rod, material: Material) -> FloatArray:
-    """MuJoCo cable-plugin couples (straight rest shape), DESIGN.md section 3."""
+def _cable_couples(rod: Rod, material: Material, rest: RestShape | None = None) -> FloatArray:
+    """MuJoCo cable-plugin couples, DESIGN.md section 3: ``M_j = K_j (ω_j - ω^rest_j)``."""
     frames = np.ascontiguousarray(rod.frames, dtype=np.float64)
+    omega = joint_rotation_vectors(frames)
     return _couples_from_rotvecs(
         frames,
-        joint_rotation_vectors(frames),
+        omega if rest is None else omega - rest.rotations,
         rod.lengths,
         float(material.twist_stiffness),
         float(material.bend_stiffness),
@@ -262,12 +371,22 @@ def der_bending_energy(rod: Rod, material: Material) -> float:
     return der_energy(rod.edges, material.bend_stiffness)
 
 
-def _der_bending_couples(edges: FloatArray, lengths: FloatArray, bend: float) -> FloatArray:
-    """``c^i = -e^i × ∇_{e^i} E_b`` (n, 3), N·m."""
+def _der_bending_couples(
+    edges: FloatArray, lengths: FloatArray, bend: float, rest_kb: FloatArray | None = None
+) -> FloatArray:
+    """``c^i = -e^i × ∇_{e^i} E_b`` (n, 3), N·m.
+
+    With ``rest_kb`` (n-1, 3), the rest curvature binormals carried by the current frames of
+    the pieces ``j-1`` (world), the energy is ``Σ_j k_j |κb_j - κb^rest_j|²`` and piece ``j-1``
+    also receives the couple ``2 k_j κb^rest_j × κb_j`` of the frame that carries them.
+    """
     e, ell = edges, lengths
     kb, denom = _curvature_binormals(e)
     e0, e1 = e[:-1], e[1:]
     k = bend / (ell[:-1] + ell[1:])
+    if rest_kb is not None:
+        c = _der_bending_couples_rest(e, ell, k, kb, denom, rest_kb)
+        return c
     kb_u = np.einsum("ij,ij->i", kb, np.cross(e0, e1))  # κb · (e0 × e1)
     coef = (2.0 * k)[:, None]
     dd0 = (ell[1:] / ell[:-1])[:, None] * e0 + e1  # ∂D/∂e0
@@ -278,6 +397,31 @@ def _der_bending_couples(edges: FloatArray, lengths: FloatArray, bend: float) ->
     grad[:-1] += g0
     grad[1:] += g1
     return -np.cross(e, grad)
+
+
+def _der_bending_couples_rest(
+    e: FloatArray,
+    ell: FloatArray,
+    k: FloatArray,
+    kb: FloatArray,
+    denom: FloatArray,
+    rest_kb: FloatArray,
+) -> FloatArray:
+    """DER bending couples relative to the rest curvature binormals (see the caller)."""
+    e0, e1 = e[:-1], e[1:]
+    v = kb - rest_kb  # ∂E/∂κb = 2 k v
+    v_u = np.einsum("ij,ij->i", v, np.cross(e0, e1))
+    coef = (2.0 * k)[:, None]
+    dd0 = (ell[1:] / ell[:-1])[:, None] * e0 + e1
+    dd1 = (ell[:-1] / ell[1:])[:, None] * e1 + e0
+    g0 = coef * (2.0 * np.cross(e1, v) / denom[:, None] - (2.0 * v_u / denom**2)[:, None] * dd0)
+    g1 = coef * (2.0 * np.cross(v, e0) / denom[:, None] - (2.0 * v_u / denom**2)[:, None] * dd1)
+    grad = np.zeros_like(e)
+    grad[:-1] += g0
+    grad[1:] += g1
+    c = -np.cross(e, grad)
+    c[:-1] += coef * np.cross(rest_kb, kb)
+    return c
 
 
 def _der_twist_directions(
@@ -312,20 +456,41 @@ def _der_twist_angles(rod: Rod) -> FloatArray:
     )
 
 
-def _der_couples(rod: Rod, material: Material) -> FloatArray:
-    """DER couples: bending, plus twist from given frames."""
-    c = _der_bending_couples(rod.edges, rod.lengths, material.bend_stiffness)
+def _der_rest_binormals(rod: Rod, rest: RestShape) -> FloatArray:
+    """``κb^rest_j`` (n-1, 3) in the world: the rest curvature binormal in the rest frame of
+    piece ``j-1``, carried by the current frame of piece ``j-1``."""
+    kb_rest, _ = _curvature_binormals(np.diff(rest.nodes, axis=0))
+    local = np.einsum("nki,nk->ni", rest.frames[:-1], kb_rest)
+    return np.einsum("nij,nj->ni", rod.frames[:-1], local)
+
+
+def _der_couples(rod: Rod, material: Material, rest: RestShape | None = None) -> FloatArray:
+    """DER couples: bending (relative to the rest curvature), plus twist from given frames
+    (relative to the rest twist)."""
+    if rest is None:
+        c = _der_bending_couples(rod.edges, rod.lengths, material.bend_stiffness)
+    else:
+        c = _der_bending_couples(
+            rod.edges, rod.lengths, material.bend_stiffness, _der_rest_binormals(rod, rest)
+        )
     if rod.frames_given:
         kb, _ = _curvature_binormals(rod.edges)
         d_prev, d_next = _der_twist_directions(
             rod.tangents, kb, rod.lengths, material.twist_stiffness
         )
-        m = _der_twist_angles(rod)[:, None]
-        add_joint_couples(c, m * d_prev, m * d_next)
+        m = _der_twist_angles(rod)
+        if rest is not None and rest.frames_given:
+            m = m - _der_twist_angles(Rod(rest.nodes, rest.frames))
+        add_joint_couples(c, m[:, None] * d_prev, m[:, None] * d_next)
     return c
 
 
-def elastic_torques(rod: Rod, material: Material, model: ElasticModel = "cable") -> FloatArray:
+def elastic_torques(
+    rod: Rod,
+    material: Material,
+    model: ElasticModel = "cable",
+    rest: RestShape | Rod | ArrayLike | None = None,
+) -> FloatArray:
     """Elastic couple ``c^i`` acting ON each piece from its two joints, world frame.
 
     Parameters
@@ -334,10 +499,15 @@ def elastic_torques(rod: Rod, material: Material, model: ElasticModel = "cable")
         Nodes and frames (zero twist when the rod was built without frames).
     material : Material
     model : {"cable", "der"}
-        ``"cable"``: MuJoCo's (<= 3.x) cable plugin with a straight rest shape — joint moment
-        ``M_j = diag(GJ, EI, EI) Log(R_{j-1}^T R_j) / l_{j-1}`` in the frame of piece ``j-1``,
-        ``c^b = m_{b+1} - m_b``.  ``"der"``: discrete elastic rods (Bergou et al. 2008), bending
-        from the curvature binormal ``κb``, twist from the frames when they were given.
+        ``"cable"``: MuJoCo's (<= 3.x) cable plugin — joint moment
+        ``M_j = diag(GJ, EI, EI) (ω_j - ω^rest_j) / l_{j-1}``, ``ω_j = Log(R_{j-1}^T R_j)``, in
+        the frame of piece ``j-1``, ``c^b = m_{b+1} - m_b``.  ``"der"``: discrete elastic
+        rods (Bergou et al. 2008), bending from the curvature binormal ``κb`` relative to the
+        rest one, twist from the frames when they were given.
+    rest : Rod or array_like, shape (n+1, 3), optional
+        The unloaded wire's nodes (m), any rigid placement (:func:`rest_shape`: without rest
+        frames the rest twist is zero and the rest frames are the nodes' zero-twist ones).
+        ``None``: straight at rest.
 
     Returns
     -------
@@ -348,11 +518,12 @@ def elastic_torques(rod: Rod, material: Material, model: ElasticModel = "cable")
         raise ValueError(f"rod must be a ds2f_opt.Rod, got {type(rod).__name__}")
     if not isinstance(material, Material):
         raise ValueError(f"material must be a ds2f_opt.Material, got {type(material).__name__}")
+    if model not in _MODELS:
+        raise ValueError(f"model must be one of {_MODELS}, got {model!r}")
+    rs = None if rest is None else rest_shape(rest, rod)
     if model == "cable":
-        return _cable_couples(rod, material)
-    if model == "der":
-        return _der_couples(rod, material)
-    raise ValueError(f"model must be one of {_MODELS}, got {model!r}")
+        return _cable_couples(rod, material, rs)
+    return _der_couples(rod, material, rs)
 
 
 # --------------------------------------------------------------------------------------------

@@ -29,6 +29,7 @@ def estimate(
     twist: str | None = None,
     noise: float | None = None,
     clamps: Iterable[int] | None = None,
+    rest: Rod | ArrayLike | None = None,
     **options: Any,
 ) -> Estimate:
     """Estimate the external forces along a rod in static equilibrium from its shape.
@@ -56,6 +57,13 @@ def estimate(
         Node position noise σ in m, where the method uses it.
     clamps : iterable of int, optional
         Pieces held by clamps or grippers with known poses.
+    rest : array_like, shape (n+1, 3), or Rod, optional
+        The unloaded wire's nodes (m), in any rigid placement, with the same pieces: the
+        couples are relative to this rest shape (:func:`ds2f_opt.elastic_torques`).  A Rod
+        with frames also gives the rest twist and the material roll; without them the rest
+        twist is zero and the rest frames are the nodes' zero-twist frames (MuJoCo's).  ``None``:
+        straight at rest.  ``ds2f_opt.methods()[name].capabilities.rest`` tells with which
+        inputs a method honours it.
     **options
         Method options, declared by each method (``ds2f_opt.methods()[name].options``).
 
@@ -89,6 +97,7 @@ def estimate(
         clamps=clamps,
         method=m,
         options=options,
+        rest=rest,
     )
     t0 = time.perf_counter()
     result: Estimate = m.solve(problem)

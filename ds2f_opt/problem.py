@@ -11,7 +11,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike
 
-from .elastic import ElasticModel, elastic_torques
+from .elastic import ElasticModel, RestShape, elastic_torques, rest_shape
 from .mechanics import folded_rhs, piece_weights
 from .registry import Method, Options, choice, number
 from .rod import (
@@ -27,6 +27,12 @@ from .rod import (
 __all__ = ["Problem", "make_problem"]
 
 _TWIST_MODES = ("solve", "zero")
+#: The inputs named by the twist mode, for the rest= capability message.
+_REST_INPUT = {
+    "given": "frames given",
+    "zero": "twist='zero'",
+    "solve": "positions only (twist solved)",
+}
 
 
 @dataclass(frozen=True, eq=False)
@@ -57,6 +63,8 @@ class Problem:
         The method that solves the problem (empty before one is chosen).
     options : Options
         That method's validated options (:meth:`ds2f_opt.registry.Method.parse_options`).
+    rest : RestShape or None
+        The unloaded wire (:func:`ds2f_opt.elastic.rest_shape`); ``None``: straight at rest.
     """
 
     rod: Rod
@@ -71,6 +79,7 @@ class Problem:
     torques_given: bool = False
     method: str = ""
     options: Options = field(default_factory=lambda: Options({}))
+    rest: RestShape | None = None
 
     @property
     def n(self) -> int:
@@ -103,14 +112,14 @@ class Problem:
             rod = Rod(nodes)
         weights = piece_weights(rod, self.material, self.gravity)
         weights.setflags(write=False)
-        couples = elastic_torques(rod, self.material, self.model)
+        couples = elastic_torques(rod, self.material, self.model, rest=self.rest)
         couples.setflags(write=False)
         return dataclasses.replace(self, rod=rod, weights=weights, couples=couples, noise=noise)
 
     def couples_with_twist(self, twist_angles: ArrayLike) -> FloatArray:
         """Model couples of the rod's nodes with the given joint twist angles (rad, (n-1,))."""
         frames = zero_twist_frames(self.rod.nodes, twist=twist_angles)
-        return elastic_torques(Rod(self.rod.nodes, frames), self.material, self.model)
+        return elastic_torques(Rod(self.rod.nodes, frames), self.material, self.model, self.rest)
 
 
 def _validate_clamps(clamps: Iterable[int] | None, n: int) -> tuple[int, ...]:
@@ -138,11 +147,14 @@ def make_problem(
     clamps: Iterable[int] | None = None,
     method: Method | None = None,
     options: Mapping[str, Any] | None = None,
+    rest: RestShape | Rod | ArrayLike | None = None,
 ) -> Problem:
     """Validate the inputs of :func:`estimate` and assemble a :class:`Problem`.
 
-    With ``method``, its capabilities are checked (``torques=``, ``model=``, ``clamps=``) and
-    ``options`` validated by :meth:`~ds2f_opt.registry.Method.parse_options`.
+    With ``method``, its capabilities are checked (``torques=``, ``model=``, ``clamps=``,
+    ``rest=``) and ``options`` validated by :meth:`~ds2f_opt.registry.Method.parse_options`.
+    ``rest`` (the unloaded wire's nodes, or a Rod with rest frames) is validated by
+    :func:`ds2f_opt.elastic.rest_shape` against ``rod``.
 
     Raises
     ------
@@ -159,6 +171,12 @@ def make_problem(
     if model not in ("cable", "der"):
         raise ValueError(f"model must be 'cable' or 'der', got {model!r}")
     parsed = Options({})
+    rs = None if rest is None else rest_shape(rest, rod)
+    if rs is not None and torques is not None:
+        raise ValueError(
+            "rest= has no effect when torques= are given (the couples are not the model's); "
+            "pass one of them"
+        )
     if method is not None:
         _check_capabilities(method, model, torques is not None, clamps)
         parsed = method.parse_options(options or {})
@@ -185,8 +203,14 @@ def make_problem(
             )
         mode = "given"
     else:
-        c = elastic_torques(rod, material, model)
+        c = elastic_torques(rod, material, model, rest=rs)
         mode = "given" if rod.frames_given else (twist or "solve")
+    if rs is not None and method is not None and mode not in method.capabilities.rest:
+        raise ValueError(
+            f"method {method.name!r} honours rest= only with "
+            f"{' or '.join(_REST_INPUT[m] for m in method.capabilities.rest) or 'no input'}; "
+            f"got {_REST_INPUT[mode]}"
+        )
     c.setflags(write=False)
     weights.setflags(write=False)
     g = g.copy()
@@ -204,6 +228,7 @@ def make_problem(
         torques_given=torques is not None,
         method="" if method is None else method.name,
         options=parsed,
+        rest=rs,
     )
 
 

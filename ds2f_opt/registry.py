@@ -272,6 +272,10 @@ class Capabilities:
         Separates contacts closer than the paper's three undisturbed pieces.
     uncertainty : bool
         Reports standard errors (``Contact.force_std``) and a goodness of fit.
+    rest : tuple of str
+        The inputs with which it honours ``rest=`` (a curved rest shape), by the problem's
+        twist mode: ``"given"`` (frames given), ``"zero"`` (``twist="zero"``), ``"solve"``
+        (positions only, twist solved).  Other inputs with ``rest=`` are a ``ValueError``.
     """
 
     torques: bool
@@ -281,6 +285,7 @@ class Capabilities:
     noisy_input: str
     multiple_contacts: bool
     uncertainty: bool
+    rest: tuple[str, ...] = ()
 
 
 @dataclass(frozen=True)

@@ -3,11 +3,12 @@
 The rod is the chain of rigid pieces of MuJoCo's cable (DESIGN.md sections 2-3): piece ``i``
 has the frame ``R_i`` (world from piece, column 0 the tangent), its start node ``x_i`` and the
 fixed length ``l_i``, so ``x_{i+1} = x_i + l_i R_i e_x``.  Joint ``j`` (between pieces ``j-1``
-and ``j``) carries the cable moment ``m_j = R_{j-1} diag(GJ, EI, EI) Log(R_{j-1}^T R_j) / l_{j-1}``
-and the elastic couple on piece ``i`` is ``c^i = m_{i+1} - m_i`` (the elastic model,
-:func:`ds2f_opt.elastic.cable_joint_moments`).  Clamp pieces have known poses.  Every other
-(free) piece satisfies the moment balance of DESIGN.md section 4 (docs/method.md section 2)
-about its start node::
+and ``j``) carries the cable moment
+``m_j = R_{j-1} diag(GJ, EI, EI) (Log(R_{j-1}^T R_j) - ω^rest_j) / l_{j-1}`` (``ω^rest = 0``
+for a straight rest shape) and the elastic couple on piece ``i`` is ``c^i = m_{i+1} - m_i``
+(the elastic model, :func:`ds2f_opt.elastic.cable_joint_moments`).  Clamp pieces have known
+poses.  Every other (free) piece satisfies the moment balance of DESIGN.md section 4
+(docs/method.md section 2) about its start node::
 
     e^i × F^i + (p_i - x_i) × f_i + τ_i + (e^i / 2) × w_i + c^i = 0,   F^{i-1} = F^i + f_i + w_i,
 
@@ -29,8 +30,9 @@ the piece length that the fit needs (implicit function theorem: ``dz/dθ = -J⁻
 :meth:`~StaticRod.fraction_jacobian`, :meth:`~StaticRod.roll_jacobian`,
 :meth:`~StaticRod.scale_jacobian`, and ``dx/dz`` from :meth:`~StaticRod.node_jacobian`).
 
-The uniform roll of every frame about its own tangent is a symmetry of the model (the bending
-stiffness is isotropic), so a positions-only fit needs only the relative roll of the clamps.
+With a straight rest shape the uniform roll of every frame about its own tangent is a symmetry
+of the model (the bending stiffness is isotropic), so a positions-only fit needs only the
+relative roll of the clamps; a curved rest shape breaks it.
 """
 
 from __future__ import annotations
@@ -43,7 +45,13 @@ import numpy as np
 from numpy.typing import ArrayLike
 from scipy.linalg.lapack import get_lapack_funcs
 
-from .elastic import add_joint_couples, cable_joint_moments, cable_moment_jacobians
+from .elastic import (
+    RestShape,
+    add_joint_couples,
+    cable_joint_moments,
+    cable_moment_jacobians,
+    rest_shape,
+)
 from .rod import FloatArray, Material, Rod
 from .so3 import cross, exp_so3, skew
 
@@ -316,6 +324,10 @@ class StaticRod:
         At least one clamped piece.
     gravity : array_like, shape (3,)
         m/s².
+    rest : RestShape, Rod or array_like, shape (n+1, 3), optional
+        The rest shape (:func:`ds2f_opt.elastic.rest_shape` without an observed rod: the
+        given rest frames, else the zero-twist frames of the rest nodes as placed, are the
+        material frames at rest).  ``None``: straight at rest.
 
     Notes
     -----
@@ -332,6 +344,7 @@ class StaticRod:
         material: Material,
         clamps: Sequence[ClampPose],
         gravity: ArrayLike = (0.0, 0.0, -9.81),
+        rest: RestShape | Rod | ArrayLike | None = None,
     ) -> None:
         ell = np.array(lengths, dtype=np.float64)
         if ell.ndim != 1 or ell.size < 3 or np.any(~np.isfinite(ell)) or np.any(ell <= 0):
@@ -351,6 +364,11 @@ class StaticRod:
         self.n = n
         self.material = material
         self.gravity = g
+        self.rest = None if rest is None else rest_shape(rest)
+        if self.rest is not None and self.rest.n != n:
+            raise ValueError(f"rest must have shape ({n + 1}, 3), got ({self.rest.n + 1}, 3)")
+        #: Rest joint rotation vectors (n-1, 3), rad, or None (straight).
+        self.rest_rotations = None if self.rest is None else self.rest.rotations
         self.clamp_pieces = tuple(pieces)
         is_clamp = np.zeros(n, dtype=bool)
         is_clamp[pieces] = True
@@ -582,7 +600,7 @@ class StaticRod:
     def _joints(self, frames: FloatArray, derivatives: bool = False) -> _Joints:
         mat = self.material
         omega, mloc, m = cable_joint_moments(
-            frames, self.lengths, mat.twist_stiffness, mat.bend_stiffness
+            frames, self.lengths, mat.twist_stiffness, mat.bend_stiffness, self.rest_rotations
         )
         jt = _Joints(omega, mloc, m, None, None)
         return self._joint_derivatives(frames, jt) if derivatives else jt
@@ -942,7 +960,10 @@ class StaticRod:
         """``∂m_j/∂δ_{j-1}`` and ``∂m_j/∂δ_j`` of joint ``j``, (3, 3) each."""
         mat = self.material
         pair, ell = frames[j - 1 : j + 1], self.lengths[j - 1 : j + 1]
-        omega, mloc, _ = cable_joint_moments(pair, ell, mat.twist_stiffness, mat.bend_stiffness)
+        rest = None if self.rest_rotations is None else self.rest_rotations[j - 1 : j]
+        omega, mloc, _ = cable_joint_moments(
+            pair, ell, mat.twist_stiffness, mat.bend_stiffness, rest
+        )
         left, right = cable_moment_jacobians(
             pair, omega, mloc, ell, mat.twist_stiffness, mat.bend_stiffness
         )
@@ -1062,6 +1083,7 @@ def equilibrium(
     initial: Rod | FloatArray | None = None,
     tol: float = 1e-11,
     max_iter: int = 40,
+    rest: RestShape | Rod | ArrayLike | None = None,
 ) -> Equilibrium:
     """Static equilibrium shape of the discrete cable rod for given clamps and loads.
 
@@ -1084,12 +1106,16 @@ def equilibrium(
         Max-norm of the scaled residual (moments over ``EI/l``, closures over ``l``).
     max_iter : int
         Newton iterations per solve.
+    rest : Rod or array_like, shape (n+1, 3), optional
+        The rest shape: a Rod with the material frames at rest (they give the rest twist and
+        which way the rest curvature points in the clamps), or nodes (their zero-twist frames
+        as placed are the material frames at rest).  ``None``: straight at rest.
 
     Returns
     -------
     Equilibrium
     """
-    model = StaticRod(lengths, material, clamps, gravity)
+    model = StaticRod(lengths, material, clamps, gravity, rest=rest)
     la = model.load_arrays(loads)
     if initial is None:
         frames = model.initial_frames()

@@ -10,7 +10,11 @@ on (DESIGN.md section 7, checked in ``tests/test_sim.py``):
   qfrc_spring - qfrc_damper - qfrc_gravcomp - qfrc_fluid``;
 - after ``mj_rnePostConstraint`` the force on piece ``i`` from piece ``i+1`` is
   ``-cfrc_int[i+1]`` (force rows); ``cfrc_ext`` holds the clamp (weld) and applied wrenches;
-- ``xfrc_applied`` acts at the body's centre of mass ``xipos``.
+- ``xfrc_applied`` acts at the body's centre of mass ``xipos``;
+- with ``flat="false"`` the plugin's rest joint rotation vectors are those of the compiled
+  configuration (``qpos0``: the vertex list), and the welds' references are compiled at
+  ``qpos0`` too (``mj_setConst`` recomputes them there): a curved-rest scene writes the
+  references of the clamp configuration into ``eq_data`` itself and never calls it.
 """
 
 from __future__ import annotations
@@ -24,9 +28,9 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from ..mechanics import folded_rhs, piece_weights, weight_beyond
-from ..rod import FloatArray, Rod, frames_from_quaternions
+from ..rod import FloatArray, Rod, frames_from_quaternions, zero_twist_frames
 from .groundtruth import GroundTruth
-from .scene import Load, SceneSpec, SettleAids, piece_body_name, scene_xml
+from .scene import Load, SceneSpec, SettleAids, initial_nodes, piece_body_name, scene_xml
 
 __all__ = ["CableSim", "SettleError", "simulate", "simulator_couples"]
 
@@ -112,7 +116,10 @@ class CableSim:
     aids : SettleAids, optional
     loads : sequence of Load, optional
     vertices : array_like, shape (n+1, 3), optional
-        Start shape (default: the spec's, :func:`ds2f_opt.sim.scene.initial_nodes`).
+        Start shape (default: the spec's, :func:`ds2f_opt.sim.scene.initial_nodes`).  With a
+        curved rest shape (``spec.rest_curvature > 0``) the model is compiled at the rest
+        shape (:func:`ds2f_opt.sim.scene.rest_nodes`) and then posed at the start shape with
+        zero-twist frames; the clamps hold the start shape's clamp poses.
 
     Attributes
     ----------
@@ -128,6 +135,10 @@ class CableSim:
         Piece lengths, m.
     steps_taken : int
         Steps since construction.
+    rest_nodes : ndarray, shape (n+1, 3), or None
+        Curved rest shape: the compiled configuration's nodes (m).
+    rest_frames : ndarray, shape (n, 3, 3), or None
+        Curved rest shape: the compiled configuration's frames (the material frames at rest).
     """
 
     def __init__(
@@ -143,7 +154,7 @@ class CableSim:
         self.aids = SettleAids() if aids is None else aids
         if not isinstance(self.aids, SettleAids):
             raise ValueError(f"aids must be a SettleAids, got {type(self.aids).__name__}")
-        self.xml = scene_xml(spec, self.aids, vertices)
+        self.xml = scene_xml(spec, self.aids, None if spec.curved_rest else vertices)
         self.model = mujoco.MjModel.from_xml_string(self.xml)
         self.data = mujoco.MjData(self.model)
         self.bodies, self.lengths = _chain(self.model)
@@ -164,12 +175,56 @@ class CableSim:
         self._loads: tuple[Load, ...] = ()
         self.set_loads(loads)
         mujoco.mj_forward(self.model, self.data)
+        self.rest_nodes: FloatArray | None = None
+        self.rest_frames: FloatArray | None = None
+        if spec.curved_rest:
+            self.rest_nodes, self.rest_frames = self.nodes(), self.frames()
+            start = initial_nodes(spec) if vertices is None else np.asarray(vertices, float)
+            self._pose(start)
+            mujoco.mj_forward(self.model, self.data)
+            # The compiled weld references hold the rest pose: hold the clamp poses instead.
+            for k, piece in enumerate(spec.clamp_pieces):
+                b = self.bodies[piece]
+                self._write_weld(k, self.data.xmat[b].reshape(3, 3), self.data.xpos[b])
         # Clamp targets: the clamp pieces' start poses (the welds' reference at qpos0).
         cb = self.bodies[list(spec.clamp_pieces)]
         self._clamp_target_pos = self.data.xpos[cb].copy()
         self._clamp_target_rot = self.data.xmat[cb].reshape(-1, 3, 3).copy()
         self._weld_pos = self._clamp_target_pos.copy()
         self._weld_rot = self._clamp_target_rot.copy()
+
+    def _pose(self, nodes: FloatArray) -> None:
+        """Set ``qpos`` to the pose of ``nodes`` (n+1, 3) with zero-twist frames (the piece
+        lengths stay the model's)."""
+        m, d = self.model, self.data
+        if nodes.shape != (self.n + 1, 3):
+            raise ValueError(f"vertices must have shape ({self.n + 1}, 3), got {nodes.shape}")
+        frames = zero_twist_frames(nodes)
+        quat = np.empty(4)
+        for i, b in enumerate(self.bodies):
+            adr = m.jnt_qposadr[m.body_jntadr[b]]
+            if i == 0:
+                d.qpos[adr : adr + 3] = nodes[0]
+                mujoco.mju_mat2Quat(quat, frames[0].ravel())
+                d.qpos[adr + 3 : adr + 7] = quat
+                continue
+            rel = np.empty(4)
+            mujoco.mju_mat2Quat(rel, (frames[i - 1].T @ frames[i]).ravel())
+            inv = np.empty(4)
+            mujoco.mju_negQuat(inv, m.body_quat[b])
+            mujoco.mju_mulQuat(quat, inv, rel)
+            d.qpos[adr : adr + 4] = quat / np.linalg.norm(quat)
+        d.qvel[:] = 0.0
+
+    def _write_weld(self, k: int, rot: FloatArray, pos: FloatArray) -> None:
+        """Set weld ``k``'s reference: its piece's pose ``(rot, pos)`` (world) at rest."""
+        # Weld data: [anchor(3), relpose pos(3), relpose quat(4), torquescale, ...]; the
+        # relpose is the pose of body2 (the world) in the frame of body1 at the reference.
+        eq = self._clamp_eq[k]
+        self.model.eq_data[eq, 3:6] = -rot.T @ pos
+        quat = np.empty(4)
+        mujoco.mju_mat2Quat(quat, np.ascontiguousarray(rot.T).ravel())
+        self.model.eq_data[eq, 6:10] = quat
 
     # --- bookkeeping ----------------------------------------------------------------
     @property
@@ -304,7 +359,7 @@ class CableSim:
         piece on ``T`` for the same reaction; repeated after re-settling, the remaining error
         shrinks by the (small) change of the reaction.
         """
-        d, m = self.data, self.model
+        d = self.data
         for k, piece in enumerate(self.spec.clamp_pieces):
             b = self.bodies[piece]
             r_p = d.xmat[b].reshape(3, 3)
@@ -318,13 +373,7 @@ class CableSim:
             u, _, vt = np.linalg.svd(new_rot)
             new_rot = u @ vt
             self._weld_rot[k], self._weld_pos[k] = new_rot, new_pos
-            # Weld data: [anchor(3), relpose pos(3), relpose quat(4), torquescale, ...]; the
-            # relpose is the pose of body2 (the world) in the frame of body1 at the reference.
-            eq = self._clamp_eq[k]
-            m.eq_data[eq, 3:6] = -new_rot.T @ new_pos
-            quat = np.empty(4)
-            mujoco.mju_mat2Quat(quat, new_rot.T.ravel())
-            m.eq_data[eq, 6:10] = quat
+            self._write_weld(k, new_rot, new_pos)
 
     def settle(
         self,
@@ -543,6 +592,8 @@ class CableSim:
             aids_json=self.aids.to_json(),
             clamp_position_error=float(pos_err.max()) if pos_err.size else 0.0,
             clamp_angle_error=float(ang_err.max()) if ang_err.size else 0.0,
+            rest_nodes=self.rest_nodes,
+            rest_frames=self.rest_frames,
         )
 
 

@@ -95,6 +95,11 @@ class GroundTruth:
     clamp_position_error, clamp_angle_error : float
         Largest distance (m) of a clamp piece's first node from its start position, and
         largest rotation (rad) of a clamp piece from its start orientation.
+    rest_nodes : ndarray, shape (n+1, 3), or None
+        Curved rest shape: the nodes of the compiled (stress-free) configuration, m; ``None``
+        when straight at rest.
+    rest_frames : ndarray, shape (n, 3, 3), or None
+        Curved rest shape: its frames (the material frames at rest, zero rest twist).
     """
 
     nodes: FloatArray
@@ -125,6 +130,8 @@ class GroundTruth:
     aids_json: str
     clamp_position_error: float = 0.0
     clamp_angle_error: float = 0.0
+    rest_nodes: FloatArray | None = None
+    rest_frames: FloatArray | None = None
 
     def __post_init__(self) -> None:
         n = int(self.n)
@@ -154,6 +161,17 @@ class GroundTruth:
                 raise ValueError(f"{name} must have shape {expected[name]}, got {arr.shape}")
             arr.setflags(write=False)
             object.__setattr__(self, name, arr)
+        for name, shape in (("rest_nodes", (n + 1, 3)), ("rest_frames", (n, 3, 3))):
+            value = getattr(self, name)
+            if value is None:
+                continue
+            arr = np.array(value, dtype=np.float64, copy=True)
+            if arr.shape != shape:
+                raise ValueError(f"{name} must have shape {shape}, got {arr.shape}")
+            arr.setflags(write=False)
+            object.__setattr__(self, name, arr)
+        if (self.rest_nodes is None) != (self.rest_frames is None):
+            raise ValueError("rest_nodes and rest_frames must be given together")
         object.__setattr__(self, "n", n)
         for name in ("bend_stiffness", "twist_stiffness", "mass_per_length", "wall_time_s"):
             object.__setattr__(self, name, float(getattr(self, name)))
@@ -191,6 +209,13 @@ class GroundTruth:
         """The settled wire as a :class:`ds2f_opt.Rod` (``frames=False``: positions only)."""
         return Rod(self.nodes, self.frames if frames else None)
 
+    def rest(self) -> Rod | None:
+        """The rest shape as a :class:`ds2f_opt.Rod` with its material frames (``rest=`` of
+        :func:`ds2f_opt.estimate`), or ``None`` when straight at rest."""
+        if self.rest_nodes is None:
+            return None
+        return Rod(self.rest_nodes, self.rest_frames)
+
     @property
     def unloaded_pieces(self) -> np.ndarray:
         """Boolean mask (n,) of pieces with neither a load nor a clamp."""
@@ -211,6 +236,8 @@ class GroundTruth:
         data: dict[str, Any] = {"format_version": np.array(FORMAT_VERSION)}
         for f in fields(self):
             value = getattr(self, f.name)
+            if value is None:
+                continue  # an optional field left out (read back as its default)
             data[f.name] = np.asarray(value) if not isinstance(value, str) else np.array(value)
         np.savez(p, **data)
         return p
@@ -240,6 +267,8 @@ class GroundTruth:
             return NotImplemented
         for f in fields(self):
             a, b = getattr(self, f.name), getattr(other, f.name)
+            if (a is None) != (b is None):
+                return False
             if isinstance(a, np.ndarray):
                 if a.shape != b.shape or a.dtype != b.dtype or not np.array_equal(a, b):
                     return False

@@ -50,6 +50,7 @@ __all__ = [
     "SettleAids",
     "initial_nodes",
     "piece_body_name",
+    "rest_nodes",
     "scene_xml",
 ]
 
@@ -134,6 +135,13 @@ class SceneSpec:
         plane; the clamps' outer nodes sit at ``(∓clamp_distance/2, 0, height)``.
     height : float
         z of the clamp nodes in m.
+    rest_curvature : float
+        RMS curvature (1/m) of a random smooth rest shape (:func:`rest_nodes`); 0 (default):
+        straight at rest (the plugin's ``flat="true"``).  Curved: the composite's vertices
+        are the rest shape, compiled with ``flat="false"``, and the wire is then brought into
+        the clamp configuration (:func:`initial_nodes`) and settled.
+    rest_seed : int
+        Seed of the random rest curvature.
     """
 
     kind: SceneKind = "clamped"
@@ -148,6 +156,8 @@ class SceneSpec:
     clamp_distance: float = 0.3
     clamp_angle: float | None = None
     height: float = 0.0
+    rest_curvature: float = 0.0
+    rest_seed: int = 0
 
     def __post_init__(self) -> None:
         if self.kind not in KINDS:
@@ -180,6 +190,14 @@ class SceneSpec:
         if not -math.pi / 2 - 1e-12 <= self.clamp_angle <= math.pi / 2 + 1e-12:
             raise ValueError(f"clamp_angle must be in [-π/2, π/2] rad, got {self.clamp_angle}")
         set_(self, "height", _real(self.height, "height"))
+        set_(
+            self,
+            "rest_curvature",
+            _positive(self.rest_curvature, "rest_curvature", allow_zero=True),
+        )
+        if isinstance(self.rest_seed, bool) or not isinstance(self.rest_seed, (int, np.integer)):
+            raise ValueError(f"rest_seed must be an int, got {self.rest_seed!r}")
+        set_(self, "rest_seed", int(self.rest_seed))
         if self.radius >= 0.5 * self.piece_length:
             raise ValueError(
                 f"radius must be < half the piece length {self.piece_length:.4g} m, "
@@ -236,9 +254,20 @@ class SceneSpec:
             density=self.density,
         )
 
+    @property
+    def curved_rest(self) -> bool:
+        """Whether the wire is curved at rest (``rest_curvature > 0``)."""
+        return self.rest_curvature > 0.0
+
     def to_json(self) -> str:
-        """The spec as a JSON string (lossless: floats are written with repr precision)."""
-        return json.dumps(asdict(self), sort_keys=True)
+        """The spec as a JSON string (lossless: floats are written with repr precision).
+
+        A straight-rest spec leaves out the rest fields (its JSON is that of the specs
+        before they existed)."""
+        d = asdict(self)
+        if not self.curved_rest:
+            del d["rest_curvature"], d["rest_seed"]
+        return json.dumps(d, sort_keys=True)
 
     @classmethod
     def from_json(cls, text: str) -> SceneSpec:
@@ -381,6 +410,55 @@ def initial_nodes(spec: SceneSpec) -> FloatArray:
     return nodes
 
 
+#: Fourier modes of each bending component of a random rest curvature (:func:`rest_nodes`).
+REST_MODES = 3
+
+
+def rest_nodes(spec: SceneSpec) -> FloatArray:
+    """Nodes of the scene's rest shape, shape (n+1, 3), m (the composite's vertex list).
+
+    Straight at rest: :func:`initial_nodes`.  Curved (``spec.rest_curvature > 0``): a random
+    smooth space curve of the spec's pieces with zero rest twist.  The two bending components
+    of the curvature along the arc ``s`` are sums of :data:`REST_MODES` Fourier modes,
+    ``κ_a(s) = Σ_k (a_k cos(kπs/L) + b_k sin(kπs/L))`` with standard normal coefficients (seed
+    ``spec.rest_seed``), scaled so that the RMS of ``|κ|`` over the joints is
+    ``spec.rest_curvature``.  Frame ``j`` is frame ``j-1`` turned by
+    ``Exp((0, κ_1, κ_2) ℓ)`` (a rotation about a normal: parallel transport, no twist); the
+    curve starts at the origin along +x.
+    """
+    if not spec.curved_rest:
+        return initial_nodes(spec)
+    n, ell = spec.n_pieces, spec.piece_length
+    assert spec.wire_length is not None
+    rng = np.random.default_rng(spec.rest_seed)
+    s = ell * np.arange(1, n)  # joints
+    k = np.arange(1, REST_MODES + 1)[:, None] * math.pi * s[None] / spec.wire_length
+    coef = rng.standard_normal((2, 2, REST_MODES))
+    kappa = np.stack(
+        [coef[a, 0] @ np.cos(k) + coef[a, 1] @ np.sin(k) for a in range(2)], axis=1
+    )  # (n-1, 2)
+    rms = float(np.sqrt(np.mean(np.sum(kappa**2, axis=1))))
+    kappa *= spec.rest_curvature / rms
+    frame = np.eye(3)
+    x = np.zeros((n + 1, 3))
+    x[1] = ell * frame[:, 0]
+    for j in range(1, n):
+        w = np.array([0.0, kappa[j - 1, 0] * ell, kappa[j - 1, 1] * ell])
+        frame = frame @ _rotation(w)
+        x[j + 1] = x[j] + ell * frame[:, 0]
+    return x
+
+
+def _rotation(w: FloatArray) -> FloatArray:
+    """``Exp(w)`` of one rotation vector (Rodrigues)."""
+    angle = float(np.linalg.norm(w))
+    if angle == 0.0:
+        return np.eye(3)
+    k = w / angle
+    kx = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
+    return np.eye(3) + math.sin(angle) * kx + (1.0 - math.cos(angle)) * (kx @ kx)
+
+
 def piece_body_name(i: int, n: int) -> str:
     """MuJoCo body name of piece ``i`` of an ``n``-piece cable composite."""
     if i == 0:
@@ -401,18 +479,22 @@ def scene_xml(
     aids : SettleAids, optional
         Defaults to ``SettleAids()``.
     vertices : array_like, shape (n+1, 3), optional
-        Start shape; default :func:`initial_nodes`.  The clamps weld the clamp pieces in
-        their start poses.
+        The composite's vertex list; default :func:`rest_nodes` (straight at rest: the start
+        shape :func:`initial_nodes`, in whose poses the clamps weld the clamp pieces).  With a
+        curved rest shape the vertices are the rest shape (the compiled configuration) and
+        the welds' references must be set to the clamp poses after compiling
+        (:class:`~ds2f_opt.sim.CableSim` does).
 
     Returns
     -------
     str
         MJCF: a ``<composite type="cable" initial="free">`` with the
-        ``mujoco.elasticity.cable`` plugin (straight rest shape, ``flat="true"``), cylinder
-        geoms without collisions, and one ``<weld>`` per clamp piece to the world.
+        ``mujoco.elasticity.cable`` plugin (``flat="true"``: straight rest shape;
+        ``flat="false"`` with a curved one), cylinder geoms without collisions, and one
+        ``<weld>`` per clamp piece to the world.
     """
     aids = SettleAids() if aids is None else aids
-    x = initial_nodes(spec) if vertices is None else np.asarray(vertices, dtype=np.float64)
+    x = rest_nodes(spec) if vertices is None else np.asarray(vertices, dtype=np.float64)
     if x.shape != (spec.n_pieces + 1, 3):
         raise ValueError(f"vertices must have shape ({spec.n_pieces + 1}, 3), got {x.shape}")
     vert = " ".join(repr(float(v)) for v in x.ravel())
@@ -444,7 +526,7 @@ def scene_xml(
         <config key="twist" value="{spec.shear_modulus!r}"/>
         <config key="bend" value="{spec.youngs_modulus!r}"/>
         <config key="vmax" value="0"/>
-        <config key="flat" value="true"/>
+        <config key="flat" value="{"false" if spec.curved_rest else "true"}"/>
       </plugin>
       <joint kind="main" damping="{aids.damping!r}" armature="{aids.armature!r}"/>
       <geom type="cylinder" size="{spec.radius!r}" density="{density!r}" contype="0"

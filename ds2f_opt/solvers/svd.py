@@ -873,6 +873,9 @@ METHOD = Method(
         noisy_input="smooths",
         multiple_contacts=False,
         uncertainty=False,
+        # The twist solve's couples assume a straight rest shape (a curved one couples the
+        # joints through the cumulative material roll).
+        rest=("given", "zero"),
     ),
     solve=solve,
 )

@@ -87,6 +87,11 @@ def joint_model(problem: Problem) -> JointModel:
     -------
     JointModel
     """
+    if problem.rest is not None:
+        raise ValueError(
+            "the twist solve assumes a straight rest shape: give frames (or twist='zero') "
+            "with rest="
+        )
     rod = problem.rod
     base = problem.couples if problem.model == "der" else None
     joints = twist_joints(rod.edges, problem.material, problem.model, base)

@@ -225,6 +225,7 @@ METHOD = Method(
         noisy_input="models",
         multiple_contacts=True,
         uncertainty=True,
+        rest=("given",),
     ),
     solve=solve,
 )

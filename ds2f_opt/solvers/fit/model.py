@@ -201,6 +201,7 @@ class Fitter:
             problem.material,
             [ClampPose(c, self.y[c], ref[c]) for c in problem.clamps],
             problem.gravity,
+            rest=problem.rest,
         )
         self.template = template
         # twist="zero" (the paper's literal mode): the clamps' frames are the zero-twist ones.

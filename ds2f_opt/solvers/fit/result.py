@@ -164,7 +164,7 @@ class _FittedShape:
         model = state.rod
         mrod = Rod(model.nodes(state.frames), state.frames)
         eq = model.equilibrium_result(state.frames, state.run_forces, state.loads, True, 0, 0.0)
-        couples = elastic_torques(mrod, problem.material, "cable")
+        couples = elastic_torques(mrod, problem.material, "cable", rest=model.rest)
         rhs = folded_rhs(mrod, couples, model.weights)
         bal = balance_residual(mrod, eq.internal_forces, rhs)[~disturbed]
         residual = float(
