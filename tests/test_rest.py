@@ -1,0 +1,294 @@
+"""Curved rest shapes: the elastic model relative to the rest shape, its MuJoCo ground truth,
+the methods and the forward model with ``rest=``.
+
+Fast tests use three settled MuJoCo curved-rest scenes stored in tests/data/mujoco
+(``experiments/rest_shapes.py --save-fixtures``: 0.5 m, 32 pieces, both ends clamped, RMS rest
+curvature 1.5-3 1/m, K = 0, 1, 2 contacts); the slow ones simulate a larger matrix.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import warnings
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import ds2f_opt as ds
+from ds2f_opt import elastic
+from ds2f_opt.problem import make_problem
+from ds2f_opt.registry import get
+from ds2f_opt.rod import zero_twist_frames
+from ds2f_opt.sim import GroundTruth, SceneSpec, initial_nodes
+from ds2f_opt.sim.scene import rest_nodes
+from ds2f_opt.so3 import exp_so3, joint_rotation_vectors
+from ds2f_opt.statics import ClampPose, PointLoad, equilibrium
+
+DATA = Path(__file__).parent / "data" / "mujoco"
+FIXTURES = ("curved_rest_0", "curved_rest_1", "curved_rest_2")
+MAT = ds.Material(bend_stiffness=2e-3, twist_stiffness=1.5e-3, mass_per_length=0.05)
+
+
+def _curve(seed: int, n: int = 10, ell: float = 0.03) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    t = np.cumsum(0.3 * rng.normal(size=(n, 3)), axis=0) + np.array([1.0, 0.0, 0.0])
+    t /= np.linalg.norm(t, axis=1, keepdims=True)
+    return np.vstack([np.zeros((1, 3)), np.cumsum(ell * t, axis=0)])
+
+
+def _load(name: str) -> GroundTruth:
+    return GroundTruth.load(DATA / f"{name}.npz")
+
+
+def _relative_force_errors(est: ds.Estimate, gt: GroundTruth) -> list[float]:
+    """Relative error of each true load's force; asserts that no section is invented."""
+    loads = {int(p): f for p, f in zip(gt.load_pieces, gt.load_forces, strict=True)}
+    errors = []
+    for c in est.external_contacts:
+        hit = [p for p in loads if c.first_piece <= p <= c.last_piece]
+        assert hit, f"invented section {c.first_piece}-{c.last_piece}"
+        f = sum(loads[p] for p in hit)
+        errors.append(float(np.linalg.norm(c.force - f) / np.linalg.norm(f)))
+    assert len(errors) == len(loads)
+    return errors
+
+
+# --- the elastic model ---------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("model", ["cable", "der"])
+def test_rest_none_is_todays_model(model: str) -> None:
+    rod = ds.Rod(_curve(0), zero_twist_frames(_curve(0), twist=np.full(9, 0.05)))
+    a = ds.elastic_torques(rod, MAT, model)
+    b = ds.elastic_torques(rod, MAT, model=model, rest=None)
+    assert np.array_equal(a, b)
+    straight = np.column_stack([np.linspace(0, 0.3, 11), np.zeros(11), np.zeros(11)])
+    # A straight rest shape is the straight-rest model (to rounding).
+    c = ds.elastic_torques(rod, MAT, model, rest=straight)
+    assert np.allclose(c, a, rtol=0, atol=1e-14 * np.abs(a).max())
+
+
+@pytest.mark.parametrize("model", ["cable", "der"])
+def test_the_rest_shape_itself_has_no_couples(model: str) -> None:
+    x = _curve(1)
+    q = exp_so3(np.array([0.3, -1.0, 0.5]))[0]
+    c = ds.elastic_torques(ds.Rod(x), MAT, model, rest=x @ q.T + 1.0)  # any placement
+    assert np.abs(c).max() < 1e-13
+    # With a rest twist given by frames, the rod in those frames is stress-free too.
+    frames = zero_twist_frames(x, twist=np.linspace(-0.1, 0.2, 9))
+    rod = ds.Rod(x, frames)
+    rest = ds.Rod(x @ q.T, np.einsum("ij,njk->nik", q, frames))
+    assert np.abs(ds.elastic_torques(rod, MAT, model, rest=rest)).max() < 1e-13
+    assert np.abs(ds.elastic_torques(rod, MAT, model)).max() > 1e-3
+
+
+def test_cable_couples_subtract_rest_rotation_vectors() -> None:
+    x, xr = _curve(2), _curve(3)
+    frames = zero_twist_frames(x, twist=np.full(9, 0.03))
+    omega = joint_rotation_vectors(frames) - joint_rotation_vectors(zero_twist_frames(xr))
+    k = np.array([MAT.twist_stiffness, MAT.bend_stiffness, MAT.bend_stiffness])
+    ell = np.linalg.norm(np.diff(x, axis=0), axis=1)
+    m = np.einsum("nij,nj->ni", frames[:-1], k * omega / ell[:-1, None])
+    want = np.zeros((10, 3))
+    want[:-1] += m
+    want[1:] -= m
+    got = ds.elastic_torques(ds.Rod(x, frames), MAT, rest=xr)
+    assert np.allclose(got, want, rtol=0, atol=1e-15)
+
+
+def test_der_rest_couples_are_the_energy_gradient() -> None:
+    """DER with a rest shape: -dE/dδ for a rotation δ of one piece (edge and frame)."""
+    x, xr = _curve(4), _curve(5)
+    rod = ds.Rod(x, zero_twist_frames(x, twist=np.linspace(0, 0.1, 9)))
+    rs = elastic.rest_shape(xr, rod)
+    kb_rest, _ = elastic._curvature_binormals(np.diff(rs.nodes, axis=0))
+    local = np.einsum("nki,nk->ni", rs.frames[:-1], kb_rest)
+
+    def energy(edges: np.ndarray, frames: np.ndarray) -> float:
+        kb, _ = elastic._curvature_binormals(edges)
+        u = np.einsum("nij,nj->ni", frames[:-1], local)
+        ell = np.linalg.norm(edges, axis=1)
+        return float(MAT.bend_stiffness * np.sum(np.sum((kb - u) ** 2, 1) / (ell[:-1] + ell[1:])))
+
+    c = elastic._der_bending_couples(
+        rod.edges, rod.lengths, MAT.bend_stiffness, elastic._der_rest_binormals(rod, rs)
+    )
+    h = 1e-6
+    for i in (0, 4, 9):
+        grad = np.zeros(3)
+        for a in range(3):
+            vals = []
+            for sign in (1.0, -1.0):
+                r = exp_so3(sign * h * np.eye(3)[a])[0]
+                e, f = rod.edges.copy(), rod.frames.copy()
+                e[i], f[i] = r @ e[i], r @ f[i]
+                vals.append(energy(e, f))
+            grad[a] = (vals[0] - vals[1]) / (2 * h)
+        assert np.allclose(-grad, c[i], rtol=1e-6, atol=1e-10)
+
+
+def test_rest_shape_validation() -> None:
+    rod = ds.Rod(_curve(0))
+    with pytest.raises(ValueError, match=r"rest must have shape \(11, 3\).*got \(10, 3\)"):
+        ds.elastic_torques(rod, MAT, rest=_curve(0)[:-1])
+    bad = _curve(0)
+    bad[3, 1] = np.nan
+    with pytest.raises(ValueError, match="rest"):
+        ds.estimate(rod, MAT, twist="zero", rest=bad)
+    with pytest.raises(ValueError, match="rest= has no effect"):
+        ds.estimate(rod, MAT, torques=np.zeros((10, 3)), rest=_curve(1))
+
+
+def test_capabilities_say_where_rest_is_honoured() -> None:
+    caps = {name: m.capabilities.rest for name, m in ds.methods().items()}
+    assert caps == {
+        "svd": ("given", "zero"),
+        "convex": ("given", "zero"),
+        "fit": ("given",),
+    }
+    rod = ds.Rod(_curve(0))
+    for name in ("svd", "convex"):
+        with pytest.raises(ValueError, match="positions only"):
+            ds.estimate(rod, MAT, method=name, rest=_curve(1))
+    with pytest.raises(ValueError, match="positions only"):
+        ds.estimate(rod, MAT, method="fit", clamps=(0, 9), rest=_curve(1))
+
+
+def test_problem_keeps_the_rest_shape_through_smoothing() -> None:
+    x, xr = _curve(6), _curve(7)
+    rod = ds.Rod(x, zero_twist_frames(x))
+    p = make_problem(rod, MAT, rest=xr, method=get("svd"))
+    assert p.rest is not None and np.array_equal(p.couples, ds.elastic_torques(rod, MAT, rest=xr))
+    q = p.with_nodes(x + 1e-6, noise=1e-6)
+    assert q.rest is p.rest
+    assert np.allclose(q.couples, p.couples, rtol=0, atol=1e-3 * np.abs(p.couples).max())
+
+
+# --- MuJoCo ground truth --------------------------------------------------------------------
+
+
+def test_straight_scene_json_and_rest_shape() -> None:
+    spec = SceneSpec(n_pieces=32)
+    assert "rest" not in spec.to_json()
+    assert SceneSpec.from_json(spec.to_json()) == spec
+    curved = SceneSpec(n_pieces=32, rest_curvature=2.0, rest_seed=4)
+    assert SceneSpec.from_json(curved.to_json()) == curved
+    x = rest_nodes(curved)
+    ell = np.linalg.norm(np.diff(x, axis=0), axis=1)
+    assert np.allclose(ell, curved.piece_length, rtol=1e-12)
+    omega = joint_rotation_vectors(zero_twist_frames(x))
+    rms = np.sqrt(np.mean(np.sum(omega**2, axis=1))) / curved.piece_length
+    assert abs(rms - 2.0) < 0.02  # the turning angle is 2 atan(κℓ/2)-like, not exactly κℓ
+    assert np.array_equal(rest_nodes(spec), initial_nodes(spec))
+
+
+@pytest.mark.parametrize("name", FIXTURES)
+def test_cable_couples_match_the_plugin(name: str) -> None:
+    gt = _load(name)
+    assert gt.rest_nodes is not None and gt.converged
+    scale = np.abs(gt.couples).max()
+    for rest in (gt.rest(), gt.rest_nodes):  # rest frames, or the nodes' zero-twist ones
+        c = ds.elastic_torques(gt.rod(), gt.material, rest=rest)
+        assert np.abs(c - gt.couples).max() < 1e-12 * scale
+    straight = ds.elastic_torques(gt.rod(), gt.material)
+    assert np.abs(straight - gt.couples).max() > 0.1 * scale
+
+
+@pytest.mark.parametrize("method", ["svd", "convex", "fit"])
+@pytest.mark.parametrize("name", FIXTURES)
+def test_methods_are_exact_with_the_rest_shape(name: str, method: str) -> None:
+    gt = _load(name)
+    est = ds.estimate(
+        gt.rod(), gt.material, method=method, gravity=gt.gravity, clamps=(0, 31), rest=gt.rest()
+    )
+    assert est.success, est.status
+    errors = _relative_force_errors(est, gt)
+    # fit: its noise-free floor (2e-2, tests/test_degenerate.py); it reaches ~1e-6 here.
+    assert max(errors, default=0.0) < (2e-2 if method == "fit" else 1e-6)
+
+
+def test_methods_go_wrong_without_the_rest_shape() -> None:
+    """Straight-rest couples on a curved-rest wire: invented or merged sections, or a wrong
+    force (experiments/rest_shapes.py counts them over 48 cases)."""
+    gt = _load("curved_rest_1")
+    for method in ("svd", "convex"):
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            est = ds.estimate(
+                gt.rod(), gt.material, method=method, gravity=gt.gravity, clamps=(0, 31)
+            )
+        sections = [(c.first_piece, c.last_piece) for c in est.external_contacts]
+        right = sections == [(12, 12)] and np.allclose(
+            est.external_contacts[0].force, gt.load_forces[0], rtol=1e-3, atol=0
+        )
+        assert not right, (method, sections)
+
+
+# --- the forward model ----------------------------------------------------------------------
+
+
+def test_equilibrium_of_an_unloaded_rest_shape_is_the_rest_shape() -> None:
+    xr = _curve(8, n=16)
+    rest = ds.Rod(xr, zero_twist_frames(xr, twist=np.full(15, 0.02)))
+    clamps = [ClampPose(c, xr[c], rest.frames[c]) for c in (0, 15)]
+    ell = np.linalg.norm(np.diff(xr, axis=0), axis=1)
+    eq = equilibrium(ell, MAT, clamps, (), (0.0, 0.0, 0.0), initial=xr + 1e-3, rest=rest)
+    assert eq.converged
+    assert np.abs(eq.nodes - xr).max() < 1e-12
+    assert np.abs(ds.elastic_torques(eq.rod, MAT, rest=rest)).max() < 1e-12
+    assert np.abs(eq.clamp_forces).max() < 1e-12
+    # One clamp: the free end keeps the rest shape too.
+    one = equilibrium(ell, MAT, clamps[:1], (), (0.0, 0.0, 0.0), rest=rest)
+    assert np.abs(one.nodes - xr).max() < 1e-12
+
+
+@pytest.mark.parametrize("name", FIXTURES)
+def test_equilibrium_matches_the_settled_scene(name: str) -> None:
+    gt = _load(name)
+    ell = np.linalg.norm(np.diff(gt.nodes, axis=0), axis=1)
+    clamps = [ClampPose(int(c), gt.nodes[c], gt.frames[c]) for c in gt.clamp_pieces]
+    loads = [
+        PointLoad(int(p), f, float(r))
+        for p, f, r in zip(gt.load_pieces, gt.load_forces, gt.load_fractions, strict=True)
+    ]
+    start = rest_nodes(dataclasses.replace(gt.spec, rest_curvature=0.0))  # the U start shape
+    eq = equilibrium(ell, gt.material, clamps, loads, gt.gravity, initial=start, rest=gt.rest())
+    assert eq.converged
+    assert np.abs(eq.nodes - gt.nodes).max() < 1e-8
+
+
+# --- the larger matrix ----------------------------------------------------------------------
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("index", range(9))
+def test_curved_rest_matrix(index: int) -> None:
+    """RMS rest curvature 1-3 1/m, K = 0-2 contacts (experiments/rest_shapes.py's cases)."""
+    from ds2f_opt.sim import simulate
+    from experiments.rest_shapes import case
+
+    spec, loads = case(index)
+    gt = simulate(spec, loads, tol=1e-8, max_steps=60000)
+    assert gt.converged
+    c = ds.elastic_torques(gt.rod(), gt.material, rest=gt.rest())
+    assert np.abs(c - gt.couples).max() < 1e-12 * np.abs(gt.couples).max()
+    for method in ("svd", "convex"):
+        est = ds.estimate(
+            gt.rod(),
+            gt.material,
+            method=method,
+            gravity=gt.gravity,
+            clamps=(0, 31),
+            rest=gt.rest(),
+        )
+        assert est.success, est.status
+        assert max(_relative_force_errors(est, gt), default=0.0) < 1e-6
+
+
+def test_ground_truth_roundtrip_of_rest_fields(tmp_path: Path) -> None:
+    gt = _load("curved_rest_0")
+    again = GroundTruth.load(gt.save(tmp_path / "g.npz"))
+    assert again == gt and again.rest_frames is not None
+    straight = GroundTruth.load(DATA / "dangling_5_a.npz")
+    assert straight.rest() is None
