@@ -384,43 +384,19 @@ def _der_bending_couples(
     kb, denom = _curvature_binormals(e)
     e0, e1 = e[:-1], e[1:]
     k = bend / (ell[:-1] + ell[1:])
-    if rest_kb is not None:
-        c = _der_bending_couples_rest(e, ell, k, kb, denom, rest_kb)
-        return c
-    kb_u = np.einsum("ij,ij->i", kb, np.cross(e0, e1))  # κb · (e0 × e1)
+    v = kb if rest_kb is None else kb - rest_kb  # ∂E/∂κb = 2 k v
+    v_u = np.einsum("ij,ij->i", v, np.cross(e0, e1))  # v · (e0 × e1)
     coef = (2.0 * k)[:, None]
     dd0 = (ell[1:] / ell[:-1])[:, None] * e0 + e1  # ∂D/∂e0
     dd1 = (ell[:-1] / ell[1:])[:, None] * e1 + e0  # ∂D/∂e1
-    g0 = coef * (2.0 * np.cross(e1, kb) / denom[:, None] - (2.0 * kb_u / denom**2)[:, None] * dd0)
-    g1 = coef * (2.0 * np.cross(kb, e0) / denom[:, None] - (2.0 * kb_u / denom**2)[:, None] * dd1)
-    grad = np.zeros_like(e)
-    grad[:-1] += g0
-    grad[1:] += g1
-    return -np.cross(e, grad)
-
-
-def _der_bending_couples_rest(
-    e: FloatArray,
-    ell: FloatArray,
-    k: FloatArray,
-    kb: FloatArray,
-    denom: FloatArray,
-    rest_kb: FloatArray,
-) -> FloatArray:
-    """DER bending couples relative to the rest curvature binormals (see the caller)."""
-    e0, e1 = e[:-1], e[1:]
-    v = kb - rest_kb  # ∂E/∂κb = 2 k v
-    v_u = np.einsum("ij,ij->i", v, np.cross(e0, e1))
-    coef = (2.0 * k)[:, None]
-    dd0 = (ell[1:] / ell[:-1])[:, None] * e0 + e1
-    dd1 = (ell[:-1] / ell[1:])[:, None] * e1 + e0
     g0 = coef * (2.0 * np.cross(e1, v) / denom[:, None] - (2.0 * v_u / denom**2)[:, None] * dd0)
     g1 = coef * (2.0 * np.cross(v, e0) / denom[:, None] - (2.0 * v_u / denom**2)[:, None] * dd1)
     grad = np.zeros_like(e)
     grad[:-1] += g0
     grad[1:] += g1
     c = -np.cross(e, grad)
-    c[:-1] += coef * np.cross(rest_kb, kb)
+    if rest_kb is not None:
+        c[:-1] += coef * np.cross(rest_kb, kb)
     return c
 
 
