@@ -17,6 +17,10 @@ Two scenes (DESIGN.md section 7, the paper's section "Simulation Experiments"):
     0.5 m apart along the wire and 0.3 m apart horizontally, the clamp pieces horizontal; the
     excess wire beyond both clamps hangs free under gravity.
 
+Either scene can be curved at rest (``rest_curvature > 0``): the composite's vertices are then a
+random smooth rest shape (:func:`rest_nodes`), compiled with ``flat="false"``, and the wire
+starts from the clamp configuration above (docs/method.md section 9).
+
 Default material (documented choice): radius 3 mm, E = 3e7 Pa, G = 1e7 Pa (E/3: an
 incompressible polymer jacket, ν = 0.5), density 2000 kg/m³, i.e. EI = 1.9e-3 N·m²,
 GJ = 1.3e-3 N·m² and 0.057 kg/m (0.28 N for 0.5 m of wire).  Measured on the clamped 32-piece
