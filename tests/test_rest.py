@@ -42,15 +42,17 @@ def _load(name: str) -> GroundTruth:
 
 
 def _relative_force_errors(est: ds.Estimate, gt: GroundTruth) -> list[float]:
-    """Relative error of each true load's force; asserts that no section is invented."""
+    """Relative force error of each section against the loads it covers (adjacent loads form
+    one section); asserts that no section is invented and no load missed."""
     loads = {int(p): f for p, f in zip(gt.load_pieces, gt.load_forces, strict=True)}
-    errors = []
+    errors, found = [], set()
     for c in est.external_contacts:
         hit = [p for p in loads if c.first_piece <= p <= c.last_piece]
         assert hit, f"invented section {c.first_piece}-{c.last_piece}"
+        found.update(hit)
         f = sum(loads[p] for p in hit)
         errors.append(float(np.linalg.norm(c.force - f) / np.linalg.norm(f)))
-    assert len(errors) == len(loads)
+    assert found == set(loads)
     return errors
 
 
