@@ -13,6 +13,7 @@ import contextlib
 import multiprocessing
 import os
 import time
+import warnings
 from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -21,7 +22,7 @@ from typing import Any
 import numpy as np
 
 from ..metrics import score_estimate, true_contacts
-from ..results import Contact, Estimate, Status
+from ..results import Contact, Estimate, EstimationWarning, Status
 from ..rod import FloatArray, Rod
 from .cache import (
     estimate_path,
@@ -124,13 +125,16 @@ def run_estimate(gt: Any, rod: Rod, ev: EvalSpec) -> dict[str, Any]:
     kwargs["clamps"] = [int(c) for c in np.atleast_1d(gt.clamp_pieces)]
     t0 = time.perf_counter()
     try:
-        est = estimate(
-            rod,
-            gt.material,
-            method=ev.method.method,
-            gravity=tuple(np.asarray(gt.gravity)),
-            **kwargs,
-        )
+        with warnings.catch_warnings():
+            # The record keeps the status; thousands of estimates need no warning each.
+            warnings.simplefilter("ignore", EstimationWarning)
+            est = estimate(
+                rod,
+                gt.material,
+                method=ev.method.method,
+                gravity=tuple(np.asarray(gt.gravity)),
+                **kwargs,
+            )
     except Exception as exc:  # a failure on one case is a result (options were validated)
         return _failed_record(f"{type(exc).__name__}: {exc}", time.perf_counter() - t0, rod.n)
     return estimate_record(est, time.perf_counter() - t0)
