@@ -8,6 +8,9 @@ The public API (DESIGN.md section 6)::
     c = ds.elastic_torques(rod, mat, model="cable")
     est = ds.estimate(rod, mat, method="svd", gravity=(0, 0, -9.81))
     ds.methods()      # the registered methods: capabilities and options
+    tracker = ds.Estimator(mat, method="fit", clamps=(0, 31))   # one wire, frame by frame
+    est = tracker.update(rod)                                   # warm-started
+    ests = ds.estimate_sequence(rods, mat, method="fit", clamps=(0, 31))
 
 ``import ds2f_opt`` is light: MuJoCo is imported only by :mod:`ds2f_opt.sim`, CVXPY only when
 the convex method runs.
@@ -26,12 +29,14 @@ from .results import (
     WeakEstimateWarning,
 )
 from .rod import Material, Rod, frames_from_quaternions, zero_twist_frames
+from .stream import Estimator, estimate_sequence
 from .version import __version__
 
 __all__ = [
     "Contact",
     "Estimate",
     "EstimationWarning",
+    "Estimator",
     "Material",
     "Rod",
     "Status",
@@ -40,6 +45,7 @@ __all__ = [
     "__version__",
     "elastic_torques",
     "estimate",
+    "estimate_sequence",
     "folded_rhs",
     "frames_from_quaternions",
     "methods",

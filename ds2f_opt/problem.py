@@ -24,7 +24,7 @@ from .rod import (
     zero_twist_frames,
 )
 
-__all__ = ["Problem", "make_problem"]
+__all__ = ["Problem", "check_capabilities", "make_problem"]
 
 _TWIST_MODES = ("solve", "zero")
 
@@ -160,7 +160,7 @@ def make_problem(
         raise ValueError(f"model must be 'cable' or 'der', got {model!r}")
     parsed = Options({})
     if method is not None:
-        _check_capabilities(method, model, torques is not None, clamps)
+        check_capabilities(method, model, torques is not None, clamps)
         parsed = method.parse_options(options or {})
     elif options:
         raise TypeError(f"options {sorted(options)} need a method")
@@ -207,9 +207,12 @@ def make_problem(
     )
 
 
-def _check_capabilities(
+def check_capabilities(
     method: Method, model: str, torques_given: bool, clamps: Iterable[int] | None
 ) -> None:
+    """Raise ``ValueError`` for inputs the method cannot use: another elastic model,
+    ``torques=`` to a method that computes its own couples, no ``clamps=`` for one that
+    needs them."""
     caps = method.capabilities
     if model not in caps.models:
         raise ValueError(

@@ -21,7 +21,7 @@ import math
 import numbers
 from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 
@@ -34,6 +34,8 @@ __all__ = [
     "Method",
     "Option",
     "Options",
+    "Stateless",
+    "Stream",
     "choice",
     "flag",
     "get",
@@ -283,6 +285,40 @@ class Capabilities:
     uncertainty: bool
 
 
+class Stream(Protocol):
+    """A method's state over the frames of one wire (:meth:`Method.open_stream`).
+
+    ``update(problem)`` estimates one frame; the problem carries the method's validated
+    options (``problem.options``) and the frame's rod, always of the same number of pieces
+    (a wire of another size opens another stream).  What the stream keeps between frames (a
+    previous fit to start from, a built program) is its own business; its estimates are
+    those of ``Method.solve`` up to what a warm start may change.
+    """
+
+    def update(self, problem: Problem) -> Estimate:
+        """Estimate the contacts of the next frame."""
+        ...
+
+
+class Stateless:
+    """The default stream: every frame solved on its own (``solve(problem)``).
+
+    Parameters
+    ----------
+    solve : callable
+        ``solve(problem) -> Estimate`` (a method's :attr:`Method.solve`).
+    """
+
+    __slots__ = ("_solve",)
+
+    def __init__(self, solve: Callable[[Problem], Estimate]) -> None:
+        self._solve = solve
+
+    def update(self, problem: Problem) -> Estimate:
+        """``solve(problem)``."""
+        return self._solve(problem)
+
+
 @dataclass(frozen=True)
 class Method:
     """An estimation method: its declared options, capabilities and solver.
@@ -300,6 +336,10 @@ class Method:
     check : callable, optional
         Cross-option validation and normalisation: ``check(values: dict) -> dict``, called
         after every option was validated on its own.
+    stream : callable, optional
+        ``stream(options) -> Stream``: the method's state over the frames of one wire (its
+        warm-start rule, e.g. the previous fit as the next one's start, or a program built
+        once and re-solved).  ``None``: frames are independent (:class:`Stateless`).
     """
 
     name: str
@@ -308,6 +348,7 @@ class Method:
     capabilities: Capabilities
     solve: Callable[[Problem], Estimate]
     check: Callable[[dict[str, Any]], dict[str, Any]] | None = None
+    stream: Callable[[Options], Stream] | None = None
 
     def __post_init__(self) -> None:
         names = [o.name for o in self.options]
@@ -359,6 +400,13 @@ class Method:
         The way one method calls another: the problem's own options are replaced.
         """
         return self.solve(dataclasses.replace(problem, options=self.parse_options(options)))
+
+    def open_stream(self, options: Options) -> Stream:
+        """A new :class:`Stream` of this method for one wire, with validated ``options``
+        (:meth:`parse_options`): the method's own (:attr:`stream`) or :class:`Stateless`."""
+        if self.stream is None:
+            return Stateless(self.solve)
+        return self.stream(options)
 
     def describe(self) -> str:
         """A few lines: summary, capabilities and options with their defaults."""

@@ -7,7 +7,7 @@ Layers, lowest first (a module imports only from its own layer or below):
 2. registry, problem, sections, statics: the method contract, the problem, sections and the
    forward model;
 3. solvers.*: the methods;
-4. estimate: the entry point;
+4. estimate, stream: the entry points (one frame; frame after frame);
 5. metrics, plot, sim, live, lab.*: measurement, figures, simulation, experiments;
 6. cli and the package itself.
 
@@ -43,6 +43,7 @@ LAYERS: dict[str, int] = {
     "ds2f_opt.statics": 2,
     "ds2f_opt.solvers": 3,
     "ds2f_opt.estimate": 4,
+    "ds2f_opt.stream": 4,
     "ds2f_opt.metrics": 5,
     "ds2f_opt.plot": 5,
     "ds2f_opt.sim": 5,
@@ -119,6 +120,7 @@ def test_imports_point_down(name: str) -> None:
 ENTRY = {
     "ds2f_opt",
     "ds2f_opt.estimate",
+    "ds2f_opt.stream",
     "ds2f_opt.elastic",
     "ds2f_opt.mechanics",
     "ds2f_opt.problem",

@@ -90,6 +90,13 @@ def check(values: dict[str, Any]) -> dict[str, Any]:
     return values
 
 
+def _stream(options: registry.Options) -> registry.Stream:
+    """The method's stream (:class:`.stream.ConvexStream`): programs built once, re-solved."""
+    from .stream import ConvexStream
+
+    return ConvexStream(options)
+
+
 METHOD = Method(
     name="convex",
     summary="the balance equations as a group-sparse convex program, reweighted, refitted "
@@ -100,4 +107,5 @@ METHOD = Method(
     capabilities=dataclasses.replace(registry.get("svd").capabilities, multiple_contacts=True),
     solve=solve,
     check=check,
+    stream=_stream,
 )

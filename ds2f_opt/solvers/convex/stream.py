@@ -1,4 +1,9 @@
-"""The convex method for a stream of shapes of one rod: one program, many solves."""
+"""The convex method for a stream of shapes of one rod: one program, many solves.
+
+:class:`ConvexStream` is the method's :class:`~ds2f_opt.registry.Stream` (what
+``ds2f_opt.Estimator(method="convex")`` runs); :class:`ConvexEstimator` the same for callers
+that hold their own rods and options.
+"""
 
 from __future__ import annotations
 
@@ -10,13 +15,47 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from ...elastic import ElasticModel
-from ...problem import make_problem
+from ...problem import Problem, make_problem
+from ...registry import Options
 from ...results import Estimate
 from ...rod import Material, Rod
 from .method import METHOD
 from .pipeline import ProgramCache, run
 
-__all__ = ["ConvexEstimator"]
+__all__ = ["DPP_MAX_N", "ConvexEstimator", "ConvexStream"]
+
+#: Largest ``n`` whose CVXPY program is fully parametrised (``cp.Parameter`` data, DPP) in a
+#: stream; larger ones take constants (the first DPP compile grows as n², DESIGN.md §7).
+DPP_MAX_N = 100
+
+
+class ConvexStream:
+    """The convex method's stream: the programs built on the first frame of each structure
+    (``n``, the pieces without axial couples) and re-solved with each frame's numbers.
+
+    Clarabel is an interior-point solver without a warm start, so a frame's estimate is the
+    one-shot estimate's: only the program's construction (and, with the CVXPY backend, its
+    canonicalisation) is saved.
+
+    Parameters
+    ----------
+    options : Options
+        The convex method's validated options.
+    dpp_max_n : int
+        Largest ``n`` whose CVXPY program takes its data as parameters.
+    """
+
+    def __init__(self, options: Options, dpp_max_n: int = DPP_MAX_N) -> None:
+        self._programs = ProgramCache(options, dpp_max_n)
+
+    @property
+    def programs(self) -> int:
+        """Number of programs built so far."""
+        return len(self._programs)
+
+    def update(self, problem: Problem) -> Estimate:
+        """The whole method on one frame's problem, with the cached programs."""
+        return run(problem, self._programs)
 
 
 class ConvexEstimator:
@@ -67,7 +106,7 @@ class ConvexEstimator:
         twist: str | None = None,
         noise: float | None = None,
         clamps: Iterable[int] | None = None,
-        dpp_max_n: int = 100,
+        dpp_max_n: int = DPP_MAX_N,
         **options: Any,
     ) -> None:
         if isinstance(n, bool) or not isinstance(n, int | np.integer):

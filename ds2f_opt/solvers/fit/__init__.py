@@ -26,6 +26,9 @@ Uncertainty (:mod:`.result`)
     ``Cov(θ) = (Jᵀ J)^{-1}``: ``Contact.force_std`` of contacts and clamp reactions,
     ``tangential_weak`` flags, ``chi2_dof`` in the diagnostics.  ``χ²/dof`` above
     :data:`CHI2_INACCURATE` at a given σ is the status ``inaccurate`` (not a success).
+Frames (:mod:`.stream`)
+    Over the frames of one wire (``ds2f_opt.Estimator``) each fit starts from the previous
+    frame's (``initial=``) unless that one failed or the wire jumped.
 
 Options (declared and documented in :mod:`.options`; ``ds2f_opt.methods()["fit"].describe()``)
     ``max_contacts``, ``pieces``, ``fraction``, ``lengths``, ``penalty``, ``init``,
@@ -53,8 +56,9 @@ from .options import OPTIONS, check_problem
 from .result import TANGENTIAL_STD_RATIO, fit_estimate
 from .search import Search, Start
 from .start import FitState, auto_lengths, initial_guess, warm_start
+from .stream import FitStream
 
-__all__ = ["CHI2_INACCURATE", "METHOD", "TANGENTIAL_STD_RATIO", "FitState", "solve"]
+__all__ = ["CHI2_INACCURATE", "METHOD", "TANGENTIAL_STD_RATIO", "FitState", "FitStream", "solve"]
 
 #: Start-twist offsets (rad) tried when a fit with an unknown twist cannot explain the data.
 ROLL_OFFSETS = (math.pi / 2, -math.pi / 2, math.pi)
@@ -213,6 +217,11 @@ def _status(problem: Problem, fitter: Fitter, best: FitResult) -> Status:
     return Status()
 
 
+def _stream(options: Options) -> FitStream:
+    """The fit's stream (:mod:`.stream`): each frame starts from the previous frame's fit."""
+    return FitStream(options, solve)
+
+
 METHOD = Method(
     name="fit",
     summary="fit of the static equilibrium shape to noisy nodes, contacts chosen by BIC",
@@ -227,4 +236,5 @@ METHOD = Method(
         uncertainty=True,
     ),
     solve=solve,
+    stream=_stream,
 )
