@@ -42,6 +42,7 @@ from .rod import FloatArray, Material, Rod, minimal_rotations
 __all__ = [
     "FUSE_LEVEL",
     "FUSE_MAX_FRAMES",
+    "ROUNDING",
     "Estimator",
     "FusedFrame",
     "Fusion",
@@ -56,6 +57,9 @@ FUSE_MAX_FRAMES = 64
 #: window once in this many frames on average).
 FUSE_LEVEL = 1e-3
 
+#: Node differences below this fraction of the largest coordinate are rounding (none).
+ROUNDING = 1e-12
+
 #: Keywords of :func:`ds2f_opt.problem.make_problem` that are not per frame: the problem's
 #: inputs besides the method's options (gravity, model, twist, noise, clamps and whatever
 #: estimate() learns later); every other keyword is a method option.
@@ -67,8 +71,9 @@ def chi2_quantile(dof: int, level: float) -> float:
     """Upper ``level`` quantile of the χ² distribution with ``dof`` degrees of freedom.
 
     The Wilson-Hilferty approximation, ``dof (1 - 2/(9 dof) + z √(2/(9 dof)))³`` with ``z``
-    the standard normal quantile (relative error below 1 % from ``dof = 10`` at
-    ``level >= 1e-6``); exact enough for a motion test, and no SciPy import.
+    the standard normal quantile: above the exact quantile by less than 0.6 % from
+    ``dof = 10`` at ``level >= 1e-3`` (2.4 % at ``1e-6``, 0.4 % from ``dof = 50``); exact
+    enough for a motion test, and no SciPy import.
     """
     if dof <= 0:
         return 0.0
@@ -85,7 +90,8 @@ def moved(
 
     Under no motion ``d = x - x̄_k`` has variance ``σ² (1 + 1/k)`` per coordinate, so
     ``χ² = Σ d² / (σ² (1 + 1/k))`` follows a χ² distribution with one degree of freedom per
-    coordinate that differs at all (exact nodes, e.g. those of known clamps, do not count);
+    coordinate that differs beyond rounding (:data:`ROUNDING`; exact nodes, e.g. those of
+    known clamps, do not count);
     the wire moved when ``χ²`` exceeds its upper ``level`` quantile.
 
     Parameters
@@ -105,8 +111,11 @@ def moved(
     statistic : float
         ``χ² / dof`` (0 when nothing differs, inf for a difference at σ = 0).
     """
-    d = np.asarray(nodes, dtype=np.float64) - mean
-    dof = int(np.count_nonzero(d))
+    x = np.asarray(nodes, dtype=np.float64)
+    d = x - mean
+    # Differences at the rounding of a mean of equal numbers are none.
+    tol = ROUNDING * float(np.abs(x).max(initial=0.0))
+    dof = int(np.count_nonzero(np.abs(d) > tol))
     if dof == 0:
         return False, 0.0
     if sigma <= 0.0:

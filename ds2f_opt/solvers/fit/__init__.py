@@ -28,7 +28,8 @@ Uncertainty (:mod:`.result`)
     :data:`CHI2_INACCURATE` at a given σ is the status ``inaccurate`` (not a success).
 Frames (:mod:`.stream`)
     Over the frames of one wire (``ds2f_opt.Estimator``) each fit starts from the previous
-    frame's (``initial=``) unless that one failed or the wire jumped.
+    frame's (``initial=``) unless that one failed, fitted a roll between the clamps, or the
+    wire jumped.
 
 Options (declared and documented in :mod:`.options`; ``ds2f_opt.methods()["fit"].describe()``)
     ``max_contacts``, ``pieces``, ``fraction``, ``lengths``, ``penalty``, ``init``,

@@ -6,10 +6,20 @@ fit from the previous frame's :class:`~.start.FitState` (option ``initial=``: it
 fractions, twist and length; the search then skips the initial estimator and the search
 from no contact) when
 
-- the previous fit succeeded, and
+- the previous fit succeeded,
+- it fitted no roll between the clamps (the twist is known: ``clamp_frames=``, the rod's
+  frames, ``twist="zero"``, or one clamp run), and
 - the wire did not jump: the RMS displacement of the nodes since the previous frame is at
   most :data:`JUMP_PIECES` mean piece lengths beyond what the node noise explains
   (:func:`jumped`).
+
+Why not with a fitted roll: positions only, the roll between two clamps is the fit's one
+weakly determined, non-convex parameter, and a fit started from the previous frame's state
+converges along that valley to rolls whose forces are worse than the cold fit's (started
+from the svd method's twist).  Measured on a contact sliding 1 mm per frame, 3 % load change
+per frame, σ = 0.5 mm, 16-piece clamped wire, 66 frames: median force error 9.4 % warm
+against 5.5 % cold (also when the warm start took the cold fit's roll: 9.8 %); with the
+clamp orientations known, 3.10 % both, the warm fits 1.6x faster (tests/test_stream.py).
 
 Otherwise the frame is fitted cold, as :func:`~ds2f_opt.solvers.fit.solve` alone does.  A
 warm-started fit that does not succeed (not converged, or χ²/dof above the inaccuracy
@@ -100,6 +110,8 @@ class FitStream:
         prev = self._previous
         if prev is None or not prev.success or prev.n != problem.n:
             return None
+        if len(prev.warm_start.rolls):
+            return None  # a fitted roll: cold (module docstring)
         if self._nodes is not None:
             sigma = problem.noise
             if sigma is None:

@@ -1,0 +1,340 @@
+"""Streaming estimation (ds2f_opt.stream): ds.Estimator, ds.estimate_sequence, fusion.
+
+Sequences come from the static forward model (exact cable equilibria of the 16-piece clamped
+scene, no MuJoCo) so that these tests are fast.  No timing is asserted here; per-frame
+timings are in benchmarks/bench_stream.py.
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+
+import numpy as np
+import pytest
+from synthetic import synthetic_case
+
+import ds2f_opt as ds
+from ds2f_opt import registry
+from ds2f_opt.rod import zero_twist_frames
+from ds2f_opt.sim import SceneSpec, initial_nodes
+from ds2f_opt.solvers.fit.stream import jumped
+from ds2f_opt.statics import ClampPose, PointLoad, equilibrium
+from ds2f_opt.stream import Fusion, chi2_quantile, moved
+
+SPEC = SceneSpec(kind="clamped", n_pieces=16)
+MAT = SPEC.material
+GRAVITY = np.array(SPEC.gravity)
+CLAMPS = SPEC.clamp_pieces
+ELL = SPEC.piece_length  # 31.25 mm
+SIGMA = 5e-4
+FORCE = np.array([0.1, 0.35, -0.2])
+
+
+def shape(piece: int, force: np.ndarray, fraction: float) -> np.ndarray:
+    """Nodes of the exact equilibrium under one point load."""
+    x0 = initial_nodes(SPEC)
+    f0 = zero_twist_frames(x0)
+    poses = [ClampPose(c, x0[c], f0[c]) for c in CLAMPS]
+    eq = equilibrium(np.full(SPEC.n, ELL), MAT, poses, [PointLoad(piece, force, fraction)], GRAVITY)
+    assert eq.converged
+    return np.array(eq.nodes)
+
+
+def moving_sequence(frames: int) -> tuple[list[np.ndarray], list[tuple[float, np.ndarray]]]:
+    """The contact slides 1 mm per frame along the wire (crossing from piece 7 to 8) and its
+    force grows 3 % per frame: nodes and (arc length of the point, force) per frame."""
+    out, truth = [], []
+    for t in range(frames):
+        s = 7.75 * ELL + 1e-3 * t
+        piece = int(s // ELL)
+        f = FORCE * (1.0 + 0.03 * t)
+        out.append(shape(piece, f, s / ELL - piece))
+        truth.append((s, f))
+    return out, truth
+
+
+def noisy(nodes: np.ndarray, sigma: float, rng: np.random.Generator) -> np.ndarray:
+    """iid N(0, σ²) on every coordinate but the clamp pieces' nodes (their poses are known)."""
+    y = np.array(nodes)
+    keep = np.zeros(len(y), dtype=bool)
+    for c in CLAMPS:
+        keep[c] = keep[c + 1] = True
+    y[~keep] += rng.normal(0.0, sigma, (int((~keep).sum()), 3))
+    return y
+
+
+def force_error(est: ds.Estimate, force: np.ndarray) -> float:
+    """Relative error of the estimated contact nearest the truth (1 when none)."""
+    ext = est.external_contacts
+    if not est.success or not ext:
+        return 1.0
+    return min(float(np.linalg.norm(c.force - force)) for c in ext) / float(np.linalg.norm(force))
+
+
+def same(a: ds.Estimate, b: ds.Estimate) -> None:
+    """Equal estimates apart from the wall-clock times."""
+    da, db = a.to_dict(), b.to_dict()
+    for d in (da, db):
+        d["diagnostics"] = {k: v for k, v in d["diagnostics"].items() if not k.endswith("time_s")}
+    assert da == db
+
+
+# --------------------------------------------------------------------------------------------
+# The same answers as estimate() where a warm start cannot change them
+# --------------------------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def slow_frames() -> list[np.ndarray]:
+    return moving_sequence(6)[0]
+
+
+def test_svd_stream_equals_one_shot_bit_for_bit(slow_frames: list[np.ndarray]) -> None:
+    tracker = ds.Estimator(MAT, method="svd", gravity=GRAVITY, clamps=CLAMPS)
+    for nodes in slow_frames:
+        rod = ds.Rod(nodes)
+        same(tracker.update(rod), ds.estimate(rod, MAT, "svd", gravity=GRAVITY, clamps=CLAMPS))
+    assert tracker.frames == len(slow_frames)
+
+
+def test_svd_stream_with_given_torques_equals_one_shot() -> None:
+    tracker = ds.Estimator(MAT, method="svd", gravity=(0, 0, -9.81), clamps=(0, 19))
+    for seed in range(3):
+        rod, mat, torques, _ = synthetic_case(
+            20, contacts=[(8 + seed, (0.0, 0.4, -0.2), 0.5)], material=MAT, seed=seed
+        )
+        one = ds.estimate(rod, mat, torques=torques, clamps=(0, 19))
+        same(tracker.update(rod, torques=torques), one)
+
+
+def test_convex_stream_equals_one_shot_noise_free(slow_frames: list[np.ndarray]) -> None:
+    tracker = ds.Estimator(MAT, method="convex", gravity=GRAVITY, clamps=CLAMPS)
+    for nodes in slow_frames[:4]:
+        rod = ds.Rod(nodes)
+        a = tracker.update(rod)
+        b = ds.estimate(rod, MAT, "convex", gravity=GRAVITY, clamps=CLAMPS)
+        assert a.success and b.success
+        assert [(c.first_piece, c.last_piece) for c in a.contacts] == [
+            (c.first_piece, c.last_piece) for c in b.contacts
+        ]
+        for ca, cb in zip(a.contacts, b.contacts, strict=True):
+            assert np.allclose(ca.force, cb.force, rtol=0, atol=1e-9)
+        assert np.allclose(a.internal_forces, b.internal_forces, rtol=0, atol=1e-9, equal_nan=True)
+    # One program for the wire, re-solved every frame.
+    assert tracker._stream.programs == 1  # type: ignore[union-attr]
+
+
+def test_estimate_sequence_is_the_estimator(slow_frames: list[np.ndarray]) -> None:
+    rods = [ds.Rod(x) for x in slow_frames[:3]]
+    seq = ds.estimate_sequence(rods, MAT, "svd", GRAVITY, clamps=CLAMPS)
+    tracker = ds.Estimator(MAT, "svd", GRAVITY, clamps=CLAMPS)
+    assert len(seq) == 3
+    for rod, est in zip(rods, seq, strict=True):
+        same(est, tracker.update(rod))
+
+
+# --------------------------------------------------------------------------------------------
+# The fit's warm start
+# --------------------------------------------------------------------------------------------
+def clamp_frames() -> np.ndarray:
+    """The clamp pieces' orientations (a gripper's known pose)."""
+    return zero_twist_frames(initial_nodes(SPEC))[list(CLAMPS)]
+
+
+def test_fit_warm_start_keeps_the_one_shot_accuracy() -> None:
+    """A contact sliding 1 mm per frame across a piece boundary, its force growing 3 % per
+    frame, σ = 0.5 mm, the clamps' orientations known: the warm-started fits are as accurate
+    as one-shot fits of the same noisy frames.
+
+    Both see the same noise draws, so their errors differ only by the estimator (measured on
+    66 frames of six seeds: median 3.10 % both).  Tolerance: the one-shot median plus 1
+    percentage point and at most 1.3x — the frame-to-frame spread of either method's error
+    at this σ is ~2-5 %, and a real loss from a stale start (a contact stuck on the old
+    piece, as the fitted roll gave: 9.4 % against 5.5 %) shows as far more."""
+    frames, truth = moving_sequence(12)
+    rng = np.random.default_rng(7)
+    data = [noisy(x, SIGMA, rng) for x in frames]
+    kw = dict(gravity=GRAVITY, clamps=CLAMPS, noise=SIGMA, clamp_frames=clamp_frames())
+    tracker = ds.Estimator(MAT, method="fit", **kw)
+    warm, cold, inits = [], [], []
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ds.WeakEstimateWarning)
+        for y, (_, f) in zip(data, truth, strict=True):
+            est = tracker.update(ds.Rod(y))
+            inits.append(est.diagnostics["init"])
+            warm.append(force_error(est, f))
+            cold.append(force_error(ds.estimate(ds.Rod(y), MAT, "fit", **kw), f))
+    # Every frame after the first starts from the previous fit.
+    assert inits[0] != "initial" and set(inits[1:]) == {"initial"}
+    med_w, med_c = float(np.median(warm)), float(np.median(cold))
+    assert med_w <= min(1.3 * med_c, med_c + 0.01) + 1e-12, (warm, cold)
+
+
+def test_fit_with_a_fitted_roll_is_not_warm_started() -> None:
+    """Positions only, the roll between the clamps fitted: every frame is fitted cold, so the
+    stream gives the one-shot fits exactly (the fit module's stream docstring says why)."""
+    frames, _ = moving_sequence(3)
+    rng = np.random.default_rng(7)
+    kw = dict(gravity=GRAVITY, clamps=CLAMPS, noise=SIGMA)
+    tracker = ds.Estimator(MAT, method="fit", **kw)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ds.WeakEstimateWarning)
+        for x in frames:
+            rod = ds.Rod(noisy(x, SIGMA, rng))
+            same(tracker.update(rod), ds.estimate(rod, MAT, "fit", **kw))
+
+
+def test_fit_stream_restarts_cold_after_a_jump() -> None:
+    a = shape(8, FORCE, 0.3)
+    b = shape(4, np.array([0.0, -0.6, 0.4]), 0.5)  # another load: the wire jumps
+    assert jumped(a, b, 0.0) and not jumped(a, a + 1e-4, 0.0)
+    tracker = ds.Estimator(
+        MAT, method="fit", gravity=GRAVITY, clamps=CLAMPS, noise=0.0, clamp_frames=clamp_frames()
+    )
+    inits = [tracker.update(ds.Rod(x)).diagnostics["init"] for x in (a, a, b, b)]
+    assert inits[0] != "initial" and inits[1] == "initial"
+    assert inits[2] != "initial" and inits[3] == "initial"
+
+
+def test_another_piece_count_restarts_the_stream() -> None:
+    x = shape(8, FORCE, 0.3)
+    tracker = ds.Estimator(MAT, method="convex", gravity=GRAVITY)
+    tracker.update(ds.Rod(x))
+    first = tracker._stream
+    tracker.update(ds.Rod(x))
+    assert tracker._stream is first
+    est = tracker.update(ds.Rod(ds.io.resample(x, 15)))  # the wire resampled: a new stream
+    assert est.n == 15 and tracker._stream is not first
+
+
+# --------------------------------------------------------------------------------------------
+# Temporal fusion
+# --------------------------------------------------------------------------------------------
+def test_chi2_quantile_matches_scipy() -> None:
+    stats = pytest.importorskip("scipy.stats")
+    for dof in (12, 51, 99, 300):
+        for level, rel in ((1e-2, 0.002), (1e-3, 0.006), (1e-6, 0.025)):
+            exact = stats.chi2.isf(level, dof)
+            assert exact <= chi2_quantile(dof, level) <= exact * (1 + rel)
+
+
+def test_motion_test_false_alarms_and_power() -> None:
+    rng = np.random.default_rng(3)
+    x = shape(8, FORCE, 0.3)
+    fusion = Fusion(max_frames=1000, noise=SIGMA)
+    restarts = sum(fusion.add(noisy(x, SIGMA, rng)).restarted for _ in range(300))
+    assert restarts <= 3  # the first frame, and ~0.3 false alarms expected at level 1e-3
+    assert fusion.frames >= 100
+    # A 1 mm shift of the free nodes is far beyond σ = 0.5 mm over 51 coordinates.
+    shifted = noisy(x, SIGMA, rng)
+    shifted[2:-2] += 1e-3 * np.array([0.0, 0.0, 1.0])
+    assert moved(shifted, x, 100, SIGMA)[0]
+    assert not moved(x, x, 5, 0.0)[0] and moved(x + 1e-12, x, 5, 0.0)[0]
+
+
+def test_fusion_estimates_noise_when_not_given() -> None:
+    rng = np.random.default_rng(4)
+    x = shape(8, FORCE, 0.3)
+    fusion = Fusion(max_frames=8)
+    out = [fusion.add(noisy(x, SIGMA, rng)) for _ in range(8)]
+    assert [f.frames for f in out] == list(range(1, 9))
+    assert 0.5 * SIGMA < out[-1].sigma < 2.0 * SIGMA
+    # The window slides: never more than max_frames.
+    assert fusion.add(noisy(x, SIGMA, rng)).frames == 8
+
+
+def test_fused_static_sequence_beats_one_frame() -> None:
+    """Static wire, σ = 0.5 mm, fixed seeds, the fit with the clamps' orientations known: the
+    estimate after 8 fused frames has a smaller error than the first frame's, averaged over
+    six noise sequences, by a wide margin (1/√8 = 0.35 is expected for independent noise,
+    0.37 measured on these seeds; asserted: below 0.7)."""
+    x = shape(8, FORCE, 0.3)
+    frames = clamp_frames()
+    one, fused = [], []
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        for seed in range(6):
+            rng = np.random.default_rng(100 + seed)
+            tracker = ds.Estimator(
+                MAT,
+                method="fit",
+                gravity=GRAVITY,
+                clamps=CLAMPS,
+                noise=SIGMA,
+                fuse=True,
+                clamp_frames=frames,
+            )
+            for k in range(1, 9):
+                est = tracker.update(ds.Rod(noisy(x, SIGMA, rng)))
+                assert est.diagnostics["fused_frames"] == k
+                assert est.diagnostics["fused_noise"] == pytest.approx(SIGMA / math.sqrt(k))
+                if k == 1:
+                    one.append(force_error(est, FORCE))
+            fused.append(force_error(est, FORCE))
+    assert np.mean(fused) < 0.7 * np.mean(one), (one, fused)
+
+
+def test_fusion_resets_when_the_wire_moves() -> None:
+    rng = np.random.default_rng(5)
+    a = shape(8, FORCE, 0.3)
+    b = shape(8, 1.2 * FORCE, 0.3)  # the load grows by 20 %: the wire moves a few mm
+    tracker = ds.Estimator(
+        MAT, method="svd", gravity=GRAVITY, clamps=CLAMPS, noise=SIGMA, fuse=True
+    )
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        ks = [
+            tracker.update(ds.Rod(noisy(x, SIGMA, rng))).diagnostics["fused_frames"]
+            for x in (a, a, a, b, b)
+        ]
+    assert ks == [1, 2, 3, 1, 2]
+
+
+def test_fusion_off_by_default_and_window_cap() -> None:
+    x = shape(8, FORCE, 0.3)
+    tracker = ds.Estimator(MAT, method="svd", gravity=GRAVITY, clamps=CLAMPS)
+    assert "fused_frames" not in tracker.update(ds.Rod(x)).diagnostics
+    capped = ds.Estimator(MAT, method="svd", gravity=GRAVITY, clamps=CLAMPS, fuse=3, noise=0.0)
+    assert [capped.update(ds.Rod(x)).diagnostics["fused_frames"] for _ in range(5)] == [
+        1,
+        2,
+        3,
+        3,
+        3,
+    ]
+    with pytest.raises(ValueError, match="fuse"):
+        ds.Estimator(MAT, fuse=0)
+
+
+# --------------------------------------------------------------------------------------------
+# Contract: options validated once, method capabilities, warnings, the hook
+# --------------------------------------------------------------------------------------------
+def test_options_are_validated_at_construction() -> None:
+    with pytest.raises(TypeError, match="unknown option"):
+        ds.Estimator(MAT, method="svd", no_such_option=1)
+    with pytest.raises(ValueError, match="needs clamps"):
+        ds.Estimator(MAT, method="fit")
+    with pytest.raises(ValueError, match="method must be one of"):
+        ds.Estimator(MAT, method="nope")
+    with pytest.raises(TypeError, match="material"):
+        ds.Estimator("steel")  # type: ignore[arg-type]
+    tracker = ds.Estimator(MAT, method="fit", clamps=CLAMPS, max_contacts=2)
+    assert tracker.options.max_contacts == 2 and tracker.method == "fit"
+    with pytest.raises(ValueError, match="torques"):
+        tracker.update(ds.Rod(shape(8, FORCE, 0.3)), torques=np.zeros((16, 3)))
+
+
+def test_estimator_warns_as_estimate_does() -> None:
+    straight = np.column_stack([np.linspace(0, 0.5, 17), np.zeros(17), np.zeros(17)])
+    with pytest.warns(ds.EstimationWarning):
+        ds.estimate(ds.Rod(straight), MAT, gravity=(0, 0, 0))
+    with pytest.warns(ds.EstimationWarning):
+        ds.Estimator(MAT, gravity=(0, 0, 0)).update(ds.Rod(straight))
+
+
+def test_stream_hook_of_the_methods() -> None:
+    svd = registry.get("svd")
+    assert svd.stream is None
+    assert isinstance(svd.open_stream(svd.defaults), registry.Stateless)
+    for name in ("convex", "fit"):
+        m = registry.get(name)
+        assert m.stream is not None and hasattr(m.open_stream(m.defaults), "update")
