@@ -35,6 +35,7 @@ from .problem import SMOOTH
 from .registry import names as method_names
 from .results import Estimate, EstimationWarning, format_vector
 from .rod import Material, Rod
+from .stream import Estimator
 
 __all__ = ["EXIT_BAD_INPUT", "EXIT_NOT_SUCCESSFUL", "EXIT_OK", "build_parser", "main"]
 
@@ -248,6 +249,17 @@ def _add_estimate(sub: Any) -> None:
         metavar="W",
         help="the smoother's weight (option smooth_weight of svd and convex): bending λ, "
         "energy m_p in N (default: chosen from the noise)",
+    )
+    p.add_argument(
+        "--fuse",
+        nargs="?",
+        type=_positive_int,
+        const=True,
+        default=False,
+        metavar="K",
+        help="a sequence of a static or slowly moving wire: average consecutive frames in "
+        "which the wire did not move (a chi-square test against the noise), at most K "
+        "(default without K: 64); the method sees noise σ/√k (default: off)",
     )
     _add_material(p)
     _add_estimator(p)
@@ -682,12 +694,21 @@ def cmd_estimate(args: argparse.Namespace, out: TextIO) -> int:
         if sequence:
             iterator = _progress(iterator, args.quiet)
         start = None
+        # A sequence runs through one Estimator (warm starts, --fuse); frames whose clamps
+        # differ (another piece count) get a new one.
+        tracker: Estimator | None = None
+        tracker_clamps: tuple[int, ...] | None = None
         for t in iterator:
             name = f"{args.file.name} frame {t}" if sequence else args.file.name
             nodes, clamps = _prepare_nodes(frames[t], args, truth, start=start, name=name)
             start = nodes[0]
             kw = _estimate_kwargs(args, clamps, truth)
-            est = estimate(Rod(nodes), material, **kw)
+            if not sequence:
+                est = estimate(Rod(nodes), material, **kw)
+            else:
+                if tracker is None or clamps != tracker_clamps:
+                    tracker, tracker_clamps = Estimator(material, fuse=args.fuse, **kw), clamps
+                est = tracker.update(Rod(nodes))
             results.append((nodes, est))
             if sequence:
                 sink.write(json.dumps({"frame": t, **est.to_dict()}) + "\n")

@@ -190,6 +190,29 @@ def test_sequence_json_lines_and_plot(tmp_path: Path, simulated: tuple[Path, Pat
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
+def test_sequence_fuse_averages_static_frames(
+    tmp_path: Path, simulated: tuple[Path, Path, Path]
+) -> None:
+    """--fuse: frames of a static wire are averaged (diagnostics fused_frames), a moved wire
+    restarts the window; the per-frame JSON lines stay."""
+    gt, pts, _ = simulated
+    rng = np.random.default_rng(0)
+    exact = dio.load_points(pts, units="mm")
+    frames = [exact + rng.normal(0.0, SIGMA, exact.shape) for _ in range(3)]
+    frames.append(exact + np.array([0.0, 0.0, 0.01]))  # the wire moved by 10 mm
+    seq = dio.save_points(tmp_path / "seq.npy", np.stack(frames))
+    out_file = tmp_path / "fused.jsonl"
+    code, _ = _run(
+        ["estimate", str(seq), "--truth", str(gt), "--output", str(out_file), "--quiet",
+         "--noise", str(SIGMA), "--fuse"]
+    )  # fmt: skip
+    assert code in (0, 1)
+    lines = [json.loads(line) for line in out_file.read_text().splitlines()]
+    assert [f["frame"] for f in lines] == [0, 1, 2, 3]
+    assert [f["diagnostics"]["fused_frames"] for f in lines] == [1, 2, 3, 1]
+    assert lines[2]["diagnostics"]["fused_noise"] == pytest.approx(SIGMA / np.sqrt(3), rel=0.01)
+
+
 def test_unobservable_straight_wire_exits_1(tmp_path: Path) -> None:
     line = np.c_[np.linspace(0.0, 0.5, 33), np.zeros(33), np.zeros(33)]
     path = dio.save_points(tmp_path / "line.csv", line)
