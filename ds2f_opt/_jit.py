@@ -13,6 +13,12 @@ globals); ``kernel.py_func`` is the plain Python function.  Once compiled, a ker
 name is bound to numba's dispatcher itself (a lazy initialisation: the same function, without
 the wrapper's call), which also has ``py_func``.
 
+The first kernel of a process that finds no disk cache (the index file numba would read) prints
+one line on stderr, :data:`COMPILE_MESSAGE`, before it compiles: the ~10 s of the first
+estimate after an install are otherwise a silent hang.  Once per process (a module flag: the
+only state here, and it is about the terminal, not about any estimate); no logging handler
+and no warning (a test run that turns warnings into errors must not fail on a cold cache).
+
 numba keys its disk cache on the kernel's code and its module file's time stamp, not on the
 compile options below: after changing those, delete the ``*.nbi``/``*.nbc`` files in
 ``__pycache__`` (an installed new version has new files, so users never see stale code).
@@ -20,11 +26,48 @@ compile options below: after changing those, delete the ``*.nbi``/``*.nbc`` file
 
 from __future__ import annotations
 
+import os
+import sys
 import types
 from collections.abc import Callable
 from typing import Any, TypeVar
 
-__all__ = ["kernel"]
+import numpy as np
+
+__all__ = ["COMPILE_MESSAGE", "kernel", "readonly"]
+
+#: The line printed on stderr when the first kernel of a process compiles without a disk cache.
+COMPILE_MESSAGE = (
+    "ds2f_opt: compiling the estimators' kernels once (~10 s; cached on disk for later runs) ..."
+)
+
+#: Whether this process printed :data:`COMPILE_MESSAGE` already.
+_announced = False
+
+
+def _cache_is_cold(dispatcher: Any) -> bool:
+    """Whether numba has no disk-cache index for this dispatcher (its compiled code is not on
+    disk: the first run after an install or a change of the module).  False when it cannot
+    tell (numba internals changed, caching off)."""
+    try:
+        index = dispatcher._cache._cache_file._index_path
+    except AttributeError:
+        return False
+    return not os.path.exists(index)
+
+
+def _announce(dispatcher: Any) -> None:
+    """Print :data:`COMPILE_MESSAGE` once per process, when ``dispatcher`` will compile."""
+    global _announced
+    if _announced or not _cache_is_cold(dispatcher):
+        return
+    _announced = True
+    try:
+        sys.stderr.write(COMPILE_MESSAGE + "\n")
+        sys.stderr.flush()
+    except (OSError, ValueError, AttributeError):  # no usable stderr: stay silent
+        pass
+
 
 F = TypeVar("F", bound=Callable[..., Any])
 
@@ -68,6 +111,8 @@ class _Kernel:
                 self._compiled = numba.njit(cache=True, **options)(fn)
             except RuntimeError:  # no writable cache location: compile for this process
                 self._compiled = numba.njit(**options)(fn)
+            else:
+                _announce(self._compiled)
             # Calls from the kernel's module go to the dispatcher directly from now on (its
             # name is looked up per call); the dispatcher is the same function, compiled.
             module = self.py_func.__globals__
@@ -80,6 +125,18 @@ class _Kernel:
         if compiled is None:
             compiled = self.compiled()
         return compiled(*args)
+
+
+def readonly(a: Any) -> Any:
+    """``a`` as a C-contiguous float64 array that is read-only (a view when it is one already).
+
+    numba compiles a kernel once per argument type, and a read-only array is another type
+    than a writeable one: passing the same argument read-only from every caller (the
+    problem's arrays are read-only, solved ones are not) saves a compilation on a cold cache.
+    """
+    v = np.ascontiguousarray(a, dtype=np.float64).view()
+    v.setflags(write=False)
+    return v
 
 
 def kernel(fn: F) -> F:

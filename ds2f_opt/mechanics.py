@@ -23,7 +23,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import ArrayLike
 
-from ._jit import kernel
+from ._jit import kernel, readonly
 from .rod import MAX_MAGNITUDE, FloatArray, Material, Rod, as_float_array
 from .so3 import cross
 
@@ -82,7 +82,7 @@ def folded_rhs(rod: Rod, couples: FloatArray, weights: FloatArray) -> FloatArray
     ndarray, shape (n, 3)
         N·m.
     """
-    return _folded_rhs(rod.edges, np.asarray(couples, np.float64), np.asarray(weights, np.float64))
+    return _folded_rhs(rod.edges, readonly(couples), readonly(weights))
 
 
 @kernel

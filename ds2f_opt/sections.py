@@ -841,11 +841,15 @@ def build_estimate(
                 modes[i], points[i] = _GIVEN, given[k]
     lbar = float(rod.lengths.sum()) / n
     tiny2 = (1e-12 * scale / lbar) ** 2  # |f|² below this: no line of action
+    # The couples read-only whether given or solved: one compiled specialisation, not two
+    # (numba types read-only and writeable arrays apart; a cold first call compiles each).
+    couples_ro = np.asarray(c, dtype=np.float64).view()
+    couples_ro.setflags(write=False)
     block, ratio = _section_vectors(
         rod.nodes,
         rod.lengths,
         tangents,
-        np.asarray(c, dtype=np.float64),
+        couples_ro,
         weights,
         span_arr,
         table,

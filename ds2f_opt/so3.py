@@ -23,7 +23,7 @@ import math
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from ._jit import kernel
+from ._jit import kernel, readonly
 from .rod import FloatArray
 
 __all__ = [
@@ -205,7 +205,7 @@ def log_so3(r: ArrayLike) -> FloatArray:
     chain = np.empty((2 * rs.shape[0], 3, 3))
     chain[0::2] = np.eye(3)
     chain[1::2] = rs
-    return _joint_rotvecs(chain)[0::2]
+    return _joint_rotvecs(readonly(chain))[0::2]
 
 
 def joint_rotation_vectors(frames: ArrayLike) -> FloatArray:
@@ -220,7 +220,7 @@ def joint_rotation_vectors(frames: ArrayLike) -> FloatArray:
     ndarray, shape (n-1, 3)
         Component 0 is twist, components 1 and 2 bending (rad), angle wrapped to ``(-π, π]``.
     """
-    return _joint_rotvecs(np.ascontiguousarray(frames, dtype=np.float64))
+    return _joint_rotvecs(readonly(frames))
 
 
 def right_jacobian_inverse(w: ArrayLike) -> FloatArray:
