@@ -1,0 +1,128 @@
+"""Per-frame time of streaming estimation (ds.Estimator) against one-shot ds.estimate calls.
+
+Sequences (no MuJoCo: exact equilibria of the static forward model, :func:`ds2f_opt.statics.
+equilibrium`): the clamped 32-piece wire (15.6 mm pieces, both end pieces clamped), one or two
+contacts sliding 1 mm per frame along the wire, their forces growing 3 % per frame, node noise
+σ = 0.5 mm on every node but the clamp pieces', positions only.  Per method and case:
+
+- ``one-shot ms``: median of ``ds.estimate(rod, ...)`` over the frames;
+- ``first frame ms``: ``Estimator.update`` on the first frame (the cold frame: the convex
+  program is built, the fit starts cold);
+- ``warm frames ms``: median of ``Estimator.update`` on the later frames;
+- ``warm``: the fraction of later frames the fit warm-started (``diagnostics["init"] ==
+  "initial"``); ``prog``: convex re-solved the program built on the first frame; ``-``: svd
+  solves every frame alone.
+
+``fit+frames`` is the fit with the clamp pieces' orientations known (``clamp_frames=``): only
+then does the fit warm-start (with the twist between the clamps fitted it is always cold,
+``ds2f_opt/solvers/fit/stream.py``).  The process is warmed up first (kernels compiled, CVXPY
+imported), so ``first frame`` is the per-wire cost, not the per-install one
+(``bench_svd.py --first-call``).  Median of the frames, ``time.perf_counter``; the machine is
+shared, so compare rows of one run.
+
+Run::
+
+    .venv/bin/python benchmarks/bench_stream.py [--frames 12]
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+import warnings
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+import ds2f_opt as ds
+from ds2f_opt.rod import zero_twist_frames
+from ds2f_opt.sim import SceneSpec, initial_nodes
+from ds2f_opt.statics import ClampPose, PointLoad, equilibrium
+
+SPEC = SceneSpec(kind="clamped", n_pieces=32)
+SIGMA = 5e-4
+#: (arc length of the point in pieces, force in N) of each contact at frame 0.
+CONTACTS = {
+    1: [(12.6, (0.1, 0.5, -0.3))],
+    2: [(9.6, (0.1, 0.5, -0.3)), (20.3, (-0.3, 0.2, 0.4))],
+}
+
+
+def sequence(k: int, frames: int, seed: int = 0) -> list[np.ndarray]:
+    """Noisy nodes of ``frames`` frames of the ``k``-contact case."""
+    x0 = initial_nodes(SPEC)
+    f0 = zero_twist_frames(x0)
+    poses = [ClampPose(c, x0[c], f0[c]) for c in SPEC.clamp_pieces]
+    ell = SPEC.piece_length
+    rng = np.random.default_rng(seed)
+    keep = np.zeros(SPEC.n + 1, dtype=bool)
+    for c in SPEC.clamp_pieces:
+        keep[c] = keep[c + 1] = True
+    out = []
+    for t in range(frames):
+        loads = []
+        for s0, f in CONTACTS[k]:
+            s = s0 + 1e-3 * t / ell
+            p = int(s)
+            loads.append(PointLoad(p, np.array(f) * (1 + 0.03 * t), s - p))
+        eq = equilibrium(np.full(SPEC.n, ell), SPEC.material, poses, loads, SPEC.gravity)
+        y = np.array(eq.nodes)
+        y[~keep] += rng.normal(0.0, SIGMA, (int((~keep).sum()), 3))
+        out.append(y)
+    return out
+
+
+def timed(fn: Callable[[], Any]) -> tuple[Any, float]:
+    t0 = time.perf_counter()
+    out = fn()
+    return out, time.perf_counter() - t0
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--frames", type=int, default=12)
+    args = ap.parse_args()
+    mat, g, clamps = SPEC.material, np.array(SPEC.gravity), SPEC.clamp_pieces
+    cframes = zero_twist_frames(initial_nodes(SPEC))[list(clamps)]
+    methods: dict[str, tuple[str, dict[str, Any]]] = {
+        "svd": ("svd", {}),
+        "convex": ("convex", {}),
+        "fit": ("fit", {}),
+        "fit+frames": ("fit", {"clamp_frames": cframes}),
+    }
+    seqs = {k: sequence(k, args.frames) for k in CONTACTS}
+    warnings.simplefilter("ignore")
+    for name, opts in methods.values():  # warm-up: kernels, imports
+        ds.estimate(ds.Rod(seqs[1][0]), mat, name, g, clamps=clamps, noise=SIGMA, **opts)
+    a = np.ones(3)
+    yard = min(timed(lambda: a + a)[1] for _ in range(2000)) * 1e6
+    print(f"n = {SPEC.n}, σ = {SIGMA * 1e3:g} mm, {args.frames} frames; numpy a+b {yard:.2f} µs")
+    header = (
+        f"{'method':11s} {'K':>2s} {'one-shot ms':>12s} {'first frame ms':>15s} "
+        f"{'warm frames ms':>15s} {'speed-up':>9s} {'warm':>5s}"
+    )
+    print(header)
+    print("-" * len(header))
+    for label, (name, opts) in methods.items():
+        for k, frames in seqs.items():
+            kw = dict(gravity=g, clamps=clamps, noise=SIGMA, **opts)
+            one = [
+                timed(lambda y=y, m=name, kw=kw: ds.estimate(ds.Rod(y), mat, m, **kw))[1]
+                for y in frames
+            ]
+            tracker = ds.Estimator(mat, name, **kw)
+            runs = [timed(lambda y=y, tr=tracker: tr.update(ds.Rod(y))) for y in frames]
+            later = [t for _, t in runs[1:]]
+            share = np.mean([e.diagnostics.get("init") == "initial" for e, _ in runs[1:]])
+            # svd is stateless; convex re-solves its program (no warm start of Clarabel).
+            warm = {"svd": "-", "convex": "prog"}.get(name, f"{100 * share:.0f}%")
+            t_one, t_warm = float(np.median(one)), float(np.median(later))
+            print(
+                f"{label:11s} {k:2d} {1e3 * t_one:12.1f} {1e3 * runs[0][1]:15.1f} "
+                f"{1e3 * t_warm:15.1f} {t_one / t_warm:8.2f}x {warm:>5s}"
+            )
+
+
+if __name__ == "__main__":
+    main()
