@@ -39,6 +39,7 @@ __all__ = [
 #: estimates.  Names that do not exist (yet) are skipped.
 ESTIMATOR_SOURCES = (
     "estimate.py",
+    "stream.py",
     "registry.py",
     "problem.py",
     "mechanics.py",
