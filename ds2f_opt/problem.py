@@ -24,7 +24,7 @@ from .rod import (
     zero_twist_frames,
 )
 
-__all__ = ["Problem", "make_problem"]
+__all__ = ["Problem", "check_capabilities", "make_problem"]
 
 _TWIST_MODES = ("solve", "zero")
 #: The inputs named by the twist mode, for the rest= capability message.
@@ -178,7 +178,7 @@ def make_problem(
             "pass one of them"
         )
     if method is not None:
-        _check_capabilities(method, model, torques is not None, clamps)
+        check_capabilities(method, model, torques is not None, clamps)
         parsed = method.parse_options(options or {})
     elif options:
         raise TypeError(f"options {sorted(options)} need a method")
@@ -232,9 +232,12 @@ def make_problem(
     )
 
 
-def _check_capabilities(
+def check_capabilities(
     method: Method, model: str, torques_given: bool, clamps: Iterable[int] | None
 ) -> None:
+    """Raise ``ValueError`` for inputs the method cannot use: another elastic model,
+    ``torques=`` to a method that computes its own couples, no ``clamps=`` for one that
+    needs them."""
     caps = method.capabilities
     if model not in caps.models:
         raise ValueError(
