@@ -35,7 +35,7 @@ def test_python_blocks_run(path: Path, tmp_path: Path, monkeypatch: pytest.Monke
     namespace: dict = {"__name__": "__docs__"}
     for k, code in enumerate(blocks(path, "python")):
         try:
-            exec(compile(code, f"{path.name}[block {k}]", "exec"), namespace)  # noqa: S102
+            exec(compile(code, f"{path.name}[block {k}]", "exec"), namespace)
         except Exception as exc:  # pragma: no cover - the message is the point
             raise AssertionError(f"{path.name}, python block {k} failed: {exc!r}") from exc
 
