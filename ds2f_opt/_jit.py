@@ -134,6 +134,13 @@ def readonly(a: Any) -> Any:
     than a writeable one: passing the same argument read-only from every caller (the
     problem's arrays are read-only, solved ones are not) saves a compilation on a cold cache.
     """
+    if (
+        type(a) is np.ndarray
+        and a.dtype == np.float64
+        and not a.flags.writeable
+        and a.flags.c_contiguous
+    ):
+        return a  # already what the kernels get (the problem's own arrays): no new view
     v = np.ascontiguousarray(a, dtype=np.float64).view()
     v.setflags(write=False)
     return v

@@ -120,7 +120,7 @@ def warn_if_weak(est: Estimate, *, stacklevel: int = 2) -> None:
             stacklevel=stacklevel,
         )
         return
-    weak = [c for c in est.external_contacts if c.tangential_weak]
+    weak = [c for c in est.contacts if c.tangential_weak and not c.clamp]
     if weak:
         where = ", ".join(f"{c.first_piece}-{c.last_piece}" for c in weak)
         warnings.warn(

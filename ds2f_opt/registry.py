@@ -19,9 +19,9 @@ import dataclasses
 import importlib
 import math
 import numbers
-from collections.abc import Callable, Iterator, Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any, Protocol
+from typing import TYPE_CHECKING, Any, NoReturn, Protocol
 
 import numpy as np
 
@@ -222,42 +222,43 @@ def value(
     return Option(name, default, doc, kinds, convert=convert)
 
 
-class Options(Mapping[str, Any]):
-    """A method's validated options: a read-only mapping with attribute access."""
+class Options(dict[str, Any]):
+    """A method's validated options: a read-only mapping with attribute access.
 
-    __slots__ = ("_values",)
+    A ``dict`` underneath (item access is as fast as a dict's, which matters inside a
+    0.2 ms estimate); every mutating method raises ``TypeError``.
+    """
 
-    def __init__(self, values: Mapping[str, Any]) -> None:
-        object.__setattr__(self, "_values", dict(values))
-
-    def __getitem__(self, key: str) -> Any:
-        return self._values[key]
+    __slots__ = ()
 
     def __getattr__(self, key: str) -> Any:
         try:
-            return self._values[key]
+            return self[key]
         except KeyError:
             raise AttributeError(key) from None
 
-    def __setattr__(self, key: str, value: Any) -> None:
-        raise AttributeError("Options are read-only; use .replace(...)")
+    def _read_only(self, *args: Any, **kwargs: Any) -> NoReturn:
+        raise TypeError("Options are read-only; use .replace(...)")
 
-    def __iter__(self) -> Iterator[str]:
-        return iter(self._values)
-
-    def __len__(self) -> int:
-        return len(self._values)
+    __setitem__ = __delitem__ = __setattr__ = __ior__ = _read_only  # type: ignore[assignment]
+    update = pop = popitem = clear = setdefault = _read_only  # type: ignore[assignment]
 
     def __repr__(self) -> str:
-        return f"Options({self._values!r})"
+        return f"Options({dict.__repr__(self)})"
+
+    def __hash__(self) -> int:  # type: ignore[override]
+        return id(self)
+
+    def __reduce__(self) -> tuple[type[Options], tuple[dict[str, Any]]]:
+        return (Options, (dict(self),))
 
     def to_dict(self) -> dict[str, Any]:
         """The values as a new plain dict."""
-        return dict(self._values)
+        return dict(self)
 
     def replace(self, **changes: Any) -> Options:
         """A copy with some values replaced (not re-validated: for the method's own use)."""
-        return Options({**self._values, **changes})
+        return Options({**self, **changes})
 
 
 @dataclass(frozen=True)
