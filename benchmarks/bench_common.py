@@ -2,6 +2,11 @@
 
 from __future__ import annotations
 
+import os
+import subprocess
+import sys
+import tempfile
+
 import numpy as np
 
 import ds2f_opt as ds
@@ -25,3 +30,21 @@ def worst_load_error(
             return float("inf")
         worst = max(worst, float(np.linalg.norm(hit[0].force - f) / np.linalg.norm(f)))
     return worst
+
+
+def cold_and_warm(script: str, cwd: str) -> dict[str, list[str]]:
+    """The printed words of ``python -c script`` in two new processes sharing one kernel cache:
+    first with the cache empty (the first use after an install), then filled."""
+    out: dict[str, list[str]] = {}
+    with tempfile.TemporaryDirectory() as cache:
+        env = {**os.environ, "NUMBA_CACHE_DIR": cache}
+        for label in ("empty", "filled"):
+            out[label] = subprocess.run(
+                [sys.executable, "-c", script],
+                cwd=cwd,
+                env=env,
+                check=True,
+                capture_output=True,
+                text=True,
+            ).stdout.split()
+    return out

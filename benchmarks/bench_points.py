@@ -34,14 +34,12 @@ from __future__ import annotations
 
 import argparse
 import os
-import subprocess
-import sys
-import tempfile
 import time
 import tracemalloc
 from collections.abc import Callable
 
 import numpy as np
+from bench_common import cold_and_warm
 
 from ds2f_opt import io
 
@@ -120,18 +118,8 @@ def first_call() -> None:
     here = os.path.dirname(os.path.abspath(__file__))
     print("first io.resample of a new process, 1,000 points, 32 pieces:")
     print(f"{'kernel cache':14s} {'import s':>9s} {'first s':>8s} {'second ms':>10s}")
-    with tempfile.TemporaryDirectory() as cache:
-        env = {**os.environ, "NUMBA_CACHE_DIR": cache}
-        for label in ("empty", "filled"):
-            out = subprocess.run(
-                [sys.executable, "-c", _FIRST_CALL],
-                cwd=here,
-                env=env,
-                check=True,
-                capture_output=True,
-                text=True,
-            ).stdout.split()
-            print(f"{label:14s} {out[0]:>9s} {out[1]:>8s} {out[2]:>10s}")
+    for label, out in cold_and_warm(_FIRST_CALL, here).items():
+        print(f"{label:14s} {out[0]:>9s} {out[1]:>8s} {out[2]:>10s}")
 
 
 def main() -> None:

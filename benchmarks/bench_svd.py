@@ -32,14 +32,11 @@ from __future__ import annotations
 
 import argparse
 import os
-import subprocess
-import sys
-import tempfile
 import time
 from collections.abc import Callable
 
 import numpy as np
-from bench_common import worst_load_error
+from bench_common import cold_and_warm, worst_load_error
 
 import ds2f_opt as ds
 from ds2f_opt import statics
@@ -106,18 +103,8 @@ def first_call() -> None:
     here = os.path.dirname(os.path.abspath(__file__))
     print("first ds.estimate of a new process, n = 32 (s):")
     print(f"{'kernel cache':14s} {'import+rod':>10s} {'frames':>8s} {'positions':>10s}")
-    with tempfile.TemporaryDirectory() as cache:
-        env = {**os.environ, "NUMBA_CACHE_DIR": cache}
-        for label in ("empty", "filled"):
-            out = subprocess.run(
-                [sys.executable, "-c", _FIRST_CALL],
-                cwd=here,
-                env=env,
-                check=True,
-                capture_output=True,
-                text=True,
-            ).stdout.split()
-            print(f"{label:14s} {out[0]:>10s} {out[1]:>8s} {out[2]:>10s}")
+    for label, out in cold_and_warm(_FIRST_CALL, here).items():
+        print(f"{label:14s} {out[0]:>10s} {out[1]:>8s} {out[2]:>10s}")
 
 
 def main() -> None:
