@@ -254,3 +254,23 @@ def test_twist_zero_mode_fixes_the_clamps_at_zero_twist() -> None:
     free = fit(noisy(eq, 5e-4, seed=10), 5e-4, max_contacts=1)
     # Fitting the twist can only lower the misfit of the same contact model.
     assert free.diagnostics["chi2"] <= est.diagnostics["chi2"] + 1e-6
+
+
+def test_a_fitted_shape_that_is_no_rod_is_a_failure(monkeypatch: pytest.MonkeyPatch) -> None:
+    """A diverged fit whose shape folds back is reported as not converged, never raised."""
+    from ds2f_opt.solvers import fit as fit_method
+
+    def folds(*args, **kwargs):  # type: ignore[no-untyped-def]
+        raise ValueError("the rod folds back on itself at node 5 (turning angle π)")
+
+    monkeypatch.setattr(fit_method, "fit_estimate", folds)
+    n = 12
+    ell = np.full(n, 0.3 / n)
+    held = [
+        ClampPose(0, np.zeros(3), np.eye(3)),
+        ClampPose(n - 1, [0.25 - ell[-1], 0, 0], np.eye(3)),
+    ]
+    eq = equilibrium(ell, MAT, held, [PointLoad(5, (0.0, 0.02, 0.0), 0.5)])
+    with pytest.warns(ds.EstimationWarning, match="not a valid rod"):
+        est = ds.estimate(ds.Rod(eq.nodes), MAT, method="fit", clamps=(0, n - 1), max_nfev=4)
+    assert est.status.code is ds.StatusCode.NOT_CONVERGED and est.contacts == ()

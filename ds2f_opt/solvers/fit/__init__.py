@@ -52,6 +52,7 @@ from ...problem import Problem
 from ...registry import Capabilities, Method, Options
 from ...results import Estimate, Status, StatusCode
 from ...rod import FloatArray
+from ...sections import build_estimate
 from .model import FitResult, Fitter
 from .options import OPTIONS, check_problem
 from .result import TANGENTIAL_STD_RATIO, fit_estimate
@@ -122,7 +123,11 @@ def solve(problem: Problem) -> Estimate:
         }
     )
     diag["time_s"] = time.perf_counter() - t0
-    return fit_estimate(problem, fitter, best, diag, _status(problem, fitter, best))
+    try:
+        return fit_estimate(problem, fitter, best, diag, _status(problem, fitter, best))
+    except ValueError as exc:  # the best fit's shape is no rod (a diverged fit): a failure
+        status = Status(StatusCode.NOT_CONVERGED, f"the fitted shape is not a valid rod: {exc}")
+        return build_estimate(problem, [], method="fit", diagnostics=diag, status=status)
 
 
 def _noise_and_start_shape(problem: Problem, smooth: str) -> tuple[float, float, FloatArray]:
