@@ -21,7 +21,6 @@ from .rod import (
     Rod,
     as_float_array,
     minimal_rotations,
-    zero_twist_frames,
 )
 
 __all__ = ["Problem", "check_capabilities", "make_problem"]
@@ -116,11 +115,6 @@ class Problem:
         couples.setflags(write=False)
         return dataclasses.replace(self, rod=rod, weights=weights, couples=couples, noise=noise)
 
-    def couples_with_twist(self, twist_angles: ArrayLike) -> FloatArray:
-        """Model couples of the rod's nodes with the given joint twist angles (rad, (n-1,))."""
-        frames = zero_twist_frames(self.rod.nodes, twist=twist_angles)
-        return elastic_torques(Rod(self.rod.nodes, frames), self.material, self.model, self.rest)
-
 
 def _validate_clamps(clamps: Iterable[int] | None, n: int) -> tuple[int, ...]:
     if clamps is None:
@@ -152,7 +146,8 @@ def make_problem(
     """Validate the inputs of :func:`estimate` and assemble a :class:`Problem`.
 
     With ``method``, its capabilities are checked (``torques=``, ``model=``, ``clamps=``,
-    ``rest=``) and ``options`` validated by :meth:`~ds2f_opt.registry.Method.parse_options`.
+    ``rest=``) and ``options`` validated by :meth:`~ds2f_opt.registry.Method.parse_options`
+    (an :class:`~ds2f_opt.registry.Options` that method returned is taken as it is).
     ``rest`` (the unloaded wire's nodes, or a Rod with rest frames) is validated by
     :func:`ds2f_opt.elastic.rest_shape` against ``rod``.
 
@@ -179,7 +174,8 @@ def make_problem(
         )
     if method is not None:
         check_capabilities(method, model, torques is not None, clamps)
-        parsed = method.parse_options(options or {})
+        # Options from this method's parse_options are validated already (a stream's frames).
+        parsed = options if isinstance(options, Options) else method.parse_options(options or {})
     elif options:
         raise TypeError(f"options {sorted(options)} need a method")
     weights = piece_weights(rod, material, gravity)

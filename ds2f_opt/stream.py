@@ -18,7 +18,6 @@ mean more than the noise explains (a χ² test, :func:`moved`) starts a new wind
 
 from __future__ import annotations
 
-import dataclasses
 import inspect
 import math
 import time
@@ -386,8 +385,6 @@ class Estimator:
         t0 = time.perf_counter()
         if not isinstance(rod, Rod):
             raise TypeError(f"rod must be a ds2f_opt.Rod, got {type(rod).__name__}")
-        if torques is not None:
-            check_capabilities(self._method, self._common["model"], True, self.clamps)
         if rod.n != self._n:
             self.reset()
             self._n = rod.n
@@ -401,8 +398,15 @@ class Estimator:
                 torques = fused.torques
                 if noise is not None:
                     noise = noise / math.sqrt(fused.frames)
-        problem = make_problem(rod, self.material, torques=torques, noise=noise, **self._common)
-        problem = dataclasses.replace(problem, method=self._method.name, options=self.options)
+        problem = make_problem(
+            rod,
+            self.material,
+            torques=torques,
+            noise=noise,
+            method=self._method,
+            options=self.options,
+            **self._common,
+        )
         if self._stream is None:
             self._stream = self._method.open_stream(self.options)
         result = self._stream.update(problem)

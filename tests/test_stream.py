@@ -338,3 +338,17 @@ def test_stream_hook_of_the_methods() -> None:
     for name in ("convex", "fit"):
         m = registry.get(name)
         assert m.stream is not None and hasattr(m.open_stream(m.defaults), "update")
+
+
+@pytest.mark.parametrize("method", ["svd", "convex"])
+def test_stream_frames_are_checked_like_one_estimate(method: str) -> None:
+    """Each frame goes through make_problem's capability checks: a rest shape with
+    positions-only input is refused by the stream exactly as by estimate()."""
+    nodes = shape(10, np.array([0.0, 0.2, -0.1]), 0.5)
+    n = nodes.shape[0] - 1
+    kw = dict(method=method, clamps=(0, n - 1), rest=nodes)
+    with pytest.raises(ValueError, match="honours rest= only with") as one:
+        ds.estimate(ds.Rod(nodes), MAT, **kw)
+    with pytest.raises(ValueError, match="honours rest= only with") as streamed:
+        ds.Estimator(MAT, **kw).update(ds.Rod(nodes))
+    assert str(streamed.value) == str(one.value)
