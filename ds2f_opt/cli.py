@@ -642,9 +642,9 @@ def _estimate_kwargs(
         "noise": args.noise,
         "clamps": clamps,
     }
-    if getattr(args, "smooth", SMOOTH.default) != SMOOTH.default:
+    if args.smooth != SMOOTH.default:
         kw["smooth"] = args.smooth
-    if getattr(args, "smooth_weight", None) is not None:
+    if args.smooth_weight is not None:
         kw["smooth_weight"] = args.smooth_weight
     if args.twist is not None:
         kw["twist"] = args.twist

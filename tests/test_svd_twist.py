@@ -20,7 +20,8 @@ def test_twist_couples_equal_the_model_with_twisted_frames(model: str, seed: int
     p = make_problem(ds.Rod(x), DEFAULT_MATERIAL, model=model)
     psi = np.random.default_rng(seed).uniform(-1.0, 1.0, p.n - 1)
     c = tw.twist_couples(p, psi)
-    ref = p.couples_with_twist(psi)
+    frames = ds.zero_twist_frames(x, twist=psi)
+    ref = ds.elastic_torques(ds.Rod(x, frames), DEFAULT_MATERIAL, model)
     assert np.abs(c - ref).max() <= 1e-13 * np.abs(ref).max()
     # Zero twist reproduces the positions-only couples of the problem.
     assert np.abs(tw.twist_couples(p, np.zeros(p.n - 1)) - p.couples).max() <= 1e-15

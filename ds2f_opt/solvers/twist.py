@@ -102,8 +102,8 @@ def joint_model(problem: Problem) -> JointModel:
 def twist_couples(problem: Problem, angles: FloatArray, jm: JointModel | None = None) -> FloatArray:
     """Model couples of ``problem.rod``'s nodes with twist angles ``angles`` at the joints.
 
-    The same as ``problem.couples_with_twist(angles)`` (frames rebuilt by
-    :func:`~ds2f_opt.rod.zero_twist_frames`), from the closed form of
+    The same as :func:`ds2f_opt.elastic.elastic_torques` of the frames
+    :func:`~ds2f_opt.rod.zero_twist_frames` builds with these angles, from the closed form of
     :mod:`ds2f_opt.elastic`, without frames.
 
     Parameters
