@@ -66,7 +66,7 @@ from numpy.typing import ArrayLike
 
 from ._jit import kernel
 from .rod import FloatArray, Material, Rod, as_float_array, minimal_rotations
-from .so3 import cross, joint_rotation_vectors, right_jacobian_inverse, skew
+from .so3 import cross, exp_so3, joint_rotation_vectors, right_jacobian_inverse, skew
 
 __all__ = [
     "ElasticModel",
@@ -80,6 +80,8 @@ __all__ = [
     "der_energy",
     "elastic_torques",
     "joint_terms",
+    "rest_curvature_basis",
+    "rest_from_rotations",
     "rest_shape",
     "twist_joints",
 ]
@@ -197,6 +199,87 @@ def rest_shape(rest: RestShape | Rod | ArrayLike, rod: Rod | None = None) -> Res
     for a in (nodes, frames, omega):
         a.setflags(write=False)
     return RestShape(nodes, frames, omega, given)
+
+
+def rest_curvature_basis(lengths: ArrayLike, n_basis: int) -> FloatArray:
+    """Smooth rest-curvature basis at the joints: clamped cubic B-splines in arc length.
+
+    A rest curvature ``κ^rest(s) = Σ_b B_b(s) c_b`` (1/m, one such series per bending
+    component of the material frame) gives the cable model's rest joint rotation vectors
+    ``ω^rest_j = ℓ_{j-1} κ^rest(s_j)`` (the plugin's moment is ``K (ω - ω^rest) / ℓ_{j-1}``,
+    so ``ω / ℓ_{j-1}`` is the joint's curvature), ``s_j`` the arc length of node ``j``.
+
+    Parameters
+    ----------
+    lengths : array_like, shape (n,)
+        Piece lengths (m).
+    n_basis : int
+        Number of B-splines (at least 4: one cubic on the whole wire; more add interior knots,
+        spaced evenly in arc length).
+
+    Returns
+    -------
+    ndarray, shape (n-1, n_basis)
+        ``ℓ_{j-1} B_b(s_j)`` (m): the rest angle (rad) of joint ``j`` per unit coefficient.
+    """
+    from scipy.interpolate import BSpline
+
+    ell = np.asarray(lengths, dtype=np.float64)
+    if ell.ndim != 1 or ell.size < 3 or np.any(~(ell > 0)):
+        raise ValueError(f"lengths must be positive with shape (n,), n >= 3, got {ell.shape}")
+    if int(n_basis) < 4:
+        raise ValueError(f"n_basis must be at least 4 (one cubic), got {n_basis}")
+    nb = int(n_basis)
+    total = float(ell.sum())
+    s = np.cumsum(ell)[:-1]  # arc length of joints 1..n-1
+    inner = np.linspace(0.0, total, nb - 2)[1:-1]
+    knots = np.concatenate([np.zeros(4), inner, np.full(4, total)])
+    design = BSpline.design_matrix(np.clip(s, 0.0, total), knots, 3).toarray()
+    return design * ell[:-1, None]
+
+
+def rest_from_rotations(
+    rotations: ArrayLike, lengths: ArrayLike, frame0: ArrayLike | None = None
+) -> RestShape:
+    """The rest shape whose material frames have the given joint rotation vectors.
+
+    ``S_0 = frame0``, ``S_j = S_{j-1} Exp(ω^rest_j)``, nodes ``x_0 = 0``,
+    ``x_{i+1} = x_i + ℓ_i S_i e_x`` (the inverse of :func:`rest_shape` for the cable model).
+
+    Parameters
+    ----------
+    rotations : array_like, shape (n-1, 3)
+        ``ω^rest_j`` (rad), in the frame of piece ``j-1``.
+    lengths : array_like, shape (n,)
+        Piece lengths (m).
+    frame0 : array_like, shape (3, 3), optional
+        Material frame of piece 0 at rest (default the identity).
+
+    Returns
+    -------
+    RestShape
+        With ``frames_given=True`` when a rest twist is present, else False.
+    """
+    omega = np.asarray(rotations, dtype=np.float64)
+    ell = np.asarray(lengths, dtype=np.float64)
+    if ell.ndim != 1 or omega.shape != (ell.size - 1, 3):
+        raise ValueError(
+            f"rotations must have shape (n-1, 3) for lengths of shape (n,), got "
+            f"{omega.shape} and {ell.shape}"
+        )
+    f0 = np.eye(3) if frame0 is None else np.asarray(frame0, dtype=np.float64)
+    steps = exp_so3(omega)
+    frames = np.empty((ell.size, 3, 3))
+    frames[0] = f0
+    for j in range(1, ell.size):
+        frames[j] = frames[j - 1] @ steps[j - 1]
+    nodes = np.zeros((ell.size + 1, 3))
+    nodes[1:] = np.cumsum(ell[:, None] * frames[:, :, 0], axis=0)
+    given = bool(np.any(omega[:, 0] != 0.0))
+    out = omega.copy()
+    for a in (nodes, frames, out):
+        a.setflags(write=False)
+    return RestShape(nodes, frames, out, given)
 
 
 # --------------------------------------------------------------------------------------------

@@ -446,6 +446,23 @@ class StaticRod:
         out._set_geometry(ell, clamps)
         return out
 
+    def with_rest_rotations(self, rotations: ArrayLike | None) -> StaticRod:
+        """The same rod with other rest joint rotation vectors ``ω^rest`` (n-1, 3), rad
+        (``None``: straight at rest); cheap like :meth:`variant`."""
+        out = object.__new__(StaticRod)
+        out.__dict__.update(self.__dict__)
+        if rotations is None:
+            out.rest_rotations = None
+        else:
+            rot = np.asarray(rotations, dtype=np.float64)
+            if rot.shape != (self.n - 1, 3) or not np.all(np.isfinite(rot)):
+                raise ValueError(
+                    f"rest rotations must be finite with shape ({self.n - 1}, 3), got {rot.shape}"
+                )
+            out.rest_rotations = rot
+        out.rest = None
+        return out
+
     def _structure(self) -> None:
         """Index matrices of the chain (depend on n and the clamp pieces only)."""
         n = self.n
@@ -954,6 +971,29 @@ class StaticRod:
             left = self._joint_jacobians(frames, e + 1)[0]
             rr = self.free_index[e + 1]
             out[3 * rr : 3 * rr + 3] -= left @ _EX  # -m_{e+1} on piece e+1 (left piece e)
+        return out / self.moment_scale
+
+    def rest_jacobian(self, frames: FloatArray) -> FloatArray:
+        """``∂ residual / ∂ω^rest`` of the rest joint rotation vectors, (size, 3(n-1)).
+
+        Column ``3(j-1) + a`` is component ``a`` of ``ω^rest_j``.  With
+        ``m_j = R_{j-1} K_j (ω_j - ω^rest_j)``, ``∂m_j/∂ω^rest_j = -R_{j-1} K_j``; joint ``j``
+        adds ``m_j`` to the balance of piece ``j-1`` and ``-m_j`` to that of piece ``j``.
+        """
+        n = self.n
+        mat = self.material
+        stiffness = np.array([mat.twist_stiffness, mat.bend_stiffness, mat.bend_stiffness])
+        dm = -frames[:-1] * (stiffness[None, None, :] / self.lengths[:-1, None, None])
+        out = np.zeros((self.size, 3 * (n - 1)))
+        fi = self.free_index
+        for j in range(1, n):
+            cols = slice(3 * (j - 1), 3 * j)
+            if fi[j - 1] >= 0:
+                r = fi[j - 1]
+                out[3 * r : 3 * r + 3, cols] += dm[j - 1]
+            if fi[j] >= 0:
+                r = fi[j]
+                out[3 * r : 3 * r + 3, cols] -= dm[j - 1]
         return out / self.moment_scale
 
     def _joint_jacobians(self, frames: FloatArray, j: int) -> tuple[FloatArray, FloatArray]:

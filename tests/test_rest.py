@@ -294,3 +294,25 @@ def test_ground_truth_roundtrip_of_rest_fields(tmp_path: Path) -> None:
     assert again == gt and again.rest_frames is not None
     straight = GroundTruth.load(DATA / "dangling_5_a.npz")
     assert straight.rest() is None
+
+
+def test_rest_curvature_basis_is_a_partition_of_unity_times_the_lengths() -> None:
+    """Clamped cubic B-splines sum to one everywhere: a unit coefficient on each gives a
+    uniform rest curvature of 1 1/m, i.e. joint angles equal to the previous piece's length."""
+    ell = np.linspace(0.01, 0.02, 20)
+    basis = elastic.rest_curvature_basis(ell, 8)
+    assert basis.shape == (19, 8)
+    assert np.allclose(basis.sum(axis=1), ell[:-1], rtol=1e-12)
+    with pytest.raises(ValueError, match="at least 4"):
+        elastic.rest_curvature_basis(ell, 3)
+
+
+def test_rest_from_rotations_inverts_rest_shape() -> None:
+    rng = np.random.default_rng(5)
+    omega = rng.normal(0.0, 0.05, (24, 3))
+    ell = np.full(25, 0.02)
+    rest = elastic.rest_from_rotations(omega, ell)
+    assert rest.frames_given
+    back = elastic.rest_shape(ds.Rod(rest.nodes, rest.frames))
+    assert np.abs(back.rotations - omega).max() < 1e-12
+    assert np.allclose(np.linalg.norm(np.diff(rest.nodes, axis=0), axis=1), ell)

@@ -152,3 +152,43 @@ def test_reproduces_mujoco_equilibrium() -> None:
     # Measured 2.9e-9 m at 32 pieces (MuJoCo settled to max|qvel| < 1e-9).
     assert np.abs(eq.nodes - gt.nodes).max() < 1e-7
     assert np.abs(eq.clamp_forces - gt.clamp_forces).max() < 1e-5
+
+
+def test_rest_jacobian_matches_finite_differences() -> None:
+    """∂residual/∂ω^rest (the fit's rest-curvature nuisance) against central differences."""
+    ell, clamps, x0 = clamped_setup()
+    model = StaticRod(ell, MAT, clamps, GRAVITY)
+    la = model.load_arrays([PointLoad(7, np.array([0.2, 0.5, -0.4]), 0.3)])
+    rng = np.random.default_rng(3)
+    frames = model.initial_frames(x0)
+    frames[model.free] = frames[model.free] @ exp_so3(rng.normal(0, 0.2, (model.n_free, 3)))
+    run_forces = rng.normal(0, 0.5, (model.n_inner, 3))
+    rest = rng.normal(0, 0.05, (model.n - 1, 3))
+    jac = model.with_rest_rotations(rest).rest_jacobian(frames)
+    h = 1e-6
+    for k in range(jac.shape[1]):
+        d = np.zeros(rest.size)
+        d[k] = h
+        rp = model.with_rest_rotations(rest + d.reshape(rest.shape)).residual(
+            frames, run_forces, la
+        )
+        rm = model.with_rest_rotations(rest - d.reshape(rest.shape)).residual(
+            frames, run_forces, la
+        )
+        # The residual is linear in ω^rest: only rounding (~eps/h relative to |J| ~ 1).
+        assert np.abs((rp - rm) / (2 * h) - jac[:, k]).max() < 1e-8
+
+
+def test_rest_rotations_variant_is_the_rest_shape_model() -> None:
+    """A rod built with a rest shape and the straight rod given its rotations agree."""
+    ell, clamps, x0 = clamped_setup()
+    rest = ds.elastic.rest_from_rotations(
+        np.column_stack([np.zeros(15), 0.04 * np.sin(np.arange(15)), 0.03 * np.cos(np.arange(15))]),
+        ell,
+    )
+    a = StaticRod(ell, MAT, clamps, GRAVITY, rest=rest)
+    b = StaticRod(ell, MAT, clamps, GRAVITY).with_rest_rotations(rest.rotations)
+    frames = a.initial_frames(x0)
+    la = a.load_arrays(())
+    rf = np.zeros((a.n_inner, 3))
+    assert np.array_equal(a.residual(frames, rf, la), b.residual(frames, rf, la))
