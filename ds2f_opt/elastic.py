@@ -81,6 +81,7 @@ __all__ = [
     "elastic_torques",
     "joint_terms",
     "rest_curvature_basis",
+    "rest_curvature_modes",
     "rest_from_rotations",
     "rest_shape",
     "twist_joints",
@@ -236,6 +237,48 @@ def rest_curvature_basis(lengths: ArrayLike, n_basis: int) -> FloatArray:
     knots = np.concatenate([np.zeros(4), inner, np.full(4, total)])
     design = BSpline.design_matrix(np.clip(s, 0.0, total), knots, 3).toarray()
     return design * ell[:-1, None]
+
+
+def rest_curvature_modes(
+    lengths: ArrayLike, correlation_length: float, tol: float = 1e-6
+) -> FloatArray:
+    """Karhunen-Loève modes of a smooth random rest curvature at the joints.
+
+    The prior of a rest-curvature component: a Gaussian process in arc length with unit
+    variance and the squared-exponential covariance ``exp(-(s - s')² / (2 λ²))``
+    (``λ = correlation_length``).  Its covariance matrix over the joints, ``K = V Λ Vᵀ``, gives
+    the modes ``V_k √Λ_k``: ``κ^rest(s_j) = Σ_k V_jk √Λ_k z_k`` with ``z_k`` standard normal
+    has exactly that covariance (modes with ``Λ_k < tol · Λ_max`` dropped).  Kinks and
+    features shorter than ``λ`` are improbable under it, which is what keeps a point force
+    (a kink in the moment) apart from a rest curvature.
+
+    Parameters
+    ----------
+    lengths : array_like, shape (n,)
+        Piece lengths (m).
+    correlation_length : float
+        ``λ`` (m), positive.
+    tol : float
+        Relative eigenvalue cut-off.
+
+    Returns
+    -------
+    ndarray, shape (n-1, q)
+        ``ℓ_{j-1} V_jk √Λ_k`` (m): the rest angle (rad) of joint ``j`` per unit ``z_k`` and
+        unit curvature amplitude (1/m), modes in order of decreasing variance.
+    """
+    ell = np.asarray(lengths, dtype=np.float64)
+    if ell.ndim != 1 or ell.size < 3 or np.any(~(ell > 0)):
+        raise ValueError(f"lengths must be positive with shape (n,), n >= 3, got {ell.shape}")
+    if not correlation_length > 0:
+        raise ValueError(f"correlation_length must be positive, got {correlation_length}")
+    s = np.cumsum(ell)[:-1]
+    cov = np.exp(-0.5 * ((s[:, None] - s[None, :]) / float(correlation_length)) ** 2)
+    lam, vec = np.linalg.eigh(cov)
+    order = np.argsort(lam)[::-1]
+    lam, vec = lam[order], vec[:, order]
+    keep = lam >= tol * lam[0]
+    return vec[:, keep] * np.sqrt(lam[keep])[None, :] * ell[:-1, None]
 
 
 def rest_from_rotations(

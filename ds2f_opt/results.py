@@ -190,6 +190,12 @@ class Contact:
         pieces, or a clamp section with a further piece): it may hold several contacts that
         the three-piece rule cannot separate (the paper's "at least 3 undisturbed pieces
         between disturbances"; contacts next to a clamp); ``force`` is their resultant.
+    significance : float or None
+        For methods that model the noise (``fit``): the probability that data without a
+        contact here would show a force at least this strong, anywhere along the wire (the
+        p-value of the Wald statistic ``fᵀ Cov(f)⁻¹ f`` against χ² with 3 degrees of freedom,
+        times the number of candidate pieces, capped at 1).  Small = the data demand the
+        contact.  ``None`` for clamps and methods without a noise model.
     """
 
     first_piece: int
@@ -206,6 +212,7 @@ class Contact:
     tangent: NDArray[np.float64] = field(default_factory=lambda: np.zeros(3))
     force_std: NDArray[np.float64] | None = None
     multiple: bool = False
+    significance: float | None = None
 
     def __post_init__(self) -> None:
         # Normalise types (ints, bools, floats, read-only float64 3-vectors); values that
@@ -221,6 +228,8 @@ class Contact:
                 continue
             if not (_is_frozen(value) and value.shape == (3,)):
                 put(self, name, _frozen_array(value, (3,)))
+        if self.significance is not None and type(self.significance) is not float:
+            put(self, "significance", float(self.significance))
 
     @classmethod
     def from_block(
@@ -257,6 +266,7 @@ class Contact:
             tangent=block[3],
             force_std=None if force_std is None else _frozen_array(force_std, (3,)),
             multiple=bool(multiple),
+            significance=None,
         )
         return obj
 
@@ -451,6 +461,7 @@ UNITS: dict[str, str] = {
     "torque": "N·m",
     "force_std": "N",
     "tangent": "1",
+    "significance": "1",
     "internal_forces": "N",
     "twist_angles": "rad",
     "time_s": "s",

@@ -55,7 +55,13 @@ from ...rod import FloatArray
 from ...sections import build_estimate
 from .model import FitResult, Fitter
 from .options import OPTIONS, check_problem
-from .result import TANGENTIAL_STD_RATIO, fit_estimate
+from .result import (
+    TANGENTIAL_STD_RATIO,
+    candidate_sites,
+    contact_covariance,
+    fit_estimate,
+    significance,
+)
 from .search import Search, Start
 from .start import FitState, auto_lengths, initial_guess, warm_start
 from .stream import FitStream
@@ -68,6 +74,10 @@ ROLL_OFFSETS = (math.pi / 2, -math.pi / 2, math.pi)
 SIGMA_FLOOR = 1e-7
 #: χ²/dof above this (with a given σ) marks the fit "inaccurate" (model or noise mismatch).
 CHI2_INACCURATE = 4.0
+#: Largest lag-one residual correlation used to inflate σ (factor √19 ≈ 4.4 at most).
+MAX_CORRELATION = 0.9
+#: A contact whose look-elsewhere corrected p-value exceeds this is removed.
+SIGNIFICANCE_LEVEL = 0.01
 
 
 def solve(problem: Problem) -> Estimate:
@@ -103,15 +113,21 @@ def solve(problem: Problem) -> Estimate:
         mode = "data" if problem.noise == 0 else auto_lengths(problem, smoothed)
         opts = opts.replace(lengths=mode)
     diag["lengths"] = opts.lengths
-    fitter = Fitter(problem, sigma, smoothed, opts, roll0=roll0, scale0=scale0)
-    search = _search(fitter, opts)
-    if opts.pieces is not None:
-        forces = starts[0].forces if starts else {}
-        best = search.fit(opts.pieces, None, {p: forces.get(p, np.zeros(3)) for p in opts.pieces})
-    else:
-        best = search.run(starts, from_empty=opts.initial is None)
-        if fitter.n_roll and _misfit(fitter, best, problem.noise is not None):
-            fitter, best = _twist_restarts(problem, fitter, search, best, starts, diag)
+    fitter, search, best = _fit_model(problem, opts, sigma, smoothed, starts, roll0, scale0, diag)
+    if problem.noise is None and opts.pieces is None and _misfit(fitter, best, True):
+        # Even the best model leaves far more than the data's own (third-difference) noise:
+        # model error (rest shape, stiffness, correlated measurement error).  Contacts are
+        # then judged against the contact-free model's residual instead.
+        sigma = _contact_free_noise(problem, opts, sigma, smoothed, roll0, scale0, diag)
+        diag["model_error"] = True
+        n_fits, n_quick = search.n_fits, search.n_quick
+        fitter, search, best = _fit_model(
+            problem, opts, sigma, smoothed, starts, roll0, scale0, diag
+        )
+        search.n_fits += n_fits
+        search.n_quick += n_quick
+    if opts.pieces is None:
+        best = _prune_insignificant(problem, fitter, search, best, diag)
     diag.update(
         {
             "n_fits": search.n_fits,
@@ -124,10 +140,121 @@ def solve(problem: Problem) -> Estimate:
     )
     diag["time_s"] = time.perf_counter() - t0
     try:
-        return fit_estimate(problem, fitter, best, diag, _status(problem, fitter, best))
+        return fit_estimate(problem, fitter, best, diag, _status(problem, fitter, best, diag))
     except ValueError as exc:  # the best fit's shape is no rod (a diverged fit): a failure
         status = Status(StatusCode.NOT_CONVERGED, f"the fitted shape is not a valid rod: {exc}")
         return build_estimate(problem, [], method="fit", diagnostics=diag, status=status)
+
+
+def _fit_model(
+    problem: Problem,
+    opts: Options,
+    sigma: float,
+    smoothed: FloatArray,
+    starts: list[Start],
+    roll0: FloatArray | None,
+    scale0: float,
+    diag: dict[str, Any],
+) -> tuple[Fitter, Search, FitResult]:
+    """The model search at node noise ``sigma`` (m): fitter, search and best fit."""
+    fitter = Fitter(problem, sigma, smoothed, opts, roll0=roll0, scale0=scale0)
+    search = _search(fitter, opts)
+    if opts.pieces is not None:
+        forces = starts[0].forces if starts else {}
+        best = search.fit(opts.pieces, None, {p: forces.get(p, np.zeros(3)) for p in opts.pieces})
+    else:
+        best = search.run(starts, from_empty=opts.initial is None)
+        if fitter.n_roll and _misfit(fitter, best, problem.noise is not None):
+            fitter, best = _twist_restarts(problem, fitter, search, best, starts, diag)
+    return fitter, search, best
+
+
+def _contact_free_noise(
+    problem: Problem,
+    opts: Options,
+    sigma: float,
+    smoothed: FloatArray,
+    roll0: FloatArray | None,
+    scale0: float,
+    diag: dict[str, Any],
+) -> float:
+    """The first σ (m) of a search with the noise not given: the white-noise σ of the
+    contact-free model's residual (no correlation inflation: a real contact's residual is
+    smooth and must still be found), never below the third-difference estimate ``sigma``."""
+    fitter = Fitter(problem, sigma, smoothed, opts, roll0=roll0, scale0=scale0)
+    r = _search(fitter, opts).fit((), None, {})
+    white, _ = residual_noise(fitter, r, correlated=False)
+    return max(sigma, white) if math.isfinite(white) else sigma
+
+
+def error_inflation(fitter: Fitter, r: FitResult) -> tuple[float, float]:
+    """Variance factor ``(1 + ρ) / (1 - ρ)`` of a fit's residual correlation along the wire
+    (:func:`residual_noise`) and ``ρ``."""
+    _, rho = residual_noise(fitter, r, correlated=False)
+    rc = min(max(rho, 0.0), MAX_CORRELATION)
+    return (1.0 + rc) / (1.0 - rc), rho
+
+
+def _prune_insignificant(
+    problem: Problem, fitter: Fitter, search: Search, best: FitResult, diag: dict[str, Any]
+) -> FitResult:
+    """Remove, one at a time and refitting, the least significant contact while its
+    look-elsewhere corrected p-value (:func:`.result.significance`, the covariance inflated
+    by :func:`error_inflation`) exceeds :data:`SIGNIFICANCE_LEVEL`: a contact must stand out
+    of the error the residual shows, correlated along the wire or not."""
+    sites = candidate_sites(problem.n, problem.clamps)
+    while True:
+        inflation, rho = error_inflation(fitter, best)
+        diag["error_inflation"] = inflation
+        diag["residual_correlation"] = rho
+        if not best.pieces:
+            return best
+        k = len(best.pieces)
+        forces, _, _, _ = fitter.unpack(best.params, k)
+        scale = fitter.data_chi2(best) / fitter.dof(k) if problem.noise is None else 1.0
+        cov = contact_covariance(best.jac, scale * inflation)
+        p = [
+            significance(forces[i], cov[3 * i : 3 * i + 3, 3 * i : 3 * i + 3], sites)
+            for i in range(k)
+        ]
+        worst = int(np.argmax(p))
+        if not p[worst] > SIGNIFICANCE_LEVEL or not best.success:
+            return best
+        keep = tuple(q for q in best.pieces if q != best.pieces[worst])
+        f_by, fr_by = fitter.contact_forces(best)
+        reduced = search.fit(keep, best, f_by, fr_by)
+        diag["pruned"] = [*diag.get("pruned", []), int(best.pieces[worst])]
+        best = reduced
+
+
+def residual_noise(fitter: Fitter, r: FitResult, correlated: bool = True) -> tuple[float, float]:
+    """Node noise σ (m) implied by a fit's data residual, and the residual's correlation.
+
+    ``σ̂² = σ² χ²_data / dof`` (the white-noise estimate), times ``(1 + ρ) / (1 - ρ)`` for the
+    lag-one correlation ``ρ`` (clipped to [0, :data:`MAX_CORRELATION`]) of the residual
+    along the wire (pooled over the three coordinates): the variance of a sum of an AR(1)
+    error relative to white noise of the same variance, so that the χ² drop a correlated
+    error gives a spurious contact is judged at its real size (``correlated=False``: the
+    white-noise estimate alone).
+
+    Returns
+    -------
+    sigma : float
+        m.
+    rho : float
+        The lag-one correlation (before clipping).
+    """
+    k = len(r.pieces)
+    res = r.residual[: fitter.m].reshape(-1, 3)
+    chi2 = float(np.sum(res**2))
+    if not math.isfinite(chi2) or res.shape[0] < 3:
+        return fitter.sigma, 0.0
+    white = fitter.sigma * math.sqrt(chi2 / fitter.dof(k))
+    num = float(np.sum(res[1:] * res[:-1]))
+    den = float(np.sum(res**2))
+    rho = num / den if den > 0 else 0.0
+    rc = min(max(rho, 0.0), MAX_CORRELATION) if correlated else 0.0
+    return white * math.sqrt((1.0 + rc) / (1.0 - rc)), rho
 
 
 def _noise_and_start_shape(problem: Problem, smooth: str) -> tuple[float, float, FloatArray]:
@@ -177,7 +304,7 @@ def _search(fitter: Fitter, opts: Options) -> Search:
 
 def _misfit(fitter: Fitter, r: FitResult, noise_given: bool) -> bool:
     """Whether a fit leaves χ²/dof above :data:`CHI2_INACCURATE` (with a given σ)."""
-    return noise_given and r.chi2 / fitter.dof(len(r.pieces)) > CHI2_INACCURATE
+    return noise_given and fitter.data_chi2(r) / fitter.dof(len(r.pieces)) > CHI2_INACCURATE
 
 
 def _twist_restarts(
@@ -207,10 +334,10 @@ def _twist_restarts(
     return fitter, best
 
 
-def _status(problem: Problem, fitter: Fitter, best: FitResult) -> Status:
+def _status(problem: Problem, fitter: Fitter, best: FitResult, diag: dict[str, Any]) -> Status:
     """Not converged, inaccurate (χ²/dof above :data:`CHI2_INACCURATE` at a given σ > 0), or
     ok."""
-    chi2_dof = best.chi2 / fitter.dof(len(best.pieces))
+    chi2_dof = fitter.data_chi2(best) / fitter.dof(len(best.pieces))
     if not best.success:
         return Status(
             StatusCode.NOT_CONVERGED, f"least squares or forward solve failed: {best.message}"
@@ -219,6 +346,13 @@ def _status(problem: Problem, fitter: Fitter, best: FitResult) -> Status:
         return Status(
             StatusCode.INACCURATE,
             f"chi2/dof = {chi2_dof:.3g} > {CHI2_INACCURATE} at the given noise",
+        )
+    if diag.get("model_error"):
+        return Status(
+            StatusCode.OK,
+            "model error: even the best model leaves more than the data's own noise; "
+            f"contacts judged against the contact-free residual (σ = {1e3 * fitter.sigma:.3g} "
+            f"mm, correlation {diag.get('residual_correlation', 0.0):.2f} along the wire)",
         )
     return Status()
 

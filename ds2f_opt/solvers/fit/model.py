@@ -10,10 +10,19 @@ parameters ``θ = (f_1, r_1, ..., f_K, r_K, ψ, s)``:
   positions-only input without clamp orientations (the uniform roll of every frame is a
   symmetry of the round rod, so the first clamp keeps the zero-twist frame of the start shape);
   bounded within π of the start twist;
-- ``s``, the free pieces' length relative to their base length, only with ``lengths="fit"``.
+- ``s``, the free pieces' length relative to their base length, only with ``lengths="fit"``;
+- ``c``, the rest-curvature nuisance (option ``rest_curvature`` > 0): the coefficients (1/m)
+  of clamped cubic B-splines in arc length (:func:`ds2f_opt.elastic.rest_curvature_basis`,
+  ``rest_basis`` of them) for the two bending components of the rest joint rotation vectors,
+  ``ω^rest_j += ℓ_{j-1} Σ_b B_b(s_j) c_b``, and (option ``clamp_angle`` > 0) a rest kink
+  (rad, two bending components) at the joint next to each clamp: the clamp's true
+  orientation differs from its observed piece's by a small angle.  Each coefficient has a
+  zero-mean Gaussian prior (standard deviation ``rest_curvature`` resp. ``clamp_angle``),
+  added to the residuals as the rows ``c / prior``.
 
-The residuals are the free nodes' misfit ``(x_k(θ) - y_k) / σ``, so ``χ² = |r|²`` is the
-weighted least-squares criterion.  ``x(θ)`` is the forward equilibrium (collocation and
+The residuals are the free nodes' misfit ``(x_k(θ) - y_k) / σ`` (and the prior rows of the
+nuisance), so ``χ² = |r|²`` is the weighted (penalised) least-squares criterion.
+``x(θ)`` is the forward equilibrium (collocation and
 Newton), started from a first-order prediction along the previous state's parameter
 sensitivity, with continuation when Newton fails; ``∂x/∂θ`` follows from the forward Jacobian
 by the implicit function theorem, so scipy's trust-region least squares (``trf``) gets exact
@@ -29,6 +38,7 @@ from typing import Any
 import numpy as np
 from scipy.optimize import least_squares
 
+from ...elastic import rest_curvature_modes, rest_shape
 from ...problem import Problem
 from ...registry import Options
 from ...rod import FloatArray, zero_twist_frames
@@ -66,6 +76,7 @@ class State:
     rod: StaticRod
     rolls: FloatArray
     scale: float
+    rest: FloatArray | None = None  # rest-nuisance coefficients of this state
     solver: Any = None  # factorised forward Jacobian at this state, once computed
     params: FloatArray | None = None  # fit parameters of this state ...
     pieces: tuple[int, ...] | None = None  # ... for these contact pieces
@@ -181,6 +192,11 @@ class Fitter:
         self.y = rod.nodes
         self.base_lengths = base_lengths(problem, smoothed, opts.lengths)
         self.fit_scale = opts.lengths == "fit"
+        self.rest_map, self.rest_prior = _rest_nuisance(
+            problem, self.base_lengths, opts.rest_curvature, opts.rest_length, opts.clamp_angle
+        )
+        self.n_rest = self.rest_prior.size
+        self.base_rest = None if problem.rest is None else rest_shape(problem.rest).rotations
         # Force components are bounded (a weakly determined component must not run away).
         total = float(rod.lengths.sum())
         self.max_force = (
@@ -214,6 +230,7 @@ class Fitter:
         free_nodes = np.flatnonzero(~template.fixed_nodes)
         self.free_nodes = free_nodes
         self.rows = (3 * free_nodes[:, None] + np.arange(3)[None]).ravel()
+        #: Data residuals (the prior rows of the nuisance follow them).
         self.m = self.rows.size
         self.smoothed = smoothed
         # Forward tolerance (scaled residual ~ rotation error, rad): node errors ~ tol · L stay
@@ -231,7 +248,7 @@ class Fitter:
     def _initial_state(self) -> State:
         """An equilibrium without contacts to start from: Newton from the smoothed shape,
         else from a guessed shape with gravity continuation (:meth:`StaticRod.solve`)."""
-        model = self.rod_for(self.roll0, self.scale0)
+        model = self.rod_for(self.roll0, self.scale0, np.zeros(self.n_rest))
         zero = model.load_arrays(())
         frames0 = model.initial_frames(self.smoothed)
         frames, rf, ok, it, _ = model.newton(zero, frames0, None, tol=self.tol, max_iter=25)
@@ -240,20 +257,39 @@ class Fitter:
             frames, rf, ok, it, _ = model.solve(zero, model.initial_frames(), tol=self.tol)
             self.newton_iterations += it
         self.start_ok = ok
-        return State(frames, rf, zero, model, self.roll0.copy(), self.scale0)
+        return State(frames, rf, zero, model, self.roll0.copy(), self.scale0, np.zeros(self.n_rest))
 
     # ---------------------------------------------------------------- parameters
     def n_params(self, k: int) -> int:
         """Number of parameters of a model with ``k`` contacts."""
-        return 3 * k + (k if self.fit_fraction else 0) + self.n_roll + (1 if self.fit_scale else 0)
+        return (
+            3 * k
+            + (k if self.fit_fraction else 0)
+            + self.n_roll
+            + (1 if self.fit_scale else 0)
+            + self.n_rest
+        )
 
     def per_contact(self) -> int:
         """Parameters per contact: force and, when fitted, fraction."""
         return 4 if self.fit_fraction else 3
 
     def dof(self, k: int) -> int:
-        """Residual degrees of freedom of a model with ``k`` contacts (at least 1)."""
-        return max(self.m - self.n_params(k), 1)
+        """Residual degrees of freedom of a model with ``k`` contacts (at least 1); each
+        nuisance coefficient, held by its prior row, is not counted."""
+        return max(self.m - self.n_params(k) + self.n_rest, 1)
+
+    def rest_coefficients(self, p: FloatArray) -> FloatArray:
+        """The rest-nuisance coefficients of ``p`` (its last :attr:`n_rest` entries)."""
+        return np.asarray(p[p.size - self.n_rest :], float)
+
+    def rest_rotations(self, coefficients: FloatArray) -> FloatArray | None:
+        """Rest joint rotation vectors (n-1, 3), rad, of the given (or straight) rest shape
+        plus the nuisance ``coefficients``; ``None`` for a straight rest and no nuisance."""
+        if not self.n_rest:
+            return self.base_rest
+        extra = (self.rest_map @ coefficients).reshape(self.n - 1, 3)
+        return extra if self.base_rest is None else self.base_rest + extra
 
     def unpack(self, p: FloatArray, k: int) -> tuple[FloatArray, FloatArray, FloatArray, float]:
         """Forces (k, 3) in N, fractions (k,), rolls (n_roll,) in rad and length scale."""
@@ -270,15 +306,23 @@ class Fitter:
         return forces, fr, rolls, scale
 
     def pack(
-        self, forces: FloatArray, fractions: FloatArray, rolls: FloatArray, scale: float
+        self,
+        forces: FloatArray,
+        fractions: FloatArray,
+        rolls: FloatArray,
+        scale: float,
+        rest: FloatArray | None = None,
     ) -> FloatArray:
-        """The parameter vector of :meth:`unpack`'s parts."""
+        """The parameter vector of :meth:`unpack`'s parts and the rest coefficients
+        (default zero)."""
         parts = [np.asarray(forces, float).reshape(-1)]
         if self.fit_fraction:
             parts.append(np.asarray(fractions, float).reshape(-1))
         parts.append(np.asarray(rolls, float).reshape(-1))
         if self.fit_scale:
             parts.append(np.array([scale]))
+        if self.n_rest:
+            parts.append(np.zeros(self.n_rest) if rest is None else np.asarray(rest, float))
         return np.concatenate(parts)
 
     def bounds(self, k: int) -> tuple[FloatArray, FloatArray]:
@@ -299,8 +343,9 @@ class Fitter:
             lo[i], hi[i] = 0.8, 1.2
         return lo, hi
 
-    def rod_for(self, rolls: FloatArray, scale: float) -> StaticRod:
-        """The forward model with these clamp rolls (rad) and length scale."""
+    def rod_for(self, rolls: FloatArray, scale: float, rest: FloatArray | None = None) -> StaticRod:
+        """The forward model with these clamp rolls (rad), length scale and rest-nuisance
+        coefficients (default zero)."""
         t = self.template
         lengths = np.where(t.is_clamp, self.base_lengths, scale * self.base_lengths)
         frames = None
@@ -312,7 +357,11 @@ class Fitter:
                     if r > 0:
                         frames[k] = frames[k] @ exp_so3(np.array([rolls[r - 1], 0.0, 0.0]))[0]
                     k += 1
-        return t.variant(lengths, frames)
+        model = t.variant(lengths, frames)
+        if self.n_rest:
+            coef = np.zeros(self.n_rest) if rest is None else rest
+            model = model.with_rest_rotations(self.rest_rotations(coef))
+        return model
 
     # ---------------------------------------------------------------- evaluation
     def evaluate(self, p: FloatArray, pieces: tuple[int, ...]) -> tuple[State, bool]:
@@ -331,9 +380,10 @@ class Fitter:
             la.f[piece] += forces[j]
             la.rf[piece] += fr[j] * forces[j]
         rolls = np.asarray(rolls, float)
-        state, ok = self._predicted(p, pieces, la, rolls, scale)
+        rest = self.rest_coefficients(np.asarray(p, float))
+        state, ok = self._predicted(p, pieces, la, rolls, scale, rest)
         if state is None:
-            state, ok = self._homotopy(self.last, la, rolls, scale)
+            state, ok = self._homotopy(self.last, la, rolls, scale, rest)
         state.params = np.array(p, dtype=np.float64)
         state.pieces = tuple(pieces)
         if ok:
@@ -350,6 +400,7 @@ class Fitter:
         la: LoadArrays,
         rolls: FloatArray,
         scale: float,
+        rest: FloatArray,
     ) -> tuple[State | None, bool]:
         """Newton from the first-order step of the anchor state along its parameter
         sensitivity (same pieces only); ``(None, False)`` when not possible or not converged."""
@@ -361,7 +412,7 @@ class Fitter:
             or last.params is None
         ):
             return None, False
-        model = self.rod_for(rolls, scale)
+        model = self.rod_for(rolls, scale, rest)
         frames, rf = model.apply_step(last.frames, last.run_forces, last.dz_dp @ (p - last.params))
         frames, rf, ok, it, _res = model.newton(
             la, frames, rf, tol=self.tol, max_iter=12, solver=last.solver
@@ -371,53 +422,67 @@ class Fitter:
         self.predicted += 1
         if not ok:
             return None, False
-        return State(frames, rf, la, model, rolls, scale), True
+        return State(frames, rf, la, model, rolls, scale, rest), True
 
     def _homotopy(
-        self, start: State, la: LoadArrays, rolls: FloatArray, scale: float
+        self, start: State, la: LoadArrays, rolls: FloatArray, scale: float, rest: FloatArray
     ) -> tuple[State, bool]:
-        """Equilibrium at (loads, rolls, scale) by Newton from ``start``, else by continuation
-        along the straight line from the start's parameters (steps halved on failure)."""
+        """Equilibrium at (loads, rolls, scale, rest) by Newton from ``start``, else by
+        continuation along the straight line from the start's parameters (steps halved on
+        failure)."""
+        rest0 = start.rest if start.rest is not None else np.zeros(self.n_rest)
 
-        def at(s: float) -> tuple[StaticRod, LoadArrays, FloatArray, float]:
+        def at(s: float) -> tuple[StaticRod, LoadArrays, FloatArray, float, FloatArray]:
             r_s = start.rolls + s * (rolls - start.rolls)
             sc = start.scale + s * (scale - start.scale)
+            c_s = rest0 + s * (rest - rest0)
             l_s = LoadArrays(
                 start.loads.f + s * (la.f - start.loads.f),
                 start.loads.rf + s * (la.rf - start.loads.rf),
                 start.loads.tau + s * (la.tau - start.loads.tau),
             )
-            return self.rod_for(r_s, sc), l_s, r_s, sc
+            return self.rod_for(r_s, sc, c_s), l_s, r_s, sc, c_s
 
         cur = start
         s_done, ds = 0.0, 1.0
         while s_done < 1.0:
             s_try = min(1.0, s_done + ds)
-            model, l_s, r_s, sc = at(s_try)
+            model, l_s, r_s, sc, c_s = at(s_try)
             frames, rf, ok, it, _res = model.newton(
                 l_s, cur.frames, cur.run_forces, tol=self.tol, max_iter=25, solver=cur.solver
             )
             self.evaluations += s_try == 1.0
             self.newton_iterations += it
             if ok:
-                cur = State(frames, rf, l_s, model, r_s, sc)
+                cur = State(frames, rf, l_s, model, r_s, sc, c_s)
                 s_done = s_try
                 ds = min(2.0 * ds, 1.0 - s_done) if s_done < 1.0 else ds
             else:
                 ds *= 0.5
                 self.homotopy_steps += 1
                 if ds < 1.0 / 16.0:
-                    model, l_s, r_s, sc = at(1.0)
-                    return State(frames, rf, l_s, model, r_s, sc), False
+                    model, l_s, r_s, sc, c_s = at(1.0)
+                    return State(frames, rf, l_s, model, r_s, sc, c_s), False
         return cur, True
 
     def residual(self, p: FloatArray, pieces: tuple[int, ...]) -> FloatArray:
-        """Weighted residuals ``(x_k(θ) - y_k) / σ`` of the free nodes, shape (m,)."""
+        """Weighted residuals ``(x_k(θ) - y_k) / σ`` of the free nodes, then the nuisance's
+        prior rows ``c / prior``: shape (m + n_rest,)."""
         state, ok = self.evaluate(p, pieces)
         if not ok:
-            return np.full(self.m, 1e6 / max(self.m, 1))
+            return np.full(self.m + self.n_rest, 1e6 / max(self.m, 1))
         x = state.rod.nodes(state.frames)
-        return ((x - self.y).ravel()[self.rows]) / self.sigma
+        data = ((x - self.y).ravel()[self.rows]) / self.sigma
+        if not self.n_rest:
+            return data
+        return np.concatenate(
+            [data, self.rest_coefficients(np.asarray(p, float)) / self.rest_prior]
+        )
+
+    def data_chi2(self, r: FitResult) -> float:
+        """The data part of a fit's χ² (without the nuisance's prior rows)."""
+        d = r.residual[: self.m]
+        return float(d @ d) if math.isfinite(r.chi2) else math.inf
 
     def forward_parameter_jacobian(
         self, state: State, p: FloatArray, pieces: tuple[int, ...]
@@ -445,6 +510,9 @@ class Fitter:
             )
             jp[:, i] = dres
             direct[:, i] = dx.ravel()
+            i += 1
+        if self.n_rest:
+            jp[:, i:] = model.rest_jacobian(state.frames) @ self.rest_map
         return jp, direct
 
     def jacobian(self, p: FloatArray, pieces: tuple[int, ...]) -> FloatArray:
@@ -453,14 +521,19 @@ class Fitter:
         state, ok = self.evaluate(p, pieces)
         q = self.n_params(len(pieces))
         if not ok:
-            return np.zeros((self.m, q))
+            return np.zeros((self.m + self.n_rest, q))
         lu, nj = self.factor(state)
         jp, direct = self.forward_parameter_jacobian(state, np.asarray(p, float), pieces)
         dz = -lu.solve(jp)
         state.dz_dp = dz
         self.anchor = state
         dx = nj @ dz + direct
-        return dx[self.rows] / self.sigma
+        data = dx[self.rows] / self.sigma
+        if not self.n_rest:
+            return data
+        prior = np.zeros((self.n_rest, q))
+        prior[:, q - self.n_rest :] = np.diag(1.0 / self.rest_prior)
+        return np.vstack([data, prior])
 
     def factor(self, state: State) -> tuple[Any, FloatArray]:
         """The factorised forward Jacobian of ``state`` (cached on it) and ∂x/∂z."""
@@ -479,6 +552,7 @@ class Fitter:
         parts.append(np.full(self.n_roll, 0.25))
         if self.fit_scale:
             parts.append(np.array([1e-3]))
+        parts.append(self.rest_prior)
         return np.concatenate(parts)
 
     def fit(
@@ -551,12 +625,14 @@ class Fitter:
         lu, nj = self.factor(state)
         lj = state.rod.load_jacobian(state.frames, candidates, 0.5)
         a = -(nj @ lu.solve(lj))[self.rows] / self.sigma  # (m, 3C)
+        if self.n_rest:  # a new force does not enter the prior rows
+            a = np.vstack([a, np.zeros((self.n_rest, a.shape[1]))])
         j = result.jac
         if j.size:
             jtj = j.T @ j
             jtj += np.eye(jtj.shape[0]) * 1e-12 * max(float(np.trace(jtj)), 1e-300)
             a = a - j @ np.linalg.solve(jtj, j.T @ a)
-        a = a.reshape(self.m, len(candidates), 3)
+        a = a.reshape(a.shape[0], len(candidates), 3)
         mtm = np.einsum("mci,mcj->cij", a, a)
         g = np.einsum("mci,m->ci", a, result.residual)
         mtm += np.eye(3)[None] * 1e-12 * np.trace(mtm, axis1=1, axis2=2)[:, None, None]
@@ -584,14 +660,16 @@ class Fitter:
         k = len(pieces)
         f = np.array([forces.get(p, np.zeros(3)) for p in pieces]).reshape(k, 3)
         fr = np.array([(fractions or {}).get(p, 0.5) for p in pieces])
+        rest = None
         if base is not None:
             _, _, rolls, scale = self.unpack(base.params, len(base.pieces))
+            rest = self.rest_coefficients(base.params)
             if not base.pieces and np.any(np.abs(rolls - self.roll0) > math.pi - 1e-6):
                 # The contact-free fit's roll is unconstrained (here it sits on a bound).
                 rolls = self.roll0
         else:
             rolls, scale = self.roll0, self.scale0
-        return self.pack(f, fr, rolls, scale)
+        return self.pack(f, fr, rolls, scale, rest)
 
     def contact_forces(self, r: FitResult) -> tuple[dict[int, FloatArray], dict[int, float]]:
         """Forces (N) and fractions of a fit's contacts by piece."""
@@ -600,3 +678,45 @@ class Fitter:
             {p: forces[i] for i, p in enumerate(r.pieces)},
             {p: float(fr[i]) for i, p in enumerate(r.pieces)},
         )
+
+
+def _rest_nuisance(
+    problem: Problem,
+    lengths: FloatArray,
+    curvature_prior: float,
+    correlation: float,
+    clamp_prior: float,
+) -> tuple[FloatArray, FloatArray]:
+    """The map (3(n-1), q) from the rest-nuisance coefficients to rest joint rotation vectors
+    and their prior standard deviations (q,): ``2 n_basis`` B-spline coefficients (1/m) when
+    ``curvature_prior > 0``, two kink angles (rad) at the joint next to each clamp run's free
+    side when ``clamp_prior > 0``."""
+    n = problem.n
+    cols: list[FloatArray] = []
+    prior: list[float] = []
+    if curvature_prior > 0:
+        basis = rest_curvature_modes(lengths, correlation)  # (n-1, q), unit amplitude
+        for comp in (1, 2):
+            for b in range(basis.shape[1]):
+                c = np.zeros((n - 1, 3))
+                c[:, comp] = curvature_prior * basis[:, b]
+                cols.append(c.ravel())
+                prior.append(1.0)
+    if clamp_prior > 0:
+        is_clamp = np.zeros(n, dtype=bool)
+        is_clamp[list(problem.clamps)] = True
+        joints = set()
+        for c in problem.clamps:
+            if c > 0 and not is_clamp[c - 1]:
+                joints.add(c)  # joint c between free piece c-1 and clamp c
+            if c + 1 < n and not is_clamp[c + 1]:
+                joints.add(c + 1)
+        for j in sorted(joints):
+            for comp in (1, 2):
+                c = np.zeros((n - 1, 3))
+                c[j - 1, comp] = 1.0
+                cols.append(c.ravel())
+                prior.append(clamp_prior)
+    if not cols:
+        return np.zeros((3 * (n - 1), 0)), np.zeros(0)
+    return np.column_stack(cols), np.array(prior)

@@ -48,6 +48,20 @@ clamp_frames : ndarray (k, 3, 3) or mapping {piece: (3, 3)}
     a gripper's pose: the twist between the clamps is then known and not fitted.
 max_force : float
     Bound of each force component (N); default ``1000 EI / L²`` (``L`` the rod length).
+rest_curvature : float
+    Prior standard deviation (1/m) of an unknown smooth rest curvature, fitted as a nuisance
+    on top of the given (or straight) rest shape (:mod:`.model`); 0 (default) = the rest
+    shape is known.  :data:`REST_CURVATURE_PRIOR` (3 1/m) suits coiled wires; in one frame
+    the nuisance also absorbs part of a real contact's signature (docs/method.md, "Unknown
+    rest shapes").
+rest_length : "auto" or float
+    Correlation length (m) of that prior, a squared-exponential Gaussian process in arc
+    length (:func:`ds2f_opt.elastic.rest_curvature_modes`); ``"auto"``:
+    :data:`REST_LENGTH_FRACTION` of the wire length.
+clamp_angle : float
+    Prior standard deviation (rad) of a kink at the joint next to each clamp (the clamp's
+    orientation is not exactly that of its observed piece); 0 (default) = none;
+    :data:`CLAMP_ANGLE_PRIOR` (0.05 rad) suits clamp pieces seen as noisily as the rest.
 """
 
 from __future__ import annotations
@@ -64,12 +78,26 @@ from ...results import Estimate
 from ...rod import FloatArray, minimal_rotations
 from .start import INIT_METHODS, FitState
 
-__all__ = ["CLAMP_FRAME_TOLERANCE", "LENGTH_MODES", "OPTIONS", "check_problem"]
+__all__ = [
+    "CLAMP_ANGLE_PRIOR",
+    "CLAMP_FRAME_TOLERANCE",
+    "LENGTH_MODES",
+    "OPTIONS",
+    "REST_CURVATURE_PRIOR",
+    "REST_LENGTH_FRACTION",
+    "check_problem",
+]
 
 #: Modes of the free pieces' lengths (option ``lengths``).
 LENGTH_MODES = ("auto", "fit", "clamps", "uniform", "data")
 #: Largest angle (rad) between a given clamp frame's first column and the clamp piece.
 CLAMP_FRAME_TOLERANCE = 0.05
+#: A prior standard deviation (1/m) of the rest-curvature nuisance for coiled wires.
+REST_CURVATURE_PRIOR = 3.0
+#: Default correlation length of the rest-curvature prior, as a fraction of the wire length.
+REST_LENGTH_FRACTION = 0.2
+#: A prior standard deviation (rad) of the clamp kinks for noisily seen clamp pieces.
+CLAMP_ANGLE_PRIOR = 0.05
 
 
 def _pieces(v: Any) -> tuple[int, ...]:
@@ -159,6 +187,27 @@ OPTIONS: tuple[Option, ...] = (
         low=0.0,
         low_open=True,
     ),
+    number(
+        "rest_curvature",
+        0.0,
+        "prior std (1/m) of an unknown smooth rest curvature (a nuisance); 0: rest known",
+        low=0.0,
+    ),
+    Option(
+        "rest_length",
+        "auto",
+        "correlation length (m) of the rest-curvature prior; auto: the wire length / 5",
+        ("str", "float"),
+        choices=("auto",),
+        low=0.0,
+        low_open=True,
+    ),
+    number(
+        "clamp_angle",
+        0.0,
+        "prior std (rad) of a kink next to each clamp (clamp orientation off its piece)",
+        low=0.0,
+    ),
 )
 
 
@@ -185,7 +234,13 @@ def check_problem(problem: Problem) -> Options:
             )
     if o.initial is not None and o.initial.n != n:
         raise ValueError(f"initial must be an estimate of a rod with {n} pieces, got {o.initial.n}")
-    return o.replace(clamp_frames=_clamp_frames(problem, o.clamp_frames))
+    rest_length = o.rest_length
+    if rest_length == "auto":
+        rest_length = REST_LENGTH_FRACTION * float(problem.rod.lengths.sum())
+    return o.replace(
+        clamp_frames=_clamp_frames(problem, o.clamp_frames),
+        rest_length=float(rest_length),
+    )
 
 
 def _clamp_frames(problem: Problem, given: Any) -> dict[int, FloatArray] | None:

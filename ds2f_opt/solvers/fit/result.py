@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from ...elastic import elastic_torques
+from ...elastic import elastic_torques, rest_from_rotations
 from ...mechanics import balance_residual, folded_rhs, section_moment
 from ...problem import Problem
 from ...results import Contact, Estimate, Status
@@ -33,7 +33,15 @@ from ...statics import Equilibrium, LoadArrays
 from .model import FitResult, Fitter
 from .start import FitState
 
-__all__ = ["TANGENTIAL_STD_RATIO", "clamp_force_std", "fit_estimate", "twist_angles"]
+__all__ = [
+    "TANGENTIAL_STD_RATIO",
+    "candidate_sites",
+    "clamp_force_std",
+    "contact_covariance",
+    "fit_estimate",
+    "significance",
+    "twist_angles",
+]
 
 #: A force whose tangential standard error is this many times its smallest normal one is
 #: flagged ``tangential_weak`` (nearly straight neighbourhood or a force along the wire).
@@ -55,8 +63,10 @@ def fit_estimate(
     k = len(r.pieces)
     forces, fr, rolls, scale = fitter.unpack(r.params, k)
     dof = fitter.dof(k)
-    chi2_dof = r.chi2 / dof
+    chi2_dof = fitter.data_chi2(r) / dof
     cov = _covariance(r.jac, chi2_dof if problem.noise is None else None)
+    # Significance against the error the residual shows, its correlation included.
+    cov_sig = cov * float(diag.get("error_inflation", 1.0))
     # Straight runs between disturbances hide the force along them (common.unobservable_runs).
     # (A single free piece between two loads is pinned by the forward model, not by its own
     # balance alone, so only stretches of two or more pieces count here.)
@@ -70,9 +80,16 @@ def fit_estimate(
     items: list[tuple[int, Contact]] = []
     tstd: list[float] = []
     nstd: list[float] = []
+    sites = candidate_sites(problem.n, problem.clamps)
     for i, p in enumerate(r.pieces):
         cov_f = cov[3 * i : 3 * i + 3, 3 * i : 3 * i + 3]
-        contact, std_t, std_n = shape.point_contact(p, forces[i], float(fr[i]), cov_f)
+        contact, std_t, std_n = shape.point_contact(
+            p,
+            forces[i],
+            float(fr[i]),
+            cov_f,
+            significance(forces[i], cov_sig[3 * i : 3 * i + 3, 3 * i : 3 * i + 3], sites),
+        )
         items.append((p, contact))
         tstd.append(std_t)
         nstd.append(std_n)
@@ -108,9 +125,11 @@ def _fit_diagnostics(
     model = r.state.rod
     dof = fitter.dof(k)
     free_length = fitter.base_lengths[~model.is_clamp].mean() if model.n_free else None
+    chi2 = fitter.data_chi2(r)
     return {
-        "chi2": r.chi2,
-        "chi2_dof": r.chi2 / dof,
+        "chi2": chi2,
+        "chi2_dof": chi2 / dof,
+        "chi2_prior": r.chi2 - chi2,
         "dof": dof,
         "noise": fitter.sigma,
         "noise_given": problem.noise is not None,
@@ -125,9 +144,16 @@ def _fit_diagnostics(
         "piece_length": float(scale * free_length)
         if free_length is not None
         else float(fitter.base_lengths.mean()),
-        "rms_node_residual": float(np.sqrt(r.chi2 / max(fitter.m, 1)) * fitter.sigma),
+        "rms_node_residual": float(np.sqrt(chi2 / max(fitter.m, 1)) * fitter.sigma),
+        "rest_curvature_prior": fitter.opts.rest_curvature,
+        "clamp_angle_prior": fitter.opts.clamp_angle,
         "forward_residual": residual,
     }
+
+
+def contact_covariance(jac: FloatArray, scale: float) -> FloatArray:
+    """``scale · (Jᵀ J)^+`` of the weighted residual Jacobian (m, q)."""
+    return _covariance(jac, scale)
 
 
 def _covariance(jac: FloatArray, chi2_dof: float | None) -> FloatArray:
@@ -164,7 +190,10 @@ class _FittedShape:
         model = state.rod
         mrod = Rod(model.nodes(state.frames), state.frames)
         eq = model.equilibrium_result(state.frames, state.run_forces, state.loads, True, 0, 0.0)
-        couples = elastic_torques(mrod, problem.material, "cable", rest=model.rest)
+        rest = model.rest
+        if rest is None and model.rest_rotations is not None:  # a fitted rest nuisance
+            rest = rest_from_rotations(model.rest_rotations, model.lengths)
+        couples = elastic_torques(mrod, problem.material, "cable", rest=rest)
         rhs = folded_rhs(mrod, couples, model.weights)
         bal = balance_residual(mrod, eq.internal_forces, rhs)[~disturbed]
         residual = float(
@@ -183,10 +212,16 @@ class _FittedShape:
         return min(conds, default=1.0)
 
     def point_contact(
-        self, piece: int, force: FloatArray, fraction: float, cov_f: FloatArray
+        self,
+        piece: int,
+        force: FloatArray,
+        fraction: float,
+        cov_f: FloatArray,
+        p_value: float | None = None,
     ) -> tuple[Contact, float, float]:
-        """A fitted contact (force in N, covariance ``cov_f`` (3, 3) in N²); also its
-        standard error along the tangent and the largest normal one (N)."""
+        """A fitted contact (force in N, covariance ``cov_f`` (3, 3) in N², its
+        ``significance``); also its standard error along the tangent and the largest normal
+        one (N)."""
         rod = self.rod
         t = rod.tangents[piece]
         std = np.sqrt(np.clip(np.diag(cov_f), 0.0, None))
@@ -210,6 +245,7 @@ class _FittedShape:
             clamp=False,
             weak=weak,
             force_std=std,
+            significance=p_value,
         )
         return contact, std_t, std_n
 
@@ -252,6 +288,7 @@ class _FittedShape:
         clamp: bool,
         weak: bool,
         force_std: FloatArray,
+        significance: float | None = None,
     ) -> Contact:
         """The contact of section ``first .. last`` (point in m, force in N, torque in N·m)
         with the shape's balance residual and the conditioning of the runs beside it."""
@@ -269,7 +306,32 @@ class _FittedShape:
             tangential_weak=weak,
             tangent=tangent,
             force_std=force_std,
+            significance=significance,
         )
+
+
+def candidate_sites(n: int, clamps: tuple[int, ...]) -> int:
+    """Pieces where the search may put a contact: off and not next to a clamp."""
+    cl = set(clamps)
+    return sum(1 for j in range(n) if not ({j - 1, j, j + 1} & cl))
+
+
+def significance(force: FloatArray, cov_f: FloatArray, sites: int) -> float:
+    """Look-elsewhere corrected p-value of a contact force against "no contact here".
+
+    The Wald statistic ``W = fᵀ Cov(f)⁺ f`` follows χ² with 3 degrees of freedom when the
+    force is zero; its tail probability ``Q(3/2, W/2)`` (regularised upper incomplete gamma
+    function) times the number of candidate ``sites`` (Bonferroni), capped at 1.
+    """
+    from scipy.special import gammaincc
+
+    try:
+        w = float(force @ np.linalg.pinv(cov_f, rcond=1e-12, hermitian=True) @ force)
+    except np.linalg.LinAlgError:
+        return 1.0
+    if not np.isfinite(w):
+        return 1.0
+    return float(min(1.0, max(sites, 1) * gammaincc(1.5, 0.5 * w)))
 
 
 def clamp_force_std(fitter: Fitter, r: FitResult, cov: FloatArray) -> list[FloatArray]:
