@@ -92,6 +92,12 @@ SIM_MAX_STEPS = 60000
 SIGMA = 5e-4
 DETECT_FORCE = 0.02  # N: smaller estimated contacts are not detections
 WINDOW = 2  # pieces
+#: Pieces from a clamp piece within which a section counts as "next to a clamp".
+NEAR_CLAMP = 3
+#: The fit's default bound of each force component, ``MAX_FORCE_FACTOR · EI / L²``
+#: (ds2f_opt.solvers.fit.model, December 2026): sections with a component within 2% of the
+#: bound are counted as "at the bound" (a component the data do not hold).
+MAX_FORCE_FACTOR = 1000.0
 
 #: group name -> (curved rest, number of contacts)
 GROUPS: dict[str, tuple[bool, int]] = {
@@ -253,6 +259,7 @@ class FrameScore:
     fp: int = 0
     fn: int = 0
     invented: int = 0
+    invented_near_clamp: int = 0  # of the invented: within NEAR_CLAMP pieces of a rod end
     largest_invented: float = 0.0
     errors: list[float] = field(default_factory=list)  # matched contacts, per true contact order
     angles: list[float] = field(default_factory=list)
@@ -264,11 +271,13 @@ def score_contacts(
     true_pieces: Sequence[int],
     true_forces: Sequence[Sequence[float]],
     *,
+    n: int = N_PIECES,
     min_force: float = DETECT_FORCE,
     window: int = WINDOW,
 ) -> FrameScore:
     """Score estimated contacts (objects with ``first_piece``, ``last_piece``, ``force`` and
-    ``clamp``) against the true contacts' pieces and forces."""
+    ``clamp``) against the true contacts' pieces and forces on a rod of ``n`` pieces clamped
+    at both end pieces."""
     ext = [c for c in contacts if not c.clamp and float(np.linalg.norm(c.force)) > min_force]
     tf = [np.asarray(f, dtype=np.float64) for f in true_forces]
     out = FrameScore()
@@ -276,6 +285,8 @@ def score_contacts(
         d = [metrics.section_distance(c.first_piece, c.last_piece, int(p)) for p in true_pieces]
         if not d or min(d) > window:
             out.invented += 1
+            if c.first_piece <= NEAR_CLAMP or c.last_piece >= n - 1 - NEAR_CLAMP:
+                out.invented_near_clamp += 1
             out.largest_invented = max(out.largest_invented, float(np.linalg.norm(c.force)))
     tie = np.array([[metrics.relative_force_error(c.force, f) for f in tf] for c in ext]).reshape(
         len(ext), len(tf)
@@ -336,8 +347,9 @@ def frame_row(
     caught: list[str],
     error: str,
     failed_as_empty: bool,
+    max_force: float | None = None,
 ) -> dict[str, Any]:
-    """Everything recorded of one frame."""
+    """Everything recorded of one frame (``max_force``: the fit's force bound, N)."""
     success = est is not None and est.success
     if est is None:
         reason = f"raised {error}"
@@ -346,8 +358,9 @@ def frame_row(
     else:
         reason = ""
     contacts = () if est is None or (failed_as_empty and not success) else est.contacts
-    s = score_contacts(contacts, gt.load_pieces.tolist(), gt.load_forces.tolist())
+    s = score_contacts(contacts, gt.load_pieces.tolist(), gt.load_forces.tolist(), n=gt.n)
     ext = [c for c in contacts if not c.clamp]
+    bound = max_force if max_force is not None else math.inf
     diag = {} if est is None else est.diagnostics
     return {
         "group": group,
@@ -363,6 +376,8 @@ def frame_row(
         "fp": s.fp,
         "fn": s.fn,
         "invented": s.invented,
+        "invented_near_clamp": s.invented_near_clamp,
+        "at_force_bound": sum(float(np.abs(c.force).max()) >= 0.98 * bound for c in ext),
         "largest_invented_N": s.largest_invented,
         "errors": s.errors,
         "angles": s.angles,
@@ -399,6 +414,8 @@ def summarise(group: str, rows: list[dict[str, Any]]) -> dict[str, Any]:
         "unsettled_scenes": len({r["scene"] for r in rows if not r["settled"]}),
         "invented_frames": sum(r["invented"] > 0 for r in rows),
         "invented_sections": sum(r["invented"] for r in rows),
+        "invented_near_clamp": sum(r["invented_near_clamp"] for r in rows),
+        "sections_at_force_bound": sum(r["at_force_bound"] for r in rows),
         "largest_invented_N": max((r["largest_invented_N"] for r in rows), default=0.0),
         "recall": counts.recall if k else math.nan,
         "precision": counts.precision if k else math.nan,
@@ -504,6 +521,7 @@ def _frame_line(r: dict[str, Any]) -> str:
         f"{r['group']} scene {r['scene']} draw {r['draw']} rms {r['rest_rms']:.2f}{settled}: "
         f"true {r['true_pieces']} {r['true_force_N']} N | est {r['est_sections']} "
         f"{r['est_force_N']} N | err [{errs}] angle [{angs}] invented {r['invented']} "
+        f"at bound {r['at_force_bound']} "
         f"χ²/dof {r['chi2_dof']:.2f} t {r['time_s']:.2f}s{flag}"
         + (f" warnings {r['warnings']}" if r["warnings"] else "")
     )
@@ -547,6 +565,10 @@ def main(argv: list[str] | None = None) -> list[dict[str, Any]]:
     summaries, frames = [], []
     t_est = time.perf_counter()
     for group in args.groups:
+        bound = options.get("max_force")
+        if bound is None and args.method == "fit":
+            ei, length = first.material.bend_stiffness, WIRE_LENGTH
+            bound = MAX_FORCE_FACTOR * ei / length**2
         curved, k = GROUPS[group]
         rows = []
         for i, gt in enumerate(scenes[group]):
@@ -554,7 +576,9 @@ def main(argv: list[str] | None = None) -> list[dict[str, Any]]:
                 rng = np.random.default_rng([args.seed, int(curved), k, i, d])
                 nodes = noisy_nodes(gt, args.sigma * 1e-3, rng, args.exact_clamp_nodes)
                 est, elapsed, caught, error = run_estimate(gt, nodes, args, options)
-                r = frame_row(group, i, d, gt, est, elapsed, caught, error, args.failed_as_empty)
+                r = frame_row(
+                    group, i, d, gt, est, elapsed, caught, error, args.failed_as_empty, bound
+                )
                 rows.append(r)
                 if args.verbose:
                     print(_frame_line(r), flush=True)
@@ -568,11 +592,14 @@ def main(argv: list[str] | None = None) -> list[dict[str, Any]]:
     print(table(summaries))
     print()
     for s in summaries:
-        if s["failures"] or s["warnings"] or s["unsettled_scenes"]:
+        if s["failures"] or s["warnings"] or s["unsettled_scenes"] or s["invented_sections"]:
             print(
                 f"{s['group']}: failures {s['failure_reasons'] or 0}; warnings "
                 f"{s['warnings'] or 0}; unsettled scenes {s['unsettled_scenes']}; largest "
-                f"invented {s['largest_invented_N']:.3f} N"
+                f"invented {s['largest_invented_N']:.3f} N; invented sections "
+                f"{s['invented_sections']}, {s['invented_near_clamp']} of them within "
+                f"{NEAR_CLAMP} pieces of a clamp; sections at the force bound "
+                f"{s['sections_at_force_bound']}"
             )
     print(
         f"estimates: {len(frames)} frames in {est_total:.1f} s (median "

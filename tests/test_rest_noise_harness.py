@@ -54,8 +54,11 @@ def test_score_contacts_outside_the_window_is_missed_and_invented(rn) -> None:
     s = rn.score_contacts([contact(11, 12, (0.0, 0.3, 0.0))], [8], [(0.0, 0.3, 0.0)])
     assert (s.tp, s.fp, s.fn, s.invented) == (0, 1, 1, 1)
     assert s.found == [False] and s.errors == []
-    none = rn.score_contacts([contact(5, 5, (0.0, 0.5, 0.0))], [], [])
-    assert (none.tp, none.fp, none.fn, none.invented) == (0, 1, 0, 1)
+    none = rn.score_contacts(
+        [contact(5, 5, (0.0, 0.5, 0.0)), contact(28, 28, (7.6, 0.0, 0.0))], [], [], n=32
+    )
+    assert (none.tp, none.fp, none.fn, none.invented) == (0, 2, 0, 2)
+    assert none.invented_near_clamp == 1 and none.largest_invented == pytest.approx(7.6)
 
 
 def test_cases_follow_the_design_and_pair_straight_with_curved(rn) -> None:
