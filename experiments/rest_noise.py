@@ -54,6 +54,42 @@ Run (one worker; the equilibria are cached under ``--cache``, default
 
 Prints a markdown table with the targets beside; ``--out`` writes the group rows as CSV and
 the frames to ``*_frames.csv`` beside it.
+
+Measured (main at 2f34510, December 2026, 16 scenes per group, 1 draw, the fit's default
+options, σ given; 2-core shared machine, one process).  Simulating the 80 scenes took 172 s
+(median 2.1 s per scene, 2500-4600 steps, all settled, balance residual ≤ 9e-10); a run
+from the cache simulates nothing.
+
+Camera convention (noisy clamp nodes), ``experiments/rest_noise.py``; 1.5 s per frame:
+
+| group | K | frames | invented | recall | precision | F1 | median | p90 | angle ° |
+|---|---|---|---|---|---|---|---|---|---|
+| curved0 | 0 | 16 | 16 (100%) | – | – | – | – | – | – |
+| curved1 | 1 | 16 | 16 (100%) | 75% | 30% | 0.43 | 73.0% | 426.5% | 37.36 |
+| curved2 | 2 | 16 | 11 (69%) | 75% | 65% | 0.70 | 149.6% | 665.0% | 47.93 |
+| straight1 | 1 | 16 | 14 (88%) | 88% | 36% | 0.51 | 68.7% | 381.8% | 27.38 |
+| straight2 | 2 | 16 | 5 (31%) | 88% | 80% | 0.84 | 184.3% | 2430.4% | 44.59 |
+
+10 of the 80 fits end ``not_converged`` (least squares: maximum number of function
+evaluations).  48 of the 105 invented sections lie within 3 pieces of a clamp, many of them
+at ~7.6 N, the fit's force bound 1000 EI/L²: the fit keeps the clamp nodes it is given
+(``clamps=``), and noisy ones bend the wire next to the clamps.  ``--no-noise-given``: about
+the same (invented 100 / 100 / 69 / 88 / 31%, median errors 67-145%).
+
+Clamp nodes exact (``--exact-clamp-nodes``, the convention of fit_noise.py); 0.8 s per frame:
+
+| group | K | frames | invented | recall | precision | F1 | median | p90 | angle ° |
+|---|---|---|---|---|---|---|---|---|---|
+| curved0 | 0 | 16 | 16 (100%) | – | – | – | – | – | – |
+| curved1 | 1 | 16 | 14 (88%) | 62% | 33% | 0.43 | 74.8% | 275.5% | 23.13 |
+| curved2 | 2 | 16 | 8 (50%) | 78% | 74% | 0.76 | 83.9% | 300.2% | 32.87 |
+| straight1 | 1 | 16 | 2 (12%) | 88% | 88% | 0.88 | 12.2% | 65.2% | 5.51 |
+| straight2 | 2 | 16 | 1 (6%) | 91% | 97% | 0.94 | 45.2% | 291.7% | 18.78 |
+
+No target is met.  The straight controls' forces (median 0.29 N, 0.11-0.40 N) are smaller
+than fit_noise.py's (0.3-1.5 N, at least 10° from the tangent, clamp frames known), where
+issue 14's straight-rest targets come from; fit_noise.py remains the measure of those.
+``--rest-given`` stops at once today: the fit honours ``rest=`` only with frames given.
 """
 
 from __future__ import annotations
@@ -558,9 +594,12 @@ def main(argv: list[str] | None = None) -> list[dict[str, Any]]:
     )
     if args.sim_only:
         return []
-    # warm-up (the kernels' compile or load), not timed
-    first = scenes[args.groups[0]][0]
-    run_estimate(first, np.array(first.nodes), args, options)
+    # warm-up (the kernels' compile or load), not timed; an estimate that raises here (bad
+    # --options, rest= not honoured, ...) would raise on every frame: stop
+    first = scenes[args.groups[0]][-1]
+    error = run_estimate(first, np.array(first.nodes), args, options)[3]
+    if error:
+        raise SystemExit(f"rest_noise: the estimate raised on a noise-free frame: {error}")
 
     summaries, frames = [], []
     t_est = time.perf_counter()
