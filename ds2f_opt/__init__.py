@@ -11,10 +11,14 @@ The public API (DESIGN.md section 6)::
     tracker = ds.Estimator(mat, method="fit", clamps=(0, 31))   # one wire, frame by frame
     est = tracker.update(rod)                                   # warm-started
     ests = ds.estimate_sequence(rods, mat, method="fit", clamps=(0, 31))
+    ident = ds.identify(rods, mat, gravity=g, clamps=(0, n - 1), unknowns=("bend_stiffness",))
 
 ``import ds2f_opt`` is light: MuJoCo is imported only by :mod:`ds2f_opt.sim`, CVXPY only when
-the convex method runs.
+the convex method runs, and the identification (:func:`identify`, with the forward model
+:mod:`ds2f_opt.statics`) on first use of ``ds.identify`` / ``ds.Identification``.
 """
+
+from typing import Any
 
 from .elastic import elastic_torques
 from .estimate import estimate
@@ -37,6 +41,7 @@ __all__ = [
     "Estimate",
     "EstimationWarning",
     "Estimator",
+    "Identification",
     "Material",
     "Rod",
     "Status",
@@ -48,7 +53,23 @@ __all__ = [
     "estimate_sequence",
     "folded_rhs",
     "frames_from_quaternions",
+    "identify",
     "methods",
     "piece_weights",
     "zero_twist_frames",
 ]
+
+
+#: Names loaded on first use (module, attribute): they pull in heavier modules.
+_LAZY = {"identify": "ds2f_opt.identify", "Identification": "ds2f_opt.identify"}
+
+
+def __getattr__(name: str) -> Any:
+    """Lazy attributes (:data:`_LAZY`): imported on first access, then cached."""
+    if name in _LAZY:
+        import importlib
+
+        value = getattr(importlib.import_module(_LAZY[name]), name)
+        globals()[name] = value
+        return value
+    raise AttributeError(f"module 'ds2f_opt' has no attribute {name!r}")

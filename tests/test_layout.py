@@ -4,8 +4,8 @@ Layers, lowest first (a module imports only from its own layer or below):
 
 0. rod, results, _jit, so3, extras: data types, kernels, optional dependencies;
 1. elastic, mechanics, io: the elastic model, loads and balance, measured shapes;
-2. registry, problem, sections, statics: the method contract, the problem, sections and the
-   forward model;
+2. registry, problem, sections, statics, identify: the method contract, the problem, sections,
+   the forward model and its inversion for the material and rest shape (identification);
 3. solvers.*: the methods;
 4. estimate, stream: the entry points (one frame; frame after frame);
 5. metrics, plot, sim, live, lab.*: measurement, figures, simulation, experiments;
@@ -41,6 +41,7 @@ LAYERS: dict[str, int] = {
     "ds2f_opt.problem": 2,
     "ds2f_opt.sections": 2,
     "ds2f_opt.statics": 2,
+    "ds2f_opt.identify": 2,
     "ds2f_opt.solvers": 3,
     "ds2f_opt.estimate": 4,
     "ds2f_opt.stream": 4,
