@@ -3,6 +3,7 @@
 Subcommands::
 
     ds2f-opt estimate FILE [material] [--method svd|convex|fit] [--pieces N] [--smooth M] ...
+    ds2f-opt identify FILE [FILE ...] --mass-per-length MU --bend-stiffness GUESS [--unknowns ...]
     ds2f-opt simulate [--scene clamped|dangling] --force PIECE FX FY FZ ... --out gt.npz
     ds2f-opt demo [--out demo.png]
     ds2f-opt experiment NAME [--quick] [--workers N] [--out DIR] [--update-docs] | --list
@@ -283,6 +284,74 @@ def _add_estimate(sub: Any) -> None:
     p.set_defaults(func=cmd_estimate)
 
 
+def _add_identify(sub: Any) -> None:
+    p = sub.add_parser(
+        "identify",
+        help="identify the stiffness (and rest shape) from point files of one wire",
+        description="Identify a wire's bending stiffness (and twist stiffness, rest shape) "
+        "from one or more observed shapes under known loads (gravity with a known mass per "
+        "length) and clamps: ds2f_opt.identify.",
+    )
+    p.add_argument(
+        "files", type=Path, nargs="+", metavar="FILE", help="point files, one shape each"
+    )
+    p.add_argument(
+        "--units", choices=sorted(dio.UNITS), default="m", help="length unit of the files"
+    )
+    p.add_argument("--key", default=None, help="array name in an .npz / key in a JSON object")
+    p.add_argument(
+        "--pieces", type=_positive_int, default=None, metavar="N", help="resample to N pieces"
+    )
+    p.add_argument(
+        "--order", choices=dio.ORDERS, default="auto", help="point order (as for estimate)"
+    )
+    p.add_argument("--length", type=_finite, default=None, metavar="L", help="expected length, m")
+    g = p.add_argument_group("material (the known values and the starting guesses)")
+    g.add_argument(
+        "--bend-stiffness", type=_finite, metavar="EI", required=True, help="EI guess, N·m²"
+    )
+    g.add_argument("--twist-stiffness", type=_finite, metavar="GJ", help="GJ, N·m² (default: EI)")
+    g.add_argument("--mass-per-length", type=_finite, metavar="MU", help="kg/m (default: 0)")
+    g = p.add_argument_group("identification")
+    g.add_argument(
+        "--gravity",
+        nargs=3,
+        type=_finite,
+        default=(0.0, 0.0, -9.81),
+        metavar=("GX", "GY", "GZ"),
+        help="m/s²",
+    )
+    g.add_argument(
+        "--clamps",
+        nargs="+",
+        default=["ends"],
+        metavar="PIECE",
+        help="clamped pieces: indices or 'ends'",
+    )
+    g.add_argument(
+        "--unknowns",
+        nargs="+",
+        default=["bend_stiffness"],
+        choices=("bend_stiffness", "twist_stiffness", "rest"),
+        help="what to identify",
+    )
+    g.add_argument(
+        "--noise",
+        type=_finite,
+        default=None,
+        metavar="SIGMA",
+        help="node noise σ in m (default: estimated from the residual)",
+    )
+    g.add_argument(
+        "--json",
+        type=Path,
+        default=None,
+        metavar="OUT",
+        help="write Identification.to_dict() as JSON to this file (default: none)",
+    )
+    p.set_defaults(func=cmd_identify)
+
+
 def _add_wire(p: argparse.ArgumentParser, force_help: str) -> None:
     """The simulated wire: ``--scene``, ``--pieces`` and its loads ``--force``."""
     p.add_argument("--scene", choices=("clamped", "dangling"), default="clamped", help="scene kind")
@@ -505,7 +574,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"{PROG} {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     sub.required = True
-    for add in (_add_estimate, _add_simulate, _add_demo, _add_experiment, _add_live):
+    for add in (_add_estimate, _add_identify, _add_simulate, _add_demo, _add_experiment, _add_live):
         add(sub)
     return parser
 
@@ -742,6 +811,47 @@ def cmd_estimate(args: argparse.Namespace, out: TextIO) -> int:
         )
         sys.stderr.write(f"plot written to {path}\n")
     return EXIT_OK if all(e.success for _, e in results) else EXIT_NOT_SUCCESSFUL
+
+
+# --------------------------------------------------------------------------------------------
+# identify
+# --------------------------------------------------------------------------------------------
+def cmd_identify(args: argparse.Namespace, out: TextIO) -> int:
+    """``ds2f-opt identify``."""
+    from .identify import identify
+
+    rods = []
+    for path in args.files:
+        points = dio.load_points(
+            path, units=args.units, key=args.key, ordered=args.order == "given"
+        )
+        if points.ndim != 2:
+            raise UsageError(f"{path.name}: identify takes one shape per file, got a sequence")
+        nodes = dio.prepare_points(
+            points, args.pieces, order=args.order, expected_length=args.length, name=path.name
+        )
+        rods.append(Rod(nodes))
+    n = rods[0].n
+    if any(r.n != n for r in rods):
+        got = ", ".join(f"{p.name}: {r.n}" for p, r in zip(args.files, rods, strict=True))
+        raise UsageError(f"every file must have the same pieces (use --pieces N), got {got}")
+    clamps = _clamps(args.clamps, n, None)
+    gj = args.twist_stiffness if args.twist_stiffness is not None else args.bend_stiffness
+    mat = Material(args.bend_stiffness, gj, args.mass_per_length or 0.0)
+    ident = identify(
+        rods,
+        mat,
+        gravity=tuple(args.gravity),
+        clamps=clamps,
+        unknowns=tuple(args.unknowns),
+        noise=args.noise,
+    )
+    out.write(ident.summary() + "\n")
+    if args.json is not None:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(ident.to_dict(), indent=2) + "\n")
+        sys.stderr.write(f"identification written to {args.json}\n")
+    return EXIT_OK if ident.success else EXIT_NOT_SUCCESSFUL
 
 
 # --------------------------------------------------------------------------------------------

@@ -355,18 +355,30 @@ def _check_loads(loads: Any, k: int, n: int) -> list[list[PointLoad]]:
 # --------------------------------------------------------------------------------------------
 # The model of one rod
 # --------------------------------------------------------------------------------------------
-def _first_frame(t0: FloatArray, t1: FloatArray, gravity: FloatArray) -> FloatArray:
-    """Reference frame of piece 0 for positions-only input: column 2 along ``t^0 × g``
-    (the same in every photo of one set-up), else MuJoCo's zero-twist choice."""
-    g = np.linalg.norm(gravity)
-    if g > 0:
-        b = np.cross(t0, gravity / g)
+def _first_frame(t0: FloatArray, t1: FloatArray, normal: FloatArray | None) -> FloatArray:
+    """Reference frame of piece 0 for positions-only input: column 2 along ``normal`` made
+    perpendicular to ``t^0`` (the same in every photo of one set-up), else MuJoCo's zero-twist
+    choice."""
+    if normal is not None:
+        b = normal - np.dot(normal, t0) * t0
         nb = float(np.linalg.norm(b))
-        if nb > 1e-6:
-            b = b - np.dot(b, t0) * t0
-            b /= np.linalg.norm(b)
+        if nb > 1e-3:
+            b = b / nb
             return np.column_stack([t0, np.cross(b, t0), b])
     return zero_twist_frames(np.stack([np.zeros(3), t0, t0 + t1]))[0]
+
+
+def _reference_normal(rod: Rod, gravity: FloatArray) -> FloatArray | None:
+    """The first rod's reference normal: ``unit(t^0 × g)``, else its first frame's column 2."""
+    t = rod.tangents
+    if rod.frames_given:
+        return np.asarray(rod.frames[0][:, 2])
+    g = float(np.linalg.norm(gravity))
+    if g > 0:
+        b = np.cross(t[0], gravity / g)
+        if float(np.linalg.norm(b)) > 1e-3:
+            return b / np.linalg.norm(b)
+    return _first_frame(t[0], t[1], None)[:, 2]
 
 
 @dataclass
@@ -390,6 +402,7 @@ class _RodModel:
         gravity: FloatArray,
         loads: list[PointLoad],
         roll_first: bool,
+        normal: FloatArray | None,
     ) -> None:
         self.rod = rod
         self.n = n = rod.n
@@ -400,7 +413,7 @@ class _RodModel:
             ref = rod.frames
         else:
             t = rod.tangents
-            ref = zero_twist_frames(self.y, _first_frame(t[0], t[1], gravity))
+            ref = zero_twist_frames(self.y, _first_frame(t[0], t[1], normal))
         self.ref_frames = ref
         self.clamp_pieces = clamps
         self.loads = loads
@@ -514,6 +527,7 @@ class _Problem:
         self.nb = rest_basis if self.fit_rest else 0
         self.rest_prior = rest_prior
         self.clamp_prior = clamp_prior
+        normal = _reference_normal(rods[0], gravity)
         self.rods = [
             _RodModel(
                 r,
@@ -521,6 +535,7 @@ class _Problem:
                 gravity,
                 loads[k],
                 roll_first=curved and not (k == 0 and self.fit_rest and rest_rot is None),
+                normal=normal,
             )
             for k, r in enumerate(rods)
         ]
