@@ -61,7 +61,7 @@ __all__ = [
 
 
 #: Names loaded on first use (module, attribute): they pull in heavier modules.
-_LAZY = {"identify": "ds2f_opt.identify", "Identification": "ds2f_opt.identify"}
+_LAZY = {"identify": "ds2f_opt.identification", "Identification": "ds2f_opt.identification"}
 
 
 def __getattr__(name: str) -> Any:

@@ -290,7 +290,7 @@ def _add_identify(sub: Any) -> None:
         help="identify the stiffness (and rest shape) from point files of one wire",
         description="Identify a wire's bending stiffness (and twist stiffness, rest shape) "
         "from one or more observed shapes under known loads (gravity with a known mass per "
-        "length) and clamps: ds2f_opt.identify.",
+        "length) and clamps: ds2f_opt.identify (module ds2f_opt.identification).",
     )
     p.add_argument(
         "files", type=Path, nargs="+", metavar="FILE", help="point files, one shape each"
@@ -818,7 +818,7 @@ def cmd_estimate(args: argparse.Namespace, out: TextIO) -> int:
 # --------------------------------------------------------------------------------------------
 def cmd_identify(args: argparse.Namespace, out: TextIO) -> int:
     """``ds2f-opt identify``."""
-    from .identify import identify
+    from .identification import identify
 
     rods = []
     for path in args.files:

@@ -41,7 +41,7 @@ LAYERS: dict[str, int] = {
     "ds2f_opt.problem": 2,
     "ds2f_opt.sections": 2,
     "ds2f_opt.statics": 2,
-    "ds2f_opt.identify": 2,
+    "ds2f_opt.identification": 2,
     "ds2f_opt.solvers": 3,
     "ds2f_opt.estimate": 4,
     "ds2f_opt.stream": 4,

@@ -66,9 +66,7 @@ their logarithms times the value (delta method).
 from __future__ import annotations
 
 import math
-import sys
 import time
-import types
 import warnings
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
@@ -1044,19 +1042,3 @@ def _failed(
         correlation=np.full(k, math.nan),
         diagnostics={"time_s": time.perf_counter() - t_start},
     )
-
-
-class _CallableModule(types.ModuleType):
-    """This module, callable as :func:`identify`.
-
-    The module and the function share the name ``identify``: ``ds2f_opt.identify`` is the
-    function once ``ds.identify`` has been looked up (the package's lazy attribute), but the
-    import system binds the module there when another import loads it first (e.g. the
-    command line's).  Either way ``ds.identify(...)`` identifies.
-    """
-
-    def __call__(self, *args: Any, **kwargs: Any) -> Identification:
-        return identify(*args, **kwargs)
-
-
-sys.modules[__name__].__class__ = _CallableModule
