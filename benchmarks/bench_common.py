@@ -6,6 +6,7 @@ import os
 import subprocess
 import sys
 import tempfile
+import time
 
 import numpy as np
 
@@ -48,3 +49,49 @@ def cold_and_warm(script: str, cwd: str) -> dict[str, list[str]]:
                 text=True,
             ).stdout.split()
     return out
+
+
+#: The 1-minute load average per core below which the machine counts as quiet (then this
+#: benchmark has a core of its own; above it other jobs share the cores).
+QUIET_LOAD_PER_CORE = 0.5
+
+
+def machine_state() -> str:
+    """One line for a benchmark's output: the load averages, the cores, ``quiet`` or
+    ``loaded`` (1-minute load per core below / above :data:`QUIET_LOAD_PER_CORE`) and the
+    time of one tiny numpy addition (a yardstick of the per-call overhead at this moment).
+
+    Printed by every benchmark next to its medians: on a shared machine the figures depend
+    on the other jobs, so each run says which state it measured in.
+    """
+    cores = os.cpu_count() or 1
+    try:
+        one, five, fifteen = os.getloadavg()
+    except OSError:  # no load average on this platform
+        return f"machine: {cores} cores, load average unknown"
+    label = "quiet" if one / cores < QUIET_LOAD_PER_CORE else "loaded"
+    a = np.ones(3)
+    times = []
+    for _ in range(2000):
+        t0 = time.perf_counter()
+        a + a
+        times.append(time.perf_counter() - t0)
+    yard = float(np.median(times)) * 1e6
+    return (
+        f"machine: {label} (load average {one:.2f} {five:.2f} {fifteen:.2f} over 1/5/15 min, "
+        f"{cores} cores; numpy a+b {yard:.2f} µs)"
+    )
+
+
+def target_table(rows: list[tuple[str, float, float]], unit: str = "ms") -> str:
+    """Lines ``figure | target | measured | meets`` for ``(figure, target, measured)`` rows
+    (both in ``unit``, lower is better), headed by :func:`machine_state`."""
+    width = max([len(r[0]) for r in rows] + [6])
+    lines = [
+        machine_state(),
+        f"{'figure':{width}s} {'target ' + unit:>12s} {'measured ' + unit:>14s}  verdict",
+    ]
+    for name, target, measured in rows:
+        verdict = "meets" if measured <= target else "MISSES"
+        lines.append(f"{name:{width}s} {target:12.4g} {measured:14.4g}  {verdict}")
+    return "\n".join(lines)

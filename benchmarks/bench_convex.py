@@ -29,10 +29,11 @@ Run::
 
     .venv/bin/python benchmarks/bench_convex.py [--quick] [--target]
 
-Targets (issue 4): <= 5 ms per frame at n = 32 (Clarabel, group penalty, reweighting
-included) and <= 300 ms at n = 1000: the ``clarabel`` rows with ``frames`` input.
-``--target`` runs only those rows (n = 32 and 1000) and prints whether each median meets its
-target.
+Targets: issue 15, <= 2 ms per frame at n = 32 in streaming use; issue 4, <= 5 ms per frame
+at n = 32 (Clarabel, group penalty, reweighting included) and <= 300 ms at n = 1000: the
+``clarabel`` rows with ``frames`` input.  ``--target`` runs only those rows (n = 32 and 1000);
+every run ends with the targets against the measured medians and the machine's state
+(``bench_common.machine_state``).
 """
 
 from __future__ import annotations
@@ -42,15 +43,15 @@ import time
 from collections.abc import Callable
 
 import numpy as np
-from bench_common import worst_load_error
+from bench_common import machine_state, target_table, worst_load_error
 
 import ds2f_opt as ds
 from ds2f_opt import statics
 from ds2f_opt.solvers.convex import ConvexEstimator
 
 Frame = tuple[ds.Rod, np.ndarray]  # (rod, load forces (k, 3))
-#: Issue 4's targets: median wall time per frame (s) by n.
-TARGET_S = {32: 5e-3, 1000: 0.3}
+#: Targets: median wall time per frame (s) by n (issue 15 at n = 32, issue 4 at n = 1000).
+TARGET_S = {32: 2e-3, 1000: 0.3}
 
 
 def cantilever(n: int, scales: list[float]) -> tuple[list[Frame], ds.Material, np.ndarray, list]:
@@ -133,11 +134,8 @@ def main() -> None:
         sizes = [32] if args.quick else [32, 1000]
     budget = 2.0 if args.quick else 8.0
 
-    a = np.ones(3)
-    t0 = time.perf_counter()
-    for _ in range(2000):
-        a + a
-    print(f"numpy a+b: {(time.perf_counter() - t0) / 2000 * 1e6:.2f} µs   (machine load)")
+    print(machine_state())
+    targets: list[tuple[str, float, float]] = []
     cases = [("mujoco-clamped", 32, lambda: mujoco_clamped([0.8, 0.93, 1.07, 1.2]))]
     for n in sizes:
         scales = [0.8, 1.0, 1.2] if n >= 1000 else [0.8, 0.93, 1.07, 1.2]
@@ -183,6 +181,12 @@ def main() -> None:
                     f"{med * 1e3:8.2f} ({mn * 1e3:6.2f}) {sol * 1e3:9.2f} {err:11.1e}{verdict}",
                     flush=True,
                 )
+                if config == "clarabel" and label == "frames" and n in TARGET_S:
+                    targets.append((f"{name} n = {n} frame", TARGET_S[n] * 1e3, med * 1e3))
+                    if n == 32:  # issue 4's earlier target
+                        targets.append((f"{name} n = {n} frame (issue 4)", 5.0, med * 1e3))
+    print()
+    print(target_table(targets))
 
 
 if __name__ == "__main__":

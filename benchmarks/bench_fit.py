@@ -22,6 +22,7 @@ import statistics
 import time
 
 import numpy as np
+from bench_common import machine_state, target_table
 
 import ds2f_opt as ds
 from ds2f_opt.rod import zero_twist_frames
@@ -107,6 +108,8 @@ def main() -> None:
     ap.add_argument("--contacts", type=int, nargs="+", default=[1, 2])
     ap.add_argument("--init", default="auto", choices=("auto", "convex", "svd", "none"))
     args = ap.parse_args()
+    print(machine_state())
+    targets: list[tuple[str, float, float]] = []
     print(
         f"n = 32, σ = {args.sigma} mm, {args.frames} frames, init = {args.init}\n"
         f"{'K':>2} {'cold median s':>14} {'cold max s':>11} {'warm median s':>14} "
@@ -117,8 +120,14 @@ def main() -> None:
         print(
             f"{k:>2} {r['cold_median_s']:>14.3f} {r['cold_max_s']:>11.3f} "
             f"{r['warm_median_s']:>14.3f} {r['warm_max_s']:>11.3f} "
-            f"{100 * r['cold_median_err']:>8.1f}% {100 * r['warm_median_err']:>8.1f}%"
+            f"{100 * r['cold_median_err']:>8.1f}% {100 * r['warm_median_err']:>8.1f}%",
+            flush=True,
         )
+        # Issue 15: <= 33 ms per warm frame (median), <= 150 ms for a cold one.
+        targets.append((f"fit warm frame, K = {k}", 33.0, r["warm_median_s"] * 1e3))
+        targets.append((f"fit cold frame, K = {k}", 150.0, r["cold_median_s"] * 1e3))
+    print()
+    print(target_table(targets))
 
 
 if __name__ == "__main__":

@@ -39,7 +39,7 @@ import tracemalloc
 from collections.abc import Callable
 
 import numpy as np
-from bench_common import cold_and_warm
+from bench_common import cold_and_warm, machine_state, target_table
 
 from ds2f_opt import io
 
@@ -131,9 +131,8 @@ def main() -> None:
         first_call()
         return
     sizes = [1_000, 10_000] if args.quick else [1_000, 10_000, 100_000]
-    a = np.ones(3)
-    yard = median_time(lambda: a + a, 2000)[0] * 1e6
-    print(f"numpy a+b: {yard:.2f} µs   (machine load yardstick)")
+    print(machine_state())
+    targets: list[tuple[str, float, float]] = []
     print(f"{'M':>8s}  {'row':22s} {'median ms':>10s} {'(min)':>9s} {'peak MB':>8s}  target")
     for m in sizes:
         ordered, cloud = inputs(m)
@@ -150,10 +149,14 @@ def main() -> None:
             if label == "resample" and m in TARGETS_MS:
                 ok = "ok" if med * 1e3 <= TARGETS_MS[m] else "MISSED"
                 target = f"<= {TARGETS_MS[m]:g} ms {ok}"
+                targets.append((f"resample, {m:,} points", TARGETS_MS[m], med * 1e3))
             print(
                 f"{m:8d}  {label:22s} {med * 1e3:10.2f} {f'({low * 1e3:.2f})':>9s} "
-                f"{mem:8.1f}  {target}"
+                f"{mem:8.1f}  {target}",
+                flush=True,
             )
+    print()
+    print(target_table(targets))
 
 
 if __name__ == "__main__":

@@ -17,6 +17,7 @@ import sys
 import time
 
 import mujoco
+from bench_common import machine_state
 
 from ds2f_opt.sim import CableSim, Load, SceneSpec, simulate
 
@@ -33,6 +34,7 @@ def raw_step_ms(n: int, steps: int = 300) -> float:
 
 
 def main(sizes: list[int]) -> None:
+    print(machine_state())
     header = (
         f"{'n':>4} {'mj_step ms':>10} {'tol':>7} {'steps':>6} {'settle s':>9} "
         f"{'ms/step':>8} {'converged':>9} {'balance':>9}"

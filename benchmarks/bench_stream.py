@@ -34,6 +34,7 @@ from collections.abc import Callable
 from typing import Any
 
 import numpy as np
+from bench_common import machine_state, target_table
 
 import ds2f_opt as ds
 from ds2f_opt.rod import zero_twist_frames
@@ -95,9 +96,9 @@ def main() -> None:
     warnings.simplefilter("ignore")
     for name, opts in methods.values():  # warm-up: kernels, imports
         ds.estimate(ds.Rod(seqs[1][0]), mat, name, g, clamps=clamps, noise=SIGMA, **opts)
-    a = np.ones(3)
-    yard = min(timed(lambda: a + a)[1] for _ in range(2000)) * 1e6
-    print(f"n = {SPEC.n}, σ = {SIGMA * 1e3:g} mm, {args.frames} frames; numpy a+b {yard:.2f} µs")
+    print(machine_state())
+    print(f"n = {SPEC.n}, σ = {SIGMA * 1e3:g} mm, {args.frames} frames")
+    targets: list[tuple[str, float, float]] = []
     header = (
         f"{'method':11s} {'K':>2s} {'one-shot ms':>12s} {'first frame ms':>15s} "
         f"{'warm frames ms':>15s} {'speed-up':>9s} {'warm':>5s}"
@@ -120,8 +121,14 @@ def main() -> None:
             t_one, t_warm = float(np.median(one)), float(np.median(later))
             print(
                 f"{label:11s} {k:2d} {1e3 * t_one:12.1f} {1e3 * runs[0][1]:15.1f} "
-                f"{1e3 * t_warm:15.1f} {t_one / t_warm:8.2f}x {warm:>5s}"
+                f"{1e3 * t_warm:15.1f} {t_one / t_warm:8.2f}x {warm:>5s}",
+                flush=True,
             )
+            if name == "fit":  # issue 15: the fit at camera rate
+                targets.append((f"{label} K = {k} warm frames", 33.0, 1e3 * t_warm))
+                targets.append((f"{label} K = {k} first frame", 150.0, 1e3 * runs[0][1]))
+    print()
+    print(target_table(targets))
 
 
 if __name__ == "__main__":

@@ -11,10 +11,12 @@ loads):
 Inputs: ``torques`` (the couples given: the solver alone plus the result assembly),
 ``frames`` (couples from the cable model) and ``positions`` (frames unknown: exact twist
 solve).  ``estimate ms`` is the public ``ds.estimate(...)`` call (validation, couples, solve);
-``solve ms`` is ``solvers.svd.solve(problem)`` on a prepared problem.  Median of repeats
-(minimum in brackets), ``time.perf_counter``.  The machine is shared, so the table also
-prints ``a+b µs``: the time of one tiny numpy addition, a yardstick for the per-call overhead
-at the time of the run.
+``stream ms`` is ``ds.Estimator(...).update(rod)`` on the same rod (the streaming path: the
+frame's problem through ``make_problem``, then the svd stream); ``solve ms`` is
+``solvers.svd.solve(problem)`` on a prepared problem.  Median of repeats (minimum in
+brackets), ``time.perf_counter``.  The machine is shared, so the output starts with its state
+(``bench_common.machine_state``: load averages, quiet or loaded, the time of one tiny numpy
+addition) and ends with the issue's targets against the measured medians.
 
 ``--first-call`` times instead the first ``ds.estimate`` call of a new process (import of
 numba and of the compiled kernels, ``ds2f_opt/_jit.py``): with an empty kernel cache (the
@@ -24,8 +26,9 @@ Run::
 
     .venv/bin/python benchmarks/bench_svd.py [--quick] [--first-call]
 
-Targets (issue 3, one core): with frames <= 0.3 ms at n = 32 and <= 3 ms at n = 1000;
-positions only (exact twist) <= 10 ms at n = 32.
+Targets: issue 15, the authors' C++ per call (74 µs at n = 32 with frames, DESIGN.md §7) and
+<= 1 ms at n = 1000 with frames, for ``estimate`` and ``stream``; issue 3, positions only
+(exact twist) <= 10 ms at n = 32.
 """
 
 from __future__ import annotations
@@ -36,7 +39,7 @@ import time
 from collections.abc import Callable
 
 import numpy as np
-from bench_common import cold_and_warm, worst_load_error
+from bench_common import cold_and_warm, machine_state, target_table, worst_load_error
 
 import ds2f_opt as ds
 from ds2f_opt import statics
@@ -120,13 +123,15 @@ def main() -> None:
     sizes = [32, 100] if args.quick else [32, 100, 1000]
     reps = 50 if args.quick else 200
 
-    a = np.ones(3)
-    yard = median_time(lambda: a + a, 2000)[0] * 1e6
     cases = [("mujoco-clamped", 32, mujoco_clamped)]
     cases += [("cantilever", n, lambda n=n: cantilever(n)) for n in sizes]
-    print(f"numpy a+b: {yard:.2f} µs   (machine load yardstick)")
+    print(machine_state())
     header = f"{'case':16s} {'n':>5s} {'input':10s} {'estimate ms (min)':>18s}"
-    header += f" {'solve ms (min)':>16s} {'iters':>6s} {'max rel err':>12s}"
+    header += (
+        f" {'stream ms (min)':>16s} {'solve ms (min)':>16s} {'iters':>6s} {'max rel err':>12s}"
+    )
+    # (figure, target ms, measured median ms) of issue 15 (and issue 3's positions row).
+    targets: list[tuple[str, float, float]] = []
     print(header)
     print("-" * len(header))
     for name, n, build in cases:
@@ -146,13 +151,25 @@ def main() -> None:
             n_rep = reps if (label != "positions" or n <= 100) else max(reps // 10, 5)
             t_est = median_time(lambda r=r, m=mat, kw=kw: ds.estimate(r, m, **kw), n_rep)
             t_solve = median_time(lambda prob=prob: svd.solve(prob), n_rep)
+            tracker = ds.Estimator(mat, gravity=gravity, clamps=clamps)
+            t_stream = median_time(lambda tr=tracker, r=r, tq=tq: tr.update(r, tq), n_rep)
             it = est.diagnostics.get("window_iterations", "")
             it = f"{it}+{est.diagnostics.get('twist_iterations', '')}" if it != "" else "-"
             err = worst_load_error(est, pieces, forces)
             print(
                 f"{name:16s} {n:5d} {label:10s} {t_est[0] * 1e3:9.3f} ({t_est[1] * 1e3:6.3f})"
-                f" {t_solve[0] * 1e3:8.3f} ({t_solve[1] * 1e3:6.3f}) {it:>6s} {err:12.2e}"
+                f" {t_stream[0] * 1e3:8.3f} ({t_stream[1] * 1e3:6.3f})"
+                f" {t_solve[0] * 1e3:8.3f} ({t_solve[1] * 1e3:6.3f}) {it:>6s} {err:12.2e}",
+                flush=True,
             )
+            if name == "cantilever" and label == "frames" and n in (32, 1000):
+                limit = 0.074 if n == 32 else 1.0
+                targets.append((f"estimate, frames, n = {n}", limit, t_est[0] * 1e3))
+                targets.append((f"stream, frames, n = {n}", limit, t_stream[0] * 1e3))
+            if name == "cantilever" and label == "positions" and n == 32:
+                targets.append(("estimate, positions, n = 32", 10.0, t_est[0] * 1e3))
+    print()
+    print(target_table(targets))
 
 
 if __name__ == "__main__":
