@@ -126,8 +126,10 @@ def solve(problem: Problem) -> Estimate:
         )
         search.n_fits += n_fits
         search.n_quick += n_quick
-    if opts.pieces is None:
+    if diag.get("model_error"):
         best = _prune_insignificant(problem, fitter, search, best, diag)
+    else:
+        diag["error_inflation"] = error_inflation(fitter, best)[0]
     diag.update(
         {
             "n_fits": search.n_fits,
