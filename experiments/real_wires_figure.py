@@ -4,7 +4,7 @@ Calibrate (``ds.identify`` on the photo, gravity only) then estimate (``method="
 camera default call with the identified stiffness); draws the photo's points, the identified
 equilibrium shape and the holders' reactions and any contact force as arrows.
 
-Run: ``python experiments/real_wires_figure.py [--photo white0] [--out docs/figures/real_wires.png]``
+Run: ``python experiments/real_wires_figure.py [--photo white0] [--out FILE.png]``
 """
 
 from __future__ import annotations
