@@ -147,14 +147,33 @@ def test_capabilities_say_where_rest_is_honoured() -> None:
     assert caps == {
         "svd": ("given", "zero"),
         "convex": ("given", "zero"),
-        "fit": ("given",),
+        "fit": ("given", "solve"),
     }
     rod = ds.Rod(_curve(0))
     for name in ("svd", "convex"):
         with pytest.raises(ValueError, match="positions only"):
             ds.estimate(rod, MAT, method=name, rest=_curve(1))
-    with pytest.raises(ValueError, match="positions only"):
-        ds.estimate(rod, MAT, method="fit", clamps=(0, 9), rest=_curve(1))
+
+
+@pytest.mark.parametrize("name", FIXTURES)
+def test_fit_positions_only_with_the_rest_shape_is_exact(name: str) -> None:
+    """Positions only, noise-free, the true rest nodes given: the fit (first clamp's roll
+    against the rest shape fitted) finds every load; the only approximation left is the
+    fit's noise floor and forward tolerance (relative force error ≤ 1e-4)."""
+    gt = _load(name)
+    clamps = tuple(int(c) for c in gt.clamp_pieces)
+    est = ds.estimate(
+        ds.Rod(gt.nodes),
+        gt.material,
+        method="fit",
+        gravity=gt.gravity,
+        clamps=clamps,
+        noise=0.0,
+        rest=gt.rest().nodes,
+    )
+    assert est.success
+    errors = _relative_force_errors(est, gt)
+    assert max(errors, default=0.0) < 1e-4
 
 
 def test_problem_keeps_the_rest_shape_through_smoothing() -> None:

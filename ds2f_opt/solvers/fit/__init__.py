@@ -160,6 +160,8 @@ def _fit_model(
 ) -> tuple[Fitter, Search, FitResult]:
     """The model search at node noise ``sigma`` (m): fitter, search and best fit."""
     fitter = Fitter(problem, sigma, smoothed, opts, roll0=roll0, scale0=scale0)
+    if fitter.roll_first:
+        fitter = _first_roll_start(problem, fitter, diag)
     search = _search(fitter, opts)
     if opts.pieces is not None:
         forces = starts[0].forces if starts else {}
@@ -169,6 +171,24 @@ def _fit_model(
         if fitter.n_roll and _misfit(fitter, best, problem.noise is not None):
             fitter, best = _twist_restarts(problem, fitter, search, best, starts, diag)
     return fitter, search, best
+
+
+def _first_roll_start(problem: Problem, fitter: Fitter, diag: dict[str, Any]) -> Fitter:
+    """With a given curved rest shape and positions only, the first clamp's roll against the
+    rest shape is strongly non-convex: the contact-free model is fitted from the start roll
+    turned by each of 0 and :data:`ROLL_OFFSETS`, and the search starts from the best."""
+    best_f, best_chi2 = fitter, math.inf
+    for offset in (0.0, *ROLL_OFFSETS):
+        roll0 = fitter.roll0.copy()
+        roll0[0] += offset
+        f = Fitter(problem, fitter.sigma, fitter.smoothed, fitter.opts, roll0=roll0)
+        r = _search(f, fitter.opts).fit((), None, {})
+        if r.chi2 < best_chi2:
+            _, _, rolls, _ = f.unpack(r.params, 0)
+            best_chi2 = r.chi2
+            best_f = Fitter(problem, fitter.sigma, fitter.smoothed, fitter.opts, roll0=rolls)
+    diag["first_roll_start"] = float(best_f.roll0[0])
+    return best_f
 
 
 def _contact_free_noise(
@@ -376,7 +396,7 @@ METHOD = Method(
         noisy_input="models",
         multiple_contacts=True,
         uncertainty=True,
-        rest=("given",),
+        rest=("given", "solve"),
     ),
     solve=solve,
     stream=_stream,

@@ -8,8 +8,9 @@ parameters ``θ = (f_1, r_1, ..., f_K, r_K, ψ, s)``:
   component bounded by ``max_force``; ``r_k`` in [0, 1] only with ``fraction="fit"``;
 - ``ψ`` (rad), one roll of every clamp run after the first about its own tangent, for
   positions-only input without clamp orientations (the uniform roll of every frame is a
-  symmetry of the round rod, so the first clamp keeps the zero-twist frame of the start shape);
-  bounded within π of the start twist;
+  symmetry of the round rod with a straight rest shape, so the first clamp keeps the
+  zero-twist frame of the start shape; with a given curved rest shape the first clamp's roll
+  is fitted too); bounded within π of the start twist;
 - ``s``, the free pieces' length relative to their base length, only with ``lengths="fit"``;
 - ``c``, the rest-curvature nuisance (option ``rest_curvature`` > 0): the coefficients (1/m)
   of clamped cubic B-splines in arc length (:func:`ds2f_opt.elastic.rest_curvature_basis`,
@@ -222,7 +223,12 @@ class Fitter:
         self.template = template
         # twist="zero" (the paper's literal mode): the clamps' frames are the zero-twist ones.
         fixed_roll = self.frames_known or problem.twist == "zero"
-        self.n_roll = 0 if fixed_roll else len(template.clamp_runs) - 1
+        # A given curved rest shape breaks the uniform-roll symmetry: the first clamp's roll
+        # against the rest shape's material frames is fitted too.
+        self.roll_first = not fixed_roll and problem.rest is not None
+        self.n_roll = 0 if fixed_roll else len(template.clamp_runs) - 1 + self.roll_first
+        if self.roll_first and roll0 is not None and np.size(roll0) == self.n_roll - 1:
+            roll0 = np.concatenate([[0.0], np.asarray(roll0, float).ravel()])
         # A start roll of another size (another clamp layout, or frames now known) is dropped.
         known = roll0 is not None and np.size(roll0) == self.n_roll
         self.roll0 = np.asarray(roll0, float) if known else np.zeros(self.n_roll)
@@ -352,10 +358,11 @@ class Fitter:
         if self.n_roll:
             frames = self.template.clamp_frames.copy()
             k = 0
+            shift = 0 if self.roll_first else 1  # roll index of clamp run r: r - shift
             for r, (s, e) in enumerate(t.clamp_runs):
                 for _c in range(s, e + 1):
-                    if r > 0:
-                        frames[k] = frames[k] @ exp_so3(np.array([rolls[r - 1], 0.0, 0.0]))[0]
+                    if r >= shift:
+                        frames[k] = frames[k] @ exp_so3(np.array([rolls[r - shift], 0.0, 0.0]))[0]
                     k += 1
         model = t.variant(lengths, frames)
         if self.n_rest:
@@ -502,7 +509,7 @@ class Fitter:
                 jp[:, i : i + k] = model.fraction_jacobian(state.frames, pieces, forces)
             i += k
         for r in range(self.n_roll):
-            jp[:, i + r] = model.roll_jacobian(state.frames, r + 1)
+            jp[:, i + r] = model.roll_jacobian(state.frames, r + (0 if self.roll_first else 1))
         i += self.n_roll
         if self.fit_scale:
             dres, dx = model.scale_jacobian(
