@@ -274,3 +274,32 @@ def test_a_fitted_shape_that_is_no_rod_is_a_failure(monkeypatch: pytest.MonkeyPa
     with pytest.warns(ds.EstimationWarning, match="not a valid rod"):
         est = ds.estimate(ds.Rod(eq.nodes), MAT, method="fit", clamps=(0, n - 1), max_nfev=4)
     assert est.status.code is ds.StatusCode.NOT_CONVERGED and est.contacts == ()
+
+
+def test_a_search_that_hits_its_cap_says_so() -> None:
+    """Two clear loads, max_contacts=1: the estimate is not a success and names the cap."""
+    eq, cframes = make_case([LOAD, (3, (0.0, -0.4, 0.3), 0.5)])
+    est = fit(noisy(eq, 5e-4, seed=11), 5e-4, clamp_frames=cframes, max_contacts=1)
+    assert not est.success
+    assert "max_contacts" in est.status.message
+    both = fit(noisy(eq, 5e-4, seed=11), 5e-4, clamp_frames=cframes, max_contacts=2)
+    assert both.success and len(both.external_contacts) == 2
+
+
+def test_a_force_on_its_bound_is_not_a_success() -> None:
+    """A bound far below the load (0.05 N per component for a 0.41 N push): the fitted force
+    sits on it, and the estimate says the force is not determined by the data."""
+    eq, cframes = make_case([LOAD])
+    est = fit(noisy(eq, 5e-4, seed=12), 5e-4, clamp_frames=cframes, pieces=[8], max_force=0.05)
+    assert not est.success
+    assert "bound" in est.status.message
+
+
+def test_every_fit_contact_carries_its_significance() -> None:
+    """A 0.41 N push at σ = 0.5 mm is many standard errors strong: its look-elsewhere corrected
+    p-value is tiny; clamps carry none."""
+    eq, cframes = make_case([LOAD])
+    est = fit(noisy(eq, 5e-4, seed=13), 5e-4, clamp_frames=cframes)
+    (c,) = est.external_contacts
+    assert c.significance is not None and 0.0 <= c.significance < 1e-6
+    assert all(k.significance is None for k in est.contacts if k.clamp)

@@ -128,6 +128,8 @@ def solve(problem: Problem) -> Estimate:
         search.n_quick += n_quick
     if diag.get("model_error"):
         best = _prune_insignificant(problem, fitter, search, best, diag)
+    if opts.pieces is None and opts.max_contacts and len(best.pieces) >= opts.max_contacts:
+        _check_cap(fitter, search, best, diag)
     else:
         diag["error_inflation"] = error_inflation(fitter, best)[0]
     diag.update(
@@ -171,6 +173,19 @@ def _fit_model(
         if fitter.n_roll and _misfit(fitter, best, problem.noise is not None):
             fitter, best = _twist_restarts(problem, fitter, search, best, starts, diag)
     return fitter, search, best
+
+
+def _check_cap(fitter: Fitter, search: Search, best: FitResult, diag: dict[str, Any]) -> None:
+    """Record in ``diag["cap_binding"]`` the piece where one more contact would still lower
+    the criterion (its score-test χ² drop above a contact's BIC penalty) when the search
+    stopped at ``max_contacts``."""
+    cands = search.candidates(best.pieces)
+    if not cands or not best.success:
+        return
+    s, _ = search.scores(best, cands)
+    j = int(np.argmax(s))
+    if s[j] > fitter.penalty_per_contact():
+        diag["cap_binding"] = int(cands[j])
 
 
 def _first_roll_start(problem: Problem, fitter: Fitter, diag: dict[str, Any]) -> Fitter:
@@ -363,6 +378,26 @@ def _status(problem: Problem, fitter: Fitter, best: FitResult, diag: dict[str, A
     if not best.success:
         return Status(
             StatusCode.NOT_CONVERGED, f"least squares or forward solve failed: {best.message}"
+        )
+    k = len(best.pieces)
+    if k:
+        forces, _, _, _ = fitter.unpack(best.params, k)
+        on_bound = [
+            p
+            for p, f in zip(best.pieces, forces, strict=True)
+            if np.abs(f).max() >= (1.0 - 1e-6) * fitter.max_force
+        ]
+        if on_bound:
+            return Status(
+                StatusCode.INACCURATE,
+                f"force(s) on piece(s) {on_bound} at the bound of {fitter.max_force:.3g} N per "
+                "component (option max_force): not determined by the data",
+            )
+    if diag.get("cap_binding") is not None:
+        return Status(
+            StatusCode.INACCURATE,
+            f"the search stopped at max_contacts = {k} while the score test still asks for "
+            f"another contact on piece {diag['cap_binding']}: raise max_contacts",
         )
     if problem.noise is not None and problem.noise > 0 and chi2_dof > CHI2_INACCURATE:
         return Status(
