@@ -12,7 +12,10 @@ Model (:mod:`.model`)
     The clamp pieces (``clamps=``, required) are held at their known poses (their nodes are
     exact); contact ``k`` is a dead point force ``f_k`` on piece ``p_k`` at fraction ``r_k``
     along it; for positions-only input without ``clamp_frames=`` one roll per clamp run after
-    the first (the twist between the clamps); optionally one length of the free pieces.
+    the first (the twist between the clamps; with a given curved rest shape the first clamp's
+    roll too); optionally one length of the free pieces, a rest-curvature nuisance
+    (``rest_curvature``) and kinks next to the clamps (``clamp_angle``), each with a Gaussian
+    prior.
 Fit (:mod:`.model`)
     Weighted least squares of the free nodes, ``χ²(θ) = Σ_k |x_k(θ) - y_k|² / σ²``, ``σ`` from
     ``noise=`` or estimated from third differences (:func:`ds2f_opt.io.estimate_noise`), with
@@ -22,10 +25,18 @@ Criterion (:mod:`.search`)
     Contacts are placed by a score test and forward selection with pruning and local moves,
     from the initial estimate (``init=``, ``initial=``) and from the contact-free model; their
     number minimises ``BIC = χ² + penalty · K · q · ln(m)``.
+Model error (noise not given; docs/method.md section 10)
+    When even the best model leaves ``χ²/dof`` above :data:`CHI2_INACCURATE` at the
+    third-difference σ, σ becomes the contact-free model's residual σ, the search runs again,
+    and contacts whose look-elsewhere corrected Wald p-value (covariance inflated by the
+    residual's lag-one correlation, :func:`error_inflation`) exceeds
+    :data:`SIGNIFICANCE_LEVEL` are removed (:func:`_prune_insignificant`).
 Uncertainty (:mod:`.result`)
     ``Cov(θ) = (Jᵀ J)^{-1}``: ``Contact.force_std`` of contacts and clamp reactions,
-    ``tangential_weak`` flags, ``chi2_dof`` in the diagnostics.  ``χ²/dof`` above
-    :data:`CHI2_INACCURATE` at a given σ is the status ``inaccurate`` (not a success).
+    ``Contact.significance``, ``tangential_weak`` flags, ``chi2_dof`` (goodness of fit) in the
+    diagnostics.  Not a success (status ``inaccurate``): a force on its bound, a search that
+    stopped at ``max_contacts`` while the score test asks for more, ``χ²/dof`` above
+    :data:`CHI2_INACCURATE` at a given σ.
 Frames (:mod:`.stream`)
     Over the frames of one wire (``ds2f_opt.Estimator``) each fit starts from the previous
     frame's (``initial=``) unless that one failed, fitted a roll between the clamps, or the
@@ -35,7 +46,8 @@ Options (declared and documented in :mod:`.options`; ``ds2f_opt.methods()["fit"]
     ``max_contacts``, ``pieces``, ``fraction``, ``lengths``, ``penalty``, ``init``,
     ``initial`` (a previous fit, read from its ``Estimate.warm_start``), ``min_separation``,
     ``max_moves``, ``max_nfev``, ``max_fits``, ``smooth`` (the start shape's smoother;
-    ``"auto"`` = ``"bending"``), ``clamp_frames`` and ``max_force``.
+    ``"auto"`` = ``"bending"``), ``clamp_frames``, ``max_force``, ``rest_curvature``,
+    ``rest_length`` and ``clamp_angle``.
 
 The measurements behind the defaults: docs/method.md, "Implementation history: fit method".
 """
