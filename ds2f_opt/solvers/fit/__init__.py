@@ -88,6 +88,8 @@ SIGMA_FLOOR = 1e-7
 CHI2_INACCURATE = 4.0
 #: Largest lag-one residual correlation used to inflate σ (factor √19 ≈ 4.4 at most).
 MAX_CORRELATION = 0.9
+#: A residual lag-one correlation above this is model error, not node noise.
+WHITE_CORRELATION = 0.5
 #: A contact whose look-elsewhere corrected p-value exceeds this is removed.
 SIGNIFICANCE_LEVEL = 0.01
 
@@ -126,10 +128,11 @@ def solve(problem: Problem) -> Estimate:
         opts = opts.replace(lengths=mode)
     diag["lengths"] = opts.lengths
     fitter, search, best = _fit_model(problem, opts, sigma, smoothed, starts, roll0, scale0, diag)
-    if problem.noise is None and opts.pieces is None and _misfit(fitter, best, True):
-        # Even the best model leaves far more than the data's own (third-difference) noise:
-        # model error (rest shape, stiffness, correlated measurement error).  Contacts are
-        # then judged against the contact-free model's residual instead.
+    if problem.noise is None and opts.pieces is None and _model_error(fitter, best):
+        # Even the best model leaves far more than the data's own (third-difference) noise,
+        # or a residual correlated along the wire: model error (rest shape, stiffness,
+        # correlated measurement error).  Contacts are then judged against the contact-free
+        # model's residual instead.
         sigma = _contact_free_noise(problem, opts, sigma, smoothed, roll0, scale0, diag)
         diag["model_error"] = True
         n_fits, n_quick = search.n_fits, search.n_quick
@@ -349,6 +352,17 @@ def _search(fitter: Fitter, opts: Options) -> Search:
         max_moves=opts.max_moves,
         max_fits=opts.max_fits,
     )
+
+
+def _model_error(fitter: Fitter, r: FitResult) -> bool:
+    """Whether a fit at the data's own σ shows model error: ``χ²/dof`` above
+    :data:`CHI2_INACCURATE`, or above 1 with a residual whose lag-one correlation along the
+    wire exceeds :data:`WHITE_CORRELATION` (white noise gives ``|ρ| ≲ 2/√m``; a residual
+    below σ, e.g. the rounding of exact input, is no evidence either way)."""
+    if _misfit(fitter, r, True):
+        return True
+    chi2_dof = fitter.data_chi2(r) / fitter.dof(len(r.pieces))
+    return chi2_dof > 1.0 and residual_noise(fitter, r)[1] > WHITE_CORRELATION
 
 
 def _misfit(fitter: Fitter, r: FitResult, noise_given: bool) -> bool:
