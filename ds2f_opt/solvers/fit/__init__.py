@@ -120,7 +120,8 @@ def solve(problem: Problem) -> Estimate:
     """
     t0 = time.perf_counter()
     opts = check_problem(problem)
-    sigma_data, sigma, smoothed = _noise_and_start_shape(problem, opts.smooth)
+    warm = opts.initial.warm_start if opts.initial is not None else None
+    sigma_data, sigma, smoothed = _noise_and_start_shape(problem, opts.smooth, warm)
     diag: dict[str, Any] = {}
     starts, roll0, scale0, diag["init"] = _starts(problem, opts, smoothed, sigma_data)
     if opts.lengths == "auto":
@@ -176,7 +177,8 @@ def _fit_model(
     diag: dict[str, Any],
 ) -> tuple[Fitter, Search, FitResult]:
     """The model search at node noise ``sigma`` (m): fitter, search and best fit."""
-    fitter = Fitter(problem, sigma, smoothed, opts, roll0=roll0, scale0=scale0)
+    warm = opts.initial.warm_start if opts.initial is not None else None
+    fitter = Fitter(problem, sigma, smoothed, opts, roll0=roll0, scale0=scale0, warm=warm)
     if fitter.roll_first:
         fitter = _first_roll_start(problem, fitter, diag)
     search = _search(fitter, opts)
@@ -309,9 +311,12 @@ def residual_noise(fitter: Fitter, r: FitResult, correlated: bool = True) -> tup
     return white * math.sqrt((1.0 + rc) / (1.0 - rc)), rho
 
 
-def _noise_and_start_shape(problem: Problem, smooth: str) -> tuple[float, float, FloatArray]:
+def _noise_and_start_shape(
+    problem: Problem, smooth: str, warm: FitState | None = None
+) -> tuple[float, float, FloatArray]:
     """The data's noise σ (given or estimated, m), the σ weighting the fit (floored) and the
-    start shape: the nodes smoothed by ``smooth`` (``"auto"`` = ``"bending"``) when noisy."""
+    start shape: a previous fit's equilibrium nodes (``warm``), else the nodes smoothed by
+    ``smooth`` (``"auto"`` = ``"bending"``) when noisy."""
     from ... import io
 
     rod = problem.rod
@@ -322,7 +327,9 @@ def _noise_and_start_shape(problem: Problem, smooth: str) -> tuple[float, float,
         sigma_data = float(io.estimate_noise(rod.nodes))
     sigma = max(sigma_data, SIGMA_FLOOR * ell)
     how = "bending" if smooth == "auto" else smooth
-    if sigma_data > 0 and how != "none":
+    if warm is not None and warm.nodes is not None and warm.nodes.shape == rod.nodes.shape:
+        smoothed = np.array(warm.nodes)
+    elif sigma_data > 0 and how != "none":
         smoothed = io.smooth(rod.nodes, how, noise=sigma_data, clamps=problem.clamps)
     else:
         smoothed = np.array(rod.nodes)

@@ -174,6 +174,10 @@ class Fitter:
         Start roll of each clamp run after the first (rad); default (or of another size) zero.
     scale0 : float
         Start length scale.
+    warm : FitState, optional
+        A previous fit of the same wire with its equilibrium (``frames``, ``run_forces``): the
+        start state is Newton at its loads from its frames instead of the contact-free
+        equilibrium of the smoothed shape.
     """
 
     def __init__(
@@ -184,6 +188,7 @@ class Fitter:
         opts: Options,
         roll0: FloatArray | None = None,
         scale0: float = 1.0,
+        warm: Any = None,
     ) -> None:
         rod = problem.rod
         self.problem = problem
@@ -248,8 +253,34 @@ class Fitter:
         self.newton_iterations = 0
         self.predicted = 0
         self.anchor: State | None = None
-        self.last = self._initial_state()
+        self.last = self._warm_state(warm) if warm is not None else None
+        if self.last is None:
+            self.last = self._initial_state()
         self.start_state = self.last
+
+    def _warm_state(self, warm: Any) -> State | None:
+        """Newton at a previous fit's loads from its equilibrium frames (clamp pieces set to
+        this model's clamp frames); ``None`` when it does not apply or converge."""
+        frames, run_forces = warm.frames, warm.run_forces
+        if frames is None or run_forces is None or frames.shape != (self.n, 3, 3):
+            return None
+        model = self.rod_for(self.roll0, self.scale0, np.zeros(self.n_rest))
+        if run_forces.shape != (model.n_inner, 3):
+            return None
+        la = LoadArrays(np.zeros((self.n, 3)), np.zeros((self.n, 3)), np.zeros((self.n, 3)))
+        for j, piece in enumerate(warm.pieces):
+            la.f[piece] += warm.forces[j]
+            la.rf[piece] += warm.fractions[j] * warm.forces[j]
+        start = np.array(frames)
+        start[list(model.clamp_pieces)] = model.clamp_frames
+        out, rf, ok, it, _ = model.newton(
+            la, start, np.array(run_forces), tol=self.tol, max_iter=12
+        )
+        self.newton_iterations += it
+        if not ok:
+            return None
+        self.start_ok = True
+        return State(out, rf, la, model, self.roll0.copy(), self.scale0, np.zeros(self.n_rest))
 
     def _initial_state(self) -> State:
         """An equilibrium without contacts to start from: Newton from the smoothed shape,

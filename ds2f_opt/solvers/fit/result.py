@@ -107,7 +107,16 @@ def fit_estimate(
         twist=problem.twist,
         twist_angles=None if problem.rod.frames_given else twist_angles(state.frames),
         diagnostics=diag,
-        warm_start=FitState(r.pieces, tuple(float(v) for v in fr), forces, rolls, scale),
+        warm_start=FitState(
+            r.pieces,
+            tuple(float(v) for v in fr),
+            forces,
+            rolls,
+            scale,
+            frames=state.frames,
+            run_forces=state.run_forces,
+            nodes=shape.rod.nodes,
+        ),
     )
 
 

@@ -383,7 +383,12 @@ class Search:
     def run(self, starts: list[Start], from_empty: bool = True) -> FitResult:
         """Best model by the criterion over two searches: forward selection from the start
         contacts (the initial estimate or a previous frame), and from no contact at all
-        (``from_empty``; a warm start from a previous frame skips it)."""
+        (``from_empty``; a warm start from a previous frame skips it and takes the short path
+        of :meth:`warm` when that answers)."""
+        if not from_empty and len(starts) == 1:
+            warm = self.warm(starts[0])
+            if warm is not None:
+                return warm
         empty = self.fit((), None, {})
         finals = []
         for pieces, forces, fracs in starts:
@@ -402,6 +407,48 @@ class Search:
             finals.append(self.forward(empty))
         ok = [r for r in finals if r.success] or finals
         return min(ok, key=lambda r: r.crit)
+
+    def warm(self, start: Start) -> FitResult | None:
+        """The short search of a frame that follows a fit of the same wire: the previous
+        contacts fitted again (sliding along the rod), then one more contact only where the
+        score test predicts a χ² drop above a contact's penalty, and a removal only where a
+        contact's Wald statistic ``fᵀ Cov(f)⁻¹ f`` (the linearised χ² rise without it) falls
+        below it.  ``None`` (the full search follows) when the refit fails."""
+        pieces, forces, fracs = start
+        kept = [p for p in pieces if self.valid((p,))][: self.max_contacts]
+        if not kept or not self.valid(tuple(kept)):
+            return None
+        r = self.fit(tuple(kept), None, forces, fracs)
+        if not r.success:
+            return None
+        r = self.refine(r)
+        fitter = self.fitter
+        penalty = fitter.penalty_per_contact()
+        if self._weakest_wald(r) < penalty:
+            r = self.prune(r) if len(r.pieces) > 1 else r
+            if len(r.pieces) == 1 and self._weakest_wald(r) < penalty:
+                empty = self.fit((), r, {})
+                r = empty if empty.crit < r.crit else r
+        cands = self.candidates(r.pieces)
+        if len(r.pieces) < self.max_contacts and cands:
+            s, _ = self.scores(r, cands)
+            if float(np.max(s)) > penalty:
+                r = self.forward(r)
+        return r
+
+    def _weakest_wald(self, r: FitResult) -> float:
+        """The smallest Wald statistic ``fᵀ Cov(f)⁻¹ f`` of a fit's contacts (inf without)."""
+        if not r.pieces:
+            return math.inf
+        k = len(r.pieces)
+        forces, _, _, _ = self.fitter.unpack(r.params, k)
+        jtj = r.jac.T @ r.jac
+        cov = np.linalg.pinv(jtj, rcond=1e-12, hermitian=True)
+        w = [
+            float(forces[i] @ np.linalg.pinv(cov[3 * i : 3 * i + 3, 3 * i : 3 * i + 3]) @ forces[i])
+            for i in range(k)
+        ]
+        return min(w)
 
     def forward(self, best: FitResult) -> FitResult:
         """Forward selection from ``best``, each step followed by pruning and local moves."""

@@ -55,6 +55,13 @@ class FitState:
     length_scale : float
         Fitted length of the free pieces relative to their base length (1 unless
         ``lengths="fit"``).
+    frames : ndarray, shape (n, 3, 3) or None
+        The fitted equilibrium's frames: the next frame's forward model starts from them
+        (Newton at the previous loads, no smoothing of the new nodes).
+    nodes : ndarray, shape (n+1, 3) or None
+        The fitted equilibrium's nodes (m): the next frame's start shape.
+    run_forces : ndarray, shape (r, 3) or None
+        The fitted equilibrium's run forces (N), with ``frames``.
     """
 
     pieces: tuple[int, ...]
@@ -62,6 +69,9 @@ class FitState:
     forces: FloatArray
     rolls: FloatArray
     length_scale: float = 1.0
+    frames: FloatArray | None = None
+    run_forces: FloatArray | None = None
+    nodes: FloatArray | None = None
 
     def __post_init__(self) -> None:
         put = object.__setattr__
@@ -74,6 +84,12 @@ class FitState:
         if len(self.fractions) != len(self.pieces):
             raise ValueError("FitState: one fraction per contact piece")
         put(self, "length_scale", float(self.length_scale))
+        for name in ("frames", "run_forces", "nodes"):
+            arr = getattr(self, name)
+            if arr is not None:
+                arr = np.array(arr, dtype=np.float64)
+                arr.setflags(write=False)
+                put(self, name, arr)
 
 
 def warm_start(state: FitState) -> tuple[Start, FloatArray, float]:

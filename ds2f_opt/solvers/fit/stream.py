@@ -19,7 +19,13 @@ converges along that valley to rolls whose forces are worse than the cold fit's 
 from the svd method's twist).  Measured on a contact sliding 1 mm per frame, 3 % load change
 per frame, σ = 0.5 mm, 16-piece clamped wire, 66 frames: median force error 9.4 % warm
 against 5.5 % cold (also when the warm start took the cold fit's roll: 9.8 %); with the
-clamp orientations known, 3.10 % both, the warm fits 1.6x faster (tests/test_stream.py).
+clamp orientations known, 3.10 % both (tests/test_stream.py).
+
+A warm frame is short (:meth:`~.search.Search.warm`): the forward model starts from the
+previous equilibrium (:class:`~.start.FitState` ``frames``, ``run_forces``, ``nodes``: Newton
+at the previous loads, no smoothing), the previous contacts are fitted again, and a contact
+is added or removed only where the score test or the Wald statistic asks for it — one
+least-squares fit of 5–8 evaluations on most frames.
 
 Otherwise the frame is fitted cold, as :func:`~ds2f_opt.solvers.fit.solve` alone does.  A
 warm-started fit that does not succeed (not converged, or χ²/dof above the inaccuracy
