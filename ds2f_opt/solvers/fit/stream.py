@@ -18,8 +18,9 @@ weakly determined, non-convex parameter, and a fit started from the previous fra
 converges along that valley to rolls whose forces are worse than the cold fit's (started
 from the svd method's twist).  Measured on a contact sliding 1 mm per frame, 3 % load change
 per frame, σ = 0.5 mm, 16-piece clamped wire, 66 frames: median force error 9.4 % warm
-against 5.5 % cold (also when the warm start took the cold fit's roll: 9.8 %); with the
-clamp orientations known, 3.10 % both (tests/test_stream.py).
+against 5.5 % cold (also when the warm start took the cold fit's roll: 9.8 %; with the
+short warm search and the previous equilibrium as the start, again 9.4 % against 6.0 %);
+with the clamp orientations known, 3.10 % both (tests/test_stream.py).
 
 A warm frame is short (:meth:`~.search.Search.warm`): the forward model starts from the
 previous equilibrium (:class:`~.start.FitState` ``frames``, ``run_forces``, ``nodes``: Newton
