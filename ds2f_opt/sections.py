@@ -26,8 +26,11 @@ from .results import Contact, Estimate, Status, StatusCode
 from .rod import FloatArray, Rod
 
 __all__ = [
+    "ASSEMBLED",
+    "NEEDS_MERGE",
     "UNOBSERVABLE_CONDITIONING",
     "Run",
+    "assembled_estimate",
     "build_estimate",
     "check_options",
     "observability_status",
@@ -818,6 +821,303 @@ def _straight_runs(
     ):
         straight = [(0, n - 1)]  # a rod straight everywhere, however the solver split it
     return straight
+
+
+@kernel
+def _block_sum(a: FloatArray, lo: int, n: int) -> float:
+    """numpy's sum of ``a[lo : lo + n]`` for ``n <= 128``: in order below 8, else in eight
+    interleaved partial sums combined pairwise, then the remainder in order."""
+    if n < 8:
+        res = 0.0
+        for i in range(lo, lo + n):
+            res += a[i]
+        return res
+    r0, r1, r2, r3 = a[lo], a[lo + 1], a[lo + 2], a[lo + 3]
+    r4, r5, r6, r7 = a[lo + 4], a[lo + 5], a[lo + 6], a[lo + 7]
+    i = 8
+    stop = n - n % 8
+    while i < stop:
+        j = lo + i
+        r0 += a[j]
+        r1 += a[j + 1]
+        r2 += a[j + 2]
+        r3 += a[j + 3]
+        r4 += a[j + 4]
+        r5 += a[j + 5]
+        r6 += a[j + 6]
+        r7 += a[j + 7]
+        i += 8
+    res = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
+    while i < n:
+        res += a[lo + i]
+        i += 1
+    return res
+
+
+@kernel
+def _pairwise_sum(a: FloatArray) -> float:
+    """``a.sum()`` as numpy computes it for a contiguous float64 vector, to the last bit: its
+    pairwise summation (blocks of at most 128, :func:`_block_sum`; a longer range splits at
+    half its length rounded down to a multiple of 8, and the halves' sums are added).  The
+    recursion runs on an explicit stack (numba's disk cache does not keep recursive
+    kernels)."""
+    n = a.size
+    if n <= 128:
+        return _block_sum(a, 0, n)
+    depth = 2 * (int(math.log2(n)) + 2)
+    lo = np.empty(depth, dtype=np.intp)
+    size = np.empty(depth, dtype=np.intp)
+    stage = np.zeros(depth, dtype=np.intp)
+    vals = np.empty(depth)
+    lo[0], size[0] = 0, n
+    top, nv = 0, 0
+    while top >= 0:
+        m = size[top]
+        if m <= 128:
+            vals[nv] = _block_sum(a, lo[top], m)
+            nv += 1
+            top -= 1
+            continue
+        half = m // 2
+        half -= half % 8
+        if stage[top] == 0:  # the first half
+            stage[top] = 1
+            lo[top + 1], size[top + 1], stage[top + 1] = lo[top], half, 0
+            top += 1
+        elif stage[top] == 1:  # the second half
+            stage[top] = 2
+            lo[top + 1], size[top + 1], stage[top + 1] = lo[top] + half, m - half, 0
+            top += 1
+        else:  # both done: their sum
+            vals[nv - 2] = vals[nv - 2] + vals[nv - 1]
+            nv -= 1
+            top -= 1
+    return vals[0]
+
+
+#: Outcomes of :func:`_assemble_sections`.
+ASSEMBLED, NEEDS_MERGE = 0, 1
+#: Columns of the per-section integer table of :func:`_assemble_sections`.
+_C_FIRST, _C_LAST, _C_AT_END, _C_CLAMP, _C_AT_NODE, _C_WEAK, _C_MULTIPLE = range(7)
+#: Leading scalars of :func:`_assemble_sections`' float vector: the torque scale, the largest
+#: run residual, the smallest run conditioning and the largest smallest eigenvalue of a run.
+_HEAD = 4
+
+
+@kernel
+def _assemble_sections(
+    nodes: FloatArray,
+    edges: FloatArray,
+    lengths: FloatArray,
+    tangents: FloatArray,
+    couples: FloatArray,
+    weights: FloatArray,
+    rhs: FloatArray,
+    clamps: np.ndarray,
+    run_first: np.ndarray,
+    run_last: np.ndarray,
+    table: FloatArray,
+    run_w: FloatArray,
+    run_v: FloatArray,
+    end_first: bool,
+    end_last: bool,
+    fmin: float,
+    lbar: float,
+    mid_mode: bool,
+) -> tuple[int, np.ndarray, FloatArray, np.ndarray]:
+    """:func:`build_estimate`'s arrays in one compiled pass (a solver's fast path), for runs
+    in order whose gaps all carry a load (no rounding gap to merge) and a string
+    ``position`` (no given points); the same arithmetic as :func:`build_estimate`.
+
+    Parameters
+    ----------
+    nodes, edges, lengths, tangents : ndarray, shape (n+1, 3), (n, 3), (n,), (n, 3)
+        The rod (m).
+    couples, weights, rhs : ndarray, shape (n, 3)
+        ``c^i`` (N·m), ``w_i`` (N), ``g^i`` (N·m).
+    clamps : ndarray of int, shape (c,)
+    run_first, run_last : ndarray of int, shape (R,)
+        Inclusive piece ranges of the runs, increasing, non-overlapping, ``R >= 1``.
+    table : ndarray, shape (R + 2, 3)
+        The runs' forces, then ``-W`` and 0 (N).
+    run_w, run_v : ndarray, shape (R, 3), (R, 3, 3)
+        The runs' eigen-decompositions (:func:`run_sums`).
+    end_first, end_last : bool
+        Loads at the end nodes (``build_estimate``'s ``end_nodes``).
+    fmin : float
+        :func:`rounding_force` (N).
+    lbar : float
+        Mean piece length (m), ``lengths.sum() / n``.
+    mid_mode : bool
+        ``position="midpoint"``.
+
+    Returns
+    -------
+    outcome : int
+        :data:`ASSEMBLED`, or :data:`NEEDS_MERGE` when some gap's jump is rounding (the
+        arrays are then empty: :func:`build_estimate` merges it).
+    ints : ndarray of int, shape (S, 7)
+        Each section's first and last piece, at_end, clamp, at_node, tangential_weak and
+        multiple (the :class:`~ds2f_opt.results.Contact` fields).
+    floats : ndarray, shape (4 + 3n + 14 S + 2 R,)
+        The :data:`_HEAD` scalars, the internal forces (n, 3) N, the sections' point, force,
+        couple and tangent (S, 4, 3; :func:`_section_vectors`), their residuals and
+        conditionings (S each), and the runs' relative residuals and conditionings (R each);
+        :func:`assembled_estimate` reads them.
+    disturbed : ndarray of bool, shape (n,)
+    """
+    n = edges.shape[0]
+    nr = run_first.size
+    if not _all_gaps_loaded(table, fmin * fmin, run_first[0] == 0, run_last[nr - 1] == n - 1):
+        return NEEDS_MERGE, np.empty((0, 7), dtype=np.intp), np.empty(0), np.empty(0, np.bool_)
+    spans = _spans(run_first, run_last, n, end_first, end_last)
+    internal, disturbed, run_max, scale = _run_fields(edges, rhs, run_first, run_last, table, spans)
+    scale = max(scale, 1e-300)
+    run_res = run_max / scale
+    bounding, sec_res, sec_cond, in_clamps, modes, run_cond = _section_table(
+        spans, run_res, run_w, clamps, mid_mode
+    )
+    ns = spans.shape[0]
+    tiny2 = (1e-12 * scale / lbar) ** 2
+    block, ratio = _section_vectors(
+        nodes,
+        lengths,
+        tangents,
+        couples,
+        weights,
+        spans,
+        table,
+        modes,
+        np.zeros((ns, 3)),
+        run_w,
+        run_v,
+        bounding,
+        tiny2,
+    )
+    ints = np.empty((ns, 7), dtype=np.intp)
+    for i in range(ns):
+        s, e = spans[i, 0], spans[i, 1]
+        node = e < s
+        if node:
+            lo, hi = min(max(s - 1, 0), n - 1), min(s, n - 1)
+        else:
+            lo, hi = s, e
+        nc = in_clamps[i]
+        free_pieces = 0 if node else hi - lo + 1 - nc
+        ints[i, _C_FIRST], ints[i, _C_LAST] = lo, hi
+        ints[i, _C_AT_END] = (lo <= 0 or hi >= n - 1) and (not node or lo == hi)
+        ints[i, _C_CLAMP] = nc > 0
+        ints[i, _C_AT_NODE] = node
+        ints[i, _C_WEAK] = ratio[i] < TANGENTIAL_WEAK_RATIO
+        ints[i, _C_MULTIPLE] = free_pieces >= 2 or (nc > 0 and free_pieces >= 1)
+    floats = np.empty(_HEAD + 3 * n + 14 * ns + 2 * nr)
+    # Python's max / min over the runs (the first of equal values; all finite).
+    top, low, w0 = run_res[0], run_cond[0], run_w[0, 0]
+    for r in range(1, nr):
+        top = run_res[r] if run_res[r] > top else top
+        low = run_cond[r] if run_cond[r] < low else low
+        w0 = run_w[r, 0] if run_w[r, 0] > w0 else w0
+    floats[0], floats[1], floats[2], floats[3] = scale, top, low, w0
+    k = _HEAD
+    floats[k : k + 3 * n] = internal.ravel()
+    k += 3 * n
+    floats[k : k + 12 * ns] = block.ravel()
+    k += 12 * ns
+    floats[k : k + ns] = sec_res
+    floats[k + ns : k + 2 * ns] = sec_cond
+    k += 2 * ns
+    floats[k : k + nr] = run_res
+    floats[k + nr : k + 2 * nr] = run_cond
+    return ASSEMBLED, ints, floats, disturbed
+
+
+def assembled_estimate(
+    problem: Problem,
+    assembled: tuple[int, np.ndarray, FloatArray, np.ndarray],
+    runs: list[tuple[int, int]],
+    run_w: FloatArray,
+    *,
+    method: str,
+    status: Status,
+    diagnostics: dict[str, Any],
+) -> Estimate:
+    """The :class:`Estimate` of :func:`_assemble_sections`' output (outcome
+    :data:`ASSEMBLED`): what :func:`build_estimate` returns for the same runs, to the last
+    bit, without its checks and copies.
+
+    Parameters
+    ----------
+    problem : Problem
+    assembled : tuple
+        The output of :func:`_assemble_sections`.
+    runs : list of (first, last)
+        The runs given to it.
+    run_w : ndarray, shape (R, 3)
+        Their eigenvalues (:func:`run_sums`).
+    method : str
+    status : Status
+        The solver's status (the observability check is applied here).
+    diagnostics : dict
+        The solver's diagnostics; :func:`build_estimate`'s run statistics are added in place.
+    """
+    _, ints, floats, disturbed = assembled
+    n, ns, nr = problem.n, ints.shape[0], len(runs)
+    floats.setflags(write=False)
+    disturbed.setflags(write=False)
+    # Views of read-only arrays (their base an array, not numba's memory): kept as they are.
+    disturbed = disturbed.view()
+    k = _HEAD + 3 * n
+    # Read-only views of the one read-only vector: the estimate keeps them without copies.
+    internal = floats[_HEAD:k].reshape(n, 3)
+    block = floats[k : k + 12 * ns].reshape(ns, 4, 3)
+    k += 12 * ns
+    sec = floats[k : k + 2 * ns].tolist()
+    from_block = Contact.from_block
+    contacts = tuple(
+        from_block(
+            block[i],
+            first_piece=lo,
+            last_piece=hi,
+            at_end=at_end == 1,
+            clamp=clamp == 1,
+            at_node=node == 1,
+            residual=sec[i],
+            conditioning=sec[ns + i],
+            tangential_weak=weak == 1,
+            force_std=None,
+            multiple=multiple == 1,
+        )
+        for i, (lo, hi, at_end, clamp, node, weak, multiple) in enumerate(ints.tolist())
+    )
+    scale, top, low, w0 = floats[:_HEAD].tolist()
+    if low >= UNOBSERVABLE_CONDITIONING and (
+        nr == 1 or w0 / n >= (10.0 * UNOBSERVABLE_CONDITIONING) ** 2
+    ):
+        straight: list[tuple[int, int]] = []  # no straight run, and the rod surely bent
+    else:
+        k += 2 * ns
+        run_cond = floats[k + nr : k + 2 * nr].tolist()
+        straight = _straight_runs(
+            problem.rod, [Run(a, b, _NO_FORCE) for a, b in runs], run_cond, run_w
+        )
+    diagnostics.setdefault("max_run_residual", top)
+    diagnostics.setdefault("min_run_conditioning", low)
+    diagnostics.setdefault("unobservable_runs", straight)
+    diagnostics.setdefault("torque_scale", scale)
+    return Estimate(
+        contacts=contacts,
+        disturbed=disturbed,
+        internal_forces=internal,
+        status=observability_status(status, straight),
+        method=method,
+        twist=problem.twist,
+        diagnostics=diagnostics,
+    )
+
+
+#: A placeholder force of the runs :func:`_straight_runs` reads (it reads only their pieces).
+_NO_FORCE = np.zeros(3)
+_NO_FORCE.setflags(write=False)
 
 
 def build_estimate(

@@ -332,9 +332,11 @@ def test_estimator_warns_as_estimate_does() -> None:
 
 
 def test_stream_hook_of_the_methods() -> None:
+    """Every method has its own stream (svd: no warm start, the per-wire structure kept)."""
+    from ds2f_opt.solvers.svd import SvdStream
+
     svd = registry.get("svd")
-    assert svd.stream is None
-    assert isinstance(svd.open_stream(svd.defaults), registry.Stateless)
+    assert isinstance(svd.open_stream(svd.defaults), SvdStream)
     for name in ("convex", "fit"):
         m = registry.get(name)
         assert m.stream is not None and hasattr(m.open_stream(m.defaults), "update")

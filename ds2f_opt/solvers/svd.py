@@ -111,16 +111,24 @@ from typing import Any
 
 import numpy as np
 
-from .._jit import kernel
-from ..mechanics import boundary_forces, folded_rhs
+from .._jit import kernel, readonly
+from ..mechanics import _folded_rhs, boundary_forces, folded_rhs
 from ..problem import SMOOTH, SMOOTH_WEIGHT, TWIST_METHOD, Problem, smooth_input
-from ..registry import Capabilities, Method, choice, flag, integer, number
+from ..registry import Capabilities, Method, Options, choice, flag, integer, number
 from ..results import Estimate, Status, StatusCode
 from ..rod import FloatArray
 from ..sections import (
+    ASSEMBLED,
+    EPS,
     POSITION,
     UNOBSERVABLE_CONDITIONING,
     Run,
+    _assemble_sections,
+    _pairwise_sum,
+    _rounding_terms,
+    _run_residual,
+    _run_sums,
+    assembled_estimate,
     build_estimate,
     rounding_force,
     run_residual,
@@ -602,6 +610,357 @@ def _joint_average(angles: FloatArray, passing: np.ndarray, n: int) -> FloatArra
     return np.where(count > 0, total / np.maximum(count, 1), 0.0)
 
 
+#: ``threshold_rule`` of :func:`_given_pipeline`'s rule codes.
+_RULES = ("absolute", "floor", "local", "noise")
+#: Leading entries of :func:`_given_pipeline`'s integer vector (then the runs and their
+#: straight flags) and of its float vector (then the runs' eigenvalues).
+_I_OUTCOME, _I_RULE, _I_WINDOWS, _I_PASSING, _I_PARALLEL_WINDOWS = range(5)
+_I_END_FIRST, _I_END_LAST, _I_PARALLEL_RUNS, _I_RUNS = range(5, 9)
+_I_HEAD = 9
+_F_THRESHOLD, _F_LOW, _F_HIGH, _F_MAX_PASS, _F_MIN_FAIL = range(5)
+_F_HEAD = 5
+#: :func:`_given_pipeline` found no undisturbed run (the general path reports it).
+_NO_RUN = -1
+
+
+@kernel
+def _pmin(a: float, b: float) -> float:
+    """Python's ``min(a, b)`` (``a`` unless ``b < a``)."""
+    return b if b < a else a
+
+
+@kernel
+def _pmax(a: float, b: float) -> float:
+    """Python's ``max(a, b)`` (``a`` unless ``b > a``)."""
+    return b if b > a else a
+
+
+@kernel
+def _pin_rows(
+    forces: FloatArray,
+    runs: np.ndarray,
+    n: int,
+    first: bool,
+    last: bool,
+    before: tuple[float, float, float],
+) -> None:
+    """:func:`_pin` in place on the run forces (R, 3): ``-W`` (``before``) for a run
+    containing the first piece, 0 for one containing the last, the whole rod not pinned."""
+    for k in range(runs.shape[0]):
+        a, b = runs[k, 0], runs[k, 1]
+        if a == 0 and b == n - 1:
+            continue
+        if b == n - 1 and last:
+            forces[k, 0] = forces[k, 1] = forces[k, 2] = 0.0
+        elif a == 0 and first:
+            forces[k, 0], forces[k, 1], forces[k, 2] = before
+
+
+@kernel
+def _given_pipeline(
+    nodes: FloatArray,
+    edges: FloatArray,
+    lengths: FloatArray,
+    tangents: FloatArray,
+    couples: FloatArray,
+    weights: FloatArray,
+    clamps: np.ndarray,
+    bend: float,
+    twist_k: float,
+    tol_c3: float,
+    tol_floor: float,
+    tol_multiple: float,
+    tol_percentile: float,
+    h: int,
+    noise: float,
+    parallel_cos: float,
+    pin_ends: bool,
+    mid_mode: bool,
+) -> tuple[np.ndarray, FloatArray, tuple[int, np.ndarray, FloatArray, np.ndarray]]:
+    """The whole method for known couples (``twist != "solve"``) in one compiled call.
+
+    The same arithmetic, step for step, as :func:`solve`'s general path (module docstring,
+    steps 1-5) with ``tol_c2=None``, ``pooling="pooled"`` and a string ``position``: the
+    geometry and right-hand sides, the window fits, the threshold, the runs, their forces,
+    the end loads and the pins, then :func:`ds2f_opt.sections._assemble_sections`.  NaN
+    ``tol_c3`` / ``parallel_cos`` stand for ``None``, ``noise = 0`` for none.
+
+    Returns
+    -------
+    ints : ndarray of int, shape (9 + 3 R,)
+        Outcome (:data:`~ds2f_opt.sections.ASSEMBLED`, ``NEEDS_MERGE`` or :data:`_NO_RUN`),
+        threshold rule (index into :data:`_RULES`), windows, passing windows, parallel
+        windows, end loads (first, last), straight runs and the number of runs ``R``; then
+        the runs' ``(first, last)`` (R, 2) and their straight flags (R,).
+    floats : ndarray, shape (5 + 3 R,)
+        Median, smallest and largest threshold, largest passing and smallest failing
+        residual (N·m); then the runs' eigenvalues (R, 3).
+    assembled : tuple
+        :func:`~ds2f_opt.sections._assemble_sections`' output (empty arrays without runs).
+    """
+    n = edges.shape[0]
+    # 1. Right-hand sides, piece terms, the torque scale S.
+    rhs = _folded_rhs(edges, couples, weights)
+    q, cos, scale = _piece_terms(tangents, lengths, rhs)
+    scale = _pmax(scale, 1e-300)
+    # 2. Condition B on every window.
+    _, _, wres = _window_fit(edges, lengths, rhs, q, WINDOW)
+    nw = wres.size
+    # The rounding force (sections.rounding_force) and the mean piece length (numpy's sum).
+    lbar_r, lmin, extent, weight = _rounding_terms(nodes, lengths, weights)
+    ext = 1.0 + extent / lmin
+    f0 = _pmax(bend, twist_k) / (lbar_r * lmin) + weight
+    fmin = 1e3 * EPS * ext * f0
+    lbar = _pairwise_sum(lengths) / n
+    # 3. Thresholds (_threshold) and the runs they pass (_detect).
+    dof = 3 * WINDOW - 3
+    if not math.isnan(tol_c3):
+        tol = np.full(nw, tol_c3)
+        rule = 0
+    else:
+        floor = _pmax(tol_floor * scale, fmin * lbar)
+        adaptive = nw >= MIN_ADAPTIVE_WINDOWS
+        k = min(max(math.floor(tol_percentile / 100.0 * (nw - 1)), 0), nw - 1)
+        cap = _pmin(np.sort(wres)[k], MAX_BASELINE * scale) if adaptive else 0.0
+        tol, above = _adaptive_tol(wres, h, cap, tol_multiple, floor, adaptive)
+        rule = 2 if 2 * above > nw else 1
+        if noise != 0.0:
+            sigma_c = math.sqrt(12.0) * bend * noise / lbar**2
+            level = NOISE_Z * math.sqrt(dof) * sigma_c
+            below = 0
+            for w in range(nw):
+                if tol[w] < level:
+                    below += 1
+            if 2 * below > nw:
+                rule = 3
+            for w in range(nw):
+                if tol[w] < level:
+                    tol[w] = level
+    passing = wres <= tol
+    for c in clamps:
+        # A clamped piece is held: disturbed by definition, whatever its window shows.
+        for w in range(max(c - WINDOW + 1, 0), min(c + 1, nw)):
+            passing[w] = False
+    run_rows = _classify(passing, WINDOW)
+    nr = run_rows.shape[0]
+    cos_cut = math.cos(UNOBSERVABLE_CONDITIONING) if math.isnan(parallel_cos) else parallel_cos
+    lo, hi, n_pass, n_par, max_pass, min_fail = _window_summary(wres, tol, passing, cos, cos_cut)
+    ints = np.zeros(_I_HEAD + 3 * nr, dtype=np.intp)
+    floats = np.empty(_F_HEAD + 3 * nr)
+    floats[_F_THRESHOLD] = np.sort(tol)[nw // 2]
+    floats[_F_LOW], floats[_F_HIGH] = lo, hi
+    floats[_F_MAX_PASS], floats[_F_MIN_FAIL] = max_pass, min_fail
+    ints[_I_RULE], ints[_I_WINDOWS], ints[_I_PASSING] = rule, nw, n_pass
+    ints[_I_PARALLEL_WINDOWS], ints[_I_RUNS] = n_par, nr
+    if nr == 0:
+        ints[_I_OUTCOME] = _NO_RUN
+        return ints, floats, _no_assembly()
+    # 4. The runs' normal equations, straight runs, pooled forces.
+    first = run_rows[:, 0].copy()
+    last = run_rows[:, 1].copy()
+    stop = last + 1
+    _, run_b, run_w, run_v = _run_sums(tangents, q, first, stop)
+    counts = (stop - first).astype(np.float64)
+    parallel = np.zeros(nr, dtype=np.bool_)
+    if math.isnan(parallel_cos):
+        cut = UNOBSERVABLE_CONDITIONING**2
+        for r in range(nr):
+            parallel[r] = run_w[r, 0] < cut * max(run_w[r, 2], 1e-300)
+    else:
+        cut = 1.0 - parallel_cos**2
+        for r in range(nr):
+            straight = True
+            for j in range(first[r], last[r]):
+                straight = straight and abs(cos[j]) > parallel_cos
+            parallel[r] = straight
+    forces = _pooled_forces(run_b, counts, run_w, run_v, parallel, cut)
+    # G = -W before the first node (numpy's sum over the pieces: in order).
+    w0, w1, w2 = weights[0, 0], weights[0, 1], weights[0, 2]
+    for i in range(1, n):
+        w0 += weights[i, 0]
+        w1 += weights[i, 1]
+        w2 += weights[i, 2]
+    before = (-w0, -w1, -w2)
+    # End runs whose pinned value misfits them far more than their own force: end loads.
+    end_first = end_last = False
+    if pin_ends:
+        pinned = forces.copy()
+        _pin_rows(pinned, run_rows, n, True, True, before)
+        for r in range(nr):
+            a, b = first[r], last[r]
+            if (a == 0) == (b == n - 1) or parallel[r]:
+                continue
+            worst = _run_residual(edges, rhs, a, b, pinned[r])
+            lo_w = min(a, nw - 1)
+            hi_w = min(max(b - WINDOW + 1, lo_w), nw - 1)
+            top = tol[lo_w]
+            for w in range(lo_w + 1, hi_w + 1):
+                top = max(top, tol[w])
+            if worst > top and worst > END_LOAD_RATIO * _run_residual(edges, rhs, a, b, forces[r]):
+                if a == 0:
+                    end_first = True
+                else:
+                    end_last = True
+    n_straight = 0
+    for r in range(nr):
+        n_straight += parallel[r]
+        ints[_I_HEAD + 2 * r], ints[_I_HEAD + 2 * r + 1] = first[r], last[r]
+        ints[_I_HEAD + 2 * nr + r] = parallel[r]
+        for j in range(3):
+            floats[_F_HEAD + 3 * r + j] = run_w[r, j]
+    ints[_I_END_FIRST], ints[_I_END_LAST], ints[_I_PARALLEL_RUNS] = end_first, end_last, n_straight
+    table = np.empty((nr + 2, 3))
+    table[:nr] = forces
+    _pin_rows(table, run_rows, n, pin_ends and not end_first, pin_ends and not end_last, before)
+    table[nr, 0], table[nr, 1], table[nr, 2] = before
+    table[nr + 1] = 0.0
+    # 5. Sections, their forces, points and couples.
+    assembled = _assemble_sections(
+        nodes,
+        edges,
+        lengths,
+        tangents,
+        couples,
+        weights,
+        rhs,
+        clamps,
+        first,
+        last,
+        table,
+        run_w,
+        run_v,
+        end_first,
+        end_last,
+        fmin,
+        lbar,
+        mid_mode,
+    )
+    ints[_I_OUTCOME] = assembled[0]
+    return ints, floats, assembled
+
+
+@kernel
+def _no_assembly() -> tuple[int, np.ndarray, FloatArray, np.ndarray]:
+    """:func:`ds2f_opt.sections._assemble_sections`' empty output (no runs)."""
+    return _NO_RUN, np.empty((0, 7), dtype=np.intp), np.empty(0), np.empty(0, np.bool_)
+
+
+_FastOptions = tuple[tuple[float, float, float, float, int], tuple[float, bool, bool]]
+
+
+def _fast_options(o: Mapping[str, Any]) -> _FastOptions | None:
+    """The scalar options of :func:`_given_pipeline` (after the arrays and the material), or
+    ``None`` when an option needs the general path (``tol_c2``, ``pooling="average"``, given
+    points)."""
+    if o["tol_c2"] is not None or o["pooling"] != "pooled" or not isinstance(o["position"], str):
+        return None
+    return (
+        math.nan if o["tol_c3"] is None else float(o["tol_c3"]),
+        float(o["tol_floor"]),
+        float(o["tol_multiple"]),
+        float(o["tol_percentile"]),
+        int(o["tol_neighbours"]),
+    ), (
+        math.nan if o["parallel_cos"] is None else float(o["parallel_cos"]),
+        bool(o["pin_ends"]),
+        o["position"] == "midpoint",
+    )
+
+
+def _solve_given(
+    problem: Problem,
+    scalars: _FastOptions,
+    clamps: np.ndarray,
+    diag: dict[str, Any],
+) -> Estimate | None:
+    """:func:`_given_pipeline` on a problem with known couples and its estimate, or ``None``
+    when the general path must decide (no run; a rounding gap to merge).
+
+    ``scalars``: :func:`_fast_options`' pair; ``clamps``: ``problem.clamps`` as an int array;
+    ``diag``: the diagnostics so far (filled in place)."""
+    rod = problem.rod
+    mat = problem.material
+    head, tail = scalars
+    ints, floats, assembled = _given_pipeline(
+        rod.nodes,
+        rod.edges,
+        rod.lengths,
+        rod.tangents,
+        readonly(problem.couples),
+        readonly(problem.weights),
+        clamps,
+        mat.bend_stiffness,
+        mat.twist_stiffness,
+        *head,
+        0.0 if problem.noise is None else problem.noise,
+        *tail,
+    )
+    if ints[_I_OUTCOME] != ASSEMBLED:
+        return None
+    summary = ints.tolist()
+    _, rule, nw, n_pass, n_par, end_first, end_last, n_straight, nr = summary[:_I_HEAD]
+    threshold, lo, hi, max_pass, min_fail = floats[:_F_HEAD].tolist()
+    diag.update(
+        threshold=threshold,
+        threshold_range=(lo, hi),
+        threshold_rule=_RULES[rule],
+        windows=nw,
+        windows_passing=n_pass,
+        parallel_windows=n_par,
+        max_passing_residual=max_pass,
+        min_failing_residual=min_fail,
+    )
+    bounds = summary[_I_HEAD : _I_HEAD + 2 * nr]
+    runs = list(zip(bounds[::2], bounds[1::2], strict=True))
+    status = _OK
+    if n_straight:
+        parallel = np.array(summary[_I_HEAD + 2 * nr :], dtype=bool)
+        pin_ends = tail[1]
+        pins = (pin_ends and not end_first, pin_ends and not end_last)
+        status = _straight_runs_status(runs, parallel, pins, problem.n) or status
+    diag["parallel_runs"] = n_straight
+    run_w = floats[_F_HEAD:].reshape(nr, 3)
+    return assembled_estimate(
+        problem, assembled, runs, run_w, method="svd", status=status, diagnostics=diag
+    )
+
+
+#: The status of a successful estimate (immutable, shared).
+_OK = Status()
+
+
+class SvdStream:
+    """The svd method's stream: every frame solved alone (svd keeps no warm start), with the
+    per-wire structure kept: the options' compiled-path scalars (read once) and the clamp
+    pieces as an array.  Its estimates are :func:`solve`'s, to the last bit.
+
+    Parameters
+    ----------
+    options : Options
+        The method's validated options.
+    """
+
+    __slots__ = ("_clamps", "_clamps_key", "_options", "_scalars")
+
+    def __init__(self, options: Options) -> None:
+        self._options = options
+        self._scalars = _fast_options(options)
+        self._clamps_key: tuple[int, ...] | None = None
+        self._clamps = np.empty(0, dtype=np.intp)
+
+    def update(self, problem: Problem) -> Estimate:
+        """The estimate of one frame's problem (its options are the stream's)."""
+        if problem.clamps != self._clamps_key:
+            self._clamps_key = problem.clamps
+            self._clamps = _clamp_array(problem.clamps)
+        return _solve(problem, self._scalars, self._clamps)
+
+
+def _stream(options: Options) -> SvdStream:
+    """The method's stream (:class:`SvdStream`)."""
+    return SvdStream(options)
+
+
 def solve(problem: Problem) -> Estimate:
     """The paper's pipeline; see the module docstring for the steps, options and threshold.
 
@@ -615,14 +974,56 @@ def solve(problem: Problem) -> Estimate:
     Estimate
     """
     o = problem.options
+    memo = _LAST_OPTIONS
+    if memo[0] is not o:  # another options object than the last call's (defaults: the same)
+        memo[:] = [o, _fast_options(o)]
+    cl = _clamp_array(problem.clamps)
+    return _solve(problem, memo[1], cl)
+
+
+#: The last options :func:`solve` saw and their :func:`_fast_options` (a one-entry memo that
+#: holds the options object, so its identity is not reused; the defaults are one object).
+_LAST_OPTIONS: list[Any] = [None, None]
+#: Clamp pieces as int arrays, by their tuple (a few distinct tuples per process).
+_CLAMP_ARRAYS: dict[tuple[int, ...], np.ndarray] = {}
+
+
+def _clamp_array(clamps: tuple[int, ...]) -> np.ndarray:
+    """``clamps`` as a read-only int array (memoised: at most 64 distinct tuples kept)."""
+    arr = _CLAMP_ARRAYS.get(clamps)
+    if arr is None:
+        arr = np.array(clamps, dtype=np.intp)
+        arr.setflags(write=False)
+        if len(_CLAMP_ARRAYS) >= 64:
+            _CLAMP_ARRAYS.clear()
+        _CLAMP_ARRAYS[clamps] = arr
+    return arr
+
+
+def _solve(problem: Problem, scalars: _FastOptions | None, clamps: np.ndarray) -> Estimate:
+    """:func:`solve` with the options' scalars (:func:`_fast_options`) and the clamps as an
+    int array given: known couples take the compiled path (:func:`_given_pipeline`), the
+    rest (a twist solve, condition A, averaged windows, given points, a rounding gap to
+    merge, no undisturbed run) the general one."""
+    o = problem.options
     problem, smoother, smooth_s = smooth_input(problem, o["smooth"], o["smooth_weight"])
     if smoother != "none":
         # The threshold's noise rule is for raw nodes: smoothed ones carry far less noise.
         problem = dataclasses.replace(problem, noise=None)
-    geo = _Geometry(problem, problem.couples)
     diag: dict[str, Any] = {}
     if smoother != "none":
         diag.update(smooth=smoother, smooth_time_s=smooth_s)
+    if scalars is not None and problem.twist != "solve":
+        est = _solve_given(problem, scalars, clamps, diag)
+        if est is not None:
+            return est
+        diag = {k: diag[k] for k in ("smooth", "smooth_time_s") if k in diag}
+    return _solve_general(problem, o, diag)
+
+
+def _solve_general(problem: Problem, o: Mapping[str, Any], diag: dict[str, Any]) -> Estimate:
+    """The pipeline step by step (every input and option); ``problem`` already smoothed."""
+    geo = _Geometry(problem, problem.couples)
     win = _window_stage(problem, geo, o, diag)
     fmin = rounding_force(problem)
     tol, passing, run_rows = _detect(problem, geo, o, win, fmin, diag)
@@ -918,6 +1319,7 @@ METHOD = Method(
         SMOOTH,
         SMOOTH_WEIGHT,
     ),
+    stream=_stream,
     capabilities=Capabilities(
         torques=True,
         frames=True,
