@@ -863,7 +863,8 @@ def _pairwise_sum(a: FloatArray) -> float:
     kernels)."""
     n = a.size
     if n <= 128:
-        return _block_sum(a, 0, n)
+        # np.intp(0), not the literal 0: numba would compile _block_sum once more for it.
+        return _block_sum(a, np.intp(0), n)
     depth = 2 * (int(math.log2(n)) + 2)
     lo = np.empty(depth, dtype=np.intp)
     size = np.empty(depth, dtype=np.intp)
@@ -1018,16 +1019,25 @@ def _assemble_sections(
         low = run_cond[r] if run_cond[r] < low else low
         w0 = run_w[r, 0] if run_w[r, 0] > w0 else w0
     floats[0], floats[1], floats[2], floats[3] = scale, top, low, w0
+    # Element by element, not slice assignments: an array assigned to a slice makes numba
+    # compile its shape-mismatch error (string formatting), seconds on a cold cache.
     k = _HEAD
-    floats[k : k + 3 * n] = internal.ravel()
+    for i in range(n):
+        for j in range(3):
+            floats[k + 3 * i + j] = internal[i, j]
     k += 3 * n
-    floats[k : k + 12 * ns] = block.ravel()
+    for i in range(ns):
+        for p in range(4):
+            for j in range(3):
+                floats[k + 12 * i + 3 * p + j] = block[i, p, j]
     k += 12 * ns
-    floats[k : k + ns] = sec_res
-    floats[k + ns : k + 2 * ns] = sec_cond
+    for i in range(ns):
+        floats[k + i] = sec_res[i]
+        floats[k + ns + i] = sec_cond[i]
     k += 2 * ns
-    floats[k : k + nr] = run_res
-    floats[k + nr : k + 2 * nr] = run_cond
+    for r in range(nr):
+        floats[k + r] = run_res[r]
+        floats[k + nr + r] = run_cond[r]
     return ASSEMBLED, ints, floats, disturbed
 
 

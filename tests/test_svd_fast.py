@@ -194,3 +194,25 @@ def test_pairwise_sum_is_numpys_sum() -> None:
     for n in [*range(1, 300), 1000, 1001, 4099, 100_003]:
         a = rng.random(n) * 10.0 ** rng.integers(-3, 5)
         assert _pairwise_sum(a) == a.sum(), n
+
+
+def test_kth_smallest_is_numpys_sorted_element() -> None:
+    """The threshold's order statistics without numba's sort: np.sort(a)[k] for every k, on
+    ties, signed zeros, infinities and NaN (sorted last)."""
+    rng = np.random.default_rng(4)
+    cases = [rng.random(n) for n in (1, 2, 3, 7, 30, 101)]
+    cases.append(rng.integers(0, 4, 50).astype(float))  # many ties
+    with_specials = rng.random(40)
+    with_specials[[3, 9, 17]] = np.nan
+    with_specials[[5, 21]] = np.inf
+    with_specials[[7, 30]] = -np.inf
+    cases.append(with_specials)
+    cases.append(np.full(5, np.nan))
+    for a in cases:
+        a = np.ascontiguousarray(a)
+        before = a.copy()
+        expected = np.sort(a)
+        for k in range(a.size):
+            got = svd._kth_smallest(a, k)
+            assert got == expected[k] or (np.isnan(got) and np.isnan(expected[k])), (a, k)
+        np.testing.assert_array_equal(a, before)  # the input is not reordered

@@ -636,6 +636,39 @@ def _pmax(a: float, b: float) -> float:
 
 
 @kernel
+def _lt(a: float, b: float) -> bool:
+    """``a`` before ``b`` in numpy's sort order (NaN last)."""
+    return a < b or (b != b and a == a)
+
+
+@kernel
+def _kth_smallest(a: FloatArray, k: int) -> float:
+    """``np.sort(a)[k]`` by selection (Wirth's quickselect on a copy, numpy's order: NaN
+    last): the same value, without compiling numba's sort (~2 s on a cold cache)."""
+    b = a.copy()
+    lo, hi = 0, b.size - 1
+    while lo < hi:
+        x = b[k]
+        i, j = lo, hi
+        while True:
+            while _lt(b[i], x):
+                i += 1
+            while _lt(x, b[j]):
+                j -= 1
+            if i <= j:
+                b[i], b[j] = b[j], b[i]
+                i += 1
+                j -= 1
+            if i > j:
+                break
+        if j < k:
+            lo = i
+        if k < i:
+            hi = j
+    return b[k]
+
+
+@kernel
 def _pin_rows(
     forces: FloatArray,
     runs: np.ndarray,
@@ -721,7 +754,7 @@ def _given_pipeline(
         floor = _pmax(tol_floor * scale, fmin * lbar)
         adaptive = nw >= MIN_ADAPTIVE_WINDOWS
         k = min(max(math.floor(tol_percentile / 100.0 * (nw - 1)), 0), nw - 1)
-        cap = _pmin(np.sort(wres)[k], MAX_BASELINE * scale) if adaptive else 0.0
+        cap = _pmin(_kth_smallest(wres, k), MAX_BASELINE * scale) if adaptive else 0.0
         tol, above = _adaptive_tol(wres, h, cap, tol_multiple, floor, adaptive)
         rule = 2 if 2 * above > nw else 1
         if noise != 0.0:
@@ -747,7 +780,7 @@ def _given_pipeline(
     lo, hi, n_pass, n_par, max_pass, min_fail = _window_summary(wres, tol, passing, cos, cos_cut)
     ints = np.zeros(_I_HEAD + 3 * nr, dtype=np.intp)
     floats = np.empty(_F_HEAD + 3 * nr)
-    floats[_F_THRESHOLD] = np.sort(tol)[nw // 2]
+    floats[_F_THRESHOLD] = _kth_smallest(tol, nw // 2)
     floats[_F_LOW], floats[_F_HIGH] = lo, hi
     floats[_F_MAX_PASS], floats[_F_MIN_FAIL] = max_pass, min_fail
     ints[_I_RULE], ints[_I_WINDOWS], ints[_I_PASSING] = rule, nw, n_pass
@@ -782,10 +815,12 @@ def _given_pipeline(
         w2 += weights[i, 2]
     before = (-w0, -w1, -w2)
     # End runs whose pinned value misfits them far more than their own force: end loads.
-    end_first = end_last = False
+    # Bool variables, never literal True/False: numba compiles a kernel once per literal
+    # argument (and meets the literal while it infers end_first's type).
+    end_first, end_last, pin_both = nr < 0, nr < 0, nr > 0
     if pin_ends:
         pinned = forces.copy()
-        _pin_rows(pinned, run_rows, n, True, True, before)
+        _pin_rows(pinned, run_rows, n, pin_both, pin_both, before)
         for r in range(nr):
             a, b = first[r], last[r]
             if (a == 0) == (b == n - 1) or parallel[r]:
@@ -810,10 +845,11 @@ def _given_pipeline(
             floats[_F_HEAD + 3 * r + j] = run_w[r, j]
     ints[_I_END_FIRST], ints[_I_END_LAST], ints[_I_PARALLEL_RUNS] = end_first, end_last, n_straight
     table = np.empty((nr + 2, 3))
-    table[:nr] = forces
+    for r in range(nr):  # not table[:nr] = forces (see sections._assemble_sections)
+        table[r, 0], table[r, 1], table[r, 2] = forces[r, 0], forces[r, 1], forces[r, 2]
     _pin_rows(table, run_rows, n, pin_ends and not end_first, pin_ends and not end_last, before)
     table[nr, 0], table[nr, 1], table[nr, 2] = before
-    table[nr + 1] = 0.0
+    table[nr + 1, 0] = table[nr + 1, 1] = table[nr + 1, 2] = 0.0
     # 5. Sections, their forces, points and couples.
     assembled = _assemble_sections(
         nodes,
