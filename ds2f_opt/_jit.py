@@ -34,7 +34,7 @@ from typing import Any, TypeVar
 
 import numpy as np
 
-__all__ = ["COMPILE_MESSAGE", "kernel", "readonly"]
+__all__ = ["COMPILE_MESSAGE", "kernel", "readonly", "ready"]
 
 #: The line printed on stderr when the first kernel of a process compiles without a disk cache.
 COMPILE_MESSAGE = (
@@ -125,6 +125,15 @@ class _Kernel:
         if compiled is None:
             compiled = self.compiled()
         return compiled(*args)
+
+
+def ready(k: Any) -> bool:
+    """Whether calling kernel ``k`` (a :func:`kernel` or its dispatcher) runs without a long
+    compilation: it is compiled in this process already, or its machine code is in numba's
+    disk cache (loaded in milliseconds).  True also when caching is off (nothing to wait
+    for: it compiles on its call either way).  Imports numba, compiles nothing."""
+    dispatcher = k.compiled() if isinstance(k, _Kernel) else k
+    return bool(dispatcher.overloads) or not _cache_is_cold(dispatcher)
 
 
 def readonly(a: Any) -> Any:

@@ -216,3 +216,67 @@ def test_kth_smallest_is_numpys_sorted_element() -> None:
             got = svd._kth_smallest(a, k)
             assert got == expected[k] or (np.isnan(got) and np.isnan(expected[k])), (a, k)
         np.testing.assert_array_equal(a, before)  # the input is not reordered
+
+
+class _Compiling:
+    """A stand-in for the background compilation's process: running until told otherwise."""
+
+    def __init__(self) -> None:
+        self.code: int | None = None
+
+    def poll(self) -> int | None:
+        return self.code
+
+
+def test_first_use_answers_by_the_general_path_while_the_kernel_compiles_elsewhere(
+    rods: dict[str, tuple[ds.Rod, dict[str, Any]]], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """ds.estimate's svd (the registered solve) and the svd stream: while the compiled path's
+    kernel compiles in the background process the general path answers (the same bits);
+    once that process has ended the compiled path does; a failed compilation leaves the
+    general path for good.  svd.solve itself always takes the compiled path."""
+    rod, _ = rods["clamped"]
+    problem = make_problem(rod, MAT, method=svd.METHOD, clamps=(0, 31))
+    reference = svd.solve(problem)
+    general = svd._solve_general
+    calls: list[str] = []
+
+    def spy(*a: Any) -> ds.Estimate:
+        calls.append("general")
+        return general(*a)
+
+    monkeypatch.setattr(svd, "_solve_general", spy)
+    child = _Compiling()
+    monkeypatch.setattr(svd, "_given_state", child)
+    stream = svd.METHOD.open_stream(problem.options)
+    for est in (svd.METHOD.solve(problem), stream.update(problem)):
+        _same(est, reference)
+    assert calls == ["general", "general"]
+    _same(svd.solve(problem), reference)  # not the first-use policy
+    assert len(calls) == 2
+    child.code = 0  # compiled: from now on the compiled path
+    for est in (svd.METHOD.solve(problem), stream.update(problem)):
+        _same(est, reference)
+    assert len(calls) == 2 and svd._given_state is True
+    failed = _Compiling()
+    failed.code = 1
+    monkeypatch.setattr(svd, "_given_state", failed)
+    _same(svd.METHOD.solve(problem), reference)
+    assert len(calls) == 3 and svd._given_state is False
+
+
+def test_first_use_starts_no_process_when_the_kernel_is_ready(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """Compiled in this process or on disk: no background process; otherwise one, running
+    the package's own _compile_given at the lowest priority."""
+    svd._compile_given()  # compiled here now (what the background process runs)
+    started: list[list[str]] = []
+    monkeypatch.setattr(svd.subprocess, "Popen", lambda args, **kw: started.append(args))
+    assert svd._start_given_compile() is True
+    assert started == []
+    monkeypatch.setattr(svd, "ready", lambda k: False)
+    svd._start_given_compile()
+    (args,) = started
+    assert args[0] == svd.sys.executable and "_compile_given()" in args[2]
+    assert "os.nice(19)" in args[2]
