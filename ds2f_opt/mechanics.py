@@ -53,7 +53,12 @@ def piece_weights(
     rod: Rod, material: Material, gravity: ArrayLike = (0.0, 0.0, -9.81)
 ) -> FloatArray:
     """Weight of each piece, ``w_i = μ l_i g``, shape (n, 3), N (acting at the piece centre)."""
-    g = _gravity_vector(gravity)
+    return weights_of(rod, material, _gravity_vector(gravity))
+
+
+def weights_of(rod: Rod, material: Material, g: FloatArray) -> FloatArray:
+    """:func:`piece_weights` for a gravity vector checked already (float64, shape (3,), m/s²;
+    a stream's frames reuse it)."""
     return material.mass_per_length * rod.lengths[:, None] * g[None, :]
 
 

@@ -12,7 +12,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from .elastic import ElasticModel, RestShape, elastic_torques, rest_shape
-from .mechanics import folded_rhs, piece_weights
+from .mechanics import folded_rhs, piece_weights, weights_of
 from .registry import Method, Options, choice, number
 from .rod import (
     MAX_MAGNITUDE,
@@ -23,7 +23,7 @@ from .rod import (
     minimal_rotations,
 )
 
-__all__ = ["Problem", "check_capabilities", "make_problem"]
+__all__ = ["FrameTemplate", "Problem", "check_capabilities", "make_problem"]
 
 _TWIST_MODES = ("solve", "zero")
 #: The inputs named by the twist mode, for the rest= capability message.
@@ -167,11 +167,7 @@ def make_problem(
         raise ValueError(f"model must be 'cable' or 'der', got {model!r}")
     parsed = Options({})
     rs = None if rest is None else rest_shape(rest, rod)
-    if rs is not None and torques is not None:
-        raise ValueError(
-            "rest= has no effect when torques= are given (the couples are not the model's); "
-            "pass one of them"
-        )
+    _check_rest_torques(rs, torques)
     if method is not None:
         check_capabilities(method, model, torques is not None, clamps)
         # Options from this method's parse_options are validated already (a stream's frames).
@@ -182,31 +178,8 @@ def make_problem(
     g = np.asarray(gravity, dtype=np.float64)
     if twist is not None and twist not in _TWIST_MODES:
         raise ValueError(f"twist must be one of {_TWIST_MODES} or None, got {twist!r}")
-    if noise is not None:
-        try:
-            noise = float(noise)
-        except (TypeError, ValueError, OverflowError) as exc:
-            raise ValueError(f"noise must be a non-negative number (m), got {noise!r}") from exc
-        if not np.isfinite(noise) or noise < 0:
-            raise ValueError(f"noise must be a finite non-negative number (m), got {noise}")
-    if torques is not None:
-        c = as_float_array(torques, "torques")  # a float64 copy; NaN, inf, complex rejected
-        if c.shape != (rod.n, 3):
-            raise ValueError(f"torques must have shape ({rod.n}, 3), got {c.shape}")
-        if c.size and float(np.abs(c).max()) > MAX_MAGNITUDE:
-            raise ValueError(
-                f"torques must be at most {MAX_MAGNITUDE:g} N·m, got {float(np.abs(c).max()):.3g}"
-            )
-        mode = "given"
-    else:
-        c = elastic_torques(rod, material, model, rest=rs)
-        mode = "given" if rod.frames_given else (twist or "solve")
-    if rs is not None and method is not None and mode not in method.capabilities.rest:
-        raise ValueError(
-            f"method {method.name!r} honours rest= only with "
-            f"{' or '.join(_REST_INPUT[m] for m in method.capabilities.rest) or 'no input'}; "
-            f"got {_REST_INPUT[mode]}"
-        )
+    noise = _checked_noise(noise)
+    c, mode = _frame_couples(rod, material, model, torques, twist, rs, method)
     c.setflags(write=False)
     weights.setflags(write=False)
     g = g.copy()
@@ -226,6 +199,141 @@ def make_problem(
         options=parsed,
         rest=rs,
     )
+
+
+def _check_rest_torques(rs: RestShape | None, torques: ArrayLike | None) -> None:
+    if rs is not None and torques is not None:
+        raise ValueError(
+            "rest= has no effect when torques= are given (the couples are not the model's); "
+            "pass one of them"
+        )
+
+
+def _checked_noise(noise: float | None) -> float | None:
+    if noise is None:
+        return None
+    try:
+        noise = float(noise)
+    except (TypeError, ValueError, OverflowError) as exc:
+        raise ValueError(f"noise must be a non-negative number (m), got {noise!r}") from exc
+    if not np.isfinite(noise) or noise < 0:
+        raise ValueError(f"noise must be a finite non-negative number (m), got {noise}")
+    return noise
+
+
+def _frame_couples(
+    rod: Rod,
+    material: Material,
+    model: ElasticModel,
+    torques: ArrayLike | None,
+    twist: str | None,
+    rs: RestShape | None,
+    method: Method | None,
+) -> tuple[FloatArray, str]:
+    """The couples of one frame and its twist mode: the given ``torques`` checked, else the
+    model's; then whether the method honours ``rest=`` for that mode."""
+    if torques is not None:
+        c = as_float_array(torques, "torques")  # a float64 copy; NaN, inf, complex rejected
+        if c.shape != (rod.n, 3):
+            raise ValueError(f"torques must have shape ({rod.n}, 3), got {c.shape}")
+        if c.size and float(np.abs(c).max()) > MAX_MAGNITUDE:
+            raise ValueError(
+                f"torques must be at most {MAX_MAGNITUDE:g} N·m, got {float(np.abs(c).max()):.3g}"
+            )
+        mode = "given"
+    else:
+        c = elastic_torques(rod, material, model, rest=rs)
+        mode = "given" if rod.frames_given else (twist or "solve")
+    if rs is not None and method is not None and mode not in method.capabilities.rest:
+        raise ValueError(
+            f"method {method.name!r} honours rest= only with "
+            f"{' or '.join(_REST_INPUT[m] for m in method.capabilities.rest) or 'no input'}; "
+            f"got {_REST_INPUT[mode]}"
+        )
+    return c, mode
+
+
+class FrameTemplate:
+    """The inputs of :func:`make_problem` that one wire's frames share, validated once.
+
+    A stream (:class:`ds2f_opt.Estimator`) validates its first frame with
+    :func:`make_problem` and keeps that problem here; each later frame of the same pieces
+    checks only what a frame brings: the rod (its nodes and frames are validated by
+    :class:`~ds2f_opt.Rod` itself), the given ``torques=`` (and whether the method and
+    ``rest=`` allow them), the noise, and the method's ``rest=`` capability for the frame's
+    twist mode; the material, model, gravity, clamps, method, options and rest shape are
+    the first frame's.  :meth:`problem` returns the :class:`Problem` :func:`make_problem`
+    would build from the same inputs (the same couples and weights to the bit), and raises
+    the same errors for a bad frame.
+
+    Parameters
+    ----------
+    first : Problem
+        :func:`make_problem`'s problem of the first frame.
+    method : Method or None
+        The method given to :func:`make_problem`.
+    twist : {"solve", "zero"} or None
+        The ``twist=`` given to it (the mode of a positions-only frame).
+    """
+
+    __slots__ = ("_first", "_method", "_twist")
+
+    def __init__(self, first: Problem, method: Method | None, twist: str | None) -> None:
+        self._first = first
+        self._method = method
+        self._twist = twist
+
+    @property
+    def n(self) -> int:
+        """The pieces of the wire's frames."""
+        return self._first.n
+
+    def problem(
+        self, rod: Rod, torques: ArrayLike | None = None, noise: float | None = None
+    ) -> Problem:
+        """The problem of one frame (:func:`make_problem` with the template's other inputs).
+
+        Raises
+        ------
+        TypeError
+            ``rod`` is no :class:`~ds2f_opt.Rod`.
+        ValueError
+            Another number of pieces than the template's (a new wire: :func:`make_problem`),
+            or a bad frame input, as :func:`make_problem` raises it.
+        """
+        if not isinstance(rod, Rod):
+            raise TypeError(f"rod must be a ds2f_opt.Rod, got {type(rod).__name__}")
+        first, method = self._first, self._method
+        if rod.n != first.n:
+            raise ValueError(
+                f"the frame has {rod.n} pieces, the template's wire {first.n} "
+                "(another wire: make_problem)"
+            )
+        rs = first.rest
+        if torques is not None:
+            _check_rest_torques(rs, torques)
+            if method is not None:
+                check_capabilities(method, first.model, True, first.clamps)
+        noise = _checked_noise(noise)
+        c, mode = _frame_couples(rod, first.material, first.model, torques, self._twist, rs, method)
+        c.setflags(write=False)
+        weights = weights_of(rod, first.material, first.gravity)
+        weights.setflags(write=False)
+        return Problem(
+            rod=rod,
+            material=first.material,
+            model=first.model,
+            gravity=first.gravity,
+            weights=weights,
+            couples=c,
+            twist=mode,
+            clamps=first.clamps,
+            noise=noise,
+            torques_given=torques is not None,
+            method=first.method,
+            options=first.options,
+            rest=rs,
+        )
 
 
 def check_capabilities(

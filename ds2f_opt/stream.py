@@ -33,7 +33,7 @@ from numpy.typing import ArrayLike
 from . import registry
 from .elastic import ElasticModel
 from .estimate import warn_if_weak
-from .problem import check_capabilities, make_problem
+from .problem import FrameTemplate, check_capabilities, make_problem
 from .registry import Options, Stream
 from .results import Estimate
 from .rod import FloatArray, Material, Rod, minimal_rotations
@@ -338,6 +338,7 @@ class Estimator:
             Fusion(window, float(fuse_level), noise) if window > 1 else None
         )
         self._stream: Stream | None = None
+        self._template: FrameTemplate | None = None
         self._n: int | None = None
         #: Frames estimated so far.
         self.frames = 0
@@ -350,6 +351,7 @@ class Estimator:
     def reset(self) -> None:
         """Forget the previous frames (warm start and fusion window)."""
         self._stream = None
+        self._template = None
         self._n = None
         if self.fusion is not None:
             self.fusion.reset()
@@ -398,15 +400,22 @@ class Estimator:
                 torques = fused.torques
                 if noise is not None:
                     noise = noise / math.sqrt(fused.frames)
-        problem = make_problem(
-            rod,
-            self.material,
-            torques=torques,
-            noise=noise,
-            method=self._method,
-            options=self.options,
-            **self._common,
-        )
+        template = self._template
+        if template is None:
+            # The first frame of the wire: every input checked (the one-shot path); later
+            # frames check what a frame brings and share the rest (FrameTemplate).
+            problem = make_problem(
+                rod,
+                self.material,
+                torques=torques,
+                noise=noise,
+                method=self._method,
+                options=self.options,
+                **self._common,
+            )
+            self._template = FrameTemplate(problem, self._method, self._common["twist"])
+        else:
+            problem = template.problem(rod, torques, noise)
         if self._stream is None:
             self._stream = self._method.open_stream(self.options)
         result = self._stream.update(problem)

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 import warnings
+from typing import Any
 
 import numpy as np
 import pytest
@@ -16,7 +17,8 @@ from synthetic import synthetic_case
 
 import ds2f_opt as ds
 from ds2f_opt import registry
-from ds2f_opt.rod import zero_twist_frames
+from ds2f_opt.problem import FrameTemplate, Problem, make_problem
+from ds2f_opt.rod import MAX_MAGNITUDE, zero_twist_frames
 from ds2f_opt.sim import SceneSpec, initial_nodes
 from ds2f_opt.solvers.fit.stream import jumped
 from ds2f_opt.statics import ClampPose, PointLoad, equilibrium
@@ -354,3 +356,130 @@ def test_stream_frames_are_checked_like_one_estimate(method: str) -> None:
     with pytest.raises(ValueError, match="honours rest= only with") as streamed:
         ds.Estimator(MAT, **kw).update(ds.Rod(nodes))
     assert str(streamed.value) == str(one.value)
+
+
+# --------------------------------------------------------------------------------------------
+# Later frames: the stream's problem template (problem.FrameTemplate)
+# --------------------------------------------------------------------------------------------
+def _same_problem(a: Problem, b: Problem) -> None:
+    """Two problems with the same inputs (arrays to the bit)."""
+    assert a.rod is b.rod and a.material == b.material
+    for name in ("gravity", "weights", "couples"):
+        x, y = getattr(a, name), getattr(b, name)
+        assert x.dtype == y.dtype and np.array_equal(x, y) and not x.flags.writeable, name
+    for name in ("model", "twist", "clamps", "noise", "torques_given", "method", "options"):
+        assert getattr(a, name) == getattr(b, name), name
+    assert (a.rest is None) == (b.rest is None)
+    if a.rest is not None:
+        assert np.array_equal(a.rest.rotations, b.rest.rotations)
+
+
+@pytest.mark.parametrize(
+    "case",
+    ["frames", "positions", "zero-twist", "torques", "rest", "noise-convex"],
+)
+def test_frame_template_gives_make_problems_problem(
+    case: str, slow_frames: list[np.ndarray]
+) -> None:
+    """Every later frame's problem is the one make_problem builds from the same inputs."""
+    rods = [ds.Rod(x, zero_twist_frames(x)) for x in slow_frames[:3]]
+    method = registry.get("convex" if case == "noise-convex" else "svd")
+    kw: dict = dict(gravity=GRAVITY, clamps=CLAMPS, method=method)
+    kw["options"] = method.parse_options({})
+    torques = [None] * 3
+    if case in ("positions", "zero-twist"):
+        rods = [ds.Rod(r.nodes) for r in rods]
+        kw["twist"] = "zero" if case == "zero-twist" else None
+    elif case == "torques":
+        torques = [ds.elastic_torques(r, MAT) * 1.01 for r in rods]
+    elif case == "rest":
+        kw["rest"] = slow_frames[-1]
+    elif case == "noise-convex":
+        kw["noise"] = 1e-4
+    first = make_problem(rods[0], MAT, torques=torques[0], **kw)
+    template = FrameTemplate(first, method, kw.get("twist"))
+    assert template.n == first.n
+    for rod, tq in zip(rods[1:], torques[1:], strict=True):
+        _same_problem(
+            template.problem(rod, tq, kw.get("noise")), make_problem(rod, MAT, torques=tq, **kw)
+        )
+
+
+def test_stream_positions_only_with_rest_equals_one_shot(slow_frames: list[np.ndarray]) -> None:
+    """Frames with a rest shape through the template: estimate()'s numbers (to 1e-12)."""
+    angle = 0.3 * ELL * np.arange(SPEC.n + 1)  # a rest arc of radius 1/0.3 m
+    rest = np.column_stack([np.sin(angle), np.zeros_like(angle), 1.0 - np.cos(angle)]) / 0.3
+    kw = dict(gravity=GRAVITY, clamps=CLAMPS, rest=rest)
+    tracker = ds.Estimator(MAT, method="svd", **kw)
+    for nodes in slow_frames[:4]:
+        rod = ds.Rod(nodes, zero_twist_frames(nodes))
+        a, b = tracker.update(rod), ds.estimate(rod, MAT, "svd", **kw)
+        assert len(a.contacts) == len(b.contacts) and a.contacts
+        np.testing.assert_allclose(a.internal_forces, b.internal_forces, rtol=1e-12, atol=0.0)
+        for ca, cb in zip(a.contacts, b.contacts, strict=True):
+            assert (ca.first_piece, ca.last_piece) == (cb.first_piece, cb.last_piece)
+            np.testing.assert_allclose(ca.force, cb.force, rtol=1e-12, atol=1e-12)
+
+
+def _message(call: Any, *args: Any, **kw: Any) -> tuple[type, str]:
+    """The type and text of the error ``call(*args, **kw)`` raises."""
+    with pytest.raises((TypeError, ValueError)) as info:
+        call(*args, **kw)
+    return type(info.value), str(info.value)
+
+
+def test_a_bad_later_frame_raises_what_estimate_raises(slow_frames: list[np.ndarray]) -> None:
+    """After a good first frame, a bad frame raises the ValueError ds.estimate raises for it
+    (and the stream goes on with the next good frame)."""
+    nodes = slow_frames[0]
+    rod = ds.Rod(nodes, zero_twist_frames(nodes))
+    good = ds.elastic_torques(rod, MAT)
+    bad_torques = {
+        "shape": good[:-1],
+        "nan": np.where(np.arange(good.size).reshape(good.shape) == 5, np.nan, good),
+        "huge": np.full_like(good, 2.0 * MAX_MAGNITUDE),
+    }
+    for label, torques in bad_torques.items():
+        tracker = ds.Estimator(MAT, method="svd", gravity=GRAVITY, clamps=CLAMPS)
+        tracker.update(rod)
+        streamed = _message(tracker.update, rod, torques)
+        kw = dict(gravity=GRAVITY, clamps=CLAMPS, torques=torques)
+        one = _message(ds.estimate, rod, MAT, "svd", **kw)
+        assert streamed == one, label
+        same(tracker.update(rod), ds.estimate(rod, MAT, "svd", gravity=GRAVITY, clamps=CLAMPS))
+    # Torques where the method computes its own couples, and where rest= is given.
+    for method, extra in (("fit", {}), ("svd", dict(rest=nodes))):
+        tracker = ds.Estimator(MAT, method=method, gravity=GRAVITY, clamps=CLAMPS, **extra)
+        if method == "svd":
+            tracker.update(rod)
+        else:
+            tracker._template = FrameTemplate(
+                make_problem(rod, MAT, gravity=GRAVITY, clamps=CLAMPS, method=registry.get("fit")),
+                registry.get("fit"),
+                None,
+            )  # the fit's first frame is slow: its problem is what update() would keep
+        streamed = _message(tracker.update, rod, good)
+        one = _message(
+            ds.estimate, rod, MAT, method, gravity=GRAVITY, clamps=CLAMPS, torques=good, **extra
+        )
+        assert streamed == one, method
+    # A positions-only frame after framed ones, with rest= (svd honours it with frames only).
+    tracker = ds.Estimator(MAT, method="svd", gravity=GRAVITY, clamps=CLAMPS, rest=nodes)
+    tracker.update(rod)
+    streamed = _message(tracker.update, ds.Rod(nodes))
+    one = _message(
+        ds.estimate, ds.Rod(nodes), MAT, "svd", gravity=GRAVITY, clamps=CLAMPS, rest=nodes
+    )
+    assert streamed == one and "honours rest= only with" in streamed[1]
+
+
+def test_frame_template_refuses_another_wire(slow_frames: list[np.ndarray]) -> None:
+    method = registry.get("svd")
+    first = make_problem(ds.Rod(slow_frames[0]), MAT, method=method)
+    template = FrameTemplate(first, method, None)
+    x = np.zeros((9, 3))
+    x[:, 0] = np.linspace(0.0, 0.3, 9)
+    with pytest.raises(ValueError, match="8 pieces"):
+        template.problem(ds.Rod(x))
+    with pytest.raises(TypeError, match=r"rod must be a ds2f_opt\.Rod"):
+        template.problem(x)  # type: ignore[arg-type]
