@@ -276,12 +276,18 @@ class FrameTemplate:
         The ``twist=`` given to it (the mode of a positions-only frame).
     """
 
-    __slots__ = ("_first", "_method", "_twist")
+    __slots__ = ("_first", "_method", "_shared", "_twist")
 
     def __init__(self, first: Problem, method: Method | None, twist: str | None) -> None:
         self._first = first
         self._method = method
         self._twist = twist
+        #: The fields every frame's problem shares with the first one.
+        self._shared = {
+            f.name: getattr(first, f.name)
+            for f in dataclasses.fields(Problem)
+            if f.name not in _FRAME_FIELDS
+        }
 
     @property
     def n(self) -> int:
@@ -314,26 +320,29 @@ class FrameTemplate:
             _check_rest_torques(rs, torques)
             if method is not None:
                 check_capabilities(method, first.model, True, first.clamps)
-        noise = _checked_noise(noise)
+        if noise is not None:
+            noise = _checked_noise(noise)
         c, mode = _frame_couples(rod, first.material, first.model, torques, self._twist, rs, method)
         c.setflags(write=False)
         weights = weights_of(rod, first.material, first.gravity)
         weights.setflags(write=False)
-        return Problem(
+        # Problem(...) without its generated __init__ (a frozen dataclass sets each of its
+        # 13 fields through object.__setattr__): every field checked, the same object.
+        out = object.__new__(Problem)
+        out.__dict__.update(
+            self._shared,
             rod=rod,
-            material=first.material,
-            model=first.model,
-            gravity=first.gravity,
             weights=weights,
             couples=c,
             twist=mode,
-            clamps=first.clamps,
             noise=noise,
             torques_given=torques is not None,
-            method=first.method,
-            options=first.options,
-            rest=rs,
         )
+        return out
+
+
+#: The fields of a :class:`Problem` that :meth:`FrameTemplate.problem` sets per frame.
+_FRAME_FIELDS = frozenset({"rod", "weights", "couples", "twist", "noise", "torques_given"})
 
 
 def check_capabilities(

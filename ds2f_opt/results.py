@@ -366,6 +366,35 @@ class Estimate:
             object.__setattr__(self, "twist_angles", _frozen_array(self.twist_angles))
         object.__setattr__(self, "diagnostics", dict(self.diagnostics))
 
+    @classmethod
+    def from_parts(
+        cls,
+        contacts: tuple[Contact, ...],
+        disturbed: NDArray[np.bool_],
+        internal_forces: NDArray[np.float64],
+        status: Status,
+        method: str,
+        twist: str,
+        diagnostics: dict[str, Any],
+    ) -> Estimate:
+        """An estimate of parts that already are what ``__init__`` makes of them: a tuple
+        of contacts, read-only bool and float64 arrays that no writable array shares
+        (``_is_frozen``), and a new diagnostics dict the estimate takes over (no copies, no
+        checks: the estimators' fast path; no twist angles, no warm start)."""
+        obj = object.__new__(cls)
+        obj.__dict__.update(
+            contacts=contacts,
+            disturbed=disturbed,
+            internal_forces=internal_forces,
+            status=status,
+            method=method,
+            twist=twist,
+            twist_angles=None,
+            diagnostics=diagnostics,
+            warm_start=None,
+        )
+        return obj
+
     @property
     def success(self) -> bool:
         """Whether the estimate can be used (``status.success``)."""

@@ -1114,14 +1114,16 @@ def assembled_estimate(
     diagnostics.setdefault("min_run_conditioning", low)
     diagnostics.setdefault("unobservable_runs", straight)
     diagnostics.setdefault("torque_scale", scale)
-    return Estimate(
-        contacts=contacts,
-        disturbed=disturbed,
-        internal_forces=internal,
-        status=observability_status(status, straight),
-        method=method,
-        twist=problem.twist,
-        diagnostics=diagnostics,
+    # The parts are final (a tuple, read-only views of read-only arrays, the solver's new
+    # dict): Estimate.from_parts keeps them as Estimate() would.
+    return Estimate.from_parts(
+        contacts,
+        disturbed,
+        internal,
+        observability_status(status, straight),
+        method,
+        problem.twist,
+        diagnostics,
     )
 
 

@@ -280,3 +280,25 @@ def test_first_use_starts_no_process_when_the_kernel_is_ready(
     (args,) = started
     assert args[0] == svd.sys.executable and "_compile_given()" in args[2]
     assert "os.nice(19)" in args[2]
+
+
+def test_the_compiled_paths_estimate_is_what_estimate_makes_of_its_parts(
+    rods: dict[str, tuple[ds.Rod, dict[str, Any]]],
+) -> None:
+    """Estimate.from_parts (no checks, no copies) on the compiled path's parts gives what
+    Estimate(...) gives: the same arrays kept (they are read-only and frozen already)."""
+    rod, _ = rods["clamped"]
+    est = svd.solve(make_problem(rod, MAT, method=svd.METHOD, clamps=(0, 31)))
+    again = ds.Estimate(
+        contacts=est.contacts,
+        disturbed=est.disturbed,
+        internal_forces=est.internal_forces,
+        status=est.status,
+        method=est.method,
+        twist=est.twist,
+        diagnostics=est.diagnostics,
+    )
+    assert again.disturbed is est.disturbed and again.internal_forces is est.internal_forces
+    assert again.contacts == est.contacts and type(est.contacts) is tuple
+    assert again.to_dict() == est.to_dict()
+    assert est.twist_angles is None and est.warm_start is None
