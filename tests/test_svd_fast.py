@@ -263,6 +263,13 @@ def test_first_use_answers_by_the_general_path_while_the_kernel_compiles_elsewhe
     monkeypatch.setattr(svd, "_given_state", failed)
     _same(svd.METHOD.solve(problem), reference)
     assert len(calls) == 3 and svd._given_state is False
+    # Compiled, but into a cache this process does not read: the general path goes on.
+    elsewhere = _Compiling()
+    elsewhere.code = 0
+    monkeypatch.setattr(svd, "_given_state", elsewhere)
+    monkeypatch.setattr(svd, "ready", lambda k: False)
+    _same(svd.METHOD.solve(problem), reference)
+    assert len(calls) == 4 and svd._given_state is False
 
 
 def test_first_use_starts_no_process_when_the_kernel_is_ready(

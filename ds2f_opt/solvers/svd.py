@@ -1061,7 +1061,8 @@ def _given_ready() -> bool:
     the same package and cache, :func:`_compile_given`) compiles it into the disk cache,
     and the general path answers until that process has ended; then the kernel is loaded
     from disk.  Once per process; where no process can be started (or the interpreter is
-    frozen) the kernel compiles here on its first call, as :func:`solve` does.
+    frozen) the kernel compiles here on its first call, as :func:`solve` does; where the
+    process fails or its cache is not this process's, the general path goes on answering.
     """
     global _given_state
     state = _given_state
@@ -1073,7 +1074,9 @@ def _given_ready() -> bool:
     code = state.poll()
     if code is None:
         return False
-    _given_state = code == 0  # a failed compilation: the general path for good
+    # Failed, or compiled into another cache than this process reads (so that calling the
+    # kernel would compile it here after all): the general path for good.
+    _given_state = code == 0 and ready(_given_pipeline)
     return _given_state
 
 
