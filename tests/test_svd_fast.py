@@ -309,3 +309,29 @@ def test_the_compiled_paths_estimate_is_what_estimate_makes_of_its_parts(
     assert again.contacts == est.contacts and type(est.contacts) is tuple
     assert again.to_dict() == est.to_dict()
     assert est.twist_angles is None and est.warm_start is None
+
+
+def test_the_background_compilation_starts_after_the_first_estimate(
+    rods: dict[str, tuple[ds.Rod, dict[str, Any]]], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A process whose compiled-path kernel is not on disk: its first estimate is made by the
+    general path, and only then is the background process started (not competing with that
+    estimate's own compilation); the estimates meanwhile are the general path's."""
+    rod, _ = rods["clamped"]
+    problem = make_problem(rod, MAT, method=svd.METHOD, clamps=(0, 31))
+    reference = svd.solve(problem)
+    started: list[list[str]] = []
+    child = _Compiling()
+
+    def popen(args: list[str], **kw: Any) -> _Compiling:
+        assert svd._given_state is svd._PENDING  # the estimate is being made
+        started.append(args)
+        return child
+
+    monkeypatch.setattr(svd.subprocess, "Popen", popen)
+    monkeypatch.setattr(svd, "ready", lambda k: False)
+    monkeypatch.setattr(svd, "_given_state", None)
+    _same(svd.METHOD.solve(problem), reference)
+    assert len(started) == 1 and svd._given_state is child
+    _same(svd.METHOD.solve(problem), reference)
+    assert len(started) == 1  # once per process

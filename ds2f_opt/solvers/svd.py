@@ -1033,8 +1033,8 @@ def _registered_solve(problem: Problem) -> Estimate:
 
 
 #: The compiled path's state in this process (:func:`_given_ready`): ``None`` not looked at
-#: yet, ``True`` it answers, ``False`` it does not (its background compilation failed), or
-#: the background process compiling it.
+#: yet, ``True`` it answers, ``False`` it does not (its background compilation failed),
+#: :data:`_PENDING`, or the background process compiling it.
 _given_state: Any = None
 
 #: What the background process runs: at the lowest priority (idle cores only: it must not
@@ -1057,10 +1057,11 @@ def _given_ready() -> bool:
     On the first use after an install numba compiles the general path's kernels (~10 s,
     needed anyway: positions only, the options the compiled path does not take) and the
     compiled path's one big kernel would add as much again.  So when that kernel is neither
-    compiled here nor in numba's disk cache, one background process (a new interpreter on
-    the same package and cache, :func:`_compile_given`) compiles it into the disk cache,
-    and the general path answers until that process has ended; then the kernel is loaded
-    from disk.  Once per process; where no process can be started (or the interpreter is
+    compiled here nor in numba's disk cache, the general path makes the estimate (compiling
+    its own kernels), and then one background process (a new interpreter on the same package
+    and cache, at the lowest priority: :func:`_compile_given`) compiles the kernel into the
+    disk cache; the general path answers until that process has ended, then the kernel is
+    loaded from disk.  Once per process; where no process can be started (or the interpreter is
     frozen) the kernel compiles here on its first call, as :func:`solve` does; where the
     process fails or its cache is not this process's, the general path goes on answering.
     """
@@ -1069,8 +1070,10 @@ def _given_ready() -> bool:
     if state is True or state is False:
         return state
     if state is None:
-        _given_state = state = _start_given_compile()
-        return state is True
+        _given_state = True if ready(_given_pipeline) else _PENDING
+        return _given_state is True
+    if state is _PENDING:  # the process starts once this call's estimate is made
+        return False
     code = state.poll()
     if code is None:
         return False
@@ -1078,6 +1081,11 @@ def _given_ready() -> bool:
     # kernel would compile it here after all): the general path for good.
     _given_state = code == 0 and ready(_given_pipeline)
     return _given_state
+
+
+#: :data:`_given_state` of a process whose first estimate is being made by the general path
+#: (the background compilation starts after it, not competing with its compilation).
+_PENDING = "pending"
 
 
 def _start_given_compile() -> Any:
@@ -1166,7 +1174,16 @@ def _solve(
         if est is not None:
             return est
         diag = {k: diag[k] for k in ("smooth", "smooth_time_s") if k in diag}
-    return _solve_general(problem, o, diag)
+    est = _solve_general(problem, o, diag)
+    if _given_state is _PENDING:
+        _start_background()
+    return est
+
+
+def _start_background() -> None:
+    """Start the background compilation of :func:`_given_ready` (once)."""
+    global _given_state
+    _given_state = _start_given_compile()
 
 
 def _solve_general(problem: Problem, o: Mapping[str, Any], diag: dict[str, Any]) -> Estimate:
