@@ -6,7 +6,10 @@ carries over between frames is the method's rule (its :meth:`~ds2f_opt.registry.
 open_stream`): the fit starts from the previous frame's fit (:mod:`ds2f_opt.solvers.fit.
 stream`), the convex method re-solves the program it built on the first frame
 (:class:`~ds2f_opt.solvers.convex.stream.ConvexStream`), svd solves every frame alone.  A
-frame of another number of pieces starts a new stream.
+frame of another number of pieces starts a new stream.  The first frame of a wire is
+validated by :func:`~ds2f_opt.problem.make_problem` as one estimate is; later frames check
+only what a frame brings (its rod, given torques and noise) and share the rest
+(:class:`~ds2f_opt.problem.FrameTemplate`: the same problems, the same errors).
 
 Temporal fusion (``fuse=``) is the entry's own and works for every method: while the wire
 does not move, consecutive frames are averaged (:class:`Fusion`), so the node noise the
