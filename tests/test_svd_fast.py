@@ -335,3 +335,16 @@ def test_the_background_compilation_starts_after_the_first_estimate(
     assert len(started) == 1 and svd._given_state is child
     _same(svd.METHOD.solve(problem), reference)
     assert len(started) == 1  # once per process
+
+
+def test_no_background_process_when_the_environment_says_so(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """DS2F_OPT_BACKGROUND_COMPILE=0 on a cold cache: no process, the general path answers
+    for the rest of the process (state False)."""
+    started: list[list[str]] = []
+    monkeypatch.setattr(svd.subprocess, "Popen", lambda args, **kw: started.append(args))
+    monkeypatch.setattr(svd, "ready", lambda k: False)
+    monkeypatch.setenv(svd.BACKGROUND_COMPILE_ENV, "0")
+    assert svd._start_given_compile() is False
+    assert started == []

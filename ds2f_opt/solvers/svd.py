@@ -1083,6 +1083,11 @@ def _given_ready() -> bool:
     return _given_state
 
 
+#: Set this environment variable to ``0`` to start no background compilation (the general
+#: path then answers ``ds.estimate`` and the svd stream until the kernel is in numba's cache,
+#: e.g. after a direct :func:`solve`).
+BACKGROUND_COMPILE_ENV = "DS2F_OPT_BACKGROUND_COMPILE"
+
 #: :data:`_given_state` of a process whose first estimate is being made by the general path
 #: (the background compilation starts after it, not competing with its compilation).
 _PENDING = "pending"
@@ -1093,6 +1098,8 @@ def _start_given_compile() -> Any:
     compiled elsewhere, else the background process compiling it."""
     if ready(_given_pipeline) or getattr(sys, "frozen", False):
         return True
+    if os.environ.get(BACKGROUND_COMPILE_ENV, "1") == "0":
+        return False  # the general path for this process; no process started
     root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
     try:
         return subprocess.Popen(
