@@ -303,3 +303,33 @@ def test_every_fit_contact_carries_its_significance() -> None:
     (c,) = est.external_contacts
     assert c.significance is not None and 0.0 <= c.significance < 1e-6
     assert all(k.significance is None for k in est.contacts if k.clamp)
+
+
+def test_model_error_is_not_taken_for_contacts() -> None:
+    """Noise not given, the shape off the model by a smooth error correlated along the wire
+    (a 3 mm bow of half a wavelength over the free nodes, as a rest curvature or a camera's
+    calibration gives, plus 0.05 mm white noise): the best model at the data's own σ cannot
+    reach it, the fit says so and reports no contact; the same bow on a loaded wire keeps its
+    contact (a 0.41 N push moves the nodes by centimetres)."""
+    rng = np.random.default_rng(21)
+
+    def bowed(eq) -> np.ndarray:
+        y = np.array(eq.nodes)
+        s = np.linspace(0.0, 1.0, len(y))
+        free = np.ones(len(y), dtype=bool)
+        for c in CLAMPS:
+            free[c] = free[c + 1] = False
+        bow = 3e-3 * np.sin(np.pi * s)[:, None] * np.array([0.0, 0.6, 0.8])
+        y[free] += bow[free] + rng.normal(0.0, 5e-5, (int(free.sum()), 3))
+        return y
+
+    eq0, cframes = make_case([])
+    est = fit(bowed(eq0), None, clamp_frames=cframes)
+    assert est.diagnostics.get("model_error") is True
+    assert "model error" in est.status.message
+    assert [c for c in est.external_contacts if c.magnitude > 0.02] == []
+    eq1, _ = make_case([LOAD])
+    loaded = fit(bowed(eq1), None, clamp_frames=cframes)
+    (c,) = [c for c in loaded.external_contacts if c.magnitude > 0.02]
+    assert abs(c.first_piece - LOAD[0]) <= 1
+    assert np.linalg.norm(c.force - LOAD[1]) < 0.25 * np.linalg.norm(LOAD[1])

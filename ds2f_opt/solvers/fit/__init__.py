@@ -86,7 +86,7 @@ ROLL_OFFSETS = (math.pi / 2, -math.pi / 2, math.pi)
 SIGMA_FLOOR = 1e-7
 #: χ²/dof above this (with a given σ) marks the fit "inaccurate" (model or noise mismatch).
 CHI2_INACCURATE = 4.0
-#: Largest lag-one residual correlation used to inflate σ (factor √19 ≈ 4.4 at most).
+#: Largest lag-one residual correlation used to inflate the covariance (factor 19 at most).
 MAX_CORRELATION = 0.9
 #: A residual lag-one correlation above this is model error, not node noise.
 WHITE_CORRELATION = 0.5
@@ -232,19 +232,20 @@ def _contact_free_noise(
     scale0: float,
     diag: dict[str, Any],
 ) -> float:
-    """The first σ (m) of a search with the noise not given: the white-noise σ of the
-    contact-free model's residual (no correlation inflation: a real contact's residual is
-    smooth and must still be found), never below the third-difference estimate ``sigma``."""
+    """σ (m) of the search after model error was detected: the white-noise σ of the
+    contact-free model's residual (its correlation enters the contacts' significance, not σ:
+    a real contact's own residual is smooth too and must still be found), never below the
+    third-difference estimate ``sigma``."""
     fitter = Fitter(problem, sigma, smoothed, opts, roll0=roll0, scale0=scale0)
     r = _search(fitter, opts).fit((), None, {})
-    white, _ = residual_noise(fitter, r, correlated=False)
+    white, _ = residual_noise(fitter, r)
     return max(sigma, white) if math.isfinite(white) else sigma
 
 
 def error_inflation(fitter: Fitter, r: FitResult) -> tuple[float, float]:
     """Variance factor ``(1 + ρ) / (1 - ρ)`` of a fit's residual correlation along the wire
     (:func:`residual_noise`) and ``ρ``."""
-    _, rho = residual_noise(fitter, r, correlated=False)
+    _, rho = residual_noise(fitter, r)
     rc = min(max(rho, 0.0), MAX_CORRELATION)
     return (1.0 + rc) / (1.0 - rc), rho
 
@@ -281,22 +282,19 @@ def _prune_insignificant(
         best = reduced
 
 
-def residual_noise(fitter: Fitter, r: FitResult, correlated: bool = True) -> tuple[float, float]:
+def residual_noise(fitter: Fitter, r: FitResult) -> tuple[float, float]:
     """Node noise σ (m) implied by a fit's data residual, and the residual's correlation.
 
-    ``σ̂² = σ² χ²_data / dof`` (the white-noise estimate), times ``(1 + ρ) / (1 - ρ)`` for the
-    lag-one correlation ``ρ`` (clipped to [0, :data:`MAX_CORRELATION`]) of the residual
-    along the wire (pooled over the three coordinates): the variance of a sum of an AR(1)
-    error relative to white noise of the same variance, so that the χ² drop a correlated
-    error gives a spurious contact is judged at its real size (``correlated=False``: the
-    white-noise estimate alone).
+    ``σ̂² = σ² χ²_data / dof`` (the white-noise estimate) and the lag-one correlation ``ρ`` of
+    the residual along the wire (consecutive free nodes, pooled over the three coordinates;
+    white noise gives ``|ρ| ≲ 2/√m``).
 
     Returns
     -------
     sigma : float
         m.
     rho : float
-        The lag-one correlation (before clipping).
+        The lag-one correlation.
     """
     k = len(r.pieces)
     res = r.residual[: fitter.m].reshape(-1, 3)
@@ -304,11 +302,8 @@ def residual_noise(fitter: Fitter, r: FitResult, correlated: bool = True) -> tup
     if not math.isfinite(chi2) or res.shape[0] < 3:
         return fitter.sigma, 0.0
     white = fitter.sigma * math.sqrt(chi2 / fitter.dof(k))
-    num = float(np.sum(res[1:] * res[:-1]))
-    den = float(np.sum(res**2))
-    rho = num / den if den > 0 else 0.0
-    rc = min(max(rho, 0.0), MAX_CORRELATION) if correlated else 0.0
-    return white * math.sqrt((1.0 + rc) / (1.0 - rc)), rho
+    rho = float(np.sum(res[1:] * res[:-1])) / chi2 if chi2 > 0 else 0.0
+    return white, rho
 
 
 def _noise_and_start_shape(
