@@ -7,7 +7,7 @@ default call ``ds.estimate(ds.Rod(points), mat, method=..., gravity=g, clamps=(0
 Prints, per photo, the invented external forces above 0.02 N, the holders' total against the
 wire's weight, the status and the time.
 
-Run: ``python experiments/real_photos.py [PATH] [--method fit]``
+Run: ``python experiments/real_photos.py [PATH] [--method fit] [--stiffness-scale 0.8]``
 """
 
 from __future__ import annotations
@@ -30,6 +30,12 @@ def main() -> None:
     ap.add_argument("path", nargs="?", type=Path, default=DEFAULT)
     ap.add_argument("--method", default="fit")
     ap.add_argument("--threshold", type=float, default=0.02, help="invented force (N)")
+    ap.add_argument(
+        "--stiffness-scale",
+        type=float,
+        default=1.0,
+        help="multiply the authors' stiffness (a stiffness known only roughly)",
+    )
     a = ap.parse_args()
     data = json.loads(a.path.read_text())
     mu = float(data["mass_per_length"])
@@ -39,7 +45,7 @@ def main() -> None:
         xy = np.asarray(trial["points_xy"], dtype=float)
         nodes = np.c_[xy, np.zeros(len(xy))]
         n = len(nodes) - 1
-        ei = float(trial["bend_stiffness"])
+        ei = a.stiffness_scale * float(trial["bend_stiffness"])
         mat = ds.Material(bend_stiffness=ei, twist_stiffness=ei, mass_per_length=mu)
         t0 = time.perf_counter()
         with warnings.catch_warnings():
