@@ -13,9 +13,10 @@ contacts sliding 1 mm per frame along the wire, their forces growing 3 % per fra
   "initial"``); ``prog``: convex re-solved the program built on the first frame; ``-``: svd
   solves every frame alone.
 
-``fit+frames`` is the fit with the clamp pieces' orientations known (``clamp_frames=``): only
-then does the fit warm-start (with the twist between the clamps fitted it is always cold,
-``ds2f_opt/solvers/fit/stream.py``).  The process is warmed up first (kernels compiled, CVXPY
+``fit+frames`` is the fit with the clamp pieces' orientations known (``clamp_frames=``);
+``fit`` fits the twist between the clamps, and its warm frames start that roll from the
+frame's own twist (``ds2f_opt/solvers/fit/stream.py``), so they also smooth the nodes and run
+the initial estimator.  The process is warmed up first (kernels compiled, CVXPY
 imported), so ``first frame`` is the per-wire cost, not the per-install one
 (``bench_svd.py --first-call``).  Median of the frames, ``time.perf_counter``; the machine is
 shared, so compare rows of one run.

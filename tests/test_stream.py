@@ -171,18 +171,28 @@ def test_fit_warm_start_keeps_the_one_shot_accuracy() -> None:
     assert med_w <= min(1.3 * med_c, med_c + 0.01) + 1e-12, (warm, cold)
 
 
-def test_fit_with_a_fitted_roll_is_not_warm_started() -> None:
-    """Positions only, the roll between the clamps fitted: every frame is fitted cold, so the
-    stream gives the one-shot fits exactly (the fit module's stream docstring says why)."""
-    frames, _ = moving_sequence(3)
+def test_fit_with_a_fitted_roll_keeps_the_one_shot_accuracy() -> None:
+    """Positions only, the roll between the clamps fitted: later frames start from the
+    previous fit's contacts and equilibrium but from their own frame's twist (the initial
+    estimator's), and stay as accurate as one-shot fits — the tolerance of the test above.
+    Started from the previous fit's roll instead, they drifted along the roll's valley: 9.4 %
+    against 6.0 % cold on 66 frames of six seeds (6.7 % now)."""
+    frames, truth = moving_sequence(12)
     rng = np.random.default_rng(7)
+    data = [noisy(x, SIGMA, rng) for x in frames]
     kw = dict(gravity=GRAVITY, clamps=CLAMPS, noise=SIGMA)
     tracker = ds.Estimator(MAT, method="fit", **kw)
+    warm, cold, inits = [], [], []
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", ds.WeakEstimateWarning)
-        for x in frames:
-            rod = ds.Rod(noisy(x, SIGMA, rng))
-            same(tracker.update(rod), ds.estimate(rod, MAT, "fit", **kw))
+        for y, (_, f) in zip(data, truth, strict=True):
+            est = tracker.update(ds.Rod(y))
+            inits.append(est.diagnostics["init"])
+            warm.append(force_error(est, f))
+            cold.append(force_error(ds.estimate(ds.Rod(y), MAT, "fit", **kw), f))
+    assert inits[0] != "initial" and set(inits[1:]) == {"initial"}
+    med_w, med_c = float(np.median(warm)), float(np.median(cold))
+    assert med_w <= min(1.3 * med_c, med_c + 0.01) + 1e-12, (warm, cold)
 
 
 def test_fit_stream_restarts_cold_after_a_jump() -> None:

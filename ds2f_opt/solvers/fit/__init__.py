@@ -121,7 +121,12 @@ def solve(problem: Problem) -> Estimate:
     t0 = time.perf_counter()
     opts = check_problem(problem)
     warm = opts.initial.warm_start if opts.initial is not None else None
-    sigma_data, sigma, smoothed = _noise_and_start_shape(problem, opts.smooth, warm)
+    # A fitted roll between the clamps is re-started from this frame's own twist (the
+    # initial estimator on this frame's smoothed nodes), not the previous fit's.
+    fresh_roll = warm is not None and len(warm.rolls) > 0
+    sigma_data, sigma, smoothed = _noise_and_start_shape(
+        problem, opts.smooth, None if fresh_roll else warm
+    )
     diag: dict[str, Any] = {}
     starts, roll0, scale0, diag["init"] = _starts(problem, opts, smoothed, sigma_data)
     if opts.lengths == "auto":
@@ -338,6 +343,9 @@ def _starts(
     a previous fit's state (``initial=``) or another method's estimate (``init=``)."""
     if opts.initial is not None:
         start, rolls, scale = warm_start(opts.initial.warm_start)
+        if len(rolls):
+            _, twist0, _ = initial_guess(problem, smoothed, sigma_data, opts.init)
+            rolls = np.full_like(rolls, twist0) if twist0 != 0.0 else rolls
         return ([start] if start.pieces else []), rolls, scale, "initial"
     starts, twist0, used = initial_guess(problem, smoothed, sigma_data, opts.init)
     roll0 = None

@@ -6,27 +6,25 @@ fit from the previous frame's :class:`~.start.FitState` (option ``initial=``: it
 fractions, twist and length; the search then skips the initial estimator and the search
 from no contact) when
 
-- the previous fit succeeded,
-- it fitted no roll between the clamps (the twist is known: ``clamp_frames=``, the rod's
-  frames, ``twist="zero"``, or one clamp run), and
+- the previous fit succeeded, and
 - the wire did not jump: the RMS displacement of the nodes since the previous frame is at
   most :data:`JUMP_PIECES` mean piece lengths beyond what the node noise explains
   (:func:`jumped`).
 
-Why not with a fitted roll: positions only, the roll between two clamps is the fit's one
-weakly determined, non-convex parameter, and a fit started from the previous frame's state
-converges along that valley to rolls whose forces are worse than the cold fit's (started
-from the svd method's twist).  Measured on a contact sliding 1 mm per frame, 3 % load change
-per frame, σ = 0.5 mm, 16-piece clamped wire, 66 frames: median force error 9.4 % warm
-against 5.5 % cold (also when the warm start took the cold fit's roll: 9.8 %; with the
-short warm search and the previous equilibrium as the start, again 9.4 % against 6.0 %);
-with the clamp orientations known, 3.10 % both (tests/test_stream.py).
+A fitted roll between the clamps (positions only, two clamps, no ``clamp_frames=``) starts
+from this frame's own twist, the initial estimator's on this frame's smoothed nodes, not the
+previous fit's: the roll is the fit's one weakly determined, non-convex parameter, and
+started from the previous frame it converges along its valley to rolls whose forces are
+worse.  Measured on a contact sliding 1 mm per frame, 3 % load change per frame, σ = 0.5 mm,
+16-piece clamped wire, 66 frames of six seeds: median force error 9.4 % from the previous
+roll, 6.7 % from the frame's own twist, 6.0 % cold; with the clamp orientations known 3.10 %
+warm and cold (tests/test_stream.py).
 
 A warm frame is short (:meth:`~.search.Search.warm`): the forward model starts from the
 previous equilibrium (:class:`~.start.FitState` ``frames``, ``run_forces``, ``nodes``: Newton
-at the previous loads, no smoothing), the previous contacts are fitted again, and a contact
-is added or removed only where the score test or the Wald statistic asks for it — one
-least-squares fit of 5–8 evaluations on most frames.
+at the previous loads; no smoothing unless a roll is fitted), the previous contacts are
+fitted again, and a contact is added or removed only where the score test or the Wald
+statistic asks for it — one least-squares fit of 5–8 evaluations on most frames.
 
 Otherwise the frame is fitted cold, as :func:`~ds2f_opt.solvers.fit.solve` alone does.  A
 warm-started fit that does not succeed (not converged, or χ²/dof above the inaccuracy
@@ -117,8 +115,6 @@ class FitStream:
         prev = self._previous
         if prev is None or not prev.success or prev.n != problem.n:
             return None
-        if len(prev.warm_start.rolls):
-            return None  # a fitted roll: cold (module docstring)
         if self._nodes is not None:
             sigma = problem.noise
             if sigma is None:
