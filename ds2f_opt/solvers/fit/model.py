@@ -248,6 +248,8 @@ class Fitter:
         # three orders below σ, between 1e-12 and 1e-8.
         self.tol = float(np.clip(1e-3 * sigma / total, 1e-12, 1e-8))
         self._cache: dict[bytes, tuple[State, bool]] = {}
+        #: Tolerances of the least squares (scipy's xtol, ftol, gtol).
+        self.ls_tol = 1e-8
         self.homotopy_steps = 0
         self.evaluations = 0
         self.newton_iterations = 0
@@ -627,9 +629,9 @@ class Fitter:
                 method="trf",
                 x_scale=1.0,
                 max_nfev=self.opts.max_nfev if max_nfev is None else max_nfev,
-                xtol=1e-8,
-                ftol=1e-8,
-                gtol=1e-8,
+                xtol=self.ls_tol,
+                ftol=self.ls_tol,
+                gtol=self.ls_tol,
             )
             p, ok_ls, msg, nfev = to_p(sol.x), sol.status > 0, str(sol.message), int(sol.nfev)
         except (ValueError, np.linalg.LinAlgError) as exc:

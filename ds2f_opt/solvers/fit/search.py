@@ -36,6 +36,9 @@ QUICK_NFEV = 5
 ROLL_RESTART = 0.3
 #: A fitted fraction this close to 0 or 1 sits on its bound (the contact slides on).
 FRACTION_EDGE = 1e-6
+#: Least-squares tolerance of a warm frame's refit (relative change of χ² and of the scaled
+#: parameters: far below a frame's noise).
+WARM_TOL = 1e-5
 #: A screened move is fitted fully when its χ² is within this fraction of the current one.
 SCREEN_MARGIN = 0.1
 
@@ -418,11 +421,15 @@ class Search:
         kept = [p for p in pieces if self.valid((p,))][: self.max_contacts]
         if not kept or not self.valid(tuple(kept)):
             return None
-        r = self.fit(tuple(kept), None, forces, fracs)
+        fitter = self.fitter
+        fitter.ls_tol = WARM_TOL
+        try:
+            r = self.fit(tuple(kept), None, forces, fracs)
+        finally:
+            fitter.ls_tol = 1e-8
         if not r.success:
             return None
         r = self.refine(r)
-        fitter = self.fitter
         penalty = fitter.penalty_per_contact()
         if self._weakest_wald(r) < penalty:
             r = self.prune(r) if len(r.pieces) > 1 else r
