@@ -142,20 +142,20 @@ def clamp_frames() -> np.ndarray:
     return zero_twist_frames(initial_nodes(SPEC))[list(CLAMPS)]
 
 
-def test_fit_warm_start_keeps_the_one_shot_accuracy() -> None:
-    """A contact sliding 1 mm per frame across a piece boundary, its force growing 3 % per
-    frame, σ = 0.5 mm, the clamps' orientations known: the warm-started fits are as accurate
-    as one-shot fits of the same noisy frames.
+def assert_warm_keeps_the_one_shot_accuracy(**kw: object) -> None:
+    """Stream and one-shot fits of the same 12 noisy frames of a contact sliding 1 mm per
+    frame, its force growing 3 % per frame, σ = 0.5 mm: every frame after the first starts
+    from the previous fit, and the streamed median force error is at most the one-shot
+    median plus 1 percentage point and at most 1.3x of it.
 
-    Both see the same noise draws, so their errors differ only by the estimator (measured on
-    66 frames of six seeds: median 3.10 % both).  Tolerance: the one-shot median plus 1
-    percentage point and at most 1.3x — the frame-to-frame spread of either method's error
-    at this σ is ~2-5 %, and a real loss from a stale start (a contact stuck on the old
-    piece, as the fitted roll gave: 9.4 % against 5.5 %) shows as far more."""
+    Both see the same noise draws, so their errors differ only by the estimator.  The
+    frame-to-frame spread of either error at this σ is ~2-5 %, and a real loss from a stale
+    start (a contact stuck on the old piece, or the fitted roll drifting along its valley:
+    9.4 % against 6.0 %) shows as far more."""
     frames, truth = moving_sequence(12)
     rng = np.random.default_rng(7)
     data = [noisy(x, SIGMA, rng) for x in frames]
-    kw = dict(gravity=GRAVITY, clamps=CLAMPS, noise=SIGMA, clamp_frames=clamp_frames())
+    kw = dict(gravity=GRAVITY, clamps=CLAMPS, noise=SIGMA, **kw)
     tracker = ds.Estimator(MAT, method="fit", **kw)
     warm, cold, inits = [], [], []
     with warnings.catch_warnings():
@@ -165,34 +165,23 @@ def test_fit_warm_start_keeps_the_one_shot_accuracy() -> None:
             inits.append(est.diagnostics["init"])
             warm.append(force_error(est, f))
             cold.append(force_error(ds.estimate(ds.Rod(y), MAT, "fit", **kw), f))
-    # Every frame after the first starts from the previous fit.
     assert inits[0] != "initial" and set(inits[1:]) == {"initial"}
     med_w, med_c = float(np.median(warm)), float(np.median(cold))
     assert med_w <= min(1.3 * med_c, med_c + 0.01) + 1e-12, (warm, cold)
+
+
+def test_fit_warm_start_keeps_the_one_shot_accuracy() -> None:
+    """The clamps' orientations known (measured on 66 frames of six seeds: median 3.10 %
+    warm and cold)."""
+    assert_warm_keeps_the_one_shot_accuracy(clamp_frames=clamp_frames())
 
 
 def test_fit_with_a_fitted_roll_keeps_the_one_shot_accuracy() -> None:
     """Positions only, the roll between the clamps fitted: later frames start from the
     previous fit's contacts and equilibrium but from their own frame's twist (the initial
-    estimator's), and stay as accurate as one-shot fits — the tolerance of the test above.
-    Started from the previous fit's roll instead, they drifted along the roll's valley: 9.4 %
-    against 6.0 % cold on 66 frames of six seeds (6.7 % now)."""
-    frames, truth = moving_sequence(12)
-    rng = np.random.default_rng(7)
-    data = [noisy(x, SIGMA, rng) for x in frames]
-    kw = dict(gravity=GRAVITY, clamps=CLAMPS, noise=SIGMA)
-    tracker = ds.Estimator(MAT, method="fit", **kw)
-    warm, cold, inits = [], [], []
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", ds.WeakEstimateWarning)
-        for y, (_, f) in zip(data, truth, strict=True):
-            est = tracker.update(ds.Rod(y))
-            inits.append(est.diagnostics["init"])
-            warm.append(force_error(est, f))
-            cold.append(force_error(ds.estimate(ds.Rod(y), MAT, "fit", **kw), f))
-    assert inits[0] != "initial" and set(inits[1:]) == {"initial"}
-    med_w, med_c = float(np.median(warm)), float(np.median(cold))
-    assert med_w <= min(1.3 * med_c, med_c + 0.01) + 1e-12, (warm, cold)
+    estimator's): 6.7 % against 6.0 % cold on 66 frames of six seeds (9.4 % when started
+    from the previous fit's roll)."""
+    assert_warm_keeps_the_one_shot_accuracy()
 
 
 def test_fit_stream_restarts_cold_after_a_jump() -> None:
