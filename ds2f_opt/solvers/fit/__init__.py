@@ -65,15 +65,9 @@ from ...registry import Capabilities, Method, Options
 from ...results import Estimate, Status, StatusCode
 from ...rod import FloatArray
 from ...sections import build_estimate
-from .model import FitResult, Fitter
+from .model import FitResult, Fitter, parameter_covariance, wald_statistics
 from .options import OPTIONS, check_problem
-from .result import (
-    TANGENTIAL_STD_RATIO,
-    candidate_sites,
-    contact_covariance,
-    fit_estimate,
-    significance,
-)
+from .result import TANGENTIAL_STD_RATIO, candidate_sites, fit_estimate, significance
 from .search import Search, Start
 from .start import FitState, auto_lengths, initial_guess, warm_start
 from .stream import FitStream
@@ -272,11 +266,9 @@ def _prune_insignificant(
         k = len(best.pieces)
         forces, _, _, _ = fitter.unpack(best.params, k)
         scale = fitter.data_chi2(best) / fitter.dof(k) if problem.noise is None else 1.0
-        cov = contact_covariance(best.jac, scale * inflation)
-        p = [
-            significance(forces[i], cov[3 * i : 3 * i + 3, 3 * i : 3 * i + 3], sites)
-            for i in range(k)
-        ]
+        p = significance(
+            wald_statistics(forces, parameter_covariance(best.jac, scale * inflation)), sites
+        )
         worst = int(np.argmax(p))
         if not p[worst] > SIGNIFICANCE_LEVEL or not best.success:
             return best

@@ -12,14 +12,15 @@ parameters ``θ = (f_1, r_1, ..., f_K, r_K, ψ, s)``:
   zero-twist frame of the start shape; with a given curved rest shape the first clamp's roll
   is fitted too); bounded within π of the start twist;
 - ``s``, the free pieces' length relative to their base length, only with ``lengths="fit"``;
-- ``c``, the rest-curvature nuisance (option ``rest_curvature`` > 0): the coefficients (1/m)
-  of clamped cubic B-splines in arc length (:func:`ds2f_opt.elastic.rest_curvature_basis`,
-  ``rest_basis`` of them) for the two bending components of the rest joint rotation vectors,
-  ``ω^rest_j += ℓ_{j-1} Σ_b B_b(s_j) c_b``, and (option ``clamp_angle`` > 0) a rest kink
-  (rad, two bending components) at the joint next to each clamp: the clamp's true
-  orientation differs from its observed piece's by a small angle.  Each coefficient has a
-  zero-mean Gaussian prior (standard deviation ``rest_curvature`` resp. ``clamp_angle``),
-  added to the residuals as the rows ``c / prior``.
+- ``c``, the rest-curvature nuisance (option ``rest_curvature`` > 0): for each of the two
+  bending components of the rest joint rotation vectors, the coefficients ``z_k`` of the
+  Karhunen-Loève modes of a Gaussian process in arc length with amplitude
+  ``rest_curvature`` (1/m) and correlation length ``rest_length``
+  (:func:`ds2f_opt.elastic.rest_curvature_modes`), ``ω^rest_j += A ℓ_{j-1} Σ_k V_jk √Λ_k z_k``
+  with a standard normal prior; and (option ``clamp_angle`` > 0) a rest kink (rad, two
+  bending components) at the joint next to each clamp, the clamp's true orientation off its
+  observed piece's, with a zero-mean Gaussian prior of standard deviation ``clamp_angle``.
+  The priors enter the residuals as the rows ``c / prior``.
 
 The residuals are the free nodes' misfit ``(x_k(θ) - y_k) / σ`` (and the prior rows of the
 nuisance), so ``χ² = |r|²`` is the weighted (penalised) least-squares criterion.
@@ -48,15 +49,21 @@ from ...statics import ClampPose, LoadArrays, StaticRod
 
 __all__ = [
     "FORCE_TYPICAL",
+    "LS_TOL",
     "MAX_FORCE_FACTOR",
     "UNEQUAL_LENGTHS",
     "FitResult",
     "Fitter",
     "State",
     "base_lengths",
+    "parameter_covariance",
+    "point_loads",
     "reference_frames",
+    "wald_statistics",
 ]
 
+#: Tolerance of the least squares (scipy's ``xtol``, ``ftol``, ``gtol``).
+LS_TOL = 1e-8
 #: Typical contact force (N): the unit of the force variables inside the least squares.
 FORCE_TYPICAL = 0.1
 #: Default bound of each force component: this many times ``EI / L²`` (L the rod length),
@@ -99,6 +106,43 @@ class FitResult:
     message: str = ""
     crit: float = math.inf
     extra: dict[str, Any] = field(default_factory=dict)
+
+
+def parameter_covariance(jac: FloatArray, scale: float = 1.0) -> FloatArray:
+    """``scale · (Jᵀ J)^+`` of the weighted residual Jacobian ``jac`` (m, q): the parameters'
+    covariance (``scale = χ²/dof`` when σ was estimated from the data), shape (q, q)."""
+    try:
+        cov = np.linalg.pinv(jac.T @ jac, rcond=1e-12, hermitian=True)
+    except np.linalg.LinAlgError:
+        return np.full((jac.shape[1], jac.shape[1]), np.nan)
+    return cov * max(scale, 1e-300)
+
+
+def wald_statistics(forces: FloatArray, cov: FloatArray) -> FloatArray:
+    """``W_k = f_kᵀ Cov(f_k)⁺ f_k`` of each contact force (k, 3), N, from the parameters'
+    covariance ``cov`` (q, q), N², whose first ``3k`` rows are the forces; shape (k,).
+    ``W_k`` is the linearised χ² rise without contact ``k`` (χ² with 3 degrees of freedom when
+    its force is zero); ``inf`` where the covariance is not finite."""
+    out = np.empty(len(forces))
+    for i, f in enumerate(forces):
+        block = cov[3 * i : 3 * i + 3, 3 * i : 3 * i + 3]
+        try:
+            out[i] = float(f @ np.linalg.pinv(block, rcond=1e-12, hermitian=True) @ f)
+        except np.linalg.LinAlgError:
+            out[i] = math.nan
+    return out
+
+
+def point_loads(
+    n: int, pieces: tuple[int, ...], forces: FloatArray, fractions: FloatArray
+) -> LoadArrays:
+    """The :class:`~ds2f_opt.statics.LoadArrays` of dead point forces (k, 3), N, on
+    ``pieces`` at ``fractions`` (k,) along them, for a rod of ``n`` pieces."""
+    la = LoadArrays(np.zeros((n, 3)), np.zeros((n, 3)), np.zeros((n, 3)))
+    for j, piece in enumerate(pieces):
+        la.f[piece] += forces[j]
+        la.rf[piece] += fractions[j] * forces[j]
+    return la
 
 
 def base_lengths(problem: Problem, smoothed: FloatArray, mode: str) -> FloatArray:
@@ -248,8 +292,6 @@ class Fitter:
         # three orders below σ, between 1e-12 and 1e-8.
         self.tol = float(np.clip(1e-3 * sigma / total, 1e-12, 1e-8))
         self._cache: dict[bytes, tuple[State, bool]] = {}
-        #: Tolerances of the least squares (scipy's xtol, ftol, gtol).
-        self.ls_tol = 1e-8
         self.homotopy_steps = 0
         self.evaluations = 0
         self.newton_iterations = 0
@@ -269,10 +311,7 @@ class Fitter:
         model = self.rod_for(self.roll0, self.scale0, np.zeros(self.n_rest))
         if run_forces.shape != (model.n_inner, 3):
             return None
-        la = LoadArrays(np.zeros((self.n, 3)), np.zeros((self.n, 3)), np.zeros((self.n, 3)))
-        for j, piece in enumerate(warm.pieces):
-            la.f[piece] += warm.forces[j]
-            la.rf[piece] += warm.fractions[j] * warm.forces[j]
+        la = point_loads(self.n, warm.pieces, warm.forces, np.asarray(warm.fractions))
         start = np.array(frames)
         start[list(model.clamp_pieces)] = model.clamp_frames
         out, rf, ok, it, _ = model.newton(
@@ -415,10 +454,7 @@ class Fitter:
         if not np.all(np.isfinite(p)):
             return self.last, False
         forces, fr, rolls, scale = self.unpack(np.asarray(p, float), k)
-        la = LoadArrays(np.zeros((self.n, 3)), np.zeros((self.n, 3)), np.zeros((self.n, 3)))
-        for j, piece in enumerate(pieces):
-            la.f[piece] += forces[j]
-            la.rf[piece] += fr[j] * forces[j]
+        la = point_loads(self.n, pieces, forces, fr)
         rolls = np.asarray(rolls, float)
         rest = self.rest_coefficients(np.asarray(p, float))
         state, ok = self._predicted(p, pieces, la, rolls, scale, rest)
@@ -596,9 +632,14 @@ class Fitter:
         return np.concatenate(parts)
 
     def fit(
-        self, pieces: tuple[int, ...], p0: FloatArray, max_nfev: int | None = None
+        self,
+        pieces: tuple[int, ...],
+        p0: FloatArray,
+        max_nfev: int | None = None,
+        tol: float = LS_TOL,
     ) -> FitResult:
-        """Least-squares fit of the contact set ``pieces`` from parameters ``p0``."""
+        """Least-squares fit of the contact set ``pieces`` from parameters ``p0`` (``tol``:
+        scipy's ``xtol``, ``ftol`` and ``gtol``)."""
         pieces = tuple(int(p) for p in pieces)
         k = len(pieces)
         lo, hi = self.bounds(k)
@@ -629,9 +670,9 @@ class Fitter:
                 method="trf",
                 x_scale=1.0,
                 max_nfev=self.opts.max_nfev if max_nfev is None else max_nfev,
-                xtol=self.ls_tol,
-                ftol=self.ls_tol,
-                gtol=self.ls_tol,
+                xtol=tol,
+                ftol=tol,
+                gtol=tol,
             )
             p, ok_ls, msg, nfev = to_p(sol.x), sol.status > 0, str(sol.message), int(sol.nfev)
         except (ValueError, np.linalg.LinAlgError) as exc:
@@ -728,9 +769,11 @@ def _rest_nuisance(
     clamp_prior: float,
 ) -> tuple[FloatArray, FloatArray]:
     """The map (3(n-1), q) from the rest-nuisance coefficients to rest joint rotation vectors
-    and their prior standard deviations (q,): ``2 n_basis`` B-spline coefficients (1/m) when
-    ``curvature_prior > 0``, two kink angles (rad) at the joint next to each clamp run's free
-    side when ``clamp_prior > 0``."""
+    and their prior standard deviations (q,): the Karhunen-Loève modes of each bending
+    component (:func:`~ds2f_opt.elastic.rest_curvature_modes` with correlation length
+    ``correlation`` in m, scaled by ``curvature_prior`` in 1/m; unit prior) when
+    ``curvature_prior > 0``, two kink angles (rad, prior ``clamp_prior``) at the joint next to
+    each clamp run's free side when ``clamp_prior > 0``."""
     n = problem.n
     cols: list[FloatArray] = []
     prior: list[float] = []

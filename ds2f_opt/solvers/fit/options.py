@@ -72,6 +72,7 @@ from typing import Any
 
 import numpy as np
 
+from ...identification import CLAMP_ANGLE_PRIOR
 from ...problem import SMOOTH, Problem
 from ...registry import Option, Options, choice, integer, number, value
 from ...results import Estimate
@@ -96,8 +97,6 @@ CLAMP_FRAME_TOLERANCE = 0.05
 REST_CURVATURE_PRIOR = 3.0
 #: Default correlation length of the rest-curvature prior, as a fraction of the wire length.
 REST_LENGTH_FRACTION = 0.2
-#: A prior standard deviation (rad) of the clamp kinks for noisily seen clamp pieces.
-CLAMP_ANGLE_PRIOR = 0.05
 
 
 def _pieces(v: Any) -> tuple[int, ...]:

@@ -30,14 +30,13 @@ from ...sections import (
     unobservable_runs,
 )
 from ...statics import Equilibrium, LoadArrays
-from .model import FitResult, Fitter
+from .model import FitResult, Fitter, parameter_covariance, wald_statistics
 from .start import FitState
 
 __all__ = [
     "TANGENTIAL_STD_RATIO",
     "candidate_sites",
     "clamp_force_std",
-    "contact_covariance",
     "fit_estimate",
     "significance",
     "twist_angles",
@@ -64,9 +63,12 @@ def fit_estimate(
     forces, fr, rolls, scale = fitter.unpack(r.params, k)
     dof = fitter.dof(k)
     chi2_dof = fitter.data_chi2(r) / dof
-    cov = _covariance(r.jac, chi2_dof if problem.noise is None else None)
+    cov = parameter_covariance(r.jac, chi2_dof if problem.noise is None else 1.0)
     # Significance against the error the residual shows, its correlation included.
-    cov_sig = cov * float(diag.get("error_inflation", 1.0))
+    sig = significance(
+        wald_statistics(forces, cov * float(diag.get("error_inflation", 1.0))),
+        candidate_sites(problem.n, problem.clamps),
+    )
     # Straight runs between disturbances hide the force along them (common.unobservable_runs).
     # (A single free piece between two loads is pinned by the forward model, not by its own
     # balance alone, so only stretches of two or more pieces count here.)
@@ -80,16 +82,9 @@ def fit_estimate(
     items: list[tuple[int, Contact]] = []
     tstd: list[float] = []
     nstd: list[float] = []
-    sites = candidate_sites(problem.n, problem.clamps)
     for i, p in enumerate(r.pieces):
         cov_f = cov[3 * i : 3 * i + 3, 3 * i : 3 * i + 3]
-        contact, std_t, std_n = shape.point_contact(
-            p,
-            forces[i],
-            float(fr[i]),
-            cov_f,
-            significance(forces[i], cov_sig[3 * i : 3 * i + 3, 3 * i : 3 * i + 3], sites),
-        )
+        contact, std_t, std_n = shape.point_contact(p, forces[i], float(fr[i]), cov_f, sig[i])
         items.append((p, contact))
         tstd.append(std_t)
         nstd.append(std_n)
@@ -158,23 +153,6 @@ def _fit_diagnostics(
         "clamp_angle_prior": fitter.opts.clamp_angle,
         "forward_residual": residual,
     }
-
-
-def contact_covariance(jac: FloatArray, scale: float) -> FloatArray:
-    """``scale · (Jᵀ J)^+`` of the weighted residual Jacobian (m, q)."""
-    return _covariance(jac, scale)
-
-
-def _covariance(jac: FloatArray, chi2_dof: float | None) -> FloatArray:
-    """``(Jᵀ J)^+`` of the weighted residual Jacobian (m, q), times ``chi2_dof`` when given
-    (σ estimated from the data)."""
-    try:
-        cov = np.linalg.pinv(jac.T @ jac, rcond=1e-12, hermitian=True)
-    except np.linalg.LinAlgError:
-        cov = np.full((jac.shape[1], jac.shape[1]), np.nan)
-    if chi2_dof is not None:
-        cov = cov * max(chi2_dof, 1e-300)
-    return cov
 
 
 @dataclass(frozen=True, eq=False)
@@ -325,22 +303,20 @@ def candidate_sites(n: int, clamps: tuple[int, ...]) -> int:
     return sum(1 for j in range(n) if not ({j - 1, j, j + 1} & cl))
 
 
-def significance(force: FloatArray, cov_f: FloatArray, sites: int) -> float:
-    """Look-elsewhere corrected p-value of a contact force against "no contact here".
+def significance(wald: FloatArray, sites: int) -> list[float]:
+    """Look-elsewhere corrected p-values of contacts against "no contact here".
 
-    The Wald statistic ``W = fᵀ Cov(f)⁺ f`` follows χ² with 3 degrees of freedom when the
-    force is zero; its tail probability ``Q(3/2, W/2)`` (regularised upper incomplete gamma
-    function) times the number of candidate ``sites`` (Bonferroni), capped at 1.
+    Each Wald statistic ``W = fᵀ Cov(f)⁺ f`` (:func:`~.model.wald_statistics`) follows χ²
+    with 3 degrees of freedom when the force is zero; its tail probability ``Q(3/2, W/2)``
+    (regularised upper incomplete gamma function) times the number of candidate ``sites``
+    (Bonferroni), capped at 1 (1 where ``W`` is not finite).
     """
     from scipy.special import gammaincc
 
-    try:
-        w = float(force @ np.linalg.pinv(cov_f, rcond=1e-12, hermitian=True) @ force)
-    except np.linalg.LinAlgError:
-        return 1.0
-    if not np.isfinite(w):
-        return 1.0
-    return float(min(1.0, max(sites, 1) * gammaincc(1.5, 0.5 * w)))
+    return [
+        float(min(1.0, max(sites, 1) * gammaincc(1.5, 0.5 * w))) if np.isfinite(w) else 1.0
+        for w in np.asarray(wald, dtype=np.float64)
+    ]
 
 
 def clamp_force_std(fitter: Fitter, r: FitResult, cov: FloatArray) -> list[FloatArray]:

@@ -26,7 +26,7 @@ from typing import NamedTuple
 import numpy as np
 
 from ...rod import FloatArray
-from .model import FitResult, Fitter
+from .model import LS_TOL, FitResult, Fitter, parameter_covariance, wald_statistics
 
 __all__ = ["FRACTION_EDGE", "QUICK_NFEV", "ROLL_RESTART", "SCREEN_MARGIN", "Search", "Start"]
 
@@ -89,9 +89,11 @@ class Search:
         fractions: dict[int, float] | None = None,
         *,
         quick: bool = False,
+        tol: float = LS_TOL,
     ) -> FitResult:
         """Fit a contact set (cached).  ``quick``: only a few least-squares evaluations
-        (:data:`QUICK_NFEV`), to screen candidates; :meth:`complete` finishes it."""
+        (:data:`QUICK_NFEV`), to screen candidates; :meth:`complete` finishes it.  ``tol``:
+        the least squares' tolerance (:meth:`Fitter.fit <.model.Fitter.fit>`)."""
         pieces = tuple(sorted(pieces))
         fitter = self.fitter
         cached = self.results.get(pieces)
@@ -110,11 +112,11 @@ class Search:
         if quick and pieces in self.partial:
             return self.partial[pieces]
         fitter.last = base.state if base is not None else fitter.start_state
-        r = fitter.fit(pieces, p0, max_nfev=QUICK_NFEV if quick else None)
+        r = fitter.fit(pieces, p0, max_nfev=QUICK_NFEV if quick else None, tol=tol)
         if not quick and not r.success and math.isfinite(r.chi2):
             # Out of evaluations (or a failed trial step): continue once from where it stopped.
             fitter.last = r.state
-            r2 = fitter.fit(pieces, r.params)
+            r2 = fitter.fit(pieces, r.params, tol=tol)
             if r2.chi2 <= r.chi2:
                 r = r2
         r.crit = fitter.criterion(r)
@@ -422,11 +424,7 @@ class Search:
         if not kept or not self.valid(tuple(kept)):
             return None
         fitter = self.fitter
-        fitter.ls_tol = WARM_TOL
-        try:
-            r = self.fit(tuple(kept), None, forces, fracs)
-        finally:
-            fitter.ls_tol = 1e-8
+        r = self.fit(tuple(kept), None, forces, fracs, tol=WARM_TOL)
         if not r.success:
             return None
         r = self.refine(r)
@@ -447,15 +445,8 @@ class Search:
         """The smallest Wald statistic ``fᵀ Cov(f)⁻¹ f`` of a fit's contacts (inf without)."""
         if not r.pieces:
             return math.inf
-        k = len(r.pieces)
-        forces, _, _, _ = self.fitter.unpack(r.params, k)
-        jtj = r.jac.T @ r.jac
-        cov = np.linalg.pinv(jtj, rcond=1e-12, hermitian=True)
-        w = [
-            float(forces[i] @ np.linalg.pinv(cov[3 * i : 3 * i + 3, 3 * i : 3 * i + 3]) @ forces[i])
-            for i in range(k)
-        ]
-        return min(w)
+        forces, _, _, _ = self.fitter.unpack(r.params, len(r.pieces))
+        return float(np.min(wald_statistics(forces, parameter_covariance(r.jac))))
 
     def forward(self, best: FitResult) -> FitResult:
         """Forward selection from ``best``, each step followed by pruning and local moves."""
