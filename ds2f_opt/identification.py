@@ -96,6 +96,7 @@ __all__ = [
     "UNKNOWNS",
     "Identification",
     "identify",
+    "lag_one_correlation",
 ]
 
 #: The names ``unknowns=`` accepts.
@@ -720,14 +721,33 @@ class _Problem:
         return out
 
 
-def _lag_one(res: FloatArray, rm: _RodModel) -> float:
-    """Lag-one autocorrelation of a rod's residual along the wire (per coordinate, pooled)."""
-    r = res.reshape(-1, 3)
-    nodes = rm.free_nodes
-    adjacent = np.flatnonzero(np.diff(nodes) == 1)
+def lag_one_correlation(residual: FloatArray, nodes: ArrayLike) -> float:
+    """Lag-one autocorrelation of a node residual along the wire, per coordinate, pooled.
+
+    Parameters
+    ----------
+    residual : ndarray, shape (3 m,)
+        The residual of ``m`` nodes, three coordinates each, in the order of ``nodes``.
+    nodes : array_like of int, shape (m,)
+        Their node indices (increasing): only neighbouring nodes form pairs, so that a gap
+        (a clamp's exact nodes left out) is not bridged.
+
+    Returns
+    -------
+    float
+        ``Σ r_j · r_{j+1} / Σ |r_j|²`` over neighbouring pairs (0 for a zero residual); white
+        noise gives ``|ρ| ≲ 2/√m``.
+    """
+    r = np.asarray(residual, dtype=np.float64).reshape(-1, 3)
+    adjacent = np.flatnonzero(np.diff(np.asarray(nodes)) == 1)
     num = float(np.sum(r[adjacent] * r[adjacent + 1]))
     den = float(np.sum(r**2))
-    return 0.0 if den <= 0 else float(np.clip(num / den, 0.0, MAX_CORRELATION))
+    return 0.0 if den <= 0 else num / den
+
+
+def _lag_one(res: FloatArray, rm: _RodModel) -> float:
+    """:func:`lag_one_correlation` of a rod's residual, clipped to [0, MAX_CORRELATION]."""
+    return float(np.clip(lag_one_correlation(res, rm.free_nodes), 0.0, MAX_CORRELATION))
 
 
 def _correlation_meat(jd: FloatArray, rm: _RodModel, rho: float) -> FloatArray:

@@ -60,6 +60,7 @@ from typing import Any
 
 import numpy as np
 
+from ...identification import lag_one_correlation
 from ...problem import Problem
 from ...registry import Capabilities, Method, Options
 from ...results import Estimate, Status, StatusCode
@@ -283,8 +284,7 @@ def residual_noise(fitter: Fitter, r: FitResult) -> tuple[float, float]:
     """Node noise σ (m) implied by a fit's data residual, and the residual's correlation.
 
     ``σ̂² = σ² χ²_data / dof`` (the white-noise estimate) and the lag-one correlation ``ρ`` of
-    the residual along the wire (consecutive free nodes, pooled over the three coordinates;
-    white noise gives ``|ρ| ≲ 2/√m``).
+    the residual along the wire (:func:`ds2f_opt.identification.lag_one_correlation`).
 
     Returns
     -------
@@ -299,8 +299,7 @@ def residual_noise(fitter: Fitter, r: FitResult) -> tuple[float, float]:
     if not math.isfinite(chi2) or res.shape[0] < 3:
         return fitter.sigma, 0.0
     white = fitter.sigma * math.sqrt(chi2 / fitter.dof(k))
-    rho = float(np.sum(res[1:] * res[:-1])) / chi2 if chi2 > 0 else 0.0
-    return white, rho
+    return white, lag_one_correlation(res, fitter.free_nodes)
 
 
 def _noise_and_start_shape(
