@@ -45,6 +45,7 @@ ESTIMATOR_SOURCES = (
     "mechanics.py",
     "elastic.py",
     "statics.py",
+    "identification.py",
     "so3.py",
     "sections.py",
     "rod.py",
