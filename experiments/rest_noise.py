@@ -122,6 +122,12 @@ PIECE_RANGE = (4, 27)  # at least 4 pieces from the clamp pieces 0 and 31
 MIN_GAP = 5
 FORCE_COMPONENT = 0.3
 MIN_FORCE = 0.1
+#: ``--loads camera``: experiments/fit_noise.py's loads (where the straight-rest targets come
+#: from): |f| uniform in this range (N), a uniformly random direction, a random point of the
+#: piece (fraction 0.2-0.8), pieces 5-26, contacts at least 6 pieces apart.
+CAMERA_FORCE_RANGE = (0.3, 1.5)
+CAMERA_PIECE_RANGE = (5, 26)
+CAMERA_MIN_GAP = 6
 SIM_TOL = 1e-8
 SIM_MAX_STEPS = 60000
 #: Scoring parameters.
@@ -197,26 +203,37 @@ TARGETS = {
 # --- scenes ------------------------------------------------------------------------------------
 
 
-def case(group: str, index: int) -> tuple[SceneSpec, list[Load]]:
+def case(group: str, index: int, loads: str = "small") -> tuple[SceneSpec, list[Load]]:
     """Scene ``index`` of ``group``: the spec (rest curvature and seed) and the loads.
 
-    The random stream depends on K and the index only, so that the straight and curved
-    groups of one K share their loads."""
+    ``loads``: ``"small"`` (components uniform in ±0.3 N at the middle of a piece) or
+    ``"camera"`` (experiments/fit_noise.py's distribution, :data:`CAMERA_FORCE_RANGE`).
+    The random stream depends on K, the index and ``loads`` only, so that the straight and
+    curved groups of one K share their loads."""
     curved, k = GROUPS[group]
-    rng = np.random.default_rng([14, k, index])
+    camera = loads == "camera"
+    rng = np.random.default_rng([14, k, index, 1] if camera else [14, k, index])
     rms = float(rng.uniform(*RMS_RANGE))
     rest_seed = int(rng.integers(2**31))
+    lo, hi = CAMERA_PIECE_RANGE if camera else PIECE_RANGE
+    gap = CAMERA_MIN_GAP if camera else MIN_GAP
     pieces: list[int] = []
     while len(pieces) < k:
-        p = int(rng.integers(PIECE_RANGE[0], PIECE_RANGE[1] + 1))
-        if all(abs(p - q) >= MIN_GAP for q in pieces):
+        p = int(rng.integers(lo, hi + 1))
+        if all(abs(p - q) >= gap for q in pieces):
             pieces.append(p)
-    loads = []
+    out = []
     for p in sorted(pieces):
-        f = rng.uniform(-FORCE_COMPONENT, FORCE_COMPONENT, size=3)
-        while np.linalg.norm(f) < MIN_FORCE:
+        if camera:
+            u = rng.normal(size=3)
+            f = u / np.linalg.norm(u) * rng.uniform(*CAMERA_FORCE_RANGE)
+            fraction = float(rng.uniform(0.2, 0.8))
+        else:
             f = rng.uniform(-FORCE_COMPONENT, FORCE_COMPONENT, size=3)
-        loads.append(Load(piece=p, force=tuple(float(v) for v in f)))
+            while np.linalg.norm(f) < MIN_FORCE:
+                f = rng.uniform(-FORCE_COMPONENT, FORCE_COMPONENT, size=3)
+            fraction = 0.5
+        out.append(Load(piece=p, force=tuple(float(v) for v in f), fraction=fraction))
     spec = SceneSpec(
         kind="clamped",
         n_pieces=N_PIECES,
@@ -224,7 +241,7 @@ def case(group: str, index: int) -> tuple[SceneSpec, list[Load]]:
         rest_curvature=rms if curved else 0.0,
         rest_seed=rest_seed if curved else 0,
     )
-    return spec, loads
+    return spec, out
 
 
 def sim_fingerprint() -> str:
@@ -249,12 +266,14 @@ def case_key(spec: SceneSpec, loads: Sequence[Load], sim_fp: str) -> str:
     return hashlib.sha256(blob.encode()).hexdigest()[:16]
 
 
-def scene(group: str, index: int, cache: Path, sim_fp: str) -> tuple[GroundTruth, float | None]:
+def scene(
+    group: str, index: int, cache: Path, sim_fp: str, loads: str = "small"
+) -> tuple[GroundTruth, float | None]:
     """The settled scene, from the cache or simulated (and cached).
 
     Returns the ground truth and the wall time of the simulation (None: from the cache)."""
-    spec, loads = case(group, index)
-    path = cache / f"{group}_s{index}_{case_key(spec, loads, sim_fp)}.npz"
+    spec, applied = case(group, index, loads)
+    path = cache / f"{group}_s{index}_{case_key(spec, applied, sim_fp)}.npz"
     if path.is_file():
         try:
             return GroundTruth.load(path), None
@@ -263,7 +282,7 @@ def scene(group: str, index: int, cache: Path, sim_fp: str) -> tuple[GroundTruth
     from ds2f_opt.sim import simulate
 
     t0 = time.perf_counter()
-    gt = simulate(spec, loads, tol=SIM_TOL, max_steps=SIM_MAX_STEPS)
+    gt = simulate(spec, applied, tol=SIM_TOL, max_steps=SIM_MAX_STEPS)
     elapsed = time.perf_counter() - t0
     cache.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.stem}.{os.getpid()}.tmp.npz")
@@ -522,6 +541,12 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     ap.add_argument("--groups", nargs="+", choices=tuple(GROUPS), default=list(GROUPS))
     ap.add_argument("--sigma", type=float, default=SIGMA * 1e3, help="node noise σ in mm")
     ap.add_argument("--seed", type=int, default=0, help="seed of the noise draws")
+    ap.add_argument(
+        "--loads",
+        choices=("small", "camera"),
+        default="small",
+        help="small: ±0.3 N components; camera: fit_noise.py's 0.3-1.5 N",
+    )
     ap.add_argument("--method", default="fit", help="fit (default), svd or convex")
     ap.add_argument(
         "--options", type=json.loads, default={}, help="JSON dict of extra method options"
@@ -570,7 +595,7 @@ def main(argv: list[str] | None = None) -> list[dict[str, Any]]:
     print(
         f"method {args.method} options {options} σ {args.sigma} mm noise given "
         f"{not args.no_noise_given} clamp nodes {'exact' if args.exact_clamp_nodes else 'noisy'} "
-        f"rest given {args.rest_given} cache {args.cache} (sim {sim_fp})",
+        f"rest given {args.rest_given} loads {args.loads} cache {args.cache} (sim {sim_fp})",
         flush=True,
     )
     t_start = time.perf_counter()
@@ -579,7 +604,7 @@ def main(argv: list[str] | None = None) -> list[dict[str, Any]]:
     for group in args.groups:
         scenes[group] = []
         for i in range(args.scenes):
-            gt, elapsed = scene(group, i, args.cache, sim_fp)
+            gt, elapsed = scene(group, i, args.cache, sim_fp, args.loads)
             if elapsed is not None:
                 sim_times.append(elapsed)
             if not gt.converged:

@@ -335,3 +335,63 @@ def test_rest_from_rotations_inverts_rest_shape() -> None:
     back = elastic.rest_shape(ds.Rod(rest.nodes, rest.frames))
     assert np.abs(back.rotations - omega).max() < 1e-12
     assert np.allclose(np.linalg.norm(np.diff(rest.nodes, axis=0), axis=1), ell)
+
+
+def _noisy_frame(gt: GroundTruth, draw: int, sigma: float = 5e-4) -> np.ndarray:
+    """The settled nodes plus N(0, σ²) per coordinate, the clamp pieces' nodes exact."""
+    rng = np.random.default_rng([7, draw])
+    noise = rng.normal(scale=sigma, size=np.shape(gt.nodes))
+    for c in gt.clamp_pieces:
+        noise[[c, c + 1]] = 0.0
+    return np.asarray(gt.nodes) + noise
+
+
+def _fit_noisy(gt: GroundTruth, nodes: np.ndarray, **options: object) -> ds.Estimate:
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ds.WeakEstimateWarning)
+        return ds.estimate(
+            ds.Rod(nodes),
+            gt.material,
+            method="fit",
+            gravity=gt.gravity,
+            clamps=tuple(int(c) for c in gt.clamp_pieces),
+            noise=5e-4,
+            **options,
+        )
+
+
+def _external(est: ds.Estimate, floor: float = 0.02) -> list[ds.Contact]:
+    return [c for c in est.contacts if not c.clamp and np.linalg.norm(c.force) > floor]
+
+
+@pytest.mark.parametrize("draw", [0, 1])
+def test_fit_auto_rest_does_not_take_a_curved_rest_for_contacts(draw: int) -> None:
+    """A wire curved at rest (RMS 2 1/m), nothing touching it, σ = 0.5 mm, positions only,
+    rest shape not given.  The default straight-rest fit explains the rest curvature by
+    contacts of 0.06-0.27 N; ``rest_curvature="auto"`` selects the rest-curvature nuisance by
+    the evidence and reports no external force above 0.02 N (three draws measured: none)."""
+    gt = _load("curved_rest_0")
+    nodes = _noisy_frame(gt, draw)
+    straight = _fit_noisy(gt, nodes)
+    assert _external(straight), "the straight-rest fit was expected to invent a contact"
+    est = _fit_noisy(gt, nodes, rest_curvature="auto")
+    assert est.diagnostics["rest_nuisance"] is True
+    assert est.diagnostics["rest_curvature_prior"] > 0
+    assert not _external(est)
+
+
+def test_fit_auto_rest_finds_a_contact_on_a_curved_wire() -> None:
+    """One 0.37 N contact on a wire curved at rest, σ = 0.5 mm, rest not given: the default
+    straight-rest fit adds a second, invented contact of 0.6-1.7 N near a clamp;
+    ``rest_curvature="auto"`` finds the one contact within one piece, with a force error of
+    6-12 % on three draws (bound 30 %: a few standard errors at this noise)."""
+    gt = _load("curved_rest_1")
+    nodes = _noisy_frame(gt, 0)
+    est = _fit_noisy(gt, nodes, rest_curvature="auto")
+    found = _external(est)
+    assert len(found) == 1
+    (p,) = gt.load_pieces
+    assert abs(found[0].first_piece - int(p)) <= 1
+    f_true = np.asarray(gt.load_forces[0])
+    assert np.linalg.norm(found[0].force - f_true) / np.linalg.norm(f_true) < 0.3
+    assert len(_external(_fit_noisy(gt, nodes))) == 2

@@ -67,7 +67,7 @@ from ...results import Estimate, Status, StatusCode
 from ...rod import FloatArray
 from ...sections import build_estimate
 from .model import FitResult, Fitter, parameter_covariance, wald_statistics
-from .options import OPTIONS, check_problem
+from .options import OPTIONS, REST_CURVATURE_PRIOR, check_problem
 from .result import TANGENTIAL_STD_RATIO, candidate_sites, fit_estimate, significance
 from .search import Search, Start
 from .start import FitState, auto_lengths, initial_guess, warm_start
@@ -128,20 +128,48 @@ def solve(problem: Problem) -> Estimate:
         mode = "data" if problem.noise == 0 else auto_lengths(problem, smoothed)
         opts = opts.replace(lengths=mode)
     diag["lengths"] = opts.lengths
-    fitter, search, best = _fit_model(problem, opts, sigma, smoothed, starts, roll0, scale0, diag)
-    if problem.noise is None and opts.pieces is None and _model_error(fitter, best):
-        # Even the best model leaves far more than the data's own (third-difference) noise,
-        # or a residual correlated along the wire: model error (rest shape, stiffness,
-        # correlated measurement error).  Contacts are then judged against the contact-free
-        # model's residual instead.
-        sigma = _contact_free_noise(problem, opts, sigma, smoothed, roll0, scale0, diag)
-        diag["model_error"] = True
-        n_fits, n_quick = search.n_fits, search.n_quick
+    auto_rest = opts.rest_curvature == "auto"
+    if auto_rest:
+        # A frame of a stream keeps the previous frame's choice.
+        initial = opts.initial
+        prior = None if initial is None else initial.diagnostics.get("rest_curvature_prior")
+        opts = opts.replace(rest_curvature=float(prior) if prior is not None else 0.0)
+        auto_rest = prior is None
+
+    fitter, search, best = None, None, None
+    if problem.noise is None and opts.pieces is None:
         fitter, search, best = _fit_model(
             problem, opts, sigma, smoothed, starts, roll0, scale0, diag
         )
-        search.n_fits += n_fits
-        search.n_quick += n_quick
+        if _model_error(fitter, best):
+            # Even the best model leaves far more than the data's own (third-difference)
+            # noise, or a residual correlated along the wire: model error (rest shape,
+            # stiffness, correlated measurement error).  Contacts are then judged against
+            # the contact-free model's residual instead.
+            sigma = _contact_free_noise(problem, opts, sigma, smoothed, roll0, scale0, diag)
+            diag["model_error"] = True
+            n_fits, n_quick = search.n_fits, search.n_quick
+            fitter, search, best = _fit_model(
+                problem, opts, sigma, smoothed, starts, roll0, scale0, diag
+            )
+            search.n_fits += n_fits
+            search.n_quick += n_quick
+            auto_rest = False
+    if auto_rest:
+        # The data are those of an exact model and white noise (σ given, or no model error
+        # at the data's own σ): the rest shape may still be curved.
+        if fitter is None:
+            fitter, search, best = _fit_model(
+                problem, opts, sigma, smoothed, starts, roll0, scale0, diag
+            )
+        fitter, search, best = _choose_rest(
+            problem, opts, sigma, smoothed, starts, roll0, scale0, diag, (fitter, search, best)
+        )
+        opts = fitter.opts
+    elif fitter is None:
+        fitter, search, best = _fit_model(
+            problem, opts, sigma, smoothed, starts, roll0, scale0, diag
+        )
     if diag.get("model_error"):
         best = _prune_insignificant(problem, fitter, search, best, diag)
     if opts.pieces is None and opts.max_contacts and len(best.pieces) >= opts.max_contacts:
@@ -190,6 +218,91 @@ def _fit_model(
         if fitter.n_roll and _misfit(fitter, best, problem.noise is not None):
             fitter, best = _twist_restarts(problem, fitter, search, best, starts, diag)
     return fitter, search, best
+
+
+def rest_evidence(fitter: Fitter, r: FitResult) -> float:
+    """``-2 ln`` of a model's Laplace evidence up to a constant common to the models of one
+    problem: the criterion (``χ²`` with the nuisance's prior rows, plus the contacts' BIC
+    penalty) plus the Occam factor of the rest-curvature nuisance, ``ln det(I + Ĵᵀ Ĵ)`` with
+    ``Ĵ`` the data residuals' Jacobian in the nuisance's prior-whitened coefficients
+    (docs/method.md section 10); ``inf`` for a fit without a finite χ²."""
+    if not math.isfinite(r.chi2):
+        return math.inf
+    crit = fitter.criterion(r)
+    if fitter.n_rest:
+        j = r.jac[: fitter.m, r.jac.shape[1] - fitter.n_rest :] * fitter.rest_prior[None, :]
+        sign, logdet = np.linalg.slogdet(np.eye(fitter.n_rest) + j.T @ j)
+        crit += logdet if sign > 0 else math.inf
+    return crit
+
+
+def _choose_rest(
+    problem: Problem,
+    opts: Options,
+    sigma: float,
+    smoothed: FloatArray,
+    starts: list[Start],
+    roll0: FloatArray | None,
+    scale0: float,
+    diag: dict[str, Any],
+    straight: tuple[Fitter, Search, FitResult],
+) -> tuple[Fitter, Search, FitResult]:
+    """Option ``rest_curvature="auto"``: which model explains the data, a straight rest or one
+    with a rest-curvature nuisance of :data:`~.options.REST_CURVATURE_PRIOR`.
+
+    ``straight`` is the straight-rest model search (fitter, search, best).  The contacts are
+    selected by the search with the nuisance (a smooth rest curvature is not taken for
+    contacts), started also from the straight search's contacts (those the nuisance does not
+    explain better survive its pruning); that contact set is then fitted with a straight
+    rest and moved locally, and the model of the smaller :func:`rest_evidence` is returned
+    (``diag["rest_nuisance"]``, the two evidences in ``diag["rest_evidence"]``).  A nuisance
+    search without a finite χ² leaves the straight-rest search's result."""
+    fitter, search, best = straight
+    forces, fractions = fitter.unpack(best.params, len(best.pieces))[:2]
+    seeded = list(starts)
+    if best.pieces:
+        seeded.append(
+            Start(
+                best.pieces,
+                {p: forces[i] for i, p in enumerate(best.pieces)},
+                {p: float(fractions[i]) for i, p in enumerate(best.pieces)},
+            )
+        )
+    curved = _fit_model(
+        problem,
+        opts.replace(rest_curvature=REST_CURVATURE_PRIOR),
+        sigma,
+        smoothed,
+        seeded,
+        roll0,
+        scale0,
+        diag,
+    )
+    fc, sc, bc = curved
+    search.n_fits += sc.n_fits
+    search.n_quick += sc.n_quick
+    e_curved = rest_evidence(fc, bc)
+    diag["rest_nuisance"] = False
+    if not math.isfinite(e_curved):
+        diag["rest_evidence"] = [rest_evidence(fitter, best), e_curved]
+        return straight
+    forces, fractions = fc.unpack(bc.params, len(bc.pieces))[:2]
+    same = search.fit(
+        bc.pieces,
+        None,
+        {p: forces[i] for i, p in enumerate(bc.pieces)},
+        {p: float(fractions[i]) for i, p in enumerate(bc.pieces)},
+    )
+    same.crit = fitter.criterion(same)
+    if same.pieces:
+        same = search.refine(same)  # the nuisance may have shifted a contact
+    e_straight = rest_evidence(fitter, same)
+    diag["rest_evidence"] = [e_straight, e_curved]
+    if e_curved < e_straight:
+        diag["rest_nuisance"] = True
+        sc.n_fits, sc.n_quick = search.n_fits, search.n_quick
+        return curved
+    return fitter, search, same
 
 
 def _check_cap(fitter: Fitter, search: Search, best: FitResult, diag: dict[str, Any]) -> None:

@@ -48,12 +48,14 @@ clamp_frames : ndarray (k, 3, 3) or mapping {piece: (3, 3)}
     a gripper's pose: the twist between the clamps is then known and not fitted.
 max_force : float
     Bound of each force component (N); default ``1000 EI / L²`` (``L`` the rod length).
-rest_curvature : float
+rest_curvature : "auto" or float
     Prior standard deviation (1/m) of an unknown smooth rest curvature, fitted as a nuisance
     on top of the given (or straight) rest shape (:mod:`.model`); 0 (default) = the rest
-    shape is known.  :data:`REST_CURVATURE_PRIOR` (3 1/m) suits coiled wires; in one frame
-    the nuisance also absorbs part of a real contact's signature (docs/method.md, "Unknown
-    rest shapes").
+    shape is known.  ``"auto"``: when the shape fits an exact model within its noise, the
+    contacts are selected with a nuisance of :data:`REST_CURVATURE_PRIOR` (3 1/m, coiled
+    wires) and their forces taken from the fit, with or without the nuisance, of the higher
+    Laplace evidence (``diagnostics["rest_nuisance"]``; docs/method.md section 10); with
+    ``rest=`` or ``pieces`` it is 0.
 rest_length : "auto" or float
     Correlation length (m) of that prior, a squared-exponential Gaussian process in arc
     length (:func:`ds2f_opt.elastic.rest_curvature_modes`); ``"auto"``:
@@ -186,10 +188,13 @@ OPTIONS: tuple[Option, ...] = (
         low=0.0,
         low_open=True,
     ),
-    number(
+    Option(
         "rest_curvature",
         0.0,
-        "prior std (1/m) of an unknown smooth rest curvature (a nuisance); 0: rest known",
+        "prior std (1/m) of an unknown smooth rest curvature (a nuisance); 0: rest known; "
+        "auto: with or without one of REST_CURVATURE_PRIOR, chosen by the evidence",
+        ("str", "float"),
+        choices=("auto",),
         low=0.0,
     ),
     Option(
@@ -236,9 +241,13 @@ def check_problem(problem: Problem) -> Options:
     rest_length = o.rest_length
     if rest_length == "auto":
         rest_length = REST_LENGTH_FRACTION * float(problem.rod.lengths.sum())
+    rest_curvature = o.rest_curvature
+    if rest_curvature == "auto" and (problem.rest is not None or o.pieces is not None):
+        rest_curvature = 0.0  # the rest shape is given / the contact set is fixed
     return o.replace(
         clamp_frames=_clamp_frames(problem, o.clamp_frames),
         rest_length=float(rest_length),
+        rest_curvature=rest_curvature if rest_curvature == "auto" else float(rest_curvature),
     )
 
 
