@@ -39,8 +39,8 @@ Uncertainty (:mod:`.result`)
     :data:`CHI2_INACCURATE` at a given σ.
 Frames (:mod:`.stream`)
     Over the frames of one wire (``ds2f_opt.Estimator``) each fit starts from the previous
-    frame's (``initial=``) unless that one failed, fitted a roll between the clamps, or the
-    wire jumped.
+    frame's (``initial=``: its contacts, equilibrium and rolls, within the bounds of the cold
+    frame that started the stream) unless that one failed or the wire jumped.
 
 Options (declared and documented in :mod:`.options`; ``ds2f_opt.methods()["fit"].describe()``)
     ``max_contacts``, ``pieces``, ``fraction``, ``lengths``, ``penalty``, ``init``,
@@ -116,12 +116,7 @@ def solve(problem: Problem) -> Estimate:
     t0 = time.perf_counter()
     opts = check_problem(problem)
     warm = opts.initial.warm_start if opts.initial is not None else None
-    # A fitted roll between the clamps is re-started from this frame's own twist (the
-    # initial estimator on this frame's smoothed nodes), not the previous fit's.
-    fresh_roll = warm is not None and len(warm.rolls) > 0
-    sigma_data, sigma, smoothed = _noise_and_start_shape(
-        problem, opts.smooth, None if fresh_roll else warm
-    )
+    sigma_data, sigma, smoothed = _noise_and_start_shape(problem, opts.smooth, warm)
     diag: dict[str, Any] = {}
     starts, roll0, scale0, diag["init"] = _starts(problem, opts, smoothed, sigma_data)
     if opts.lengths == "auto":
@@ -134,7 +129,9 @@ def solve(problem: Problem) -> Estimate:
         # or a residual correlated along the wire: model error (rest shape, stiffness,
         # correlated measurement error).  Contacts are then judged against the contact-free
         # model's residual instead.
-        sigma = _contact_free_noise(problem, opts, sigma, smoothed, roll0, scale0, diag)
+        sigma = _contact_free_noise(
+            problem, opts, sigma, smoothed, roll0, scale0, fitter.kept_reference
+        )
         diag["model_error"] = True
         n_fits, n_quick = search.n_fits, search.n_quick
         fitter, search, best = _fit_model(
@@ -213,12 +210,15 @@ def _first_roll_start(problem: Problem, fitter: Fitter, diag: dict[str, Any]) ->
     for offset in (0.0, *ROLL_OFFSETS):
         roll0 = fitter.roll0.copy()
         roll0[0] += offset
-        f = Fitter(problem, fitter.sigma, fitter.smoothed, fitter.opts, roll0=roll0)
+        ref = fitter.kept_reference
+        f = Fitter(problem, fitter.sigma, fitter.smoothed, fitter.opts, roll0=roll0, reference=ref)
         r = _search(f, fitter.opts).fit((), None, {})
         if r.chi2 < best_chi2:
             _, _, rolls, _ = f.unpack(r.params, 0)
             best_chi2 = r.chi2
-            best_f = Fitter(problem, fitter.sigma, fitter.smoothed, fitter.opts, roll0=rolls)
+            best_f = Fitter(
+                problem, fitter.sigma, fitter.smoothed, fitter.opts, roll0=rolls, reference=ref
+            )
     diag["first_roll_start"] = float(best_f.roll0[0])
     return best_f
 
@@ -230,13 +230,14 @@ def _contact_free_noise(
     smoothed: FloatArray,
     roll0: FloatArray | None,
     scale0: float,
-    diag: dict[str, Any],
+    reference: FloatArray | None,
 ) -> float:
     """σ (m) of the search after model error was detected: the white-noise σ of the
     contact-free model's residual (its correlation enters the contacts' significance, not σ:
     a real contact's own residual is smooth too and must still be found), never below the
-    third-difference estimate ``sigma``."""
-    fitter = Fitter(problem, sigma, smoothed, opts, roll0=roll0, scale0=scale0)
+    third-difference estimate ``sigma``; ``reference``: the clamp reference frames kept from
+    a previous fit (:class:`~.model.Fitter`)."""
+    fitter = Fitter(problem, sigma, smoothed, opts, roll0=roll0, scale0=scale0, reference=reference)
     r = _search(fitter, opts).fit((), None, {})
     white, _ = residual_noise(fitter, r)
     return max(sigma, white) if math.isfinite(white) else sigma
@@ -330,14 +331,12 @@ def _noise_and_start_shape(
 def _starts(
     problem: Problem, opts: Options, smoothed: FloatArray, sigma_data: float
 ) -> tuple[list[Start], FloatArray | None, float, str]:
-    """Starts of the search, start rolls (rad; None: zero), length scale and their source:
-    a previous fit's state (``initial=``) or another method's estimate (``init=``)."""
+    """Starts of the search, the centre of the rolls' bounds (rad; None: zero; the start
+    rolls too, but a previous fit's own start from its rolls), length scale and their
+    source: a previous fit's state (``initial=``) or another method's estimate (``init=``)."""
     if opts.initial is not None:
-        start, rolls, scale = warm_start(opts.initial.warm_start)
-        if len(rolls):
-            _, twist0, _ = initial_guess(problem, smoothed, sigma_data, opts.init)
-            rolls = np.full_like(rolls, twist0) if twist0 != 0.0 else rolls
-        return ([start] if start.pieces else []), rolls, scale, "initial"
+        start, centre, scale = warm_start(opts.initial.warm_start)
+        return ([start] if start.pieces else []), centre, scale, "initial"
     starts, twist0, used = initial_guess(problem, smoothed, sigma_data, opts.init)
     roll0 = None
     if not problem.rod.frames_given and len(problem.clamps) >= 2 and twist0 != 0.0:
@@ -384,7 +383,12 @@ def _twist_restarts(
     criterion.  The searches' fit counts go to ``search``."""
     for offset in ROLL_OFFSETS:
         alt_f = Fitter(
-            problem, fitter.sigma, fitter.smoothed, fitter.opts, roll0=fitter.roll0 + offset
+            problem,
+            fitter.sigma,
+            fitter.smoothed,
+            fitter.opts,
+            roll0=fitter.roll0 + offset,
+            reference=fitter.kept_reference,
         )
         alt_s = _search(alt_f, fitter.opts)
         alt = alt_s.run(starts, from_empty=True)

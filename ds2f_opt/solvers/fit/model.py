@@ -10,7 +10,9 @@ parameters ``θ = (f_1, r_1, ..., f_K, r_K, ψ, s)``:
   positions-only input without clamp orientations (the uniform roll of every frame is a
   symmetry of the round rod with a straight rest shape, so the first clamp keeps the
   zero-twist frame of the start shape; with a given curved rest shape the first clamp's roll
-  is fitted too); bounded within π of the start twist;
+  is fitted too); bounded within π of the initial estimate's twist (``roll0``; over the
+  frames of a stream, that of the cold frame that started it, the clamp reference frames
+  kept from frame to frame);
 - ``s``, the free pieces' length relative to their base length, only with ``lengths="fit"``;
 - ``c``, the rest-curvature nuisance (option ``rest_curvature`` > 0): for each of the two
   bending components of the rest joint rotation vectors, the coefficients ``z_k`` of the
@@ -43,7 +45,7 @@ from scipy.optimize import least_squares
 from ...elastic import rest_curvature_modes, rest_shape
 from ...problem import Problem
 from ...registry import Options
-from ...rod import FloatArray, zero_twist_frames
+from ...rod import FloatArray, minimal_rotations, zero_twist_frames
 from ...so3 import exp_so3
 from ...statics import ClampPose, LoadArrays, StaticRod
 
@@ -184,12 +186,18 @@ def base_lengths(problem: Problem, smoothed: FloatArray, mode: str) -> FloatArra
 
 
 def reference_frames(
-    problem: Problem, smoothed: FloatArray, clamp_frames: dict[int, FloatArray] | None
+    problem: Problem,
+    smoothed: FloatArray,
+    clamp_frames: dict[int, FloatArray] | None,
+    kept: FloatArray | None = None,
 ) -> FloatArray:
     """Reference frames (n, 3, 3) whose clamp pieces' frames hold the model's clamps.
 
     The given rod frames, else the zero-twist frames of the smoothed shape; the frames of
-    ``clamp_frames`` (option, checked) replace those of their clamp pieces.
+    ``clamp_frames`` (option, checked) replace those of their clamp pieces.  Else ``kept``
+    (C, 3, 3), the clamp pieces' reference frames of a previous fit of the same wire, does,
+    each turned by the minimal rotation from its column 0 onto its clamp piece's tangent: a
+    roll about the tangent then means the same clamp orientation as in that fit.
     """
     rod = problem.rod
     ref = rod.frames if rod.frames_given else zero_twist_frames(smoothed)
@@ -197,6 +205,10 @@ def reference_frames(
         ref = ref.copy()
         for c, f in clamp_frames.items():
             ref[c] = f
+    elif kept is not None and not rod.frames_given:
+        ref = ref.copy()
+        cl = list(problem.clamps)
+        ref[cl] = minimal_rotations(kept[:, :, 0], rod.tangents[cl]) @ kept
     return ref
 
 
@@ -221,7 +233,12 @@ class Fitter:
     warm : FitState, optional
         A previous fit of the same wire with its equilibrium (``frames``, ``run_forces``): the
         start state is Newton at its loads from its frames instead of the contact-free
-        equilibrium of the smoothed shape.
+        equilibrium of the smoothed shape.  With fitted rolls and its ``reference``, the model
+        keeps that fit's clamp reference frames and starts from its rolls (``roll0`` stays
+        the centre of the rolls' bounds).
+    reference : ndarray, shape (C, 3, 3), optional
+        Clamp reference frames of a previous fit to keep with fitted rolls (default
+        ``warm.reference``; :func:`reference_frames`).
     """
 
     def __init__(
@@ -233,6 +250,7 @@ class Fitter:
         roll0: FloatArray | None = None,
         scale0: float = 1.0,
         warm: Any = None,
+        reference: FloatArray | None = None,
     ) -> None:
         rod = problem.rod
         self.problem = problem
@@ -259,7 +277,13 @@ class Fitter:
         # Reference clamp frames: given frames, or the zero-twist frames of the smoothed shape
         # (then every clamp run after the first gets a roll parameter), or clamp_frames=.
         self.frames_known = rod.frames_given or opts.clamp_frames is not None
-        ref = reference_frames(problem, smoothed, opts.clamp_frames)
+        # twist="zero" (the paper's literal mode): the clamps' frames are the zero-twist ones.
+        fixed_roll = self.frames_known or problem.twist == "zero"
+        if reference is None and warm is not None:
+            reference = warm.reference
+        #: A previous fit's clamp reference frames, kept (fitted rolls only), or None.
+        self.kept_reference = None if fixed_roll else reference
+        ref = reference_frames(problem, smoothed, opts.clamp_frames, self.kept_reference)
         self.ref_frames = ref
         self.clamp_pieces = tuple(problem.clamps)
         template = StaticRod(
@@ -270,8 +294,6 @@ class Fitter:
             rest=problem.rest,
         )
         self.template = template
-        # twist="zero" (the paper's literal mode): the clamps' frames are the zero-twist ones.
-        fixed_roll = self.frames_known or problem.twist == "zero"
         # A given curved rest shape breaks the uniform-roll symmetry: the first clamp's roll
         # against the rest shape's material frames is fitted too.
         self.roll_first = not fixed_roll and problem.rest is not None
@@ -281,6 +303,10 @@ class Fitter:
         # A start roll of another size (another clamp layout, or frames now known) is dropped.
         known = roll0 is not None and np.size(roll0) == self.n_roll
         self.roll0 = np.asarray(roll0, float) if known else np.zeros(self.n_roll)
+        #: The rolls the fit starts from: a kept previous fit's, else ``roll0``.
+        self.roll_start = self.roll0
+        if warm is not None and self.kept_reference is not None and warm.rolls.size == self.n_roll:
+            self.roll_start = np.array(warm.rolls, dtype=np.float64)
         self.scale0 = float(scale0)
         free_nodes = np.flatnonzero(~template.fixed_nodes)
         self.free_nodes = free_nodes
@@ -308,7 +334,7 @@ class Fitter:
         frames, run_forces = warm.frames, warm.run_forces
         if frames is None or run_forces is None or frames.shape != (self.n, 3, 3):
             return None
-        model = self.rod_for(self.roll0, self.scale0, np.zeros(self.n_rest))
+        model = self.rod_for(self.roll_start, self.scale0, np.zeros(self.n_rest))
         if run_forces.shape != (model.n_inner, 3):
             return None
         la = point_loads(self.n, warm.pieces, warm.forces, np.asarray(warm.fractions))
@@ -321,12 +347,12 @@ class Fitter:
         if not ok:
             return None
         self.start_ok = True
-        return State(out, rf, la, model, self.roll0.copy(), self.scale0, np.zeros(self.n_rest))
+        return State(out, rf, la, model, self.roll_start.copy(), self.scale0, np.zeros(self.n_rest))
 
     def _initial_state(self) -> State:
         """An equilibrium without contacts to start from: Newton from the smoothed shape,
         else from a guessed shape with gravity continuation (:meth:`StaticRod.solve`)."""
-        model = self.rod_for(self.roll0, self.scale0, np.zeros(self.n_rest))
+        model = self.rod_for(self.roll_start, self.scale0, np.zeros(self.n_rest))
         zero = model.load_arrays(())
         frames0 = model.initial_frames(self.smoothed)
         frames, rf, ok, it, _ = model.newton(zero, frames0, None, tol=self.tol, max_iter=25)
@@ -335,7 +361,9 @@ class Fitter:
             frames, rf, ok, it, _ = model.solve(zero, model.initial_frames(), tol=self.tol)
             self.newton_iterations += it
         self.start_ok = ok
-        return State(frames, rf, zero, model, self.roll0.copy(), self.scale0, np.zeros(self.n_rest))
+        return State(
+            frames, rf, zero, model, self.roll_start.copy(), self.scale0, np.zeros(self.n_rest)
+        )
 
     # ---------------------------------------------------------------- parameters
     def n_params(self, k: int) -> int:
@@ -747,9 +775,9 @@ class Fitter:
             rest = self.rest_coefficients(base.params)
             if not base.pieces and np.any(np.abs(rolls - self.roll0) > math.pi - 1e-6):
                 # The contact-free fit's roll is unconstrained (here it sits on a bound).
-                rolls = self.roll0
+                rolls = self.roll_start
         else:
-            rolls, scale = self.roll0, self.scale0
+            rolls, scale = self.roll_start, self.scale0
         return self.pack(f, fr, rolls, scale, rest)
 
     def contact_forces(self, r: FitResult) -> tuple[dict[int, FloatArray], dict[int, float]]:

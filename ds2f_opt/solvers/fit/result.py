@@ -111,6 +111,8 @@ def fit_estimate(
             frames=state.frames,
             run_forces=state.run_forces,
             nodes=shape.rod.nodes,
+            reference=fitter.ref_frames[list(problem.clamps)] if fitter.n_roll else None,
+            roll_centre=fitter.roll0 if fitter.n_roll else None,
         ),
     )
 

@@ -4,7 +4,8 @@
   on the smoothed shape (its own smoothing off): its contacts (the middle piece of each
   section) and its solved twist between the clamps.
 - ``initial=`` (:func:`warm_start`): the :class:`FitState` of a previous fit of the same wire
-  (``Estimate.warm_start``): its contacts, fractions, clamp rolls and length scale.
+  (``Estimate.warm_start``): its contacts, fractions, clamp rolls (with its clamp reference
+  frames and the centre of its rolls' bounds) and length scale.
 - ``lengths="auto"`` (:func:`auto_lengths`): the clamp pieces' length when they agree with each
   other and with the smoothed free pieces, else a fitted one.
 """
@@ -62,6 +63,13 @@ class FitState:
         The fitted equilibrium's nodes (m): the next frame's start shape.
     run_forces : ndarray, shape (r, 3) or None
         The fitted equilibrium's run forces (N), with ``frames``.
+    reference : ndarray, shape (C, 3, 3) or None
+        With fitted rolls: the clamp pieces' frames at zero roll, which the next frame's
+        model keeps (:func:`~.model.reference_frames`), so that ``rolls`` and
+        ``roll_centre`` mean the same clamp orientations there.
+    roll_centre : ndarray, shape (r,) or None
+        With fitted rolls: the centre of their bounds (rad; they stay within π of it), the
+        initial estimate's twist of the cold fit that started the stream.
     """
 
     pieces: tuple[int, ...]
@@ -72,6 +80,8 @@ class FitState:
     frames: FloatArray | None = None
     run_forces: FloatArray | None = None
     nodes: FloatArray | None = None
+    reference: FloatArray | None = None
+    roll_centre: FloatArray | None = None
 
     def __post_init__(self) -> None:
         put = object.__setattr__
@@ -84,7 +94,7 @@ class FitState:
         if len(self.fractions) != len(self.pieces):
             raise ValueError("FitState: one fraction per contact piece")
         put(self, "length_scale", float(self.length_scale))
-        for name in ("frames", "run_forces", "nodes"):
+        for name in ("frames", "run_forces", "nodes", "reference", "roll_centre"):
             arr = getattr(self, name)
             if arr is not None:
                 arr = np.array(arr, dtype=np.float64)
@@ -93,10 +103,13 @@ class FitState:
 
 
 def warm_start(state: FitState) -> tuple[Start, FloatArray, float]:
-    """The search start, start rolls (rad) and length scale of a previous fit's state."""
+    """The search start, the centre of the rolls' bounds (rad; ``roll_centre``, else the
+    rolls) and the length scale of a previous fit's state (the fit starts from its
+    ``rolls``: :class:`~.model.Fitter`, ``warm``)."""
     forces = {p: state.forces[i].copy() for i, p in enumerate(state.pieces)}
     fracs = dict(zip(state.pieces, state.fractions, strict=True))
-    return Start(tuple(forces), forces, fracs), np.array(state.rolls), state.length_scale
+    centre = state.rolls if state.roll_centre is None else state.roll_centre
+    return Start(tuple(forces), forces, fracs), np.array(centre), state.length_scale
 
 
 def initial_guess(

@@ -12,17 +12,18 @@ from no contact) when
   (:func:`jumped`).
 
 A fitted roll between the clamps (positions only, two clamps, no ``clamp_frames=``) starts
-from this frame's own twist, the initial estimator's on this frame's smoothed nodes, not the
-previous fit's: the roll is the fit's one weakly determined, non-convex parameter, and
-started from the previous frame it converges along its valley to rolls whose forces are
-worse.  Measured on a contact sliding 1 mm per frame, 3 % load change per frame, σ = 0.5 mm,
-16-piece clamped wire, 66 frames of six seeds: median force error 9.4 % from the previous
-roll, 6.7 % from the frame's own twist, 6.0 % cold; with the clamp orientations known 3.10 %
-warm and cold (tests/test_stream.py).
+from the previous fit's roll, and the model keeps that fit's clamp reference frames
+(:class:`~.start.FitState` ``reference``, each turned onto its clamp piece's tangent now), so
+that a roll means the same clamp orientation in every frame.  Its bounds stay those of the
+cold frame that started the stream: within π of that frame's initial-estimate twist
+(``roll_centre``), as in a one-shot fit.  The roll is the fit's one weakly determined,
+non-convex parameter: bounds re-centred on each previous roll let it walk along its valley,
+frame by frame, to rolls of lower χ² and worse forces (docs/method.md, "Implementation
+history: fit method", streams).
 
 A warm frame is short (:meth:`~.search.Search.warm`): the forward model starts from the
 previous equilibrium (:class:`~.start.FitState` ``frames``, ``run_forces``, ``nodes``: Newton
-at the previous loads; no smoothing unless a roll is fitted), the previous contacts are
+at the previous loads and rolls; no smoothing, no initial estimator), the previous contacts are
 fitted again, and a contact is added or removed only where the score test or the Wald
 statistic asks for it — one least-squares fit of 5–8 evaluations on most frames.
 
