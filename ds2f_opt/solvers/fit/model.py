@@ -74,6 +74,10 @@ MAX_FORCE_FACTOR = 1000.0
 #: Free pieces whose smoothed lengths differ from their mean by more than this fraction are
 #: rejected with ``lengths="fit"`` or ``"uniform"`` (one shared length cannot describe them).
 UNEQUAL_LENGTHS = 0.25
+#: Largest ``m · n · k`` of one matrix product in :func:`_product`: OpenBLAS runs larger
+#: products on several threads, whose hand-over and spinning cost far more than such a
+#: product on a loaded machine (measured ~16 ms against 36 µs for (99, 93) @ (93, 66)).
+PRODUCT_BLOCK = 1 << 18
 
 
 @dataclass
@@ -91,6 +95,8 @@ class State:
     params: FloatArray | None = None  # fit parameters of this state ...
     pieces: tuple[int, ...] | None = None  # ... for these contact pieces
     dz_dp: FloatArray | None = None  # sensitivity of the Newton unknowns to the parameters
+    node_jac: FloatArray | None = None  # ∂x/∂z of this state, once computed
+    jac: FloatArray | None = None  # the fit's residual Jacobian at this state, once computed
 
 
 @dataclass
@@ -145,6 +151,16 @@ def point_loads(
         la.f[piece] += forces[j]
         la.rf[piece] += fractions[j] * forces[j]
     return la
+
+
+def _product(a: FloatArray, b: FloatArray) -> FloatArray:
+    """``a @ b`` of (m, k) and (k, n) arrays, in column blocks of at most
+    :data:`PRODUCT_BLOCK` multiply-adds each (one BLAS thread)."""
+    m, k = a.shape
+    cols = max(1, PRODUCT_BLOCK // max(m * k, 1))
+    if b.shape[1] <= cols:
+        return a @ b
+    return np.hstack([a @ b[:, i : i + cols] for i in range(0, b.shape[1], cols)])
 
 
 def base_lengths(problem: Problem, smoothed: FloatArray, mode: str) -> FloatArray:
@@ -626,26 +642,31 @@ class Fitter:
         q = self.n_params(len(pieces))
         if not ok:
             return np.zeros((self.m + self.n_rest, q))
+        if state.jac is not None:  # the state is that of (p, pieces): evaluate's cache key
+            self.anchor = state
+            return state.jac.copy()
         lu, nj = self.factor(state)
         jp, direct = self.forward_parameter_jacobian(state, np.asarray(p, float), pieces)
         dz = -lu.solve(jp)
         state.dz_dp = dz
         self.anchor = state
         dx = nj @ dz + direct
-        data = dx[self.rows] / self.sigma
-        if not self.n_rest:
-            return data
-        prior = np.zeros((self.n_rest, q))
-        prior[:, q - self.n_rest :] = np.diag(1.0 / self.rest_prior)
-        return np.vstack([data, prior])
+        out = dx[self.rows] / self.sigma
+        if self.n_rest:
+            prior = np.zeros((self.n_rest, q))
+            prior[:, q - self.n_rest :] = np.diag(1.0 / self.rest_prior)
+            out = np.vstack([out, prior])
+        state.jac = out
+        return out.copy()
 
     def factor(self, state: State) -> tuple[Any, FloatArray]:
         """The factorised forward Jacobian of ``state`` (cached on it) and ∂x/∂z."""
         model = state.rod
         if state.solver is None:
             state.solver = model.factor(state.frames, state.run_forces, state.loads)
-        nj = model.node_jacobian(state.frames)
-        return state.solver, nj
+        if state.node_jac is None:
+            state.node_jac = model.node_jacobian(state.frames)
+        return state.solver, state.node_jac
 
     # ---------------------------------------------------------------- fits
     def typical(self, k: int) -> FloatArray:
@@ -733,7 +754,7 @@ class Fitter:
         state = result.state
         lu, nj = self.factor(state)
         lj = state.rod.load_jacobian(state.frames, candidates, 0.5)
-        a = -(nj @ lu.solve(lj))[self.rows] / self.sigma  # (m, 3C)
+        a = -_product(nj[self.rows], lu.solve(lj)) / self.sigma  # (m, 3C)
         if self.n_rest:  # a new force does not enter the prior rows
             a = np.vstack([a, np.zeros((self.n_rest, a.shape[1]))])
         j = result.jac

@@ -327,13 +327,20 @@ def clamp_force_std(fitter: Fitter, r: FitResult, cov: FloatArray) -> list[Float
     state = r.state
     model = state.rod
     p = r.params
-    lu, _ = fitter.factor(state)
-    jp, _ = fitter.forward_parameter_jacobian(state, p, r.pieces)
-    dz = -lu.solve(jp)  # (size, q)
+    dz = state.dz_dp  # (size, q), from the fit's Jacobian at this state
+    if (
+        dz is None
+        or state.pieces != tuple(r.pieces)
+        or state.params is None
+        or not np.array_equal(state.params, p)
+    ):
+        lu, _ = fitter.factor(state)
+        jp, _ = fitter.forward_parameter_jacobian(state, p, r.pieces)
+        dz = -lu.solve(jp)
     d_run = dz[3 * model.n_free :].reshape(model.n_inner, 3, dz.shape[1]) * model.force_scale
 
     def reactions(run_forces: FloatArray, loads: LoadArrays) -> FloatArray:
-        return model.equilibrium_result(state.frames, run_forces, loads, True, 0, 0.0).clamp_forces
+        return model.clamp_forces(run_forces, loads)
 
     base_cf = reactions(state.run_forces, state.loads)
     grad = np.zeros((len(model.clamp_runs), 3, p.size))
