@@ -37,8 +37,9 @@ ROLL_RESTART = 0.3
 #: A fitted fraction this close to 0 or 1 sits on its bound (the contact slides on).
 FRACTION_EDGE = 1e-6
 #: Least-squares tolerance of a warm frame's refit (relative change of χ² and of the scaled
-#: parameters: far below a frame's noise).
-WARM_TOL = 1e-5
+#: parameters: far below a frame's noise; a χ² within 1e-4 χ² ≈ 0.01 of its minimum puts the
+#: parameters within ~0.1 standard errors of it).
+WARM_TOL = 1e-4
 #: A screened move is fitted fully when its χ² is within this fraction of the current one.
 SCREEN_MARGIN = 0.1
 
