@@ -20,6 +20,8 @@ from ds2f_opt import registry
 from ds2f_opt.problem import FrameTemplate, Problem, make_problem
 from ds2f_opt.rod import MAX_MAGNITUDE, zero_twist_frames
 from ds2f_opt.sim import SceneSpec, initial_nodes
+from ds2f_opt.solvers.fit.model import Fitter
+from ds2f_opt.solvers.fit.options import check_problem
 from ds2f_opt.solvers.fit.stream import jumped
 from ds2f_opt.statics import ClampPose, PointLoad, equilibrium
 from ds2f_opt.stream import Fusion, chi2_quantile, moved
@@ -178,10 +180,45 @@ def test_fit_warm_start_keeps_the_one_shot_accuracy() -> None:
 
 def test_fit_with_a_fitted_roll_keeps_the_one_shot_accuracy() -> None:
     """Positions only, the roll between the clamps fitted: later frames start from the
-    previous fit's contacts and equilibrium but from their own frame's twist (the initial
-    estimator's): 6.7 % against 6.0 % cold on 66 frames of six seeds (9.4 % when started
-    from the previous fit's roll)."""
+    previous fit's contacts, equilibrium and roll, within the roll bounds of the first frame:
+    5.7 % against 5.5 % cold on 66 frames of six seeds (9.8 % with the bounds re-centred on
+    each previous roll, 5.1 % with each frame's roll started from its own initial estimate)."""
     assert_warm_keeps_the_one_shot_accuracy()
+
+
+def test_a_warm_fit_starts_at_the_previous_equilibrium_and_roll() -> None:
+    """Positions only: the next frame's model keeps the previous fit's clamp reference frames,
+    so its start state (Newton at the previous loads and roll, from the previous frames) is the
+    previous equilibrium itself, and the rolls' bounds stay centred where that fit's were."""
+    frames, _ = moving_sequence(2)
+    rng = np.random.default_rng(5)
+    y0, y1 = (noisy(x, SIGMA, rng) for x in frames)
+    kw: dict[str, Any] = dict(gravity=GRAVITY, clamps=CLAMPS, noise=SIGMA)
+    prev = ds.estimate(ds.Rod(y0), MAT, "fit", **kw)
+    state = prev.warm_start
+    assert prev.success and state.reference is not None and state.roll_centre is not None
+    assert state.reference.shape == (len(CLAMPS), 3, 3) and state.rolls.shape == (1,)
+    fit = registry.get("fit")
+    problem = make_problem(ds.Rod(y1), MAT, method=fit, options={"initial": prev}, **kw)
+    opts = check_problem(problem).replace(lengths="clamps")
+    fitter = Fitter(
+        problem, SIGMA, np.array(state.nodes), opts, roll0=state.roll_centre, warm=state
+    )
+    start = fitter.start_state
+    assert np.array_equal(start.rolls, state.rolls)
+    assert np.allclose(start.frames, state.frames, rtol=0, atol=1e-9)
+    assert np.allclose(start.rod.nodes(start.frames), state.nodes, rtol=0, atol=1e-10)
+    lo, hi = fitter.bounds(0)
+    assert np.allclose([lo[0], hi[0]], state.roll_centre[0] + np.array([-math.pi, math.pi]))
+    # A stream's warm frames keep the cold frame's reference and bounds.
+    tracker = ds.Estimator(MAT, method="fit", **kw)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ds.WeakEstimateWarning)
+        ests = [tracker.update(ds.Rod(y)) for y in (y0, y1, noisy(frames[1], SIGMA, rng))]
+    assert [e.diagnostics["init"] == "initial" for e in ests] == [False, True, True]
+    for e in ests[1:]:
+        assert np.allclose(e.warm_start.reference, state.reference, rtol=0, atol=1e-12)
+        assert np.array_equal(e.warm_start.roll_centre, state.roll_centre)
 
 
 def test_fit_stream_restarts_cold_after_a_jump() -> None:
