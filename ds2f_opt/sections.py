@@ -153,8 +153,8 @@ def _run_sums(
                 a[p, q] = info[r, p, q]
                 v[p, q] = 1.0 if p == q else 0.0
         for _ in range(60):
-            off = a[0, 1] ** 2 + a[0, 2] ** 2 + a[1, 2] ** 2
-            diag = a[0, 0] ** 2 + a[1, 1] ** 2 + a[2, 2] ** 2
+            off = a[0, 1] * a[0, 1] + a[0, 2] * a[0, 2] + a[1, 2] * a[1, 2]
+            diag = a[0, 0] * a[0, 0] + a[1, 1] * a[1, 1] + a[2, 2] * a[2, 2]
             if off <= 1e-36 * diag or off == 0.0:
                 break
             for p, q in ((0, 1), (0, 2), (1, 2)):
@@ -400,7 +400,8 @@ def _tangential_ratio(w: FloatArray, v: FloatArray, u: Vec3) -> float:
     wmax = max(w[2], 1e-300)
     inv = 0.0
     for k in range(3):
-        proj = (v[0, k] * u[0] + v[1, k] * u[1] + v[2, k] * u[2]) ** 2
+        dot = v[0, k] * u[0] + v[1, k] * u[1] + v[2, k] * u[2]
+        proj = dot * dot
         if k == 0 and w[0] <= 1e-14 * wmax and proj > 1e-12:
             return 0.0
         inv += proj / max(w[k], 1e-300)
@@ -979,7 +980,8 @@ def _assemble_sections(
         spans, run_res, run_w, clamps, mid_mode
     )
     ns = spans.shape[0]
-    tiny2 = (1e-12 * scale / lbar) ** 2
+    tiny = 1e-12 * scale / lbar
+    tiny2 = tiny * tiny
     block, ratio = _section_vectors(
         nodes,
         lengths,

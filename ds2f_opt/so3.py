@@ -101,7 +101,7 @@ def _series_rows(v: FloatArray, jacobian: bool) -> FloatArray:
             if small:
                 b = 1.0 / 12.0 + th2 / 720.0
             else:
-                b = 1.0 / th**2 - (1.0 + math.cos(th)) / (2.0 * th * math.sin(th))
+                b = 1.0 / (th * th) - (1.0 + math.cos(th)) / (2.0 * th * math.sin(th))
         elif small:
             a, b = 1.0 - th2 / 6.0, 0.5 - th2 / 24.0
         else:

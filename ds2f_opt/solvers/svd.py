@@ -176,7 +176,7 @@ def _piece_terms(
     cos = np.empty(max(n - 1, 0))
     big = 0.0
     for i in range(n):
-        big = max(big, rhs[i, 0] ** 2 + rhs[i, 1] ** 2 + rhs[i, 2] ** 2)
+        big = max(big, rhs[i, 0] * rhs[i, 0] + rhs[i, 1] * rhs[i, 1] + rhs[i, 2] * rhs[i, 2])
         t0, t1, t2 = tangents[i, 0], tangents[i, 1], tangents[i, 2]
         inv = 1.0 / lengths[i]
         g0, g1, g2 = rhs[i, 0] * inv, rhs[i, 1] * inv, rhs[i, 2] * inv
@@ -761,7 +761,7 @@ def _given_pipeline(
         tol, above = _adaptive_tol(wres, h, cap, tol_multiple, floor, adaptive)
         rule = 2 if 2 * above > nw else 1
         if noise != 0.0:
-            sigma_c = math.sqrt(12.0) * bend * noise / lbar**2
+            sigma_c = math.sqrt(12.0) * bend * noise / (lbar * lbar)
             level = NOISE_Z * math.sqrt(dof) * sigma_c
             below = 0
             for w in range(nw):
@@ -799,11 +799,11 @@ def _given_pipeline(
     counts = (stop - first).astype(np.float64)
     parallel = np.zeros(nr, dtype=np.bool_)
     if math.isnan(parallel_cos):
-        cut = UNOBSERVABLE_CONDITIONING**2
+        cut = UNOBSERVABLE_CONDITIONING * UNOBSERVABLE_CONDITIONING
         for r in range(nr):
             parallel[r] = run_w[r, 0] < cut * max(run_w[r, 2], 1e-300)
     else:
-        cut = 1.0 - parallel_cos**2
+        cut = 1.0 - parallel_cos * parallel_cos
         for r in range(nr):
             straight = True
             for j in range(first[r], last[r]):
