@@ -19,6 +19,13 @@ Select a profile with the environment variable ``HYPOTHESIS_PROFILE`` (default `
 A property that runs a solver per example scales its own example count from the profile's
 ``max_examples`` with :func:`examples` so that the ratio between cheap and expensive properties
 stays the same in every profile.
+
+The compiled kernels (``ds2f_opt/_jit.py``): the suite sets ``DS2F_OPT_BACKGROUND_COMPILE=0``
+unless it is set already, so that on a cold cache (a clean clone in CI) the test process and
+the processes it starts compile their kernels themselves, as before the background
+compilation: every test runs the compiled kernels, and no test starts a background process
+except the tests of that mechanism (``tests/test_kernels.py``), which control it.
+``DS2F_OPT_BACKGROUND_COMPILE=1 pytest ...`` runs the suite as a user's process would.
 """
 
 from __future__ import annotations
@@ -26,6 +33,10 @@ from __future__ import annotations
 import os
 
 from hypothesis import HealthCheck, settings
+
+from ds2f_opt._jit import BACKGROUND_COMPILE_ENV
+
+os.environ.setdefault(BACKGROUND_COMPILE_ENV, "0")
 
 #: Examples per cheap property (geometry, couples, validation) in the CI profile.
 CI_EXAMPLES = 60

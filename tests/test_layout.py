@@ -7,7 +7,8 @@ Layers, lowest first (a module imports only from its own layer or below):
 2. registry, problem, sections, statics, identify: the method contract, the problem, sections,
    the forward model and its inversion for the material and rest shape (identification);
 3. solvers.*: the methods;
-4. estimate, stream: the entry points (one frame; frame after frame);
+4. estimate, stream, _warmup: the entry points (one frame; frame after frame; the kernels'
+   background compilation);
 5. metrics, plot, sim, live, lab.*: measurement, figures, simulation, experiments;
 6. cli and the package itself.
 
@@ -45,6 +46,7 @@ LAYERS: dict[str, int] = {
     "ds2f_opt.solvers": 3,
     "ds2f_opt.estimate": 4,
     "ds2f_opt.stream": 4,
+    "ds2f_opt._warmup": 4,
     "ds2f_opt.metrics": 5,
     "ds2f_opt.plot": 5,
     "ds2f_opt.sim": 5,

@@ -105,16 +105,13 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import os
-import subprocess
-import sys
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
-from .._jit import kernel, readonly, ready
+from .._jit import kernel, readonly
 from ..mechanics import _folded_rhs, boundary_forces, folded_rhs
 from ..problem import SMOOTH, SMOOTH_WEIGHT, TWIST_METHOD, Problem, smooth_input
 from ..registry import Capabilities, Method, Options, choice, flag, integer, number
@@ -992,7 +989,7 @@ class SvdStream:
         if problem.clamps != self._clamps_key:
             self._clamps_key = problem.clamps
             self._clamps = _clamp_array(problem.clamps)
-        return _solve(problem, self._scalars, self._clamps, background=True)
+        return _solve(problem, self._scalars, self._clamps)
 
 
 def _stream(options: Options) -> SvdStream:
@@ -1020,120 +1017,6 @@ def solve(problem: Problem) -> Estimate:
     return _solve(problem, memo[1], cl)
 
 
-def _registered_solve(problem: Problem) -> Estimate:
-    """:func:`solve` as ``ds.estimate`` runs it (the method's registered ``solve``): the same
-    estimate, except that while the compiled path's kernel is neither compiled nor on disk
-    (the first use after an install) it is compiled in a background process
-    (:func:`_given_ready`) and the general path answers meanwhile, to the same bits."""
-    o = problem.options
-    memo = _LAST_OPTIONS
-    if memo[0] is not o:
-        memo[:] = [o, _fast_options(o)]
-    return _solve(problem, memo[1], _clamp_array(problem.clamps), background=True)
-
-
-#: The compiled path's state in this process (:func:`_given_ready`): ``None`` not looked at
-#: yet, ``True`` it answers, ``False`` it does not (its background compilation failed),
-#: :data:`_PENDING`, or the background process compiling it.
-_given_state: Any = None
-
-#: What the background process runs: at the lowest priority (idle cores only: it must not
-#: slow the estimates it is there to speed up), the package the parent imported, the
-#: compilation.
-_COMPILE_SCRIPT = """
-import os, sys
-if hasattr(os, "nice"):
-    os.nice(19)
-sys.path.insert(0, {root!r})
-from ds2f_opt.solvers.svd import _compile_given
-_compile_given()
-"""
-
-
-def _given_ready() -> bool:
-    """Whether the compiled path (:func:`_given_pipeline`) may answer now without compiling
-    for seconds in this process.
-
-    On the first use after an install numba compiles the general path's kernels (~10 s,
-    needed anyway: positions only, the options the compiled path does not take) and the
-    compiled path's one big kernel would add as much again.  So when that kernel is neither
-    compiled here nor in numba's disk cache, the general path makes the estimate (compiling
-    its own kernels), and then one background process (a new interpreter on the same package
-    and cache, at the lowest priority: :func:`_compile_given`) compiles the kernel into the
-    disk cache; the general path answers until that process has ended, then the kernel is
-    loaded from disk.  Once per process; where no process can be started (or the interpreter is
-    frozen) the kernel compiles here on its first call, as :func:`solve` does; where the
-    process fails or its cache is not this process's, the general path goes on answering.
-    """
-    global _given_state
-    state = _given_state
-    if state is True or state is False:
-        return state
-    if state is None:
-        _given_state = True if ready(_given_pipeline) else _PENDING
-        return _given_state is True
-    if state is _PENDING:  # the process starts once this call's estimate is made
-        return False
-    code = state.poll()
-    if code is None:
-        return False
-    # Failed, or compiled into another cache than this process reads (so that calling the
-    # kernel would compile it here after all): the general path for good.
-    _given_state = code == 0 and ready(_given_pipeline)
-    return _given_state
-
-
-#: Set this environment variable to ``0`` to start no background compilation (the general
-#: path then answers ``ds.estimate`` and the svd stream until the kernel is in numba's cache,
-#: e.g. after a direct :func:`solve`).
-BACKGROUND_COMPILE_ENV = "DS2F_OPT_BACKGROUND_COMPILE"
-
-#: :data:`_given_state` of a process whose first estimate is being made by the general path
-#: (the background compilation starts after it, not competing with its compilation).
-_PENDING = "pending"
-
-
-def _start_given_compile() -> Any:
-    """``True`` when the compiled path is ready (:func:`ds2f_opt._jit.ready`) or cannot be
-    compiled elsewhere, else the background process compiling it."""
-    if ready(_given_pipeline) or getattr(sys, "frozen", False):
-        return True
-    if os.environ.get(BACKGROUND_COMPILE_ENV, "1") == "0":
-        return False  # the general path for this process; no process started
-    root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-    try:
-        return subprocess.Popen(
-            [sys.executable, "-c", _COMPILE_SCRIPT.format(root=root)],
-            stdin=subprocess.DEVNULL,
-            stdout=subprocess.DEVNULL,
-            stderr=subprocess.DEVNULL,
-        )
-    except (OSError, ValueError):
-        return True
-
-
-def _compile_given() -> None:
-    """Compile :func:`_given_pipeline` into numba's disk cache for the argument types of
-    every call (read-only float arrays, an int clamp array, float and bool scalars): one
-    :func:`solve` of a small wire with frames (the background process of
-    :func:`_given_ready`)."""
-    from ..problem import make_problem
-    from ..rod import Material, Rod
-
-    x = np.zeros((9, 3))
-    x[:, 0] = np.linspace(0.0, 0.2, 9)
-    x[:, 2] = 0.01 * np.sin(np.linspace(0.0, 3.0, 9))
-    t = np.diff(x, axis=0)
-    t /= np.linalg.norm(t, axis=1, keepdims=True)
-    frames = np.zeros((8, 3, 3))
-    for i, ti in enumerate(t):  # x along the edge, y horizontal
-        y = np.cross([0.0, 0.0, 1.0], ti)
-        y /= np.linalg.norm(y)
-        frames[i] = np.column_stack([ti, y, np.cross(ti, y)])
-    mat = Material(bend_stiffness=0.01, twist_stiffness=0.01, mass_per_length=0.05)
-    solve(make_problem(Rod(x, frames), mat, method=METHOD, clamps=(0,)))
-
-
 #: The last options :func:`solve` saw and their :func:`_fast_options` (a one-entry memo that
 #: holds the options object, so its identity is not reused; the defaults are one object).
 _LAST_OPTIONS: list[Any] = [None, None]
@@ -1153,17 +1036,11 @@ def _clamp_array(clamps: tuple[int, ...]) -> np.ndarray:
     return arr
 
 
-def _solve(
-    problem: Problem,
-    scalars: _FastOptions | None,
-    clamps: np.ndarray,
-    background: bool = False,
-) -> Estimate:
+def _solve(problem: Problem, scalars: _FastOptions | None, clamps: np.ndarray) -> Estimate:
     """:func:`solve` with the options' scalars (:func:`_fast_options`) and the clamps as an
-    int array given: known couples take the compiled path (:func:`_given_pipeline`), the
+    int array given: known couples take the one-call path (:func:`_given_pipeline`), the
     rest (a twist solve, condition A, averaged windows, given points, a rounding gap to
-    merge, no undisturbed run) the general one.  ``background``: while the compiled path's
-    kernel is compiled elsewhere (:func:`_given_ready`), the general path answers."""
+    merge, no undisturbed run) the general one."""
     o = problem.options
     problem, smoother, smooth_s = smooth_input(problem, o["smooth"], o["smooth_weight"])
     if smoother != "none":
@@ -1172,25 +1049,12 @@ def _solve(
     diag: dict[str, Any] = {}
     if smoother != "none":
         diag.update(smooth=smoother, smooth_time_s=smooth_s)
-    if (
-        scalars is not None
-        and problem.twist != "solve"
-        and (_given_state is True or not background or _given_ready())
-    ):
+    if scalars is not None and problem.twist != "solve":
         est = _solve_given(problem, scalars, clamps, diag)
         if est is not None:
             return est
         diag = {k: diag[k] for k in ("smooth", "smooth_time_s") if k in diag}
-    est = _solve_general(problem, o, diag)
-    if _given_state is _PENDING:
-        _start_background()
-    return est
-
-
-def _start_background() -> None:
-    """Start the background compilation of :func:`_given_ready` (once)."""
-    global _given_state
-    _given_state = _start_given_compile()
+    return _solve_general(problem, o, diag)
 
 
 def _solve_general(problem: Problem, o: Mapping[str, Any], diag: dict[str, Any]) -> Estimate:
@@ -1504,5 +1368,5 @@ METHOD = Method(
         # joints through the cumulative material roll).
         rest=("given", "zero"),
     ),
-    solve=_registered_solve,
+    solve=solve,
 )
