@@ -33,22 +33,32 @@ def worst_load_error(
     return worst
 
 
+#: Appended to a first-call script: wait for the kernels' background compilation to end
+#: (``ds2f_opt._jit``), so that the next process finds the cache filled and no process is left
+#: running on a deleted cache directory.
+WAIT_FOR_BACKGROUND = "\nfrom ds2f_opt._jit import wait_for_background\nwait_for_background()\n"
+
+
+def run_script(script: str, cwd: str, cache: str, *args: str, **env: str) -> list[str]:
+    """The printed words of ``python -c script args`` in a new process whose kernel cache is
+    ``cache`` (``NUMBA_CACHE_DIR``), with ``env`` added to its environment; the process
+    waits for its background compilation before it exits (:data:`WAIT_FOR_BACKGROUND`)."""
+    return subprocess.run(
+        [sys.executable, "-c", script + WAIT_FOR_BACKGROUND, *args],
+        cwd=cwd,
+        env={**os.environ, "NUMBA_CACHE_DIR": cache, **env},
+        check=True,
+        capture_output=True,
+        text=True,
+    ).stdout.split()
+
+
 def cold_and_warm(script: str, cwd: str) -> dict[str, list[str]]:
     """The printed words of ``python -c script`` in two new processes sharing one kernel cache:
-    first with the cache empty (the first use after an install), then filled."""
-    out: dict[str, list[str]] = {}
+    first with the cache empty (the first use after an install), then filled (after the
+    first process's background compilation has ended)."""
     with tempfile.TemporaryDirectory() as cache:
-        env = {**os.environ, "NUMBA_CACHE_DIR": cache}
-        for label in ("empty", "filled"):
-            out[label] = subprocess.run(
-                [sys.executable, "-c", script],
-                cwd=cwd,
-                env=env,
-                check=True,
-                capture_output=True,
-                text=True,
-            ).stdout.split()
-    return out
+        return {label: run_script(script, cwd, cache) for label in ("empty", "filled")}
 
 
 #: The 1-minute load average per core below which the machine counts as quiet (then this

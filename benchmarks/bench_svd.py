@@ -18,13 +18,18 @@ brackets), ``time.perf_counter``.  The machine is shared, so the output starts w
 (``bench_common.machine_state``: load averages, quiet or loaded, the time of one tiny numpy
 addition) and ends with the issue's targets against the measured medians.
 
-``--first-call`` times instead the first ``ds.estimate`` call of a new process (import of
-numba and of the compiled kernels, ``ds2f_opt/_jit.py``): with an empty kernel cache (the
-compilation after an install) and with the cache it leaves.
+``--first-call`` times instead the first two ``ds.estimate`` calls of new processes at n = 32
+(svd with frames, svd positions only, convex with frames, fit on noisy positions), each case
+with its own empty kernel cache (a temporary ``NUMBA_CACHE_DIR``: the first use after an
+install, of this checkout's code) and then with the cache it left; ``compiled after`` is when
+the background compilation (``ds2f_opt/_jit.py``) had ended, from the start of the process,
+``compiled here`` the kernels compiled in the process itself (numba's cache misses: 0 when
+everything was interpreted or loaded).  ``--in-process`` adds a run with an empty cache and
+``DS2F_OPT_BACKGROUND_COMPILE=0`` (everything compiled in the process).
 
 Run::
 
-    .venv/bin/python benchmarks/bench_svd.py [--quick] [--first-call]
+    .venv/bin/python benchmarks/bench_svd.py [--quick] [--first-call [--in-process]]
 
 Targets: issue 15, the authors' C++ per call (74 µs at n = 32 with frames, DESIGN.md §7) and
 <= 1 ms at n = 1000 with frames, for ``estimate`` and ``stream``; issue 3, positions only
@@ -39,7 +44,7 @@ import time
 from collections.abc import Callable
 
 import numpy as np
-from bench_common import cold_and_warm, machine_state, target_table, worst_load_error
+from bench_common import machine_state, run_script, target_table, worst_load_error
 
 import ds2f_opt as ds
 from ds2f_opt import statics
@@ -86,39 +91,99 @@ def mujoco_clamped() -> tuple[ds.Rod, ds.Material, np.ndarray, list[int], np.nda
 
 
 _FIRST_CALL = """
-import time
+import sys, time
 t0 = time.perf_counter()
 import numpy as np
 import ds2f_opt as ds
-from bench_svd import cantilever
-rod, mat, gravity, _, _ = cantilever(32)
+from ds2f_opt import _jit
+case, path = sys.argv[1], sys.argv[2]
+d = np.load(path)
+mat = ds.Material(*d["material"].tolist())
+kw = dict(gravity=d["gravity"], clamps=(0,))
+if case == "svd frames":
+    rod = ds.Rod(d["nodes"], d["frames"])
+elif case == "svd positions":
+    rod = ds.Rod(d["nodes"])
+elif case == "convex":
+    rod, kw["method"] = ds.Rod(d["nodes"], d["frames"]), "convex"
+else:
+    rod, kw["method"], kw["noise"] = ds.Rod(d["noisy"]), "fit", float(d["noise"])
 t1 = time.perf_counter()
-ds.estimate(rod, mat, gravity=gravity)
+ds.estimate(rod, mat, **kw)
 t2 = time.perf_counter()
-ds.estimate(ds.Rod(rod.nodes), mat, gravity=gravity)
+ds.estimate(rod, mat, **kw)
 t3 = time.perf_counter()
-print(f"{t1 - t0:.2f} {t2 - t1:.2f} {t3 - t2:.2f}")
+done = "-" if _jit.wait_for_background() is None else f"{time.perf_counter() - t0:.1f}"
+here = sum(sum(k._numba._cache_misses.values()) for k in _jit._KERNELS if k._numba is not None)
+print(f"{t1 - t0:.2f} {t2 - t1:.3f} {t3 - t2:.3f} {done} {here}")
 """
 
+#: The first-call cases: what the new process estimates (n = 32, one clamp, gravity).
+FIRST_CALL_CASES = ("svd frames", "svd positions", "convex", "fit")
+#: Node noise of the fit's first-call case (m).
+FIRST_CALL_NOISE = 5e-4
 
-def first_call() -> None:
-    """First calls in new processes, kernel cache empty and then filled (NUMBA_CACHE_DIR)."""
+
+def first_call(in_process: bool) -> None:
+    """First estimates of new processes, each case with its own empty kernel cache
+    (``NUMBA_CACHE_DIR``, a temporary directory: a cold cache of this checkout's code) and
+    then the cache that process and its background compilation left; with ``in_process``
+    also with an empty cache and ``DS2F_OPT_BACKGROUND_COMPILE=0`` (compiled in the
+    process, the behaviour before the background compilation)."""
+    import tempfile
+
     here = os.path.dirname(os.path.abspath(__file__))
-    print("first ds.estimate of a new process, n = 32 (s):")
-    print(f"{'kernel cache':14s} {'import+rod':>10s} {'frames':>8s} {'positions':>10s}")
-    for label, out in cold_and_warm(_FIRST_CALL, here).items():
-        print(f"{label:14s} {out[0]:>10s} {out[1]:>8s} {out[2]:>10s}")
+    rod, mat, gravity, _, _ = cantilever(32)
+    noisy = rod.nodes + FIRST_CALL_NOISE * np.random.default_rng(1).normal(size=rod.nodes.shape)
+    noisy[:2] = rod.nodes[:2]  # the clamp's nodes are exact
+    material = [mat.bend_stiffness, mat.twist_stiffness, mat.mass_per_length]
+    print(machine_state())
+    print("first ds.estimate calls of a new process, n = 32, one clamp (s):")
+    header = f"{'case':14s} {'kernel cache':22s} {'import+rod':>10s} {'first':>7s} {'second':>7s}"
+    header += f" {'compiled after':>14s} {'compiled here':>13s}"
+    print(header)
+    print("-" * len(header))
+    with tempfile.TemporaryDirectory() as tmp:
+        path = os.path.join(tmp, "rod.npz")
+        np.savez(
+            path,
+            nodes=rod.nodes,
+            frames=rod.frames,
+            noisy=noisy,
+            gravity=gravity,
+            material=material,
+            noise=FIRST_CALL_NOISE,
+        )
+        for case in FIRST_CALL_CASES:
+            runs = [("empty", {}), ("filled", {})]
+            if in_process:
+                runs.append(("empty, in-process", {"DS2F_OPT_BACKGROUND_COMPILE": "0"}))
+            with tempfile.TemporaryDirectory() as cache, tempfile.TemporaryDirectory() as cold:
+                for label, env in runs:
+                    where = cold if env else cache
+                    out = run_script(_FIRST_CALL, here, where, case, path, **env)
+                    print(
+                        f"{case:14s} {label:22s} {out[0]:>10s} {out[1]:>7s} {out[2]:>7s}"
+                        f" {out[3]:>14s} {out[4]:>13s}",
+                        flush=True,
+                    )
+    print(machine_state())
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="n = 32 and 100 only, fewer repeats")
     ap.add_argument(
-        "--first-call", action="store_true", help="time the first call of a new process"
+        "--first-call", action="store_true", help="time the first calls of new processes"
+    )
+    ap.add_argument(
+        "--in-process",
+        action="store_true",
+        help="with --first-call: also compile in the process (no background compilation)",
     )
     args = ap.parse_args()
     if args.first_call:
-        first_call()
+        first_call(args.in_process)
         return
     sizes = [32, 100] if args.quick else [32, 100, 1000]
     reps = 50 if args.quick else 200
