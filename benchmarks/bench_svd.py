@@ -21,7 +21,9 @@ addition) and ends with the issue's targets against the measured medians.
 ``--first-call`` times instead the first two ``ds.estimate`` calls of new processes at n = 32
 (svd with frames, svd positions only, convex with frames, fit on noisy positions), each case
 with its own empty kernel cache (a temporary ``NUMBA_CACHE_DIR``: the first use after an
-install, of this checkout's code) and then with the cache it left; ``compiled after`` is when
+install, of this checkout's code) and then with the cache it left; wall times, and the CPU
+time of the first estimate's process (``time.process_time``: what it costs on a quiet machine,
+where the background process has the other core); ``compiled after`` is when
 the background compilation (``ds2f_opt/_jit.py``) had ended, from the start of the process,
 ``compiled here`` the kernels compiled in the process itself (numba's cache misses: 0 when
 everything was interpreted or loaded).  ``--in-process`` adds a run with an empty cache and
@@ -108,14 +110,14 @@ elif case == "convex":
     rod, kw["method"] = ds.Rod(d["nodes"], d["frames"]), "convex"
 else:
     rod, kw["method"], kw["noise"] = ds.Rod(d["noisy"]), "fit", float(d["noise"])
-t1 = time.perf_counter()
+t1, c1 = time.perf_counter(), time.process_time()
 ds.estimate(rod, mat, **kw)
-t2 = time.perf_counter()
+t2, c2 = time.perf_counter(), time.process_time()
 ds.estimate(rod, mat, **kw)
 t3 = time.perf_counter()
 done = "-" if _jit.wait_for_background() is None else f"{time.perf_counter() - t0:.1f}"
 here = sum(sum(k._numba._cache_misses.values()) for k in _jit._KERNELS if k._numba is not None)
-print(f"{t1 - t0:.2f} {t2 - t1:.3f} {t3 - t2:.3f} {done} {here}")
+print(f"{t1 - t0:.2f} {t2 - t1:.3f} {c2 - c1:.3f} {t3 - t2:.3f} {done} {here}")
 """
 
 #: The first-call cases: what the new process estimates (n = 32, one clamp, gravity).
@@ -139,7 +141,8 @@ def first_call(in_process: bool) -> None:
     material = [mat.bend_stiffness, mat.twist_stiffness, mat.mass_per_length]
     print(machine_state())
     print("first ds.estimate calls of a new process, n = 32, one clamp (s):")
-    header = f"{'case':14s} {'kernel cache':22s} {'import+rod':>10s} {'first':>7s} {'second':>7s}"
+    header = f"{'case':14s} {'kernel cache':22s} {'import+rod':>10s} {'first':>7s} {'(CPU)':>7s}"
+    header += f" {'second':>7s}"
     header += f" {'compiled after':>14s} {'compiled here':>13s}"
     print(header)
     print("-" * len(header))
@@ -164,7 +167,7 @@ def first_call(in_process: bool) -> None:
                     out = run_script(_FIRST_CALL, here, where, case, path, **env)
                     print(
                         f"{case:14s} {label:22s} {out[0]:>10s} {out[1]:>7s} {out[2]:>7s}"
-                        f" {out[3]:>14s} {out[4]:>13s}",
+                        f" {out[3]:>7s} {out[4]:>14s} {out[5]:>13s}",
                         flush=True,
                     )
     print(machine_state())
