@@ -6,7 +6,8 @@ piece), so in numpy their cost is the fixed cost of each array call: ~100 calls 
 stays light: numba is imported only when a kernel first runs, and compiled machine code is
 cached on disk (``cache=True``: next to the module, or numba's user cache directory when the
 package directory is not writable, or ``NUMBA_CACHE_DIR``), so only the first process after an
-install or a change of a module pays the compilation (~1 s per kernel, ~40 s for all).
+install or a change of a module pays the compilation (0.5-2 s per kernel, ~30 s of CPU for
+all).
 
 A kernel may call other kernels (of its module or imported ones): they are compiled with it
 and bound in its globals.  ``kernel.py_func`` is the plain Python function.  Once compiled, a
@@ -22,8 +23,10 @@ package, environment and cache, at the lowest priority) runs :data:`WARMUP_MODUL
 ``run()``: estimates of small wires by every method, which compile every kernel with the
 argument types the estimators pass into the disk cache.  Meanwhile the cold kernels run as
 plain Python (``py_func``, the same source, interpreted: ~1000× slower per call, which makes
-the first svd estimate of a 32-piece wire take ~10 ms instead of ~10 s of compilation; a fit
-calls its kernels thousands of times and takes a few s).  Interpreted, a kernel runs under
+the first svd estimate of a 32-piece wire take ~10 ms instead of ~30 s of compilation).  A
+kernel without callees that has run :data:`HOT_SECONDS` interpreted is compiled here (a loop
+calls it: the fit's Newton iterations call three kernels thousands of times); one with callees
+waits for the background process.  Interpreted, a kernel runs under
 ``numpy.errstate(all="ignore")`` and its numpy scalars are returned as Python ones, as numba
 does (``error_model="numpy"``: a division by zero gives inf/NaN, no warning); a Python
 ``ArithmeticError`` or ``ValueError`` (a float division by zero, a math domain error, which
@@ -35,9 +38,11 @@ When the background process has ended (checked on each interpreted call: a waite
 reaps it, so it leaves no zombie, and sets its exit code), the kernels switch to their
 dispatchers, which load from disk in milliseconds; a kernel still missing from the cache (a
 failed background process, argument types the warm-up did not meet) compiles here then.  The
-estimates are the same either way: kernels are written so that interpreter and compiled code
-do the same IEEE operations in the same order (``tests/test_kernels.py`` compares whole
-estimates, :func:`interpreted`).
+estimates are the same either way, to the bit: kernels are written so that interpreter and
+compiled code do the same IEEE operations in the same order; in particular a square is written
+``x * x``, never ``x ** 2`` (numba compiles that as ``x * x``, Python calls ``pow``, which
+rounds differently in ~0.1 % of cases).  ``tests/test_kernels.py`` compares whole estimates
+(:func:`interpreted`) and checks the kernels' source for ``**``.
 
 - One line on stderr says what happens, :data:`BACKGROUND_MESSAGE` (or
   :data:`COMPILE_MESSAGE` when compiling here): once per process each (module flags: the
@@ -51,9 +56,10 @@ estimates, :func:`interpreted`).
   one).  Processes starting together each start one, but those take an exclusive
   ``flock`` on this file, so they compile one after the other: the later ones find the cache
   filled and only load it.  numba writes each cache file atomically (a temporary file
-  renamed) and the index after the code, so a cache being written is never read half-done;
-  a kernel counts as on disk only when its index is older than the background process (it
-  may still be adding argument types to a newer one).
+  renamed), and an index entry whose code file is not there yet reads as a cache miss (the
+  kernel compiles here), so a cache being written is never read half-done; a kernel counts as
+  on disk only when its index is older than the background process (it may still be adding
+  argument types to a newer one).
 - Where no process can be started (or the interpreter is frozen, or the kernel has no cache
   location) kernels compile here, as with the variable set to ``0``.
 
