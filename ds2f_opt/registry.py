@@ -354,6 +354,9 @@ class Method:
         ``stream(options) -> Stream``: the method's state over the frames of one wire (its
         warm-start rule, e.g. the previous fit as the next one's start, or a program built
         once and re-solved).  ``None``: frames are independent (:class:`Stateless`).
+    stream_options : mapping, optional
+        Defaults of a stream's options that differ from :attr:`defaults` (what
+        :meth:`parse_stream_options` starts from); an option the caller gives wins.
     """
 
     name: str
@@ -363,11 +366,15 @@ class Method:
     solve: Callable[[Problem], Estimate]
     check: Callable[[dict[str, Any]], dict[str, Any]] | None = None
     stream: Callable[[Options], Stream] | None = None
+    stream_options: Mapping[str, Any] = dataclasses.field(default_factory=dict, hash=False)
 
     def __post_init__(self) -> None:
         names = [o.name for o in self.options]
         if len(set(names)) != len(names):
             raise ValueError(f"{self.name}: options declared twice in {names}")
+        undeclared = sorted(set(self.stream_options) - set(names))
+        if undeclared:
+            raise ValueError(f"{self.name}: stream_options {undeclared} are not declared options")
         defaults = {o.name: o.validate(o.default, self.name) for o in self.options}
         if self.check is not None:
             defaults = self.check(defaults)
@@ -408,6 +415,13 @@ class Method:
         if self.check is not None:
             values = self.check(values)
         return Options(values)
+
+    def parse_stream_options(self, given: Mapping[str, Any]) -> Options:
+        """:meth:`parse_options` for a stream: :attr:`stream_options` fill in the options
+        the caller does not give (the same errors)."""
+        if not self.stream_options:
+            return self.parse_options(given)
+        return self.parse_options({**self.stream_options, **given})
 
     def run(self, problem: Problem, **options: Any) -> Estimate:
         """Solve ``problem`` with this method and ``options`` (validated here).

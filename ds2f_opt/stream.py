@@ -277,7 +277,10 @@ class Estimator:
         False-alarm probability of the motion test per frame (default :data:`FUSE_LEVEL`).
     **options
         The method's options (validated here, once), and any other keyword of
-        :func:`ds2f_opt.estimate` but the rod and ``torques`` (given per frame).
+        :func:`ds2f_opt.estimate` but the rod and ``torques`` (given per frame).  A method
+        may default some options otherwise in a stream (``ds.methods()[name].
+        stream_options``): the convex method's ``backend`` is ``"auto"``, so the direct
+        Clarabel backend for the default solver; a ``backend=`` given here is honoured.
 
     Raises
     ------
@@ -318,8 +321,9 @@ class Estimator:
         given = {k: v for k, v in options.items() if k not in _PROBLEM_KEYWORDS}
         extra = {k: v for k, v in options.items() if k in _PROBLEM_KEYWORDS}
         check_capabilities(self._method, model, False, clamps)
-        #: The method's validated options (what every frame's problem carries).
-        self.options: Options = self._method.parse_options(given)
+        #: The method's validated options (what every frame's problem carries), with the
+        #: method's stream defaults (:attr:`~ds2f_opt.registry.Method.stream_options`).
+        self.options: Options = self._method.parse_stream_options(given)
         if noise is not None:
             noise = float(noise)
             if not math.isfinite(noise) or noise < 0:

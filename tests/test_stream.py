@@ -7,6 +7,7 @@ timings are in benchmarks/bench_stream.py.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import warnings
 from typing import Any
@@ -341,6 +342,27 @@ def test_stream_hook_of_the_methods() -> None:
     for name in ("convex", "fit"):
         m = registry.get(name)
         assert m.stream is not None and hasattr(m.open_stream(m.defaults), "update")
+
+
+def test_convex_stream_takes_the_direct_backend_unless_told_otherwise(
+    slow_frames: list[np.ndarray],
+) -> None:
+    """The convex stream's default backend is "auto" (the direct Clarabel program for the
+    default solver); a backend or solver the caller gives is honoured, and one estimate keeps
+    the method's default (CVXPY)."""
+    rod = ds.Rod(slow_frames[0])
+    kw: dict[str, Any] = {"gravity": GRAVITY, "clamps": CLAMPS}
+    cases = [({}, "clarabel"), ({"backend": "cvxpy"}, "cvxpy"), ({"solver": "ECOS"}, "cvxpy")]
+    for given, backend in cases:
+        tracker = ds.Estimator(MAT, method="convex", **kw, **given)
+        assert tracker.options["backend"] == backend
+        assert tracker.update(rod).diagnostics["backend"] == backend
+    assert ds.estimate(rod, MAT, "convex", **kw).diagnostics["backend"] == "cvxpy"
+    convex = registry.get("convex")
+    assert convex.parse_stream_options({})["backend"] == "clarabel"
+    assert convex.defaults["backend"] == "cvxpy"
+    with pytest.raises(ValueError, match="not declared"):
+        dataclasses.replace(convex, stream_options={"lambda_": 1.0})
 
 
 @pytest.mark.parametrize("method", ["svd", "convex"])

@@ -108,4 +108,7 @@ METHOD = Method(
     solve=solve,
     check=check,
     stream=_stream,
+    # A stream re-solves one program per frame: the direct Clarabel backend (for the default
+    # solver) instead of the CVXPY formulation.
+    stream_options={"backend": "auto"},
 )

@@ -15,7 +15,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from ...elastic import ElasticModel
-from ...problem import Problem, make_problem
+from ...problem import FrameTemplate, Problem, make_problem
 from ...registry import Options
 from ...results import Estimate
 from ...rod import Material, Rod
@@ -117,9 +117,9 @@ class ConvexEstimator:
             raise TypeError(f"material must be a ds2f_opt.Material, got {type(material).__name__}")
         self.n = int(n)
         self.material = material
-        self._given = {"backend": "auto", **options}
-        #: The validated options (what every frame's problem carries).
-        self.options = METHOD.parse_options(self._given)
+        #: The validated options (what every frame's problem carries), with the method's
+        #: stream defaults (``backend="auto"``).
+        self.options = METHOD.parse_stream_options(options)
         self._common: dict[str, Any] = {
             "gravity": gravity,
             "model": model,
@@ -129,6 +129,8 @@ class ConvexEstimator:
         }
         self.dpp_max_n = int(dpp_max_n)
         self._programs = ProgramCache(self.options, self.dpp_max_n)
+        # The first frame's inputs, validated once (the later frames of its pieces).
+        self._template: FrameTemplate | None = None
 
     @property
     def programs(self) -> int:
@@ -151,12 +153,18 @@ class ConvexEstimator:
             ``diagnostics["time_s"]`` is the wall time of the whole call.
         """
         t0 = time.perf_counter()
-        problem = make_problem(
-            rod,
-            self.material,
-            torques=torques,
-            method=METHOD,
-            options=self._given,
-            **self._common,
-        )
+        template = self._template
+        if template is not None and isinstance(rod, Rod) and rod.n == template.n:
+            problem = template.problem(rod, torques, self._common["noise"])
+        else:
+            # The first frame (or a rod of other pieces): every input checked.
+            problem = make_problem(
+                rod,
+                self.material,
+                torques=torques,
+                method=METHOD,
+                options=self.options,
+                **self._common,
+            )
+            self._template = FrameTemplate(problem, METHOD, self._common["twist"])
         return run(problem, self._programs, started=t0)
