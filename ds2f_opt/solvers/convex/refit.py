@@ -187,7 +187,7 @@ class _TwistColumns:
     """The columns of the joint refit on one support: ``G`` of each interior run (``None``
     for the runs with a boundary value), then ``s_j = k_j δψ_j / ℓ̄`` (N) from ``off_s``, then
     the slacks; the triplets of the support-fixed entries and, for the twist columns, their
-    rows and columns (values per iteration)."""
+    rows and columns (values per iteration), and their flat indices in the dense matrix."""
 
     runs: list[tuple[int, int]]
     g_cols: list[int | None]
@@ -197,6 +197,7 @@ class _TwistColumns:
     rows_all: np.ndarray
     cols_all: np.ndarray
     static: FloatArray
+    flat_index: np.ndarray
 
 
 def _slack_bases(sys: System, mask: np.ndarray) -> list[tuple[int, FloatArray]]:
@@ -262,15 +263,18 @@ def _twist_columns(sys: System, mask: np.ndarray) -> _TwistColumns:
     a3 = np.arange(3)
     tw_rows = np.concatenate([(3 * (jj - 1))[:, None] + a3, (3 * jj)[:, None] + a3]).ravel()
     tw_cols = np.concatenate([np.repeat(off_s + jj - 1, 3), np.repeat(off_s + jj - 1, 3)])
+    rows_all = np.concatenate([*rr, tw_rows])
+    cols_all = np.concatenate([*cc, tw_cols])
     return _TwistColumns(
         runs=runs,
         g_cols=g_cols,
         fixed_rows=fixed_rows,
         off_s=off_s,
         ncol=col,
-        rows_all=np.concatenate([*rr, tw_rows]),
-        cols_all=np.concatenate([*cc, tw_cols]),
+        rows_all=rows_all,
+        cols_all=cols_all,
         static=np.concatenate(vv),
+        flat_index=rows_all * col + cols_all,
     )
 
 
@@ -298,32 +302,26 @@ def _twist_step(
 ) -> FloatArray:
     """The least-squares solution (N; twist columns ``s_j``) of the linearised rows ``b``
     (``dp``, ``dq`` the couples' ψ-derivatives, ``δψ_j = scale_prev_j s_j``)."""
-    import scipy.sparse as sp
-    import scipy.sparse.linalg as spla
-
-    n, ell = sys.n, sys.ell
+    n, ell, nc = sys.n, sys.ell, lay.ncol
     tw_vals = np.concatenate(
         [
             dp * (scale_prev / ell[:-1])[:, None],
             dq * (scale_prev / ell[1:])[:, None],
         ]
     ).ravel()
-    am = sp.csr_matrix(
-        (np.concatenate([lay.static, tw_vals]), (lay.rows_all, lay.cols_all)),
-        shape=(3 * n, lay.ncol),
-    )
+    # The matrix dense (3n × ~2n columns at a few contacts): scipy.sparse's assembly and
+    # SuperLU took ~1 ms a step, this ~0.1 ms (the same solution to ~1e-14).
+    vals = np.concatenate([lay.static, tw_vals])
+    am = np.bincount(lay.flat_index, weights=vals, minlength=3 * n * nc).reshape(3 * n, nc)
     y = (b - lay.fixed_rows).ravel()
     # Normal equations on unit columns with a 1e-14 ridge (joints inside disturbed sections
     # that take axial couples are undetermined: they get no step).
-    norms = np.sqrt(np.asarray(am.multiply(am).sum(axis=0)).ravel())
+    norms = np.sqrt(np.einsum("ij,ij->j", am, am))
     norms[norms == 0] = 1.0
-    an = am @ sp.diags(1.0 / norms)
-    h = (an.T @ an).tocsc()
-    h = h + sp.identity(lay.ncol, format="csc") * 1e-14
-    rhs = an.T @ y
-    # Sparse LU (SuperLU, one thread): a dense LAPACK solve of this size was measured 100×
-    # slower on the shared 2-core machine (BLAS threads contending).
-    return np.asarray(spla.spsolve(h, rhs) / norms)
+    an = am / norms
+    h = an.T @ an
+    h[np.diag_indices(nc)] += 1e-14
+    return np.asarray(np.linalg.solve(h, an.T @ y) / norms)
 
 
 def _run_forces(sys: System, lay: _TwistColumns, x: FloatArray) -> list[FloatArray]:
