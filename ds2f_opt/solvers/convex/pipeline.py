@@ -10,7 +10,10 @@
    support.
 3. The program (:mod:`.backends`) with uniform weights, then ``reweight`` passes with
    ``λ_i = λ ε / (|ΔG_i| + ε)`` (the same for the slacks, ``ε = max(3σ, 10⁻³ F)``), solved in
-   units of the force scale ``F``; a pass that keeps the support ends the reweighting.
+   units of the force scale ``F``; a pass that keeps the support ends the reweighting.  In
+   a stream, on clean data, a frame first solves with the weights of the previous frame's
+   last pass, which ends the reweighting when it keeps that frame's support
+   (:func:`convex_support`).
 4. Support: pieces whose jump or slack exceeds ``max(support_tol · F, σ)``, and the clamps.
 5. ``refit`` (:mod:`.refit`): unpenalised least squares on the support, positions only jointly
    with the twist; ``cleanup`` (:mod:`.cleanup`) first (positions only on clean data also
@@ -52,6 +55,7 @@ __all__ = [
     "CLEAN_WINDOW",
     "ProgramCache",
     "Programs",
+    "Settled",
     "convex_support",
     "initial_twist",
     "run",
@@ -67,6 +71,10 @@ CLEAN_WINDOW = 10.0
 CLEAN_DATA = 1e-4
 #: Twist stages of program + twist refit, positions only.
 TWIST_STAGES = 2
+#: A stream's warm pass ends the reweighting only when its support is clear-cut: every
+#: jump or slack of a support piece (clamps aside) at least this many times the support
+#: threshold, every other at most its inverse (:func:`convex_support`).
+WARM_MARGIN = 20.0
 
 #: ``programs(structure)``: the (cached) program of a system structure.
 Programs = Callable[[Structure], Program]
@@ -154,6 +162,17 @@ def _window_twist(problem: Problem, jm: JointModel) -> FloatArray:
     return tau / k
 
 
+@dataclass(frozen=True)
+class Settled:
+    """A reweighting that ended on a pass keeping the previous pass's support: that pass's
+    jump and slack norms ``|ΔG_i|``, ``|U_i|`` in units of the force scale ((n,) each) and
+    the support ((n,) bool) — what a stream's next frame starts from (:func:`run`)."""
+
+    jumps: FloatArray
+    slacks: FloatArray
+    mask: np.ndarray
+
+
 def convex_support(
     sys: System,
     o: Options,
@@ -161,41 +180,98 @@ def convex_support(
     sigma: float,
     clamps: np.ndarray,
     diag: dict[str, Any],
-) -> tuple[PassResult, np.ndarray]:
-    """Solve and reweight (module docstring, steps 3-4): the last pass and the support mask
-    (n,) bool.  Adds the penalties and the solver's statistics to ``diag``."""
+    warm: Settled | None = None,
+) -> tuple[PassResult, np.ndarray, Settled | None]:
+    """Solve and reweight (module docstring, steps 3-4).
+
+    ``warm`` (a stream's previous frame, with ``refit`` and ``reweight > 0``): one pass with
+    the weights of that frame's last pass first; when it keeps that frame's support and the
+    support is clear-cut (:data:`WARM_MARGIN`), it is the frame's last pass
+    (``diag["warm_start"]``), otherwise the passes run from uniform weights as without
+    ``warm`` (``diag["warm_start_rejected"]``).
+
+    Returns
+    -------
+    res : PassResult
+        The last pass.
+    mask : ndarray of bool, shape (n,)
+        The support.
+    settled : Settled or None
+        The last pass, when it kept the previous pass's support (else ``None``).
+
+    Adds the penalties and the solver's statistics (all passes) to ``diag``.
+    """
     n = sys.n
     lam, mu, base_l, base_m = penalties(n, sigma, clamps, alpha=o.alpha, lam=o.lam, mu=o.mu)
     diag.update(lam=lam, mu=mu)
-    eps = max(3.0 * sigma, 1e-3 * sys.force_scale)
+    scale = sys.force_scale
+    eps = max(3.0 * sigma, 1e-3 * scale)
     unit = sys.unit()  # one object: the backends re-use its data across passes
-    lam_w, mu_w = base_l, base_m
-    res = failed_pass(n, "not run")
-    thr = max(o.support_tol * sys.force_scale, sigma)
-    previous: np.ndarray | None = None
-    mask = clamps.copy()
-    for k in range(o.reweight + 1):
-        res = solve_unit(program, unit, lam_w, mu_w, sys.force_scale)
+    thr = max(o.support_tol * scale, sigma)
+
+    def solve_pass(
+        lam_w: FloatArray, mu_w: FloatArray
+    ) -> tuple[PassResult, FloatArray, FloatArray, np.ndarray]:
+        res = solve_unit(program, unit, lam_w, mu_w, scale)
         diag["solve_time_s"] = diag.get("solve_time_s", 0.0) + res.solve_time
         diag["iterations"] = diag.get("iterations", 0) + res.iterations
         diag["passes"] = diag.get("passes", 0) + 1
         diag["solver_status"] = res.status
         if not res.ok:
-            return res, np.ones(n, dtype=bool)
+            nan = np.full(n, np.nan)
+            return res, nan, nan, np.ones(n, dtype=bool)
         d = np.linalg.norm(sys.jumps(res.g), axis=1)
         h = np.linalg.norm(res.u, axis=1)
-        mask = (d > thr) | (h > thr) | clamps
+        return res, d, h, (d > thr) | (h > thr) | clamps
+
+    def done(
+        res: PassResult, mask: np.ndarray, settled: Settled | None
+    ) -> tuple[PassResult, np.ndarray, Settled | None]:
+        diag["objective"] = res.objective
+        diag["support_convex"] = int(mask.sum())
+        return res, mask, settled
+
+    if warm is not None and warm.mask.shape == (n,) and o.refit and o.reweight > 0:
+        lam_w = base_l * eps / (warm.jumps * scale + eps)
+        mu_w = base_m * eps / (warm.slacks * scale + eps)
+        res, d, h, mask = solve_pass(lam_w, mu_w)
+        if res.ok and (mask == warm.mask).all() and _clear_cut(d, h, mask, clamps, thr):
+            diag["warm_start"] = True
+            return done(res, mask, Settled(d / scale, h / scale, mask))
+        diag["warm_start_rejected"] = True
+    lam_w, mu_w = base_l, base_m
+    res = failed_pass(n, "not run")
+    previous: np.ndarray | None = None
+    mask = clamps.copy()
+    settled: Settled | None = None
+    for k in range(o.reweight + 1):
+        res, d, h, mask = solve_pass(lam_w, mu_w)
+        if not res.ok:
+            return res, mask, None
         # A reweighted pass that kept the support: further passes only shrink the bias,
         # which the refit removes anyway.
-        if previous is not None and (mask == previous).all() and o.refit:
-            break
+        if previous is not None and (mask == previous).all():
+            settled = Settled(d / scale, h / scale, mask)
+            if o.refit:
+                break
         previous = mask
         if k < o.reweight:
             lam_w = base_l * eps / (d + eps)
             mu_w = base_m * eps / (h + eps)
-    diag["objective"] = res.objective
-    diag["support_convex"] = int(mask.sum())
-    return res, mask
+    return done(res, mask, settled)
+
+
+def _clear_cut(
+    d: FloatArray, h: FloatArray, mask: np.ndarray, clamps: np.ndarray, thr: float
+) -> bool:
+    """Whether the support of a pass is :data:`WARM_MARGIN` clear of the threshold ``thr``:
+    jumps and slacks ``d``, ``h`` (N, (n,)); the clamp pieces do not count."""
+    v = np.maximum(d, h)
+    on, off = v[mask & ~clamps], v[~mask]
+    return bool(
+        (on.size == 0 or on.min() >= WARM_MARGIN * thr)
+        and (off.size == 0 or off.max() <= thr / WARM_MARGIN)
+    )
 
 
 @dataclass(frozen=True)
@@ -294,7 +370,12 @@ def _status(
     return None
 
 
-def run(problem: Problem, programs: Programs, started: float | None = None) -> Estimate:
+def run(
+    problem: Problem,
+    programs: Programs,
+    started: float | None = None,
+    warm: dict[int, Settled] | None = None,
+) -> Estimate:
     """The whole method on one problem (module docstring).
 
     Parameters
@@ -306,6 +387,12 @@ def run(problem: Problem, programs: Programs, started: float | None = None) -> E
         (:class:`ProgramCache`).
     started : float, optional
         A ``time.perf_counter()`` value: ``diagnostics["time_s"]`` is then the time since.
+    warm : dict, optional
+        A stream's record of its previous frame: the :class:`Settled` reweighting of each
+        twist stage, read as :func:`convex_support`'s ``warm`` and updated in place.  Only
+        on clean data (the noise level ``σ`` below ``CLEAN_DATA`` of the force scale): a
+        stage on noisy data, or whose reweighting did not settle, is removed.  ``None``:
+        every pass from uniform weights (one estimate).
     """
     o = problem.options
     problem, smoother, smooth_s = smooth_input(problem, o.smooth, o.smooth_weight)
@@ -321,7 +408,18 @@ def run(problem: Problem, programs: Programs, started: float | None = None) -> E
         sys = System.from_problem(problem, o.axial_couples, psi0=psi)
         sigma, source = noise_level(problem, sys, o.torque_noise)
         diag.update(sigma=sigma, sigma_source=source, force_scale=sys.force_scale, stages=k + 1)
-        res, mask = convex_support(sys, o, programs(sys.structure), sigma, clamps, diag)
+        # The warm start on clean data only: under noise the one-shot support changes from
+        # frame to frame with the noise, and a warm start would keep the previous one.
+        clean = sigma < CLEAN_DATA * sys.force_scale
+        prev = warm.get(k) if warm is not None and clean else None
+        res, mask, settled = convex_support(
+            sys, o, programs(sys.structure), sigma, clamps, diag, prev
+        )
+        if warm is not None:
+            if settled is None or not clean:
+                warm.pop(k, None)
+            else:
+                warm[k] = settled
         if not res.ok:
             status = Status(StatusCode.SOLVER_FAILED, f"{o.solver}: {res.status}")
             if started is not None:

@@ -20,7 +20,7 @@ from ...registry import Options
 from ...results import Estimate
 from ...rod import Material, Rod
 from .method import METHOD
-from .pipeline import ProgramCache, run
+from .pipeline import ProgramCache, Settled, run
 
 __all__ = ["DPP_MAX_N", "ConvexEstimator", "ConvexStream"]
 
@@ -31,11 +31,20 @@ DPP_MAX_N = 100
 
 class ConvexStream:
     """The convex method's stream: the programs built on the first frame of each structure
-    (``n``, the pieces without axial couples) and re-solved with each frame's numbers.
+    (``n``, the pieces without axial couples) and re-solved with each frame's numbers, and
+    the reweighting started from the previous frame's.
 
-    Clarabel is an interior-point solver without a warm start, so a frame's estimate is the
-    one-shot estimate's: only the program's construction (and, with the CVXPY backend, its
-    canonicalisation) is saved.
+    Clarabel is an interior-point solver without a warm start: the program's construction
+    (and, with the CVXPY backend, its canonicalisation) is saved, and ``warm_start``: on
+    clean data (:func:`~.pipeline.run`), a frame first solves with the weights of the
+    previous frame's last pass (per twist stage, when that frame's reweighting settled: its
+    last pass kept the support).  When that pass keeps the previous frame's support it is
+    the frame's last pass (one solve instead of two or three); otherwise the frame is solved
+    as one estimate is (:func:`~.pipeline.convex_support`).  The estimate's forces are the
+    refit's on the support, so a frame whose support is the one-shot estimate's has the
+    one-shot forces; on noisy data every frame is solved as one estimate (there the one-shot
+    support changes with the noise from frame to frame, and the warm start would keep the
+    previous frame's).
 
     Parameters
     ----------
@@ -43,10 +52,16 @@ class ConvexStream:
         The convex method's validated options.
     dpp_max_n : int
         Largest ``n`` whose CVXPY program takes its data as parameters.
+    warm_start : bool
+        Start the reweighting from the previous frame (``False``: every frame as one
+        estimate, only the programs kept).
     """
 
-    def __init__(self, options: Options, dpp_max_n: int = DPP_MAX_N) -> None:
+    def __init__(
+        self, options: Options, dpp_max_n: int = DPP_MAX_N, warm_start: bool = True
+    ) -> None:
         self._programs = ProgramCache(options, dpp_max_n)
+        self._warm: dict[int, Settled] | None = {} if warm_start else None
 
     @property
     def programs(self) -> int:
@@ -54,8 +69,9 @@ class ConvexStream:
         return len(self._programs)
 
     def update(self, problem: Problem) -> Estimate:
-        """The whole method on one frame's problem, with the cached programs."""
-        return run(problem, self._programs)
+        """The whole method on one frame's problem, with the cached programs (and the
+        previous frame's reweighting)."""
+        return run(problem, self._programs, warm=self._warm)
 
 
 class ConvexEstimator:
@@ -67,6 +83,8 @@ class ConvexEstimator:
     for ``n <= dpp_max_n`` and constants otherwise, with only the penalty weights as
     parameters (the first DPP compile grows as n² with SOC terms, DESIGN.md §7).  Clarabel is
     an interior-point solver (no warm start); CVXPY passes ``warm_start=True`` to the others.
+    The reweighting starts from the previous frame's (``warm_start``, as
+    :class:`ConvexStream`).
 
     Parameters
     ----------
@@ -77,6 +95,8 @@ class ConvexEstimator:
         As for :func:`ds2f_opt.estimate`.
     dpp_max_n : int
         Largest ``n`` whose CVXPY program is fully parametrised.
+    warm_start : bool
+        Start each frame's reweighting from the previous frame's (:class:`ConvexStream`).
     **options
         The convex method's options (``ds2f_opt.methods()["convex"]``); ``backend``
         defaults to ``"auto"`` here.
@@ -107,6 +127,7 @@ class ConvexEstimator:
         noise: float | None = None,
         clamps: Iterable[int] | None = None,
         dpp_max_n: int = DPP_MAX_N,
+        warm_start: bool = True,
         **options: Any,
     ) -> None:
         if isinstance(n, bool) or not isinstance(n, int | np.integer):
@@ -131,6 +152,7 @@ class ConvexEstimator:
         self._programs = ProgramCache(self.options, self.dpp_max_n)
         # The first frame's inputs, validated once (the later frames of its pieces).
         self._template: FrameTemplate | None = None
+        self._warm: dict[int, Settled] | None = {} if warm_start else None
 
     @property
     def programs(self) -> int:
@@ -167,4 +189,4 @@ class ConvexEstimator:
                 **self._common,
             )
             self._template = FrameTemplate(problem, METHOD, self._common["twist"])
-        return run(problem, self._programs, started=t0)
+        return run(problem, self._programs, started=t0, warm=self._warm)
