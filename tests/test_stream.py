@@ -126,6 +126,84 @@ def test_convex_stream_equals_one_shot_noise_free(slow_frames: list[np.ndarray])
     assert tracker._stream.programs == 1  # type: ignore[union-attr]
 
 
+def same_sections_and_forces(a: ds.Estimate, b: ds.Estimate) -> None:
+    """Equal sections, and forces and internal forces to 1e-9 N (the refit on one support)."""
+    assert a.success and b.success
+    assert [(c.first_piece, c.last_piece) for c in a.contacts] == [
+        (c.first_piece, c.last_piece) for c in b.contacts
+    ]
+    for ca, cb in zip(a.contacts, b.contacts, strict=True):
+        assert np.allclose(ca.force, cb.force, rtol=0, atol=1e-9)
+    assert np.allclose(a.internal_forces, b.internal_forces, rtol=0, atol=1e-9, equal_nan=True)
+
+
+#: Loads per frame of :func:`changing_sequence`: (arc length in pieces, force).
+F_OTHER = np.array([-0.2, 0.1, 0.3])
+CHANGING = [
+    [(5.3 + 0.35 * t, FORCE * (1 + 0.05 * t))] * (t < 9)
+    + [(11.5 if t < 10 else 10.0 + 0.5 * (t - 10), F_OTHER)] * (t >= 4)
+    for t in range(14)
+]
+#: Frames of CHANGING with a contact exactly at a node between a loaded and a free piece.
+AT_NODES = (2, 10, 12)
+
+
+@pytest.fixture(scope="module")
+def changing_sequence() -> list[ds.Rod]:
+    """Exact equilibria (with frames): a contact sliding over pieces 5 .. 8 with its force
+    growing, a second one appearing at piece 11, the first vanishing, then the second on the
+    nodes 10 and 11."""
+    x0 = initial_nodes(SPEC)
+    f0 = zero_twist_frames(x0)
+    poses = [ClampPose(c, x0[c], f0[c]) for c in CLAMPS]
+    rods = []
+    for loads in CHANGING:
+        pl = [PointLoad(int(s), f, s - int(s)) for s, f in loads]
+        eq = equilibrium(np.full(SPEC.n, ELL), MAT, poses, pl, GRAVITY)
+        assert eq.converged
+        rods.append(ds.Rod(eq.nodes, eq.frames))
+    return rods
+
+
+@pytest.mark.parametrize("frames_given", [True, False], ids=["frames", "positions"])
+def test_convex_warm_stream_equals_one_shot_on_changing_loads(
+    changing_sequence: list[ds.Rod], frames_given: bool
+) -> None:
+    """The stream starts each frame's reweighting from the previous frame's: one pass when
+    it keeps that frame's support, else the one-shot passes.  Contacts that slide over
+    pieces, appear, vanish or sit on a node: the sections and forces of one estimate (CVXPY)
+    and of a stream without the warm start, every frame."""
+    from ds2f_opt.solvers.convex import ConvexEstimator
+
+    rods = changing_sequence if frames_given else [ds.Rod(r.nodes) for r in changing_sequence]
+    kw: dict[str, Any] = {"gravity": GRAVITY, "clamps": CLAMPS}
+    tracker = ds.Estimator(MAT, method="convex", **kw)
+    cold = ConvexEstimator(SPEC.n, MAT, warm_start=False, **kw)
+    warm = []
+    for rod in rods:
+        a = tracker.update(rod)
+        same_sections_and_forces(a, ds.estimate(rod, MAT, "convex", **kw))
+        same_sections_and_forces(a, cold.estimate(rod))
+        warm.append(bool(a.diagnostics.get("warm_start")))
+    # Steady frames take the warm pass; a moved support, and a force on a node where the
+    # one-shot passes choose its piece by rounding, do not.
+    assert sum(warm) >= 3
+    assert not warm[0] and not any(warm[t] for t in AT_NODES)
+
+
+def test_convex_stream_is_one_shot_on_noisy_frames() -> None:
+    """Under noise the one-shot support changes with the noise: no warm start."""
+    rng = np.random.default_rng(3)
+    frames, _ = moving_sequence(4)
+    kw: dict[str, Any] = {"gravity": GRAVITY, "clamps": CLAMPS, "noise": SIGMA}
+    tracker = ds.Estimator(MAT, method="convex", **kw)
+    for nodes in frames:
+        rod = ds.Rod(noisy(nodes, SIGMA, rng))
+        a = tracker.update(rod)
+        assert "warm_start" not in a.diagnostics and "warm_start_rejected" not in a.diagnostics
+        same_sections_and_forces(a, ds.estimate(rod, MAT, "convex", **kw))
+
+
 def test_estimate_sequence_is_the_estimator(slow_frames: list[np.ndarray]) -> None:
     rods = [ds.Rod(x) for x in slow_frames[:3]]
     seq = ds.estimate_sequence(rods, MAT, "svd", GRAVITY, clamps=CLAMPS)

@@ -75,6 +75,9 @@ TWIST_STAGES = 2
 #: jump or slack of a support piece (clamps aside) at least this many times the support
 #: threshold, every other at most its inverse (:func:`convex_support`).
 WARM_MARGIN = 20.0
+#: ... and when no support piece's force acts within this fraction of the piece's length
+#: from a node it shares with an undisturbed piece (:func:`_at_a_node`).
+NODE_TOL = 1e-4
 
 #: ``programs(structure)``: the (cached) program of a system structure.
 Programs = Callable[[Structure], Program]
@@ -185,8 +188,9 @@ def convex_support(
     """Solve and reweight (module docstring, steps 3-4).
 
     ``warm`` (a stream's previous frame, with ``refit`` and ``reweight > 0``): one pass with
-    the weights of that frame's last pass first; when it keeps that frame's support and the
-    support is clear-cut (:data:`WARM_MARGIN`), it is the frame's last pass
+    the weights of that frame's last pass first; when it keeps that frame's support, the
+    support is clear-cut (:data:`WARM_MARGIN`) and no force of it acts at a node next to
+    an undisturbed piece (:func:`_at_a_node`), it is the frame's last pass
     (``diag["warm_start"]``), otherwise the passes run from uniform weights as without
     ``warm`` (``diag["warm_start_rejected"]``).
 
@@ -235,7 +239,12 @@ def convex_support(
         lam_w = base_l * eps / (warm.jumps * scale + eps)
         mu_w = base_m * eps / (warm.slacks * scale + eps)
         res, d, h, mask = solve_pass(lam_w, mu_w)
-        if res.ok and (mask == warm.mask).all() and _clear_cut(d, h, mask, clamps, thr):
+        if (
+            res.ok
+            and (mask == warm.mask).all()
+            and _clear_cut(d, h, mask, clamps, thr)
+            and not _at_a_node(sys, res, mask, clamps)
+        ):
             diag["warm_start"] = True
             return done(res, mask, Settled(d / scale, h / scale, mask))
         diag["warm_start_rejected"] = True
@@ -272,6 +281,34 @@ def _clear_cut(
         (on.size == 0 or on.min() >= WARM_MARGIN * thr)
         and (off.size == 0 or off.max() <= thr / WARM_MARGIN)
     )
+
+
+def _at_a_node(sys: System, res: PassResult, mask: np.ndarray, clamps: np.ndarray) -> bool:
+    """Whether a support piece's force acts at a node it shares with an undisturbed piece
+    (within :data:`NODE_TOL` of the piece's length; the clamp pieces aside).
+
+    A force ``f`` at the fraction ``φ`` of piece ``i`` is the jump ``ΔG_i = f`` with the
+    slack ``U_i = (φ - ½) t^i × f`` in the rows.  At a node it fits the pieces on both sides
+    exactly (and any split of it), so with the neighbour undisturbed the one-shot passes
+    choose between the two by rounding, and a stream's warm start must not decide for them.
+    (A node inside a disturbed section is not such a choice: the support keeps both pieces.)
+    """
+    n = sys.n
+    pieces = np.flatnonzero(mask & ~clamps)
+    if pieces.size == 0:
+        return False
+    d = sys.jumps(res.g)[pieces]
+    c = np.cross(sys.t[pieces], d)
+    cc = np.einsum("ij,ij->i", c, c)
+    phi = np.einsum("ij,ij->i", res.u[pieces], c) / np.where(cc > 0, cc, 1.0)
+    edge = 0.5 - NODE_TOL
+    free_after = np.ones(pieces.size, dtype=bool)
+    free_after[pieces < n - 1] = ~mask[np.minimum(pieces + 1, n - 1)][pieces < n - 1]
+    free_before = np.ones(pieces.size, dtype=bool)
+    free_before[pieces > 0] = ~mask[np.maximum(pieces - 1, 0)][pieces > 0]
+    at_end = (phi >= edge) & free_after & (pieces < n - 1)
+    at_start = (phi <= -edge) & free_before & (pieces > 0)
+    return bool(np.any((cc > 0) & (at_end | at_start)))
 
 
 @dataclass(frozen=True)
