@@ -41,6 +41,7 @@ from ...registry import Options
 from ...results import Estimate, Status, StatusCode
 from ...rod import FloatArray
 from ...sections import Run, build_estimate, rounding_force, runs_from_mask
+from ...so3 import cross
 from .backends import PassResult, Program, failed_pass, make_program, solve_unit
 from .cleanup import cleanup
 from .noise import MAX_DATA_SIGMA, noise_level, penalties, window_sigma
@@ -298,7 +299,7 @@ def _at_a_node(sys: System, res: PassResult, mask: np.ndarray, clamps: np.ndarra
     if pieces.size == 0:
         return False
     d = sys.jumps(res.g)[pieces]
-    c = np.cross(sys.t[pieces], d)
+    c = cross(sys.t[pieces], d)
     cc = np.einsum("ij,ij->i", c, c)
     phi = np.einsum("ij,ij->i", res.u[pieces], c) / np.where(cc > 0, cc, 1.0)
     edge = 0.5 - NODE_TOL
