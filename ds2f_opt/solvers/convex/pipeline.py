@@ -74,8 +74,9 @@ CLEAN_DATA = 1e-4
 TWIST_STAGES = 2
 #: A stream's warm pass ends the reweighting only when its support is clear-cut: every
 #: jump or slack of a support piece (clamps aside) at least this many times the support
-#: threshold, every other at most its inverse (:func:`convex_support`).
-WARM_MARGIN = 20.0
+#: threshold, every other at most its inverse (:func:`convex_support`).  On clean frames the
+#: supports' jumps are 1e4-1e5 thresholds and the others below 0.16 (docs/method.md).
+WARM_MARGIN = 4.0
 #: ... and when no support piece's force acts within this fraction of the piece's length
 #: from a node it shares with an undisturbed piece (:func:`_at_a_node`).
 NODE_TOL = 1e-4
