@@ -13,7 +13,12 @@ Inputs: ``frames`` (the couples from the cable model and the given frames) and `
 (frames unknown: two twist stages and the exact twist refit).  Configurations:
 
 - ``clarabel``: the default estimator — direct Clarabel backend, group penalty, 2 reweighted
-  passes, refit and clean-up (the issue's target);
+  passes, refit and clean-up, each frame's reweighting started from the previous frame's
+  (the issue's target);
+- ``estimator``: ``ds.Estimator(method="convex").update``, the public stream (the same
+  program and warm start; the issue's target too);
+- ``clarabel-cold``: ``ConvexEstimator(warm_start=False)``: every frame's passes from
+  uniform weights, as one estimate;
 - ``clarabel-rw1``: one reweighted pass;
 - ``cvxpy-dpp``: the CVXPY formulation with ``cp.Parameter`` data (n <= 100);
 - ``one-shot``: ``ds.estimate(method="convex")`` per frame (CVXPY problem built each time).
@@ -29,9 +34,10 @@ Run::
 
     .venv/bin/python benchmarks/bench_convex.py [--quick] [--target]
 
-Targets: issue 15, <= 2 ms per frame at n = 32 in streaming use; issue 4, <= 5 ms per frame
-at n = 32 (Clarabel, group penalty, reweighting included) and <= 300 ms at n = 1000: the
-``clarabel`` rows with ``frames`` input.  ``--target`` runs only those rows (n = 32 and 1000);
+Targets: issue 15, <= 2 ms per frame at n = 32 in streaming use (the ``clarabel`` and
+``estimator`` rows); issue 4, <= 5 ms per frame at n = 32 (Clarabel, group penalty,
+reweighting included) and <= 300 ms at n = 1000: the ``clarabel`` rows with ``frames``
+input.  ``--target`` runs only those rows (n = 32 and 1000, with ``clarabel-cold`` beside them);
 every run ends with the targets against the measured medians and the machine's state
 (``bench_common.machine_state``).
 """
@@ -40,6 +46,7 @@ from __future__ import annotations
 
 import argparse
 import time
+import warnings
 from collections.abc import Callable
 
 import numpy as np
@@ -134,6 +141,8 @@ def main() -> None:
         sizes = [32] if args.quick else [32, 1000]
     budget = 2.0 if args.quick else 8.0
 
+    # ds.Estimator warns per frame of a weakly determined tangential force (cantilever).
+    warnings.simplefilter("ignore", ds.WeakEstimateWarning)
     print(machine_state())
     targets: list[tuple[str, float, float]] = []
     cases = [("mujoco-clamped", 32, lambda: mujoco_clamped([0.8, 0.93, 1.07, 1.2]))]
@@ -154,6 +163,10 @@ def main() -> None:
             kw = {"gravity": gravity, "clamps": clamps}
             configs: dict[str, Callable[[], Callable[[ds.Rod], ds.Estimate]]] = {
                 "clarabel": lambda n=n, mat=mat, kw=kw: ConvexEstimator(n, mat, **kw).estimate,
+                "estimator": lambda mat=mat, kw=kw: ds.Estimator(mat, method="convex", **kw).update,
+                "clarabel-cold": lambda n=n, mat=mat, kw=kw: (
+                    ConvexEstimator(n, mat, warm_start=False, **kw).estimate
+                ),
                 "clarabel-rw1": lambda n=n, mat=mat, kw=kw: (
                     ConvexEstimator(n, mat, reweight=1, **kw).estimate
                 ),
@@ -165,13 +178,15 @@ def main() -> None:
                 configs["one-shot"] = lambda mat=mat, kw=kw: (
                     lambda rod: ds.estimate(rod, mat, method="convex", **kw)
                 )
-            if (label == "positions" and n >= 1000) or args.target:
+            if args.target:
+                configs = {c: configs[c] for c in ("clarabel", "estimator", "clarabel-cold")}
+            elif label == "positions" and n >= 1000:
                 configs = {"clarabel": configs["clarabel"]}
             for config, make in configs.items():
                 reps = 1 if n >= 1000 else 50
                 first, med, mn, sol, err = stream(make, fr, pieces, reps, budget)
                 verdict = ""
-                if args.target:
+                if args.target and config != "clarabel-cold":
                     limit = TARGET_S.get(n)
                     if limit is not None:
                         ok = med <= limit and err < 1e-6
@@ -185,6 +200,8 @@ def main() -> None:
                     targets.append((f"{name} n = {n} frame", TARGET_S[n] * 1e3, med * 1e3))
                     if n == 32:  # issue 4's earlier target
                         targets.append((f"{name} n = {n} frame (issue 4)", 5.0, med * 1e3))
+                if config == "estimator" and label == "frames" and n == 32:
+                    targets.append((f"{name} n = {n} Estimator.update", 2.0, med * 1e3))
     print()
     print(target_table(targets))
 
