@@ -26,7 +26,7 @@ import numpy as np
 
 from ...rod import FloatArray
 from ...sections import runs_from_mask
-from ...so3 import skew
+from ...so3 import cross, skew
 from .system import System
 
 __all__ = [
@@ -203,18 +203,16 @@ class _TwistColumns:
 def _slack_bases(sys: System, mask: np.ndarray) -> list[tuple[int, FloatArray]]:
     """``(piece, basis (3, m))`` of the couple slack of every disturbed piece: all three
     components on ``axial`` pieces, else the two normal to the tangent."""
-    t = sys.t
-    slack = []
-    for i in np.flatnonzero(mask):
-        if sys.axial[i]:
-            basis = np.eye(3)
-        else:
-            ref = np.eye(3)[int(np.argmin(np.abs(t[i])))]
-            n1 = np.cross(t[i], ref)
-            n1 /= np.linalg.norm(n1)
-            basis = np.stack([n1, np.cross(t[i], n1)], axis=1)
-        slack.append((int(i), basis))
-    return slack
+    pieces = np.flatnonzero(mask)
+    t = sys.t[pieces]
+    # The normal pair of every disturbed piece at once (np.cross costs ~15 µs a call).
+    n1 = cross(t, np.eye(3)[np.argmin(np.abs(t), axis=1)])
+    n1 /= np.linalg.norm(n1, axis=1, keepdims=True)
+    normal = np.stack([n1, cross(t, n1)], axis=2)
+    eye = np.eye(3)
+    return [
+        (int(i), eye if sys.axial[i] else normal[k]) for k, i in enumerate(pieces.tolist())
+    ]
 
 
 def _twist_columns(sys: System, mask: np.ndarray) -> _TwistColumns:
