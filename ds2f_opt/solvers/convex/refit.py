@@ -215,6 +215,10 @@ def _slack_bases(sys: System, mask: np.ndarray) -> list[tuple[int, FloatArray]]:
     ]
 
 
+#: Row and column offsets of the entries of a (3, m) slack basis in row-major order.
+_BASIS_INDEX = {m: (np.repeat(np.arange(3), m), np.tile(np.arange(m), 3)) for m in (2, 3)}
+
+
 def _twist_columns(sys: System, mask: np.ndarray) -> _TwistColumns:
     """The column layout and support-fixed entries of :func:`twist_refit`."""
     n = sys.n
@@ -251,9 +255,9 @@ def _twist_columns(sys: System, mask: np.ndarray) -> _TwistColumns:
     c0 = off_u
     for i, basis in slack:
         m = basis.shape[1]
-        ia, ib = np.meshgrid(np.arange(3), np.arange(m), indexing="ij")
-        rr.append((3 * i + ia).ravel())
-        cc.append((c0 + ib).ravel())
+        ia, ib = _BASIS_INDEX[m]  # the entries of basis.ravel()
+        rr.append(3 * i + ia)
+        cc.append(c0 + ib)
         vv.append(basis.ravel())
         c0 += m
     # Twist columns: joint j on the rows of pieces j-1 and j.
