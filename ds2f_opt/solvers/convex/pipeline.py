@@ -215,9 +215,12 @@ def convex_support(
     unit = sys.unit()  # one object: the backends re-use its data across passes
     thr = max(o.support_tol * scale, sigma)
 
+    jumps = np.full((n, 3), np.nan)  # the last pass's ΔG_i (N)
+
     def solve_pass(
         lam_w: FloatArray, mu_w: FloatArray
     ) -> tuple[PassResult, FloatArray, FloatArray, np.ndarray]:
+        nonlocal jumps
         res = solve_unit(program, unit, lam_w, mu_w, scale)
         diag["solve_time_s"] = diag.get("solve_time_s", 0.0) + res.solve_time
         diag["iterations"] = diag.get("iterations", 0) + res.iterations
@@ -226,7 +229,8 @@ def convex_support(
         if not res.ok:
             nan = np.full(n, np.nan)
             return res, nan, nan, np.ones(n, dtype=bool)
-        d = np.linalg.norm(sys.jumps(res.g), axis=1)
+        jumps = sys.jumps(res.g)
+        d = np.linalg.norm(jumps, axis=1)
         h = np.linalg.norm(res.u, axis=1)
         return res, d, h, (d > thr) | (h > thr) | clamps
 
@@ -245,7 +249,7 @@ def convex_support(
             res.ok
             and (mask == warm.mask).all()
             and _clear_cut(d, h, mask, clamps, thr)
-            and not _at_a_node(sys, res, mask, clamps)
+            and not _at_a_node(sys.t, jumps, res.u, mask, clamps)
         ):
             diag["warm_start"] = True
             return done(res, mask, Settled(d / scale, h / scale, mask))
@@ -285,9 +289,12 @@ def _clear_cut(
     )
 
 
-def _at_a_node(sys: System, res: PassResult, mask: np.ndarray, clamps: np.ndarray) -> bool:
+def _at_a_node(
+    t: FloatArray, jumps: FloatArray, slacks: FloatArray, mask: np.ndarray, clamps: np.ndarray
+) -> bool:
     """Whether a support piece's force acts at a node it shares with an undisturbed piece
-    (within :data:`NODE_TOL` of the piece's length; the clamp pieces aside).
+    (within :data:`NODE_TOL` of the piece's length; the clamp pieces aside).  ``t``: the
+    tangents, ``jumps``, ``slacks``: a pass's ``ΔG_i`` and ``U_i`` (N), (n, 3) each.
 
     A force ``f`` at the fraction ``φ`` of piece ``i`` is the jump ``ΔG_i = f`` with the
     slack ``U_i = (φ - ½) t^i × f`` in the rows.  At a node it fits the pieces on both sides
@@ -295,21 +302,17 @@ def _at_a_node(sys: System, res: PassResult, mask: np.ndarray, clamps: np.ndarra
     choose between the two by rounding, and a stream's warm start must not decide for them.
     (A node inside a disturbed section is not such a choice: the support keeps both pieces.)
     """
-    n = sys.n
     pieces = np.flatnonzero(mask & ~clamps)
     if pieces.size == 0:
         return False
-    d = sys.jumps(res.g)[pieces]
-    c = cross(sys.t[pieces], d)
+    c = cross(t[pieces], jumps[pieces])
     cc = np.einsum("ij,ij->i", c, c)
-    phi = np.einsum("ij,ij->i", res.u[pieces], c) / np.where(cc > 0, cc, 1.0)
+    phi = np.einsum("ij,ij->i", slacks[pieces], c) / np.where(cc > 0, cc, 1.0)
+    # A neighbour beyond a rod end counts as disturbed (no piece to move the force to).
+    padded = np.concatenate(([True], mask, [True]))
     edge = 0.5 - NODE_TOL
-    free_after = np.ones(pieces.size, dtype=bool)
-    free_after[pieces < n - 1] = ~mask[np.minimum(pieces + 1, n - 1)][pieces < n - 1]
-    free_before = np.ones(pieces.size, dtype=bool)
-    free_before[pieces > 0] = ~mask[np.maximum(pieces - 1, 0)][pieces > 0]
-    at_end = (phi >= edge) & free_after & (pieces < n - 1)
-    at_start = (phi <= -edge) & free_before & (pieces > 0)
+    at_end = (phi >= edge) & ~padded[pieces + 2]
+    at_start = (phi <= -edge) & ~padded[pieces]
     return bool(np.any((cc > 0) & (at_end | at_start)))
 
 
