@@ -27,7 +27,6 @@ import numpy as np
 
 from ...problem import Problem
 from ...rod import FloatArray
-from ...so3 import skew
 from .system import System
 
 __all__ = [
@@ -76,10 +75,12 @@ def window_sigma(sys: System) -> float:
     """
     n = sys.n
     p = 4 if sys.positions_only else 3
-    blocks = np.zeros((n, 3, p))
-    blocks[:, :, :3] = skew(sys.t)
     if sys.positions_only:
+        blocks = np.zeros((n, 3, p))
+        blocks[:, :, :3] = sys.skew_t
         blocks[:, :, 3] = sys.twist_dir
+    else:
+        blocks = sys.skew_t
     ata = np.einsum("nkp,nkq->npq", blocks, blocks)
     atb = np.einsum("nkp,nk->np", blocks, sys.b)
     nw = ata[:-2] + ata[1:-1] + ata[2:]

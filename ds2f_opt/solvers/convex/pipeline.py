@@ -26,7 +26,6 @@
 
 from __future__ import annotations
 
-import dataclasses
 import math
 import time
 from collections.abc import Callable
@@ -403,7 +402,12 @@ def _status(
     ``MAX_DATA_SIGMA`` of the force scale; else ``None`` (the default status)."""
     if not res.accurate:
         return Status(StatusCode.INACCURATE, f"{solver}: {res.status}")
-    if source == "data" and sigma > MAX_DATA_SIGMA * max(sys.force_scale, rounding_force(problem)):
+    # (rounding_force only when σ exceeds MAX_DATA_SIGMA of the force scale already)
+    if (
+        source == "data"
+        and sigma > MAX_DATA_SIGMA * sys.force_scale
+        and sigma > MAX_DATA_SIGMA * max(sys.force_scale, rounding_force(problem))
+    ):
         return Status(
             StatusCode.INACCURATE,
             f"the noise level estimated from the data is {sigma / sys.force_scale:.2g} of the "
@@ -485,10 +489,12 @@ def run(
         twist_angles=stage.twist_angles,
         diagnostics=diag,
     )
-    extra = {"conditioning": est.diagnostics.get("min_run_conditioning", math.nan)}
+    # The estimate is new and owns its diagnostics dict (as in ds2f_opt.stream).
+    d: dict[str, Any] = est.diagnostics  # type: ignore[assignment]
+    d["conditioning"] = d.get("min_run_conditioning", math.nan)
     if started is not None:
-        extra["time_s"] = time.perf_counter() - started
-    return dataclasses.replace(est, diagnostics={**est.diagnostics, **extra})
+        d["time_s"] = time.perf_counter() - started
+    return est
 
 
 def solve(problem: Problem) -> Estimate:

@@ -26,7 +26,7 @@ import numpy as np
 
 from ...rod import FloatArray
 from ...sections import runs_from_mask
-from ...so3 import cross, skew
+from ...so3 import cross
 from .system import System
 
 __all__ = [
@@ -81,7 +81,7 @@ class RunFitter:
     def __init__(self, sys: System, b: FloatArray, twist_dir: FloatArray | None = None) -> None:
         self.sys = sys
         self.b = b
-        self.blocks = skew(sys.t)
+        self.blocks = sys.skew_t
         if twist_dir is not None:
             self.blocks = np.concatenate([self.blocks, twist_dir[:, :, None]], axis=2)
         self.p = self.blocks.shape[2]
@@ -210,9 +210,7 @@ def _slack_bases(sys: System, mask: np.ndarray) -> list[tuple[int, FloatArray]]:
     n1 /= np.linalg.norm(n1, axis=1, keepdims=True)
     normal = np.stack([n1, cross(t, n1)], axis=2)
     eye = np.eye(3)
-    return [
-        (int(i), eye if sys.axial[i] else normal[k]) for k, i in enumerate(pieces.tolist())
-    ]
+    return [(int(i), eye if sys.axial[i] else normal[k]) for k, i in enumerate(pieces.tolist())]
 
 
 #: Row and column offsets of the entries of a (3, m) slack basis in row-major order.
@@ -226,7 +224,7 @@ def _twist_columns(sys: System, mask: np.ndarray) -> _TwistColumns:
     col = 0
     g_cols: list[int | None] = []
     fixed_rows = np.zeros((n, 3))
-    sk = skew(sys.t)
+    sk = sys.skew_t
     run_of = np.full(n, -1)
     for r, (k, l) in enumerate(runs):
         run_of[k : l + 1] = r

@@ -167,9 +167,10 @@ class System:
         """Number of unknowns ``[G (3(n-1)), U (3n)]``."""
         return 3 * (self.n - 1) + 3 * self.n
 
-    @property
+    @functools.cached_property
     def structure(self) -> Structure:
-        """What fixes the sparsity pattern: ``n`` and the non-axial pieces."""
+        """What fixes the sparsity pattern: ``n`` and the non-axial pieces (computed once per
+        system)."""
         return self.n, tuple(int(i) for i in np.flatnonzero(~self.axial))
 
     def unit(self) -> System:
@@ -198,6 +199,14 @@ class System:
         return before - g
 
     @functools.cached_property
+    def skew_t(self) -> FloatArray:
+        """``[t^i]_×`` of every piece, shape (n, 3, 3), read-only (computed once per system:
+        the rows, the noise rule and the refits use it)."""
+        out = skew(self.t)
+        out.setflags(write=False)
+        return out
+
+    @functools.cached_property
     def m_values(self) -> FloatArray:
         """The values of :meth:`m_triplets` (computed once per system)."""
         return self.m_triplets()[2]
@@ -206,7 +215,7 @@ class System:
         """Row, column and value arrays of ``M`` (3n × nz)."""
         rows, cols, src = m_pattern(self.n)
         # The values gathered from one flat source array: [t^i]_× / 2 and 1 (the U identity).
-        flat = np.concatenate([skew(self.t).ravel() * 0.5, np.ones(1)])
+        flat = np.concatenate([self.skew_t.ravel() * 0.5, np.ones(1)])
         return rows, cols, flat[src]
 
 
