@@ -117,13 +117,7 @@ def test_convex_stream_equals_one_shot_noise_free(slow_frames: list[np.ndarray])
         rod = ds.Rod(nodes)
         a = tracker.update(rod)
         b = ds.estimate(rod, MAT, "convex", gravity=GRAVITY, clamps=CLAMPS)
-        assert a.success and b.success
-        assert [(c.first_piece, c.last_piece) for c in a.contacts] == [
-            (c.first_piece, c.last_piece) for c in b.contacts
-        ]
-        for ca, cb in zip(a.contacts, b.contacts, strict=True):
-            assert np.allclose(ca.force, cb.force, rtol=0, atol=1e-9)
-        assert np.allclose(a.internal_forces, b.internal_forces, rtol=0, atol=1e-9, equal_nan=True)
+        same_sections_and_forces(a, b)
     # One program for the wire, re-solved every frame.
     assert tracker._stream.programs == 1  # type: ignore[union-attr]
 

@@ -255,16 +255,7 @@ def _choose_rest(
     (``diag["rest_nuisance"]``, the two evidences in ``diag["rest_evidence"]``).  A nuisance
     search without a finite χ² leaves the straight-rest search's result."""
     fitter, search, best = straight
-    forces, fractions = fitter.unpack(best.params, len(best.pieces))[:2]
-    seeded = list(starts)
-    if best.pieces:
-        seeded.append(
-            Start(
-                best.pieces,
-                {p: forces[i] for i, p in enumerate(best.pieces)},
-                {p: float(fractions[i]) for i, p in enumerate(best.pieces)},
-            )
-        )
+    seeded = [*starts, _as_start(fitter, best)] if best.pieces else list(starts)
     curved = _fit_model(
         problem,
         opts.replace(rest_curvature=REST_CURVATURE_PRIOR),
@@ -283,13 +274,8 @@ def _choose_rest(
     if not math.isfinite(e_curved):
         diag["rest_evidence"] = [rest_evidence(fitter, best), e_curved]
         return straight
-    forces, fractions = fc.unpack(bc.params, len(bc.pieces))[:2]
-    same = search.fit(
-        bc.pieces,
-        None,
-        {p: forces[i] for i, p in enumerate(bc.pieces)},
-        {p: float(fractions[i]) for i, p in enumerate(bc.pieces)},
-    )
+    pieces, forces, fractions = _as_start(fc, bc)
+    same = search.fit(pieces, None, forces, fractions)
     same.crit = fitter.criterion(same)
     if same.pieces:
         same = search.refine(same)  # the nuisance may have shifted a contact
@@ -300,6 +286,16 @@ def _choose_rest(
         sc.n_fits, sc.n_quick = search.n_fits, search.n_quick
         return curved
     return fitter, search, same
+
+
+def _as_start(fitter: Fitter, r: FitResult) -> Start:
+    """A fit's contacts as a search start: pieces, forces (N) and fractions by piece."""
+    forces, fractions = fitter.unpack(r.params, len(r.pieces))[:2]
+    return Start(
+        r.pieces,
+        {p: forces[i] for i, p in enumerate(r.pieces)},
+        {p: float(fractions[i]) for i, p in enumerate(r.pieces)},
+    )
 
 
 def _check_cap(fitter: Fitter, search: Search, best: FitResult, diag: dict[str, Any]) -> None:
