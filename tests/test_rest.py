@@ -395,3 +395,26 @@ def test_fit_auto_rest_finds_a_contact_on_a_curved_wire() -> None:
     f_true = np.asarray(gt.load_forces[0])
     assert np.linalg.norm(found[0].force - f_true) / np.linalg.norm(f_true) < 0.3
     assert len(_external(_fit_noisy(gt, nodes))) == 2
+
+
+def test_fit_auto_rest_stream_keeps_the_first_frames_choice() -> None:
+    """Over the frames of one wire (``ds.Estimator``) the straight-or-curved choice of
+    ``rest_curvature="auto"`` is made on the first frame and kept: a later frame runs only the
+    chosen model (no second evidence comparison) and still invents no contact."""
+    gt = _load("curved_rest_0")
+    tracker = ds.Estimator(
+        gt.material,
+        method="fit",
+        gravity=gt.gravity,
+        clamps=tuple(int(c) for c in gt.clamp_pieces),
+        noise=5e-4,
+        rest_curvature="auto",
+    )
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ds.WeakEstimateWarning)
+        first = tracker.update(ds.Rod(_noisy_frame(gt, 0)))
+        second = tracker.update(ds.Rod(_noisy_frame(gt, 1)))
+    assert first.diagnostics["rest_nuisance"] is True
+    assert "rest_evidence" not in second.diagnostics
+    assert second.diagnostics["rest_curvature_prior"] == first.diagnostics["rest_curvature_prior"]
+    assert not _external(second)
