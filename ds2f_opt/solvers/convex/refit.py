@@ -30,6 +30,7 @@ from ...so3 import cross
 from .system import System
 
 __all__ = [
+    "DENSE_COLUMNS",
     "DISTURBED_RUN",
     "SHORT_RUN",
     "TWIST_ITERATIONS",
@@ -47,6 +48,11 @@ DISTURBED_RUN = re.compile(b"\x01+")
 SHORT_RUN = b"\x01\x00\x01"
 #: Gauss-Newton iterations of the exact twist refit.
 TWIST_ITERATIONS = 8
+#: The joint refit's Gauss-Newton step (:func:`_twist_step`) assembles and solves its
+#: matrix (3n rows, about n columns) dense up to this many columns, else sparse (SuperLU):
+#: dense takes ~0.1 ms a step at n = 32 against ~1 ms, but grows as n³ (260 ms a step at
+#: n = 1500 against 8 ms sparse; about equal at n = 200).
+DENSE_COLUMNS = 250
 
 
 def merge_short_runs(mask: np.ndarray, min_run: int = 2) -> np.ndarray:
@@ -309,19 +315,27 @@ def _twist_step(
             dq * (scale_prev / ell[1:])[:, None],
         ]
     ).ravel()
-    # The matrix dense (3n × ~2n columns at a few contacts): scipy.sparse's assembly and
-    # SuperLU took ~1 ms a step, this ~0.1 ms (the same solution to ~1e-14).
     vals = np.concatenate([lay.static, tw_vals])
-    am = np.bincount(lay.flat_index, weights=vals, minlength=3 * n * nc).reshape(3 * n, nc)
     y = (b - lay.fixed_rows).ravel()
     # Normal equations on unit columns with a 1e-14 ridge (joints inside disturbed sections
     # that take axial couples are undetermined: they get no step).
-    norms = np.sqrt(np.einsum("ij,ij->j", am, am))
+    if nc <= DENSE_COLUMNS:
+        am = np.bincount(lay.flat_index, weights=vals, minlength=3 * n * nc).reshape(3 * n, nc)
+        norms = np.sqrt(np.einsum("ij,ij->j", am, am))
+        norms[norms == 0] = 1.0
+        an = am / norms
+        h = an.T @ an
+        h[np.diag_indices(nc)] += 1e-14
+        return np.asarray(np.linalg.solve(h, an.T @ y) / norms)
+    import scipy.sparse as sp
+    import scipy.sparse.linalg as spla
+
+    sa = sp.csr_matrix((vals, (lay.rows_all, lay.cols_all)), shape=(3 * n, nc))
+    norms = np.sqrt(np.asarray(sa.multiply(sa).sum(axis=0)).ravel())
     norms[norms == 0] = 1.0
-    an = am / norms
-    h = an.T @ an
-    h[np.diag_indices(nc)] += 1e-14
-    return np.asarray(np.linalg.solve(h, an.T @ y) / norms)
+    sn = sa @ sp.diags(1.0 / norms)
+    sh = (sn.T @ sn).tocsc() + sp.identity(nc, format="csc") * 1e-14
+    return np.asarray(spla.spsolve(sh, sn.T @ y) / norms)
 
 
 def _run_forces(sys: System, lay: _TwistColumns, x: FloatArray) -> list[FloatArray]:
