@@ -130,42 +130,27 @@ def solve(problem: Problem) -> Estimate:
         prior = None if initial is None else initial.diagnostics.get("rest_curvature_prior")
         opts = opts.replace(rest_curvature=float(prior) if prior is not None else 0.0)
         auto_rest = prior is None
-
-    fitter, search, best = None, None, None
-    if problem.noise is None and opts.pieces is None:
+    fitter, search, best = _fit_model(problem, opts, sigma, smoothed, starts, roll0, scale0, diag)
+    if problem.noise is None and opts.pieces is None and _model_error(fitter, best):
+        # Even the best model leaves far more than the data's own (third-difference) noise,
+        # or a residual correlated along the wire: model error (rest shape, stiffness,
+        # correlated measurement error).  Contacts are then judged against the contact-free
+        # model's residual instead.
+        sigma = _contact_free_noise(
+            problem, opts, sigma, smoothed, roll0, scale0, fitter.kept_reference
+        )
+        diag["model_error"] = True
+        n_fits, n_quick = search.n_fits, search.n_quick
         fitter, search, best = _fit_model(
             problem, opts, sigma, smoothed, starts, roll0, scale0, diag
         )
-        if _model_error(fitter, best):
-            # Even the best model leaves far more than the data's own (third-difference)
-            # noise, or a residual correlated along the wire: model error (rest shape,
-            # stiffness, correlated measurement error).  Contacts are then judged against
-            # the contact-free model's residual instead.
-            sigma = _contact_free_noise(
-                problem, opts, sigma, smoothed, roll0, scale0, fitter.kept_reference
-            )
-            diag["model_error"] = True
-            n_fits, n_quick = search.n_fits, search.n_quick
-            fitter, search, best = _fit_model(
-                problem, opts, sigma, smoothed, starts, roll0, scale0, diag
-            )
-            search.n_fits += n_fits
-            search.n_quick += n_quick
-            auto_rest = False
-    if auto_rest:
+        search.n_fits += n_fits
+        search.n_quick += n_quick
+    elif auto_rest:
         # The data are those of an exact model and white noise (σ given, or no model error
         # at the data's own σ): the rest shape may still be curved.
-        if fitter is None:
-            fitter, search, best = _fit_model(
-                problem, opts, sigma, smoothed, starts, roll0, scale0, diag
-            )
         fitter, search, best = _choose_rest(
             problem, opts, sigma, smoothed, starts, roll0, scale0, diag, (fitter, search, best)
-        )
-        opts = fitter.opts
-    elif fitter is None:
-        fitter, search, best = _fit_model(
-            problem, opts, sigma, smoothed, starts, roll0, scale0, diag
         )
     if diag.get("model_error"):
         best = _prune_insignificant(problem, fitter, search, best, diag)
