@@ -115,6 +115,41 @@ def _option_value(text: str) -> tuple[str, Any]:
     return key.strip().replace("-", "_"), value
 
 
+def _add_points(p: argparse.ArgumentParser) -> None:
+    """How point files are read and turned into nodes (``estimate`` and ``identify``)."""
+    p.add_argument(
+        "--units", choices=sorted(dio.UNITS), default="m", help="length unit of the files"
+    )
+    p.add_argument(
+        "--key",
+        default=None,
+        help="array name in an .npz / key in a JSON object (default: points, nodes, positions or "
+        "the only one)",
+    )
+    p.add_argument(
+        "--pieces",
+        type=_positive_int,
+        default=None,
+        metavar="N",
+        help="resample to N equal pieces, end points kept (default: no resampling)",
+    )
+    p.add_argument(
+        "--order",
+        choices=dio.ORDERS,
+        default="auto",
+        help="point order: auto (keep an ordered list, order a cloud or shuffled rows along "
+        "the wire), given (trust the rows), sort (always order)",
+    )
+    p.add_argument(
+        "--length",
+        type=_finite,
+        default=None,
+        metavar="L",
+        help="the wire's length in m: an error when the points' length is off by more than "
+        "1.5x (e.g. the wrong --units) (default: not checked)",
+    )
+
+
 def _add_material(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group(
         "material (either stiffnesses or a round section; default: from --truth)"
@@ -197,15 +232,6 @@ def _add_estimate(sub: Any) -> None:
     )
     p.add_argument("file", type=Path, help=".npy, .npz, .csv, .txt or .json points")
     p.add_argument(
-        "--units", choices=sorted(dio.UNITS), default="m", help="length unit of the file"
-    )
-    p.add_argument(
-        "--key",
-        default=None,
-        help="array name in an .npz / key in a JSON object (default: points, nodes, positions or "
-        "the only one)",
-    )
-    p.add_argument(
         "--truth",
         type=Path,
         default=None,
@@ -213,28 +239,7 @@ def _add_estimate(sub: Any) -> None:
         help="ground truth written by 'ds2f-opt simulate': material, gravity and "
         "clamps default to it; true loads are compared and drawn (default: none)",
     )
-    p.add_argument(
-        "--pieces",
-        type=_positive_int,
-        default=None,
-        metavar="N",
-        help="resample to N equal pieces, end points kept (default: no resampling)",
-    )
-    p.add_argument(
-        "--order",
-        choices=dio.ORDERS,
-        default="auto",
-        help="point order: auto (keep an ordered list, order a cloud or shuffled rows along "
-        "the wire), given (trust the rows), sort (always order)",
-    )
-    p.add_argument(
-        "--length",
-        type=_finite,
-        default=None,
-        metavar="L",
-        help="the wire's length in m: an error when the points' length is off by more than "
-        "1.5x (e.g. the wrong --units) (default: not checked)",
-    )
+    _add_points(p)
     p.add_argument(
         "--smooth",
         choices=SMOOTH.choices,
@@ -295,17 +300,7 @@ def _add_identify(sub: Any) -> None:
     p.add_argument(
         "files", type=Path, nargs="+", metavar="FILE", help="point files, one shape each"
     )
-    p.add_argument(
-        "--units", choices=sorted(dio.UNITS), default="m", help="length unit of the files"
-    )
-    p.add_argument("--key", default=None, help="array name in an .npz / key in a JSON object")
-    p.add_argument(
-        "--pieces", type=_positive_int, default=None, metavar="N", help="resample to N pieces"
-    )
-    p.add_argument(
-        "--order", choices=dio.ORDERS, default="auto", help="point order (as for estimate)"
-    )
-    p.add_argument("--length", type=_finite, default=None, metavar="L", help="expected length, m")
+    _add_points(p)
     g = p.add_argument_group("material (the known values and the starting guesses)")
     g.add_argument(
         "--bend-stiffness", type=_finite, metavar="EI", required=True, help="EI guess, N·m²"
