@@ -419,8 +419,6 @@ class Method:
     def parse_stream_options(self, given: Mapping[str, Any]) -> Options:
         """:meth:`parse_options` for a stream: :attr:`stream_options` fill in the options
         the caller does not give (the same errors)."""
-        if not self.stream_options:
-            return self.parse_options(given)
         return self.parse_options({**self.stream_options, **given})
 
     def run(self, problem: Problem, **options: Any) -> Estimate:
