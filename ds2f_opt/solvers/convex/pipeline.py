@@ -214,12 +214,11 @@ def convex_support(
     unit = sys.unit()  # one object: the backends re-use its data across passes
     thr = max(o.support_tol * scale, sigma)
 
-    jumps = np.full((n, 3), np.nan)  # the last pass's ΔG_i (N)
-
     def solve_pass(
         lam_w: FloatArray, mu_w: FloatArray
-    ) -> tuple[PassResult, FloatArray, FloatArray, np.ndarray]:
-        nonlocal jumps
+    ) -> tuple[PassResult, FloatArray, FloatArray, FloatArray, np.ndarray]:
+        """One pass: its result, jumps ΔG_i (N, (n, 3)), their and the slacks' norms and
+        the support."""
         res = solve_unit(program, unit, lam_w, mu_w, scale)
         diag["solve_time_s"] = diag.get("solve_time_s", 0.0) + res.solve_time
         diag["iterations"] = diag.get("iterations", 0) + res.iterations
@@ -227,11 +226,11 @@ def convex_support(
         diag["solver_status"] = res.status
         if not res.ok:
             nan = np.full(n, np.nan)
-            return res, nan, nan, np.ones(n, dtype=bool)
+            return res, np.full((n, 3), np.nan), nan, nan, np.ones(n, dtype=bool)
         jumps = sys.jumps(res.g)
         d = np.linalg.norm(jumps, axis=1)
         h = np.linalg.norm(res.u, axis=1)
-        return res, d, h, (d > thr) | (h > thr) | clamps
+        return res, jumps, d, h, (d > thr) | (h > thr) | clamps
 
     def done(
         res: PassResult, mask: np.ndarray, settled: Settled | None
@@ -243,7 +242,7 @@ def convex_support(
     if warm is not None and warm.mask.shape == (n,) and o.refit and o.reweight > 0:
         lam_w = base_l * eps / (warm.jumps * scale + eps)
         mu_w = base_m * eps / (warm.slacks * scale + eps)
-        res, d, h, mask = solve_pass(lam_w, mu_w)
+        res, jumps, d, h, mask = solve_pass(lam_w, mu_w)
         if (
             res.ok
             and (mask == warm.mask).all()
@@ -259,7 +258,7 @@ def convex_support(
     mask = clamps.copy()
     settled: Settled | None = None
     for k in range(o.reweight + 1):
-        res, d, h, mask = solve_pass(lam_w, mu_w)
+        res, _, d, h, mask = solve_pass(lam_w, mu_w)
         if not res.ok:
             return res, mask, None
         # A reweighted pass that kept the support: further passes only shrink the bias,
