@@ -189,7 +189,7 @@ def test_estimator_stream_matches_one_shot() -> None:
             one = ds.estimate(rod, mat, method="convex", torques=torques, clamps=clamps)
             for c1, c2 in zip(stream.contacts, one.contacts, strict=True):
                 np.testing.assert_allclose(c1.force, c2.force, rtol=1e-8, atol=1e-12)
-        assert len(est._programs) == 1  # one program, re-solved
+        assert est.programs == 1  # one program, re-solved
 
 
 def test_positions_modes() -> None:

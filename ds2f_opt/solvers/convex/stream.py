@@ -68,10 +68,10 @@ class ConvexStream:
         """Number of programs built so far."""
         return len(self._programs)
 
-    def update(self, problem: Problem) -> Estimate:
+    def update(self, problem: Problem, started: float | None = None) -> Estimate:
         """The whole method on one frame's problem, with the cached programs (and the
-        previous frame's reweighting)."""
-        return run(problem, self._programs, warm=self._warm)
+        previous frame's reweighting); ``started`` as for :func:`~.pipeline.run`."""
+        return run(problem, self._programs, started=started, warm=self._warm)
 
 
 class ConvexEstimator:
@@ -149,15 +149,14 @@ class ConvexEstimator:
             "clamps": clamps,
         }
         self.dpp_max_n = int(dpp_max_n)
-        self._programs = ProgramCache(self.options, self.dpp_max_n)
+        self._stream = ConvexStream(self.options, self.dpp_max_n, warm_start)
         # The first frame's inputs, validated once (the later frames of its pieces).
         self._template: FrameTemplate | None = None
-        self._warm: dict[int, Settled] | None = {} if warm_start else None
 
     @property
     def programs(self) -> int:
         """Number of programs built so far (one per rod structure)."""
-        return len(self._programs)
+        return self._stream.programs
 
     def estimate(self, rod: Rod, torques: ArrayLike | None = None) -> Estimate:
         """Estimate the contacts of one frame.
@@ -189,4 +188,4 @@ class ConvexEstimator:
                 **self._common,
             )
             self._template = FrameTemplate(problem, METHOD, self._common["twist"])
-        return run(problem, self._programs, started=t0, warm=self._warm)
+        return self._stream.update(problem, started=t0)
