@@ -90,6 +90,43 @@ def test_noise_free_positions_only_fits_the_twist() -> None:
     assert est.twist_angles is not None and est.twist_angles.shape == (15,)
 
 
+def buckled_push() -> tuple[ds.Rod, ds.Material, tuple[float, float, float]]:
+    """The README's wire: 0.5 m in 32 pieces between identity clamps 0.42 m apart (buckled
+    under gravity), pushed on piece 12; the exact equilibrium with its frames."""
+    mat = ds.Material(bend_stiffness=2e-3, twist_stiffness=1.5e-3, mass_per_length=0.05)
+    ell = np.full(32, 0.5 / 32)
+    g = (0.0, 0.0, -9.81)
+    poses = [ClampPose(0, np.zeros(3), np.eye(3)), ClampPose(31, (0.42 - ell[-1], 0, 0), np.eye(3))]
+    eq = equilibrium(ell, mat, poses, [PointLoad(12, (0.0, 0.4, -0.2), 0.5)], g)
+    assert eq.converged
+    return ds.Rod(eq.nodes, eq.frames), mat, g
+
+
+@pytest.mark.parametrize("frames", [True, False])
+@pytest.mark.parametrize("noise", [0.0, 1e-6])
+def test_exact_buckled_wire_recovers_the_push(frames: bool, noise: float) -> None:
+    """The loaded wire sits on another buckled branch than the unloaded one: a forward solve
+    continued from the contact-free equilibrium fails, and the fit must still reach it (it
+    found no contact, χ²/dof 1e9, with the clamp frames known)."""
+    rod, mat, g = buckled_push()
+    if not frames:
+        rod = ds.Rod(rod.nodes)
+    est = ds.estimate(rod, mat, method="fit", gravity=g, clamps=(0, 31), noise=noise)
+    assert est.success, est.status
+    (c,) = est.external_contacts
+    assert c.first_piece == 12
+    assert np.linalg.norm(c.force - (0.0, 0.4, -0.2)) < 1e-5 * np.linalg.norm((0.0, 0.4, -0.2))
+
+
+def test_noise_free_declared_on_noisy_nodes_is_inaccurate() -> None:
+    """``noise=0`` declares exact nodes: a fit that leaves 0.2 mm of residual is not "ok"."""
+    eq, cframes = make_case([LOAD])
+    est = fit(noisy(eq, 2e-4, 3), 0.0, clamp_frames=cframes, pieces=(8,))
+    assert est.status.code is ds.StatusCode.INACCURATE
+    assert "noise=0" in est.status.message
+    assert est.diagnostics["rms_node_residual"] > 1e-4
+
+
 def test_noisy_single_contact_within_its_standard_errors() -> None:
     """σ = 0.5 mm: located on the right piece or a neighbour, force within 4 standard errors."""
     eq, cframes = make_case([LOAD])

@@ -81,6 +81,10 @@ ROLL_OFFSETS = (math.pi / 2, -math.pi / 2, math.pi)
 SIGMA_FLOOR = 1e-7
 #: χ²/dof above this (with a given σ) marks the fit "inaccurate" (model or noise mismatch).
 CHI2_INACCURATE = 4.0
+#: With ``noise=0`` (exact nodes), an RMS node residual above this times the mean piece
+#: length marks the fit "inaccurate": far above the forward model's round-off, far below
+#: any measurement error.
+NOISE_FREE_RMS = 1e-4
 #: Largest lag-one residual correlation used to inflate the covariance (factor 19 at most).
 MAX_CORRELATION = 0.9
 #: A residual lag-one correlation above this is model error, not node noise.
@@ -497,9 +501,10 @@ def _twist_restarts(
 
 
 def _status(problem: Problem, fitter: Fitter, best: FitResult, diag: dict[str, Any]) -> Status:
-    """Not converged, inaccurate (χ²/dof above :data:`CHI2_INACCURATE` at a given σ > 0), or
-    ok."""
-    chi2_dof = fitter.data_chi2(best) / fitter.dof(len(best.pieces))
+    """Not converged, inaccurate (χ²/dof above :data:`CHI2_INACCURATE` at a given σ > 0; an
+    RMS node residual above :data:`NOISE_FREE_RMS` piece lengths with ``noise=0``), or ok."""
+    chi2 = fitter.data_chi2(best)
+    chi2_dof = chi2 / fitter.dof(len(best.pieces))
     if not best.success:
         return Status(
             StatusCode.NOT_CONVERGED, f"least squares or forward solve failed: {best.message}"
@@ -529,6 +534,15 @@ def _status(problem: Problem, fitter: Fitter, best: FitResult, diag: dict[str, A
             StatusCode.INACCURATE,
             f"chi2/dof = {chi2_dof:.3g} > {CHI2_INACCURATE} at the given noise",
         )
+    if problem.noise == 0:
+        rms = fitter.sigma * math.sqrt(chi2 / max(fitter.m, 1))
+        tol = NOISE_FREE_RMS * float(problem.rod.lengths.mean())
+        if not rms <= tol:
+            return Status(
+                StatusCode.INACCURATE,
+                f"RMS node residual {rms:.3g} m > {tol:.3g} m with noise=0 (exact nodes "
+                "declared): the best fit does not reproduce the shape",
+            )
     if diag.get("model_error"):
         return Status(
             StatusCode.OK,

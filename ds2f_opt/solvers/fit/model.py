@@ -329,6 +329,10 @@ class Fitter:
         self.rows = (3 * free_nodes[:, None] + np.arange(3)[None]).ravel()
         #: Data residuals (the prior rows of the nuisance follow them).
         self.m = self.rows.size
+        #: Every residual of a failed forward solve: its χ² exceeds that of any shape of the
+        #: wire (no node is more than twice the wire's length from its datum), so a step into
+        #: a failure is always rejected, whatever σ.
+        self.failed_residual = max(1e6 / max(self.m, 1), 2.0 * total / sigma)
         self.smoothed = smoothed
         # Forward tolerance (scaled residual ~ rotation error, rad): node errors ~ tol · L stay
         # three orders below σ, between 1e-12 and 1e-8.
@@ -504,6 +508,8 @@ class Fitter:
         state, ok = self._predicted(p, pieces, la, rolls, scale, rest)
         if state is None:
             state, ok = self._homotopy(self.last, la, rolls, scale, rest)
+        if not ok:
+            state, ok = self._from_data(state, la, rolls, scale, rest)
         state.params = np.array(p, dtype=np.float64)
         state.pieces = tuple(pieces)
         if ok:
@@ -585,12 +591,28 @@ class Fitter:
                     return State(frames, rf, l_s, model, r_s, sc, c_s), False
         return cur, True
 
+    def _from_data(
+        self, failed: State, la: LoadArrays, rolls: FloatArray, scale: float, rest: FloatArray
+    ) -> tuple[State, bool]:
+        """Newton at the full loads from the frames of the start shape (the smoothed data),
+        where continuation from the previous equilibrium failed: the loaded wire may sit on
+        another branch than the unloaded one (e.g. a buckled wire between close clamps);
+        ``(failed, False)`` when that does not converge either."""
+        model = self.rod_for(rolls, scale, rest)
+        frames, rf, ok, it, _res = model.newton(
+            la, model.initial_frames(self.smoothed), None, tol=self.tol, max_iter=25
+        )
+        self.newton_iterations += it
+        if not ok:
+            return failed, False
+        return State(frames, rf, la, model, rolls, scale, rest), True
+
     def residual(self, p: FloatArray, pieces: tuple[int, ...]) -> FloatArray:
         """Weighted residuals ``(x_k(θ) - y_k) / σ`` of the free nodes, then the nuisance's
         prior rows ``c / prior``: shape (m + n_rest,)."""
         state, ok = self.evaluate(p, pieces)
         if not ok:
-            return np.full(self.m + self.n_rest, 1e6 / max(self.m, 1))
+            return np.full(self.m + self.n_rest, self.failed_residual)
         x = state.rod.nodes(state.frames)
         data = ((x - self.y).ravel()[self.rows]) / self.sigma
         if not self.n_rest:

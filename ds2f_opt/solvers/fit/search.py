@@ -461,6 +461,10 @@ class Search:
             if new.crit >= best.crit:
                 break
             best = self.refine(new)
+            # A move can leave a contact with nothing to carry (another took its load).
+            weak = self._weakest_wald(best) < self.fitter.penalty_per_contact()
+            if len(best.pieces) > 1 and weak:
+                best = self.prune(best)
         return best
 
 
