@@ -64,9 +64,16 @@ from typing import Literal
 import numpy as np
 from numpy.typing import ArrayLike
 
-from ._jit import kernel
+from ._jit import kernel, readonly
 from .rod import FloatArray, Material, Rod, as_float_array, minimal_rotations
-from .so3 import cross, exp_so3, joint_rotation_vectors, right_jacobian_inverse, skew
+from .so3 import (
+    _joint_rotvecs,
+    cross,
+    exp_so3,
+    joint_rotation_vectors,
+    right_jacobian_inverse,
+    skew,
+)
 
 __all__ = [
     "ElasticModel",
@@ -430,11 +437,18 @@ def cable_moment_jacobians(
 
 
 @kernel
-def _couples_from_rotvecs(
-    frames: FloatArray, omega: FloatArray, lengths: FloatArray, twist: float, bend: float
+def _couples_from_frames(
+    frames: FloatArray, rest: FloatArray, lengths: FloatArray, twist: float, bend: float
 ) -> FloatArray:
-    """Cable couples ``c`` (n, 3): the joint moments ``m_j`` (:func:`_joint_moments`), ``+``
-    on piece ``j-1`` and ``-`` on piece ``j`` (:func:`add_joint_couples` in one loop)."""
+    """Cable couples ``c`` (n, 3) of frames (n, 3, 3): the joint rotation vectors
+    (:func:`ds2f_opt.so3.joint_rotation_vectors`) less ``rest`` ((n-1, 3), or (0, 3) for a
+    straight rest shape), the joint moments ``m_j`` (:func:`_joint_moments`), ``+`` on piece
+    ``j-1`` and ``-`` on piece ``j`` (:func:`add_joint_couples` in one loop)."""
+    omega = _joint_rotvecs(frames)
+    if rest.shape[0] > 0:
+        for j in range(omega.shape[0]):
+            for k in range(3):
+                omega[j, k] -= rest[j, k]
     _, world = _joint_moments(frames, omega, lengths, twist, bend)
     c = np.zeros((frames.shape[0], 3))
     for j in range(omega.shape[0]):
@@ -444,13 +458,16 @@ def _couples_from_rotvecs(
     return c
 
 
+#: The rest rotation vectors of a straight rest shape, as :func:`_couples_from_frames` takes them.
+_STRAIGHT = np.zeros((0, 3))
+_STRAIGHT.setflags(write=False)
+
+
 def _cable_couples(rod: Rod, material: Material, rest: RestShape | None = None) -> FloatArray:
     """MuJoCo cable-plugin couples, DESIGN.md section 3: ``M_j = K_j (ω_j - ω^rest_j)``."""
-    frames = np.ascontiguousarray(rod.frames, dtype=np.float64)
-    omega = joint_rotation_vectors(frames)
-    return _couples_from_rotvecs(
-        frames,
-        omega if rest is None else omega - rest.rotations,
+    return _couples_from_frames(
+        readonly(rod.frames),
+        _STRAIGHT if rest is None else readonly(rest.rotations),
         rod.lengths,
         float(material.twist_stiffness),
         float(material.bend_stiffness),

@@ -69,8 +69,18 @@ def piece_weights(
 
 def weights_of(rod: Rod, material: Material, g: FloatArray) -> FloatArray:
     """:func:`piece_weights` for a gravity vector checked already (float64, shape (3,), m/s²;
-    a stream's frames reuse it)."""
-    return material.mass_per_length * rod.lengths[:, None] * g[None, :]
+    :func:`ds2f_opt.problem.make_problem` and a stream's frames)."""
+    return _weights(rod.lengths, material.mass_per_length, readonly(g))
+
+
+@kernel
+def _weights(lengths: FloatArray, mass_per_length: float, g: FloatArray) -> FloatArray:
+    """``(μ l_i) g`` (n, 3): numpy's ``μ * l[:, None] * g[None, :]``, product for product."""
+    out = np.empty((lengths.shape[0], 3))
+    for i in range(lengths.shape[0]):
+        m = mass_per_length * lengths[i]
+        out[i, 0], out[i, 1], out[i, 2] = m * g[0], m * g[1], m * g[2]
+    return out
 
 
 def weight_beyond(weights: FloatArray) -> FloatArray:

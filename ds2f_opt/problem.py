@@ -12,7 +12,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from .elastic import ElasticModel, RestShape, elastic_torques, rest_shape
-from .mechanics import folded_rhs, piece_weights, weights_of
+from .mechanics import _gravity_vector, folded_rhs, piece_weights, weights_of
 from .registry import Method, Options, choice, number
 from .rod import (
     MAX_MAGNITUDE,
@@ -92,6 +92,16 @@ class Problem:
     def rhs_for(self, couples: FloatArray) -> FloatArray:
         """Folded right-hand sides for other couples (e.g. after a twist solve)."""
         return folded_rhs(self.rod, couples, self.weights)
+
+    @classmethod
+    def _of(cls, **fields: Any) -> Problem:
+        """A problem of fields that :func:`make_problem` has validated (all of them, as
+        their types: read-only arrays, a tuple of clamps, parsed options): the same object as
+        ``Problem(**fields)`` without the generated ``__init__``, which sets each field of the
+        frozen dataclass through ``object.__setattr__``."""
+        out = object.__new__(cls)
+        out.__dict__.update(fields)
+        return out
 
     def with_nodes(self, nodes: FloatArray, *, noise: float | None) -> Problem:
         """The same problem for other nodes of the same pieces (e.g. smoothed ones).
@@ -177,17 +187,16 @@ def make_problem(
         parsed = options if isinstance(options, Options) else method.parse_options(options or {})
     elif options:
         raise TypeError(f"options {sorted(options)} need a method")
-    weights = piece_weights(rod, material, gravity)
-    g = np.asarray(gravity, dtype=np.float64)
+    g = _gravity_vector(gravity)  # a new float64 array, checked
+    g.setflags(write=False)
+    weights = weights_of(rod, material, g)
     if twist is not None and twist not in _TWIST_MODES:
         raise ValueError(f"twist must be one of {_TWIST_MODES} or None, got {twist!r}")
     noise = _checked_noise(noise)
     c, mode = _frame_couples(rod, material, model, torques, twist, rs, method)
     c.setflags(write=False)
     weights.setflags(write=False)
-    g = g.copy()
-    g.setflags(write=False)
-    return Problem(
+    return Problem._of(
         rod=rod,
         material=material,
         model=model,
@@ -329,11 +338,8 @@ class FrameTemplate:
         c.setflags(write=False)
         weights = weights_of(rod, first.material, first.gravity)
         weights.setflags(write=False)
-        # Problem(...) without its generated __init__ (a frozen dataclass sets each of its
-        # 13 fields through object.__setattr__): every field checked, the same object.
-        out = object.__new__(Problem)
-        out.__dict__.update(
-            self._shared,
+        return Problem._of(
+            **self._shared,
             rod=rod,
             weights=weights,
             couples=c,
@@ -341,7 +347,6 @@ class FrameTemplate:
             noise=noise,
             torques_given=torques is not None,
         )
-        return out
 
 
 #: The fields of a :class:`Problem` that :meth:`FrameTemplate.problem` sets per frame.
