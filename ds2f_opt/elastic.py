@@ -639,10 +639,18 @@ def elastic_torques(
         raise ValueError(f"material must be a ds2f_opt.Material, got {type(material).__name__}")
     if model not in _MODELS:
         raise ValueError(f"model must be one of {_MODELS}, got {model!r}")
-    rs = None if rest is None else rest_shape(rest, rod)
+    return couples_of(rod, material, model, None if rest is None else rest_shape(rest, rod))
+
+
+def couples_of(
+    rod: Rod, material: Material, model: ElasticModel, rest: RestShape | None
+) -> FloatArray:
+    """:func:`elastic_torques` of inputs checked already (a ``model`` of
+    ``("cable", "der")``, a :class:`RestShape` of the rod's pieces or ``None``:
+    :func:`ds2f_opt.problem.make_problem` and a stream's frames)."""
     if model == "cable":
-        return _cable_couples(rod, material, rs)
-    return _der_couples(rod, material, rs)
+        return _cable_couples(rod, material, rest)
+    return _der_couples(rod, material, rest)
 
 
 # --------------------------------------------------------------------------------------------

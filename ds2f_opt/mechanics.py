@@ -41,13 +41,15 @@ def _gravity_vector(gravity: ArrayLike) -> FloatArray:
     # A float64 3-vector or a tuple of three Python numbers (the default) within the bound:
     # checked in Python arithmetic (NaN fails the comparison), without numpy's reductions.
     # Anything else, or any failure, takes the general checks below (and their messages).
-    if (type(gravity) is tuple and len(gravity) == 3) or (
-        type(gravity) is np.ndarray and gravity.dtype == np.float64 and gravity.shape == (3,)
-    ):
-        vals = gravity if type(gravity) is tuple else gravity.tolist()
-        if all(type(v) is float or type(v) is int for v in vals) and all(
-            abs(v) <= MAX_MAGNITUDE for v in vals
-        ):
+    vals = None
+    if type(gravity) is np.ndarray and gravity.dtype == np.float64 and gravity.shape == (3,):
+        vals = gravity.tolist()
+    elif type(gravity) is tuple and len(gravity) == 3:
+        if all(type(v) is float or type(v) is int for v in gravity):
+            vals = gravity
+    if vals is not None:
+        x, y, z = vals
+        if abs(x) <= MAX_MAGNITUDE and abs(y) <= MAX_MAGNITUDE and abs(z) <= MAX_MAGNITUDE:
             return np.array(vals, dtype=np.float64)
     try:
         g = as_float_array(gravity, "gravity")

@@ -11,8 +11,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike
 
-from .elastic import ElasticModel, RestShape, elastic_torques, rest_shape
-from .mechanics import _gravity_vector, folded_rhs, piece_weights, weights_of
+from .elastic import ElasticModel, RestShape, couples_of, rest_shape
+from .mechanics import _gravity_vector, folded_rhs, weights_of
 from .registry import Method, Options, choice, number
 from .rod import (
     MAX_MAGNITUDE,
@@ -119,9 +119,9 @@ class Problem:
             rod = Rod(nodes, minimal_rotations(rod.frames[:, :, 0], t) @ rod.frames)
         else:
             rod = Rod(nodes)
-        weights = piece_weights(rod, self.material, self.gravity)
+        weights = weights_of(rod, self.material, self.gravity)
         weights.setflags(write=False)
-        couples = elastic_torques(rod, self.material, self.model, rest=self.rest)
+        couples = couples_of(rod, self.material, self.model, self.rest)
         couples.setflags(write=False)
         return dataclasses.replace(self, rod=rod, weights=weights, couples=couples, noise=noise)
 
@@ -178,7 +178,6 @@ def make_problem(
         raise TypeError(f"material must be a ds2f_opt.Material, got {type(material).__name__}")
     if model not in ("cable", "der"):
         raise ValueError(f"model must be 'cable' or 'der', got {model!r}")
-    parsed = Options({})
     rs = None if rest is None else rest_shape(rest, rod)
     _check_rest_torques(rs, torques)
     if method is not None:
@@ -187,6 +186,8 @@ def make_problem(
         parsed = options if isinstance(options, Options) else method.parse_options(options or {})
     elif options:
         raise TypeError(f"options {sorted(options)} need a method")
+    else:
+        parsed = Options({})
     g = _gravity_vector(gravity)  # a new float64 array, checked
     g.setflags(write=False)
     weights = weights_of(rod, material, g)
@@ -254,7 +255,7 @@ def _frame_couples(
             )
         mode = "given"
     else:
-        c = elastic_torques(rod, material, model, rest=rs)
+        c = couples_of(rod, material, model, rs)
         mode = "given" if rod.frames_given else (twist or "solve")
     if rs is not None and method is not None and mode not in method.capabilities.rest:
         raise ValueError(

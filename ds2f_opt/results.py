@@ -232,10 +232,12 @@ class Contact:
             put(self, "significance", float(self.significance))
 
     @classmethod
-    def from_block(
+    def from_rows(
         cls,
-        block: NDArray[np.float64],
-        *,
+        point: NDArray[np.float64],
+        force: NDArray[np.float64],
+        torque: NDArray[np.float64],
+        tangent: NDArray[np.float64],
         first_piece: int,
         last_piece: int,
         at_end: bool,
@@ -244,28 +246,30 @@ class Contact:
         residual: float,
         conditioning: float,
         tangential_weak: bool,
-        force_std: NDArray[np.float64] | None,
         multiple: bool,
+        force_std: NDArray[np.float64] | None = None,
     ) -> Contact:
-        """A contact whose point, force, torque and tangent are the rows of ``block`` (4, 3),
-        a read-only view of an estimator's own read-only array (no copies, no checks of the
-        arrays: the estimators' fast path; the scalars are converted as in ``__init__``)."""
+        """A contact of values that already are what ``__init__`` makes of them: read-only
+        (3,) views of an estimator's own read-only array (``_is_frozen``) and Python
+        ``int``, ``bool`` and ``float`` scalars (no copies, no checks, no conversions: the
+        estimators' fast path; ``force_std`` is checked and kept as ``__init__`` does; no
+        significance)."""
         obj = object.__new__(cls)
         obj.__dict__.update(
-            first_piece=int(first_piece),
-            last_piece=int(last_piece),
-            point=block[0],
-            force=block[1],
-            torque=block[2],
-            at_end=bool(at_end),
-            clamp=bool(clamp),
-            at_node=bool(at_node),
-            residual=float(residual),
-            conditioning=float(conditioning),
-            tangential_weak=bool(tangential_weak),
-            tangent=block[3],
+            first_piece=first_piece,
+            last_piece=last_piece,
+            point=point,
+            force=force,
+            torque=torque,
+            at_end=at_end,
+            clamp=clamp,
+            at_node=at_node,
+            residual=residual,
+            conditioning=conditioning,
+            tangential_weak=tangential_weak,
+            tangent=tangent,
             force_std=None if force_std is None else _frozen_array(force_std, (3,)),
-            multiple=bool(multiple),
+            multiple=multiple,
             significance=None,
         )
         return obj

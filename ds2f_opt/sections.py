@@ -785,9 +785,13 @@ def _contacts(
             )
         nc = clamps[i]
         free_pieces = 0 if node else hi_i - lo_i + 1 - nc
+        point, force, torque, tangent = block[i]
         contacts.append(
-            Contact.from_block(
-                block[i],
+            Contact.from_rows(
+                point,
+                force,
+                torque,
+                tangent,
                 first_piece=lo_i,
                 last_piece=hi_i,
                 at_end=(lo_i <= 0 or hi_i >= n - 1) and (not node or lo_i == hi_i),
@@ -796,9 +800,9 @@ def _contacts(
                 residual=res[i],
                 conditioning=cond[i],
                 tangential_weak=weak,
-                force_std=std,
                 # Wider than one load needs: may hold several contacts (Contact.multiple).
                 multiple=free_pieces >= 2 or (nc > 0 and free_pieces >= 1),
+                force_std=std,
             )
         )
     return contacts
@@ -1081,23 +1085,23 @@ def assembled_estimate(
     k = _HEAD + 3 * n
     # Read-only views of the one read-only vector: the estimate keeps them without copies.
     internal = floats[_HEAD:k].reshape(n, 3)
-    block = floats[k : k + 12 * ns].reshape(ns, 4, 3)
+    # Each section's point, force, couple and tangent, one after the other.
+    vectors = list(floats[k : k + 12 * ns].reshape(4 * ns, 3))
     k += 12 * ns
     sec = floats[k : k + 2 * ns].tolist()
-    from_block = Contact.from_block
+    from_rows = Contact.from_rows
     contacts = tuple(
-        from_block(
-            block[i],
-            first_piece=lo,
-            last_piece=hi,
-            at_end=at_end == 1,
-            clamp=clamp == 1,
-            at_node=node == 1,
-            residual=sec[i],
-            conditioning=sec[ns + i],
-            tangential_weak=weak == 1,
-            force_std=None,
-            multiple=multiple == 1,
+        from_rows(
+            *vectors[4 * i : 4 * i + 4],
+            lo,
+            hi,
+            at_end == 1,
+            clamp == 1,
+            node == 1,
+            sec[i],
+            sec[ns + i],
+            weak == 1,
+            multiple == 1,
         )
         for i, (lo, hi, at_end, clamp, node, weak, multiple) in enumerate(ints.tolist())
     )
