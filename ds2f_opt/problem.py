@@ -129,9 +129,15 @@ class Problem:
 def _validate_clamps(clamps: Iterable[int] | None, n: int) -> tuple[int, ...]:
     if clamps is None:
         return ()
-    # Python ints in range (the usual tuple): the same tuple without the numpy round trip.
-    if type(clamps) is tuple and all(type(c) is int and 0 <= c < n for c in clamps):
-        return tuple(sorted(set(clamps)))
+    # Increasing Python ints in range (the usual tuple) are their own sorted unique tuple.
+    if type(clamps) is tuple:
+        prev = -1
+        for c in clamps:
+            if type(c) is not int or not prev < c < n:
+                break
+            prev = c
+        else:
+            return clamps
     try:
         idx = tuple(sorted({int(c) for c in np.atleast_1d(np.asarray(clamps))}))
     except (TypeError, ValueError) as exc:

@@ -903,8 +903,10 @@ def _pairwise_sum(a: FloatArray) -> float:
 
 #: Outcomes of :func:`_assemble_sections`.
 ASSEMBLED, NEEDS_MERGE = 0, 1
-#: Columns of the per-section integer table of :func:`_assemble_sections`.
+#: Entries of each section in :func:`_assemble_sections`' integer vector (its
+#: :class:`~ds2f_opt.results.Contact` fields).
 _C_FIRST, _C_LAST, _C_AT_END, _C_CLAMP, _C_AT_NODE, _C_WEAK, _C_MULTIPLE = range(7)
+_C_SIZE = 7
 #: Leading scalars of :func:`_assemble_sections`' float vector: the torque scale, the largest
 #: run residual, the smallest run conditioning and the largest smallest eigenvalue of a run.
 _HEAD = 4
@@ -930,6 +932,8 @@ def _assemble_sections(
     fmin: float,
     lbar: float,
     mid_mode: bool,
+    int_head: int,
+    float_head: int,
 ) -> tuple[int, np.ndarray, FloatArray, np.ndarray]:
     """:func:`build_estimate`'s arrays in one compiled pass (a solver's fast path), for runs
     in order whose gaps all carry a load (no rounding gap to merge) and a string
@@ -956,26 +960,30 @@ def _assemble_sections(
         Mean piece length (m), ``lengths.sum() / n``.
     mid_mode : bool
         ``position="midpoint"``.
+    int_head, float_head : int
+        Leading entries of the two vectors left to the caller (its own results: one
+        vector each to return from a compiled call); not written here.
 
     Returns
     -------
     outcome : int
         :data:`ASSEMBLED`, or :data:`NEEDS_MERGE` when some gap's jump is rounding (the
         arrays are then empty: :func:`build_estimate` merges it).
-    ints : ndarray of int, shape (S, 7)
-        Each section's first and last piece, at_end, clamp, at_node, tangential_weak and
-        multiple (the :class:`~ds2f_opt.results.Contact` fields).
-    floats : ndarray, shape (4 + 3n + 14 S + 2 R,)
-        The :data:`_HEAD` scalars, the internal forces (n, 3) N, the sections' point, force,
-        couple and tangent (S, 4, 3; :func:`_section_vectors`), their residuals and
-        conditionings (S each), and the runs' relative residuals and conditionings (R each);
-        :func:`assembled_estimate` reads them.
+    ints : ndarray of int, shape (int_head + 7 S,)
+        After the caller's entries, each section's first and last piece, at_end, clamp,
+        at_node, tangential_weak and multiple (the :class:`~ds2f_opt.results.Contact`
+        fields, :data:`_C_FIRST` ...).
+    floats : ndarray, shape (float_head + 4 + 2 S + 2 R + 3 n + 12 S,)
+        After the caller's entries: the :data:`_HEAD` scalars, the sections' residuals and
+        conditionings (S each), the runs' relative residuals and conditionings (R each),
+        the internal forces (n, 3) N and the sections' point, force, couple and tangent
+        (S, 4, 3; :func:`_section_vectors`); :func:`assembled_estimate` reads them.
     disturbed : ndarray of bool, shape (n,)
     """
     n = edges.shape[0]
     nr = run_first.size
     if not _all_gaps_loaded(table, fmin * fmin, run_first[0] == 0, run_last[nr - 1] == n - 1):
-        return NEEDS_MERGE, np.empty((0, 7), dtype=np.intp), np.empty(0), np.empty(0, np.bool_)
+        return NEEDS_MERGE, np.empty(0, dtype=np.intp), np.empty(0), np.empty(0, np.bool_)
     spans = _spans(run_first, run_last, n, end_first, end_last)
     internal, disturbed, run_max, scale = _run_fields(edges, rhs, run_first, run_last, table, spans)
     scale = max(scale, 1e-300)
@@ -1001,7 +1009,7 @@ def _assemble_sections(
         bounding,
         tiny2,
     )
-    ints = np.empty((ns, 7), dtype=np.intp)
+    ints = np.zeros(int_head + _C_SIZE * ns, dtype=np.intp)
     for i in range(ns):
         s, e = spans[i, 0], spans[i, 1]
         node = e < s
@@ -1011,23 +1019,33 @@ def _assemble_sections(
             lo, hi = s, e
         nc = in_clamps[i]
         free_pieces = 0 if node else hi - lo + 1 - nc
-        ints[i, _C_FIRST], ints[i, _C_LAST] = lo, hi
-        ints[i, _C_AT_END] = (lo <= 0 or hi >= n - 1) and (not node or lo == hi)
-        ints[i, _C_CLAMP] = nc > 0
-        ints[i, _C_AT_NODE] = node
-        ints[i, _C_WEAK] = ratio[i] < TANGENTIAL_WEAK_RATIO
-        ints[i, _C_MULTIPLE] = free_pieces >= 2 or (nc > 0 and free_pieces >= 1)
-    floats = np.empty(_HEAD + 3 * n + 14 * ns + 2 * nr)
+        k = int_head + _C_SIZE * i
+        ints[k + _C_FIRST], ints[k + _C_LAST] = lo, hi
+        ints[k + _C_AT_END] = (lo <= 0 or hi >= n - 1) and (not node or lo == hi)
+        ints[k + _C_CLAMP] = nc > 0
+        ints[k + _C_AT_NODE] = node
+        ints[k + _C_WEAK] = ratio[i] < TANGENTIAL_WEAK_RATIO
+        ints[k + _C_MULTIPLE] = free_pieces >= 2 or (nc > 0 and free_pieces >= 1)
+    floats = np.empty(float_head + _HEAD + 14 * ns + 2 * nr + 3 * n)
     # Python's max / min over the runs (the first of equal values; all finite).
     top, low, w0 = run_res[0], run_cond[0], run_w[0, 0]
     for r in range(1, nr):
         top = run_res[r] if run_res[r] > top else top
         low = run_cond[r] if run_cond[r] < low else low
         w0 = run_w[r, 0] if run_w[r, 0] > w0 else w0
-    floats[0], floats[1], floats[2], floats[3] = scale, top, low, w0
+    k = float_head
+    floats[k], floats[k + 1], floats[k + 2], floats[k + 3] = scale, top, low, w0
     # Element by element, not slice assignments: an array assigned to a slice makes numba
     # compile its shape-mismatch error (string formatting), seconds on a cold cache.
-    k = _HEAD
+    k += _HEAD
+    for i in range(ns):
+        floats[k + i] = sec_res[i]
+        floats[k + ns + i] = sec_cond[i]
+    k += 2 * ns
+    for r in range(nr):
+        floats[k + r] = run_res[r]
+        floats[k + nr + r] = run_cond[r]
+    k += 2 * nr
     for i in range(n):
         for j in range(3):
             floats[k + 3 * i + j] = internal[i, j]
@@ -1036,20 +1054,14 @@ def _assemble_sections(
         for p in range(4):
             for j in range(3):
                 floats[k + 12 * i + 3 * p + j] = block[i, p, j]
-    k += 12 * ns
-    for i in range(ns):
-        floats[k + i] = sec_res[i]
-        floats[k + ns + i] = sec_cond[i]
-    k += 2 * ns
-    for r in range(nr):
-        floats[k + r] = run_res[r]
-        floats[k + nr + r] = run_cond[r]
     return ASSEMBLED, ints, floats, disturbed
 
 
 def assembled_estimate(
     problem: Problem,
-    assembled: tuple[int, np.ndarray, FloatArray, np.ndarray],
+    sections: list[int],
+    floats: FloatArray,
+    disturbed: np.ndarray,
     runs: list[tuple[int, int]],
     run_w: FloatArray,
     *,
@@ -1064,8 +1076,13 @@ def assembled_estimate(
     Parameters
     ----------
     problem : Problem
-    assembled : tuple
-        The output of :func:`_assemble_sections`.
+    sections : list of int
+        Its integer vector after the caller's entries, as Python ints (7 per section).
+    floats : ndarray
+        Its float vector after the caller's entries: read-only (the estimate keeps views
+        of it).
+    disturbed : ndarray of bool, shape (n,)
+        Its disturbed pieces (made read-only here).
     runs : list of (first, last)
         The runs given to it.
     run_w : ndarray, shape (R, 3)
@@ -1076,43 +1093,41 @@ def assembled_estimate(
     diagnostics : dict
         The solver's diagnostics; :func:`build_estimate`'s run statistics are added in place.
     """
-    _, ints, floats, disturbed = assembled
-    n, ns, nr = problem.n, ints.shape[0], len(runs)
-    floats.setflags(write=False)
+    n, ns, nr = problem.n, len(sections) // _C_SIZE, len(runs)
     disturbed.setflags(write=False)
     # Views of read-only arrays (their base an array, not numba's memory): kept as they are.
     disturbed = disturbed.view()
-    k = _HEAD + 3 * n
+    k = _HEAD + 2 * ns
+    scale, top, low, w0, *sec = floats[:k].tolist()
+    k += 2 * nr
     # Read-only views of the one read-only vector: the estimate keeps them without copies.
-    internal = floats[_HEAD:k].reshape(n, 3)
+    internal = floats[k : k + 3 * n].reshape(n, 3)
     # Each section's point, force, couple and tangent, one after the other.
-    vectors = list(floats[k : k + 12 * ns].reshape(4 * ns, 3))
-    k += 12 * ns
-    sec = floats[k : k + 2 * ns].tolist()
+    vectors = list(floats[k + 3 * n : k + 3 * n + 12 * ns].reshape(4 * ns, 3))
     from_rows = Contact.from_rows
-    contacts = tuple(
-        from_rows(
-            *vectors[4 * i : 4 * i + 4],
-            lo,
-            hi,
-            at_end == 1,
-            clamp == 1,
-            node == 1,
-            sec[i],
-            sec[ns + i],
-            weak == 1,
-            multiple == 1,
+    contacts = []
+    for i in range(ns):
+        lo, hi, at_end, clamp, node, weak, multiple = sections[_C_SIZE * i : _C_SIZE * (i + 1)]
+        contacts.append(
+            from_rows(
+                *vectors[4 * i : 4 * i + 4],
+                lo,
+                hi,
+                at_end == 1,
+                clamp == 1,
+                node == 1,
+                sec[i],
+                sec[ns + i],
+                weak == 1,
+                multiple == 1,
+            )
         )
-        for i, (lo, hi, at_end, clamp, node, weak, multiple) in enumerate(ints.tolist())
-    )
-    scale, top, low, w0 = floats[:_HEAD].tolist()
     if low >= UNOBSERVABLE_CONDITIONING and (
         nr == 1 or w0 / n >= (10.0 * UNOBSERVABLE_CONDITIONING) ** 2
     ):
         straight: list[tuple[int, int]] = []  # no straight run, and the rod surely bent
     else:
-        k += 2 * ns
-        run_cond = floats[k + nr : k + 2 * nr].tolist()
+        run_cond = floats[_HEAD + 2 * ns + nr : k].tolist()
         straight = _straight_runs(
             problem.rod, [Run(a, b, _NO_FORCE) for a, b in runs], run_cond, run_w
         )
@@ -1123,7 +1138,7 @@ def assembled_estimate(
     # The parts are final (a tuple, read-only views of read-only arrays, the solver's new
     # dict): Estimate.from_parts keeps them as Estimate() would.
     return Estimate.from_parts(
-        contacts,
+        tuple(contacts),
         disturbed,
         internal,
         observability_status(status, straight),

@@ -720,16 +720,18 @@ def _given_pipeline(
 
     Returns
     -------
-    ints : ndarray of int, shape (9 + 3 R,)
+    ints : ndarray of int, shape (9 + 3 R + 7 S,)
         Outcome (:data:`~ds2f_opt.sections.ASSEMBLED`, ``NEEDS_MERGE`` or :data:`_NO_RUN`),
         threshold rule (index into :data:`_RULES`), windows, passing windows, parallel
         windows, end loads (first, last), straight runs and the number of runs ``R``; then
-        the runs' ``(first, last)`` (R, 2) and their straight flags (R,).
-    floats : ndarray, shape (5 + 3 R,)
+        the runs' ``(first, last)`` (R, 2) and their straight flags (R,); then (assembled)
+        :func:`~ds2f_opt.sections._assemble_sections`' integers of the ``S`` sections.
+    floats : ndarray, shape (5 + 3 R + ...,)
         Median, smallest and largest threshold, largest passing and smallest failing
-        residual (N·m); then the runs' eigenvalues (R, 3).
-    assembled : tuple
-        :func:`~ds2f_opt.sections._assemble_sections`' output (empty arrays without runs).
+        residual (N·m); then the runs' eigenvalues (R, 3); then (assembled)
+        :func:`~ds2f_opt.sections._assemble_sections`' floats.
+    disturbed : ndarray of bool, shape (n,)
+        The disturbed pieces (assembled; else empty).
     """
     n = edges.shape[0]
     # 1. Right-hand sides, piece terms, the torque scale S.
@@ -778,8 +780,9 @@ def _given_pipeline(
     nr = run_rows.shape[0]
     cos_cut = math.cos(UNOBSERVABLE_CONDITIONING) if math.isnan(parallel_cos) else parallel_cos
     lo, hi, n_pass, n_par, max_pass, min_fail = _window_summary(wres, tol, passing, cos, cos_cut)
-    ints = np.zeros(_I_HEAD + 3 * nr, dtype=np.intp)
-    floats = np.empty(_F_HEAD + 3 * nr)
+    ih, fh = _I_HEAD + 3 * nr, _F_HEAD + 3 * nr
+    ints = np.zeros(ih, dtype=np.intp)
+    floats = np.empty(fh)
     floats[_F_THRESHOLD] = _kth_smallest(tol, nw // 2)
     floats[_F_LOW], floats[_F_HIGH] = lo, hi
     floats[_F_MAX_PASS], floats[_F_MIN_FAIL] = max_pass, min_fail
@@ -787,7 +790,7 @@ def _given_pipeline(
     ints[_I_PARALLEL_WINDOWS], ints[_I_RUNS] = n_par, nr
     if nr == 0:
         ints[_I_OUTCOME] = _NO_RUN
-        return ints, floats, _no_assembly()
+        return ints, floats, np.empty(0, np.bool_)
     # 4. The runs' normal equations, straight runs, pooled forces.
     first = run_rows[:, 0].copy()
     last = run_rows[:, 1].copy()
@@ -850,8 +853,8 @@ def _given_pipeline(
     _pin_rows(table, run_rows, n, pin_ends and not end_first, pin_ends and not end_last, before)
     table[nr, 0], table[nr, 1], table[nr, 2] = before
     table[nr + 1, 0] = table[nr + 1, 1] = table[nr + 1, 2] = 0.0
-    # 5. Sections, their forces, points and couples.
-    assembled = _assemble_sections(
+    # 5. Sections, their forces, points and couples, after this function's entries.
+    outcome, all_ints, all_floats, disturbed = _assemble_sections(
         nodes,
         edges,
         lengths,
@@ -870,15 +873,17 @@ def _given_pipeline(
         fmin,
         lbar,
         mid_mode,
+        ih,
+        fh,
     )
-    ints[_I_OUTCOME] = assembled[0]
-    return ints, floats, assembled
-
-
-@kernel
-def _no_assembly() -> tuple[int, np.ndarray, FloatArray, np.ndarray]:
-    """:func:`ds2f_opt.sections._assemble_sections`' empty output (no runs)."""
-    return _NO_RUN, np.empty((0, 7), dtype=np.intp), np.empty(0), np.empty(0, np.bool_)
+    ints[_I_OUTCOME] = outcome
+    if outcome != ASSEMBLED:
+        return ints, floats, disturbed
+    for k in range(ih):
+        all_ints[k] = ints[k]
+    for k in range(fh):
+        all_floats[k] = floats[k]
+    return all_ints, all_floats, disturbed
 
 
 _FastOptions = tuple[tuple[float, float, float, float, int], tuple[float, bool, bool]]
@@ -917,7 +922,7 @@ def _solve_given(
     rod = problem.rod
     mat = problem.material
     head, tail = scalars
-    ints, floats, assembled = _given_pipeline(
+    ints, floats, disturbed = _given_pipeline(
         rod.nodes,
         rod.edges,
         rod.lengths,
@@ -931,10 +936,11 @@ def _solve_given(
         0.0 if problem.noise is None else problem.noise,
         *tail,
     )
-    if ints[_I_OUTCOME] != ASSEMBLED:
-        return None
     summary = ints.tolist()
+    if summary[_I_OUTCOME] != ASSEMBLED:
+        return None
     _, rule, nw, n_pass, n_par, end_first, end_last, n_straight, nr = summary[:_I_HEAD]
+    floats.setflags(write=False)  # before its views: the estimate keeps some
     threshold, lo, hi, max_pass, min_fail = floats[:_F_HEAD].tolist()
     diag.update(
         threshold=threshold,
@@ -945,19 +951,27 @@ def _solve_given(
         parallel_windows=n_par,
         max_passing_residual=max_pass,
         min_failing_residual=min_fail,
+        parallel_runs=n_straight,
     )
+    ih, fh = _I_HEAD + 3 * nr, _F_HEAD + 3 * nr
     bounds = summary[_I_HEAD : _I_HEAD + 2 * nr]
     runs = list(zip(bounds[::2], bounds[1::2], strict=True))
     status = _OK
     if n_straight:
-        parallel = np.array(summary[_I_HEAD + 2 * nr :], dtype=bool)
+        parallel = np.array(summary[_I_HEAD + 2 * nr : ih], dtype=bool)
         pin_ends = tail[1]
         pins = (pin_ends and not end_first, pin_ends and not end_last)
         status = _straight_runs_status(runs, parallel, pins, problem.n) or status
-    diag["parallel_runs"] = n_straight
-    run_w = floats[_F_HEAD:].reshape(nr, 3)
     return assembled_estimate(
-        problem, assembled, runs, run_w, method="svd", status=status, diagnostics=diag
+        problem,
+        summary[ih:],
+        floats[fh:],
+        disturbed,
+        runs,
+        floats[_F_HEAD:fh].reshape(nr, 3),
+        method="svd",
+        status=status,
+        diagnostics=diag,
     )
 
 
