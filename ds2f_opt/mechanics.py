@@ -41,16 +41,19 @@ def _gravity_vector(gravity: ArrayLike) -> FloatArray:
     # A float64 3-vector or a tuple of three Python numbers (the default) within the bound:
     # checked in Python arithmetic (NaN fails the comparison), without numpy's reductions.
     # Anything else, or any failure, takes the general checks below (and their messages).
-    vals = None
     if type(gravity) is np.ndarray and gravity.dtype == np.float64 and gravity.shape == (3,):
-        vals = gravity.tolist()
-    elif type(gravity) is tuple and len(gravity) == 3:
-        if all(type(v) is float or type(v) is int for v in gravity):
-            vals = gravity
-    if vals is not None:
-        x, y, z = vals
+        x, y, z = gravity.tolist()
         if abs(x) <= MAX_MAGNITUDE and abs(y) <= MAX_MAGNITUDE and abs(z) <= MAX_MAGNITUDE:
-            return np.array(vals, dtype=np.float64)
+            return gravity.copy()
+    elif type(gravity) is tuple and len(gravity) == 3:
+        x, y, z = gravity
+        if (
+            all(type(v) is float or type(v) is int for v in gravity)
+            and abs(x) <= MAX_MAGNITUDE
+            and abs(y) <= MAX_MAGNITUDE
+            and abs(z) <= MAX_MAGNITUDE
+        ):
+            return np.array(gravity, dtype=np.float64)
     try:
         g = as_float_array(gravity, "gravity")
     except ValueError as exc:

@@ -1062,7 +1062,7 @@ def assembled_estimate(
     sections: list[int],
     floats: FloatArray,
     disturbed: np.ndarray,
-    runs: list[tuple[int, int]],
+    runs: list[int],
     run_w: FloatArray,
     *,
     method: str,
@@ -1083,17 +1083,17 @@ def assembled_estimate(
         of it).
     disturbed : ndarray of bool, shape (n,)
         Its disturbed pieces (made read-only here).
-    runs : list of (first, last)
-        The runs given to it.
-    run_w : ndarray, shape (R, 3)
-        Their eigenvalues (:func:`run_sums`).
+    runs : list of int
+        The runs given to it, as their first and last pieces one after the other (2 R).
+    run_w : ndarray, shape (3 R,)
+        Their eigenvalues (:func:`run_sums`), one run after the other.
     method : str
     status : Status
         The solver's status (the observability check is applied here).
     diagnostics : dict
         The solver's diagnostics; :func:`build_estimate`'s run statistics are added in place.
     """
-    n, ns, nr = problem.n, len(sections) // _C_SIZE, len(runs)
+    n, ns, nr = problem.n, len(sections) // _C_SIZE, len(runs) // 2
     disturbed.setflags(write=False)
     # Views of read-only arrays (their base an array, not numba's memory): kept as they are.
     disturbed = disturbed.view()
@@ -1128,9 +1128,8 @@ def assembled_estimate(
         straight: list[tuple[int, int]] = []  # no straight run, and the rod surely bent
     else:
         run_cond = floats[_HEAD + 2 * ns + nr : k].tolist()
-        straight = _straight_runs(
-            problem.rod, [Run(a, b, _NO_FORCE) for a, b in runs], run_cond, run_w
-        )
+        bounds = [Run(a, b, _NO_FORCE) for a, b in zip(runs[::2], runs[1::2], strict=True)]
+        straight = _straight_runs(problem.rod, bounds, run_cond, run_w.reshape(nr, 3))
     diagnostics.setdefault("max_run_residual", top)
     diagnostics.setdefault("min_run_conditioning", low)
     diagnostics.setdefault("unobservable_runs", straight)

@@ -955,9 +955,9 @@ def _solve_given(
     )
     ih, fh = _I_HEAD + 3 * nr, _F_HEAD + 3 * nr
     bounds = summary[_I_HEAD : _I_HEAD + 2 * nr]
-    runs = list(zip(bounds[::2], bounds[1::2], strict=True))
     status = _OK
     if n_straight:
+        runs = list(zip(bounds[::2], bounds[1::2], strict=True))
         parallel = np.array(summary[_I_HEAD + 2 * nr : ih], dtype=bool)
         pin_ends = tail[1]
         pins = (pin_ends and not end_first, pin_ends and not end_last)
@@ -967,8 +967,8 @@ def _solve_given(
         summary[ih:],
         floats[fh:],
         disturbed,
-        runs,
-        floats[_F_HEAD:fh].reshape(nr, 3),
+        bounds,
+        floats[_F_HEAD:fh],
         method="svd",
         status=status,
         diagnostics=diag,
