@@ -120,12 +120,13 @@ def warn_if_weak(est: Estimate, *, stacklevel: int = 2) -> None:
             stacklevel=stacklevel,
         )
         return
-    weak = [c for c in est.contacts if c.tangential_weak and not c.clamp]
+    weak = [
+        f"{c.first_piece}-{c.last_piece}" for c in est.contacts if c.tangential_weak and not c.clamp
+    ]
     if weak:
-        where = ", ".join(f"{c.first_piece}-{c.last_piece}" for c in weak)
         warnings.warn(
-            f"{est.method}: the force along the wire is weakly determined at section(s) {where} "
-            "(nearly straight neighbouring runs); see Contact.tangential_weak",
+            f"{est.method}: the force along the wire is weakly determined at section(s) "
+            f"{', '.join(weak)} (nearly straight neighbouring runs); see Contact.tangential_weak",
             WeakEstimateWarning,
             stacklevel=stacklevel,
         )
