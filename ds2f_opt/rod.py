@@ -52,7 +52,7 @@ def as_float_array(value: ArrayLike, name: str) -> FloatArray:
         raise ValueError(f"{name} must be a numeric array, got {type(value).__name__}") from exc
     if arr is None:
         raise ValueError(f"{name} must be real, got complex values")
-    if not np.all(np.isfinite(arr)):
+    if not np.isfinite(arr).all():
         raise ValueError(f"{name} must be finite (no NaN or inf)")
     return arr
 
