@@ -41,14 +41,19 @@ def _gravity_vector(gravity: ArrayLike) -> FloatArray:
     # A float64 3-vector or a tuple of three Python numbers (the default) within the bound:
     # checked in Python arithmetic (NaN fails the comparison), without numpy's reductions.
     # Anything else, or any failure, takes the general checks below (and their messages).
-    if (type(gravity) is tuple and len(gravity) == 3) or (
-        type(gravity) is np.ndarray and gravity.dtype == np.float64 and gravity.shape == (3,)
-    ):
-        vals = gravity if type(gravity) is tuple else gravity.tolist()
-        if all(type(v) is float or type(v) is int for v in vals) and all(
-            abs(v) <= MAX_MAGNITUDE for v in vals
+    if type(gravity) is np.ndarray and gravity.dtype == np.float64 and gravity.shape == (3,):
+        x, y, z = gravity.tolist()
+        if abs(x) <= MAX_MAGNITUDE and abs(y) <= MAX_MAGNITUDE and abs(z) <= MAX_MAGNITUDE:
+            return gravity.copy()
+    elif type(gravity) is tuple and len(gravity) == 3:
+        x, y, z = gravity
+        if (
+            all(type(v) is float or type(v) is int for v in gravity)
+            and abs(x) <= MAX_MAGNITUDE
+            and abs(y) <= MAX_MAGNITUDE
+            and abs(z) <= MAX_MAGNITUDE
         ):
-            return np.array(vals, dtype=np.float64)
+            return np.array(gravity, dtype=np.float64)
     try:
         g = as_float_array(gravity, "gravity")
     except ValueError as exc:
@@ -69,8 +74,18 @@ def piece_weights(
 
 def weights_of(rod: Rod, material: Material, g: FloatArray) -> FloatArray:
     """:func:`piece_weights` for a gravity vector checked already (float64, shape (3,), m/s²;
-    a stream's frames reuse it)."""
-    return material.mass_per_length * rod.lengths[:, None] * g[None, :]
+    :func:`ds2f_opt.problem.make_problem` and a stream's frames)."""
+    return _weights(rod.lengths, material.mass_per_length, readonly(g))
+
+
+@kernel
+def _weights(lengths: FloatArray, mass_per_length: float, g: FloatArray) -> FloatArray:
+    """``(μ l_i) g`` (n, 3): numpy's ``μ * l[:, None] * g[None, :]``, product for product."""
+    out = np.empty((lengths.shape[0], 3))
+    for i in range(lengths.shape[0]):
+        m = mass_per_length * lengths[i]
+        out[i, 0], out[i, 1], out[i, 2] = m * g[0], m * g[1], m * g[2]
+    return out
 
 
 def weight_beyond(weights: FloatArray) -> FloatArray:

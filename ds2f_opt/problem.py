@@ -11,8 +11,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike
 
-from .elastic import ElasticModel, RestShape, elastic_torques, rest_shape
-from .mechanics import folded_rhs, piece_weights, weights_of
+from .elastic import ElasticModel, RestShape, couples_of, rest_shape
+from .mechanics import _gravity_vector, folded_rhs, weights_of
 from .registry import Method, Options, choice, number
 from .rod import (
     MAX_MAGNITUDE,
@@ -93,6 +93,16 @@ class Problem:
         """Folded right-hand sides for other couples (e.g. after a twist solve)."""
         return folded_rhs(self.rod, couples, self.weights)
 
+    @classmethod
+    def _of(cls, **fields: Any) -> Problem:
+        """A problem of fields that :func:`make_problem` has validated (all of them, as
+        their types: read-only arrays, a tuple of clamps, parsed options): the same object as
+        ``Problem(**fields)`` without the generated ``__init__``, which sets each field of the
+        frozen dataclass through ``object.__setattr__``."""
+        out = object.__new__(cls)
+        out.__dict__.update(fields)
+        return out
+
     def with_nodes(self, nodes: FloatArray, *, noise: float | None) -> Problem:
         """The same problem for other nodes of the same pieces (e.g. smoothed ones).
 
@@ -109,9 +119,9 @@ class Problem:
             rod = Rod(nodes, minimal_rotations(rod.frames[:, :, 0], t) @ rod.frames)
         else:
             rod = Rod(nodes)
-        weights = piece_weights(rod, self.material, self.gravity)
+        weights = weights_of(rod, self.material, self.gravity)
         weights.setflags(write=False)
-        couples = elastic_torques(rod, self.material, self.model, rest=self.rest)
+        couples = couples_of(rod, self.material, self.model, self.rest)
         couples.setflags(write=False)
         return dataclasses.replace(self, rod=rod, weights=weights, couples=couples, noise=noise)
 
@@ -119,9 +129,15 @@ class Problem:
 def _validate_clamps(clamps: Iterable[int] | None, n: int) -> tuple[int, ...]:
     if clamps is None:
         return ()
-    # Python ints in range (the usual tuple): the same tuple without the numpy round trip.
-    if type(clamps) is tuple and all(type(c) is int and 0 <= c < n for c in clamps):
-        return tuple(sorted(set(clamps)))
+    # Increasing Python ints in range (the usual tuple) are their own sorted unique tuple.
+    if type(clamps) is tuple:
+        prev = -1
+        for c in clamps:
+            if type(c) is not int or not prev < c < n:
+                break
+            prev = c
+        else:
+            return clamps
     try:
         idx = tuple(sorted({int(c) for c in np.atleast_1d(np.asarray(clamps))}))
     except (TypeError, ValueError) as exc:
@@ -168,7 +184,6 @@ def make_problem(
         raise TypeError(f"material must be a ds2f_opt.Material, got {type(material).__name__}")
     if model not in ("cable", "der"):
         raise ValueError(f"model must be 'cable' or 'der', got {model!r}")
-    parsed = Options({})
     rs = None if rest is None else rest_shape(rest, rod)
     _check_rest_torques(rs, torques)
     if method is not None:
@@ -177,17 +192,18 @@ def make_problem(
         parsed = options if isinstance(options, Options) else method.parse_options(options or {})
     elif options:
         raise TypeError(f"options {sorted(options)} need a method")
-    weights = piece_weights(rod, material, gravity)
-    g = np.asarray(gravity, dtype=np.float64)
+    else:
+        parsed = Options({})
+    g = _gravity_vector(gravity)  # a new float64 array, checked
+    g.setflags(write=False)
+    weights = weights_of(rod, material, g)
     if twist is not None and twist not in _TWIST_MODES:
         raise ValueError(f"twist must be one of {_TWIST_MODES} or None, got {twist!r}")
     noise = _checked_noise(noise)
     c, mode = _frame_couples(rod, material, model, torques, twist, rs, method)
     c.setflags(write=False)
     weights.setflags(write=False)
-    g = g.copy()
-    g.setflags(write=False)
-    return Problem(
+    return Problem._of(
         rod=rod,
         material=material,
         model=model,
@@ -245,7 +261,7 @@ def _frame_couples(
             )
         mode = "given"
     else:
-        c = elastic_torques(rod, material, model, rest=rs)
+        c = couples_of(rod, material, model, rs)
         mode = "given" if rod.frames_given else (twist or "solve")
     if rs is not None and method is not None and mode not in method.capabilities.rest:
         raise ValueError(
@@ -329,11 +345,8 @@ class FrameTemplate:
         c.setflags(write=False)
         weights = weights_of(rod, first.material, first.gravity)
         weights.setflags(write=False)
-        # Problem(...) without its generated __init__ (a frozen dataclass sets each of its
-        # 13 fields through object.__setattr__): every field checked, the same object.
-        out = object.__new__(Problem)
-        out.__dict__.update(
-            self._shared,
+        return Problem._of(
+            **self._shared,
             rod=rod,
             weights=weights,
             couples=c,
@@ -341,7 +354,6 @@ class FrameTemplate:
             noise=noise,
             torques_given=torques is not None,
         )
-        return out
 
 
 #: The fields of a :class:`Problem` that :meth:`FrameTemplate.problem` sets per frame.
