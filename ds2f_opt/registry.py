@@ -19,6 +19,7 @@ import dataclasses
 import importlib
 import math
 import numbers
+import sys
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, NoReturn, Protocol
@@ -465,7 +466,9 @@ def get(name: str) -> Method:
         raise TypeError(f"method must be a string, got {type(name).__name__}")
     if name not in _MODULES:
         raise ValueError(f"method must be one of {sorted(_MODULES)}, got {name!r}")
-    method: Method = importlib.import_module(_MODULES[name]).METHOD
+    path = _MODULES[name]
+    module = sys.modules.get(path) or importlib.import_module(path)  # the import's fast path
+    method: Method = module.METHOD
     return method
 
 
