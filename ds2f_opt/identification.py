@@ -32,10 +32,12 @@ Parameters ``θ``
   about its tangent (the relative roll of the clamps is not seen;
   ``ds2f_opt.solvers.fit.model`` does the same), bounded within π of the zero-twist start.
   With a curved rest shape the uniform roll is no symmetry any more: the first clamp's roll
-  is then a parameter too, except on the first rod when the rest shape itself is unknown
-  (there it is the gauge of the rest curvature's direction).  The first clamp's reference
-  frame is built from the gravity direction (column 2 along ``t^0 × g``), the same in every
-  photo of one set-up, so that one rest curvature describes them all.
+  is then a parameter too, except when the rest shape itself is unknown: on the first rod
+  it is the gauge of the rest curvature's direction, and with ``same_setup`` (default) the
+  other rods share it (the wire sits in the first clamp the same way in every shape).  The
+  first clamp's reference frame is built from the gravity direction (column 2 along
+  ``t^0 × g``), the same in every photo of one set-up, so that one rest curvature describes
+  them all.
 
 Exact derivatives
 -----------------
@@ -145,8 +147,16 @@ class Identification:
     correlation : ndarray, shape (k,)
         Lag-one autocorrelation of each rod's residual along the wire (used for ``std``).
     diagnostics : Mapping
-        Solver details: iterations, evaluations, time, rest-curvature coefficients (1/m),
+        Solver details: iterations, evaluations, time, rest-curvature coefficients (1/m) and
+        their covariance (``"rest_covariance"``, (1/m)², y-components then z-components),
         clamp kinks (rad), rolls (rad), log-stiffness standard errors.
+    rest_curvature : ndarray, shape (n-1, 2) or None
+        The identified rest curvature at the joints (1/m): ``ω^rest_j / ℓ_{j-1}``, its two
+        bending components in the material frame of piece ``j-1`` (the first clamp's
+        reference frame, module docstring); ``None`` unless ``"rest"`` was identified.
+    rest_curvature_std : ndarray, shape (n-1, 2) or None
+        Its standard errors (1/m), prior included (at most about the prior scale where the
+        data say nothing).
     """
 
     material: Material
@@ -159,11 +169,14 @@ class Identification:
     noise: NDArray[np.float64]
     correlation: NDArray[np.float64]
     diagnostics: Mapping[str, Any] = field(default_factory=dict)
+    rest_curvature: NDArray[np.float64] | None = None
+    rest_curvature_std: NDArray[np.float64] | None = None
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "std", dict(self.std))
-        if self.rest is not None:
-            object.__setattr__(self, "rest", _frozen_array(self.rest))
+        for name in ("rest", "rest_curvature", "rest_curvature_std"):
+            if getattr(self, name) is not None:
+                object.__setattr__(self, name, _frozen_array(getattr(self, name)))
         object.__setattr__(self, "fitted", tuple(_frozen_array(f) for f in self.fitted))
         for name in ("rms", "noise", "correlation"):
             object.__setattr__(self, name, _frozen_array(getattr(self, name)))
@@ -512,6 +525,7 @@ class _Problem:
         rest_basis: int,
         rest_prior: float,
         clamp_prior: float,
+        same_setup: bool = True,
     ) -> None:
         self.material = material
         self.unknowns = unknowns
@@ -533,7 +547,8 @@ class _Problem:
                 clamps,
                 gravity,
                 loads[k],
-                roll_first=curved and not (k == 0 and self.fit_rest and rest_rot is None),
+                roll_first=curved
+                and not (self.fit_rest and rest_rot is None and (k == 0 or same_setup)),
                 normal=normal,
             )
             for k, r in enumerate(rods)
@@ -795,6 +810,7 @@ def identify(
     rest_prior: float = REST_PRIOR,
     clamp_prior: float = CLAMP_ANGLE_PRIOR,
     max_passes: int = 4,
+    same_setup: bool = True,
 ) -> Identification:
     """Identify a wire's stiffness (and rest shape) from observed equilibrium shapes.
 
@@ -833,6 +849,12 @@ def identify(
         Prior scale of each clamp's angle (rad).
     max_passes : int
         Fits with re-estimated noise (weights) at most.
+    same_setup : bool
+        Positions only, rest shape unknown (``rest=None``): the wire sits in the first clamp
+        with the same roll in every shape (one set-up; the clamp's reference frame is built
+        from gravity), so no rod has a first-clamp roll parameter (the first rod's is the
+        gauge of the rest curvature's direction).  ``False``: a free first-clamp roll per
+        rod after the first (the wire re-inserted between shapes).
 
     Returns
     -------
@@ -886,6 +908,7 @@ def identify(
         int(rest_basis),
         float(rest_prior),
         float(clamp_prior),
+        bool(same_setup),
     )
     total_length = float(np.mean([r.lengths.sum() for r in rod_list]))
     prob.sigma[:] = noise if noise is not None else 1e-3 * total_length
@@ -1013,6 +1036,22 @@ def identify(
         # first node (the first clamp's piece is piece 0 only when clamped there).
         rest_nodes = np.array(shape.nodes) + rm0.y[0]
     g0 = int(prob.fit_ei) + int(prob.fit_gj)
+    rest_kappa = rest_kappa_std = None
+    rest_cov: list[list[float]] = []
+    if prob.fit_rest:
+        assert prob.basis is not None
+        ell = prob.mean_lengths[:-1, None]
+        rest_kappa = shared[:, 1:] / ell
+        cc = cov[g0 : g0 + 2 * prob.nb, g0 : g0 + 2 * prob.nb]
+        rest_cov = cc.tolist()
+        var = np.stack(
+            [
+                np.einsum("jb,bc,jc->j", prob.basis, cc[sl, sl], prob.basis)
+                for sl in (slice(0, prob.nb), slice(prob.nb, 2 * prob.nb))
+            ],
+            axis=1,
+        )
+        rest_kappa_std = np.sqrt(np.maximum(var, 0.0)) / ell
     diagnostics: dict[str, Any] = {
         "time_s": time.perf_counter() - t_start,
         "passes": passes,
@@ -1025,6 +1064,7 @@ def identify(
         "effective_parameters": hat_trace,
         "log_std": log_std,
         "rest_curvature": theta[g0 : g0 + 2 * prob.nb].tolist(),
+        "rest_covariance": rest_cov,
         "clamp_kinks": kinks,
         "rolls": rolls,
         "kink_joints": list(prob.rods[0].kink_joints),
@@ -1041,6 +1081,8 @@ def identify(
         noise=prob.sigma.copy(),
         correlation=rho,
         diagnostics=diagnostics,
+        rest_curvature=rest_kappa,
+        rest_curvature_std=rest_kappa_std,
     )
 
 

@@ -223,3 +223,22 @@ def test_cli_identify(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> Non
     # a bad input: one line, exit 2
     assert main([*argv[:4], "--mass-per-length", "0", "--bend-stiffness", "1e-3"]) == 2
     assert "mass_per_length must be known" in capsys.readouterr().err
+
+
+def test_rest_curvature_from_five_shapes_and_not_from_one() -> None:
+    # experiments/identify_rest.py: a random 3D Fourier rest curvature (RMS 2.5 1/m, not the
+    # B-spline family identify fits), five loops with different clamps and hung weights,
+    # σ = 0.4 mm, positions only.  Measured over 6 seeds: RMS curvature error 0.32-0.46 of
+    # the truth's RMS (median 0.36), the error per reported standard error 0.99-1.93 (RMS
+    # over joints); one shape: error 0.55-0.91, standard errors 0.5-0.7 of the truth's RMS
+    # and a WeakEstimateWarning.  Bounds: the worst seeds' values with some margin.
+    from experiments.identify_rest import measure
+
+    five = measure(0, 5, 4e-4, 2.5, frames=False, basis=8)
+    assert five["ok"] and not five["weak"]
+    assert five["err"] < 0.5
+    assert 0.5 < five["z_rest"] < 2.0  # the standard errors cover the error (neither way off)
+    assert abs(five["z_ei"]) < 3.5
+    one = measure(0, 1, 4e-4, 2.5, frames=False, basis=8)
+    assert one["weak"]  # a WeakEstimateWarning: the rest shape is not determined
+    assert one["std_rel"] > 0.4 and one["err"] > five["err"]
