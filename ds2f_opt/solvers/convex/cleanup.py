@@ -23,7 +23,7 @@ from collections.abc import Callable
 import numpy as np
 
 from ...rod import FloatArray
-from .refit import DISTURBED_RUN, SHORT_RUN, UNDISTURBED_RUN, RunFitter, merge_short_runs
+from .refit import DISTURBED_RUN, SHORT_RUN, RunFitter, merge_short_runs
 
 __all__ = ["DROP_LEVEL", "MAX_CARVE", "MAX_MERGE_GAP", "chi2_quantiles", "cleanup"]
 
@@ -44,35 +44,6 @@ def chi2_quantiles(max_df: int, level: float) -> FloatArray:
     out = np.asarray(chi2.ppf(1.0 - level, np.arange(1, max_df + 1)), dtype=np.float64)
     out.setflags(write=False)
     return out
-
-
-def _runs(key: bytes) -> list[tuple[int, int]]:
-    return [(m.start(), m.end() - 1) for m in UNDISTURBED_RUN.finditer(key)]
-
-
-class _Scores:
-    """``(rss, rows, free parameters)`` of the runs of a support mask (bytes), cached."""
-
-    def __init__(self, fitter: RunFitter) -> None:
-        self.fitter = fitter
-        self._scores: dict[bytes, tuple[float, int, int]] = {}
-
-    def prefetch(self, keys: list[bytes]) -> None:
-        """Batch the run fits of the masks not scored yet (:meth:`RunFitter.prefetch`)."""
-        self.fitter.prefetch(run for key in keys if key not in self._scores for run in _runs(key))
-
-    def __call__(self, key: bytes) -> tuple[float, int, int]:
-        hit = self._scores.get(key)
-        if hit is not None:
-            return hit
-        rss, rows, npar = 0.0, 0, 0
-        for k, l in _runs(key):
-            _, r, p = self.fitter.fit(k, l)
-            rss += r
-            rows += l - k + 1
-            npar += p
-        self._scores[key] = (rss, rows, npar)
-        return self._scores[key]
 
 
 def _candidates(
@@ -128,28 +99,29 @@ def cleanup(
     sigma2 = sigma**2
     quant = chi2_quantiles(3 * n + 8, DROP_LEVEL)
     mask = merge_short_runs(mask)
-    # The masks are handled as bytes (b"\x01" disturbed): candidate masks, their runs (regular
-    # expressions over the bytes) and the score cache key are then one object, and a move
-    # costs microseconds (the clean-up of a 32-piece rod scores tens of candidates per move).
-    clamp_count = [0, *itertools.accumulate(int(c) for c in clamps)]  # clamps in [a, b]
+    # The masks are handled as bytes (b"\x01" disturbed): a candidate is a sliced copy and its
+    # sections are regular-expression matches, and all of a move's candidates are scored in
+    # one compiled call (RunFitter.scores), so a move costs microseconds.
+    clamp_count = [0, *np.cumsum(clamps, dtype=np.int64).tolist()]  # clamps in [a, b]
 
     def clamped(a: int, b: int) -> bool:
         return clamp_count[b + 1] > clamp_count[a]
 
-    score = _Scores(fitter)
+    quant_l: list[float] = quant.tolist()
+    nq = len(quant_l)
     current = np.ascontiguousarray(mask, dtype=bool).tobytes()
     drops = 0
     while True:
         cands = _candidates(current, clamps, clamped)
-        score.prefetch([current, *cands])
-        cur = score(current)
+        # The current mask and every candidate scored in one compiled call.
+        rss, rows, npar = fitter.scores([current, *cands])
+        cur_rss, cur_rows, cur_npar = rss[0], rows[0], npar[0]
         best: tuple[float, bytes] | None = None
-        for new in cands:
-            rss, rows, npar = score(new)
-            df = 3 * (rows - cur[1]) + (cur[2] - npar)
-            if not math.isfinite(rss) or df <= 0:
+        for j, new in enumerate(cands, start=1):
+            df = 3 * (rows[j] - cur_rows) + (cur_npar - npar[j])
+            if not math.isfinite(rss[j]) or df <= 0:
                 continue
-            ratio = max(rss - cur[0], 0.0) / sigma2 / quant[min(df, quant.size) - 1]
+            ratio = max(rss[j] - cur_rss, 0.0) / sigma2 / quant_l[min(df, nq) - 1]
             if ratio <= 1.0 and (best is None or ratio < best[0]):
                 best = (ratio, new)
         if best is None:

@@ -25,8 +25,10 @@ import math
 
 import numpy as np
 
+from ..._jit import kernel, readonly
 from ...problem import Problem
 from ...rod import FloatArray
+from .refit import solve_small
 from .system import System
 
 __all__ = [
@@ -73,34 +75,74 @@ def window_sigma(sys: System) -> float:
     percentile; when the ``LOW_PERCENTILE`` estimate is far below it (most windows
     disturbed), that one is used.
     """
-    n = sys.n
     p = 4 if sys.positions_only else 3
-    if sys.positions_only:
-        blocks = np.zeros((n, 3, p))
-        blocks[:, :, :3] = sys.skew_t
-        blocks[:, :, 3] = sys.twist_dir
-    else:
-        blocks = sys.skew_t
-    ata = np.einsum("nkp,nkq->npq", blocks, blocks)
-    atb = np.einsum("nkp,nk->np", blocks, sys.b)
-    nw = ata[:-2] + ata[1:-1] + ata[2:]
-    cw = atb[:-2] + atb[1:-1] + atb[2:]
-    # Batched normal equations with a relative ridge of 1e-12 (straight windows are singular
-    # along the tangent; the ridge leaves their residual unchanged to ~1e-12).
-    diag = np.arange(p)
-    nw[:, diag, diag] += 1e-12 * np.trace(nw, axis1=1, axis2=2)[:, None]
-    nw[:, diag, diag] += 1e-300
-    x = np.linalg.solve(nw, cw[..., None])[..., 0]
-    rss = np.zeros(n - 2)
-    for k in range(3):
-        r = np.einsum("nkp,np->nk", blocks[k : n - 2 + k], x) - sys.b[k : n - 2 + k]
-        rss += np.sum(r**2, axis=1)
+    rss = _window_rss(sys.skew_t, readonly(sys.twist_dir), readonly(sys.b), p)
     q, q_low = percentiles(rss, (WINDOW_PERCENTILE, LOW_PERCENTILE))
     sigma = math.sqrt(max(float(q), 0.0) / chi2_ppf(WINDOW_PERCENTILE / 100.0, 9 - p))
     low = math.sqrt(max(float(q_low), 0.0) / chi2_ppf(LOW_PERCENTILE / 100.0, 9 - p))
     if low < CONTAMINATION_RATIO * sigma:
         sigma = low
     return WINDOW_FACTOR * sigma
+
+
+@kernel
+def _window_rss(skew_t: FloatArray, twist: FloatArray, b: FloatArray, p: int) -> FloatArray:
+    """Least-squares residual sums of squares (N², (n-2,)) of the three-piece windows of the
+    rows ``A_i = [[t^i]_×, twist_i]`` (the twist column when ``p == 4``), ``b`` (n, 3).
+
+    The windows' normal equations with a relative ridge of 1e-12 of their trace (straight
+    windows are singular along the tangent; the ridge leaves their residual unchanged to
+    ~1e-12), solved by :func:`~.refit.solve_small`; the residual from the rows themselves.
+    """
+    n = b.shape[0]
+    ata = np.zeros((n, p, p))
+    atb = np.zeros((n, p))
+    blocks = np.zeros((n, 3, p))
+    for i in range(n):
+        for a in range(3):
+            for c in range(3):
+                blocks[i, a, c] = skew_t[i, a, c]
+            if p == 4:
+                blocks[i, a, 3] = twist[i, a]
+        for c in range(p):
+            for d in range(p):
+                s = 0.0
+                for a in range(3):
+                    s += blocks[i, a, c] * blocks[i, a, d]
+                ata[i, c, d] = s
+            s = 0.0
+            for a in range(3):
+                s += blocks[i, a, c] * b[i, a]
+            atb[i, c] = s
+    rss = np.zeros(n - 2)
+    m = np.empty((p, p))
+    x = np.empty(p)
+    for w in range(n - 2):
+        for c in range(p):
+            for d in range(p):
+                m[c, d] = ata[w, c, d] + ata[w + 1, c, d] + ata[w + 2, c, d]
+            x[c] = atb[w, c] + atb[w + 1, c] + atb[w + 2, c]
+        tr = 0.0
+        for c in range(p):
+            tr += m[c, c]
+        for c in range(p):
+            m[c, c] += 1e-12 * tr
+            m[c, c] += 1e-300
+        solve_small(m, x, p)
+        total = 0.0
+        for k in range(3):
+            j = w + k
+            s = 0.0
+            for a in range(3):
+                r = -b[j, a]
+                v = 0.0
+                for c in range(p):
+                    v += blocks[j, a, c] * x[c]
+                r += v
+                s += r * r
+            total += s
+        rss[w] = total
+    return rss
 
 
 def percentiles(values: FloatArray, qs: tuple[float, ...]) -> list[float]:

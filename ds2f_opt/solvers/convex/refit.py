@@ -5,8 +5,9 @@ folded force ``G`` for all its pieces, with rows ``[t^i]_× G = b^i`` (:mod:`.sy
 containing piece 0 has ``G = -W`` and one containing piece ``n-1`` has ``G = 0``), so the
 lasso's shrinkage is gone:
 
-- :class:`RunFitter`: independent least squares per run (cached, prefix sums: the clean-up
-  scores many supports), optionally with one twist moment correction per run;
+- :class:`RunFitter`: independent least squares per run (prefix sums of the normal
+  equations: the clean-up scores many supports, all of a move's candidates in one compiled
+  call, :meth:`RunFitter.scores`), optionally with one twist moment correction per run;
 - :func:`twist_refit`: positions only, all runs jointly with the twist angle ``ψ_j`` of every
   joint and the couple slacks of the disturbed pieces (Gauss-Newton on the model's couples,
   :func:`ds2f_opt.solvers.twist.joint_terms`, or one linear step).
@@ -19,11 +20,12 @@ from __future__ import annotations
 
 import math
 import re
-from collections.abc import Iterable
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
+from ..._jit import kernel, readonly
 from ...rod import FloatArray
 from ...sections import runs_from_mask
 from ...so3 import cross
@@ -38,6 +40,7 @@ __all__ = [
     "RunFitter",
     "TwistFit",
     "merge_short_runs",
+    "solve_small",
     "twist_refit",
 ]
 
@@ -68,7 +71,7 @@ def merge_short_runs(mask: np.ndarray, min_run: int = 2) -> np.ndarray:
 
 
 class RunFitter:
-    """Unpenalised least-squares force of undisturbed runs, cached.
+    """Unpenalised least-squares force of undisturbed runs.
 
     A run ``k .. l`` has one ``G`` for all its pieces (rows ``[t^i]_× G = b^i``); a run
     containing piece 0 has ``G = -W`` and one containing piece ``n-1`` has ``G = 0``.  With
@@ -87,80 +90,64 @@ class RunFitter:
     def __init__(self, sys: System, b: FloatArray, twist_dir: FloatArray | None = None) -> None:
         self.sys = sys
         self.b = b
-        self.blocks = sys.skew_t
-        if twist_dir is not None:
-            self.blocks = np.concatenate([self.blocks, twist_dir[:, :, None]], axis=2)
-        self.p = self.blocks.shape[2]
-        self._cache: dict[tuple[int, int], tuple[FloatArray, float, int]] = {}
-        # From prefetch, not yet fitted: (AᵀA, Aᵀb, bᵀb, x) of interior runs.
-        self._solved: dict[tuple[int, int], tuple[FloatArray, FloatArray, float, FloatArray]] = {}
-        # Prefix sums of the normal equations: a run's fit in O(1) (the clean-up tries many).
-        z = np.zeros((1,))
-        self._ata = np.concatenate(
-            [
-                np.zeros((1, self.p, self.p)),
-                np.cumsum(np.einsum("nkp,nkq->npq", self.blocks, self.blocks), axis=0),
-            ]
+        self.p = 3 if twist_dir is None else 4
+        self._twist = sys.twist_dir if twist_dir is None else twist_dir
+        self._blocks: FloatArray | None = None
+        # Prefix sums of the normal equations (AᵀA, Aᵀb, bᵀb): a run's fit in O(1) (the
+        # clean-up tries many).
+        self._ata, self._atb, self._bb = _normal_prefix(
+            sys.skew_t, readonly(self._twist), readonly(b), self.p
         )
-        self._atb = np.concatenate(
-            [np.zeros((1, self.p)), np.cumsum(np.einsum("nkp,nk->np", self.blocks, b), axis=0)]
-        )
-        self._bb = np.concatenate([z, np.cumsum(np.einsum("nk,nk->n", b, b))])
+
+    @property
+    def blocks(self) -> FloatArray:
+        """The rows' matrices ``[t^i]_×`` (and the twist column), shape (n, 3, p)."""
+        if self._blocks is None:
+            blocks = self.sys.skew_t
+            if self.p == 4:
+                blocks = np.concatenate([blocks, self._twist[:, :, None]], axis=2)
+            self._blocks = blocks
+        return self._blocks
+
+    def scores(self, masks: Sequence[bytes]) -> tuple[list[float], list[int], list[int]]:
+        """``(rss, rows, free parameters)`` of the undisturbed runs of each support mask
+        (``mask.tobytes()`` of (n,) bool: 1 disturbed), summed per mask (N², counts): each
+        run's :meth:`fit`, in one compiled call (a run whose normal matrix is singular as
+        :meth:`fit` solves it)."""
+        n = self.sys.n
+        arr = np.frombuffer(b"".join(masks), dtype=np.uint8).reshape(len(masks), n)
+        rss, rows, npar, ok = _run_scores(arr, self._ata, self._atb, self._bb, self.sys.W, self.p)
+        rss_l: list[float] = rss.tolist()
+        singular = [] if ok.all() else np.flatnonzero(~ok).tolist()
+        for c in singular:  # a singular run: every run of that mask by fit()
+            total = 0.0
+            for run in UNDISTURBED_RUN.finditer(masks[c]):
+                total += self.fit(run.start(), run.end() - 1)[1]
+            rss_l[c] = total
+        return rss_l, rows.tolist(), npar.tolist()
 
     def fit(self, k: int, l: int) -> tuple[FloatArray, float, int]:
         """``(G, rss, free parameters)`` of run ``k .. l`` (N, N², count), from the normal
-        equations (the residual to ~1e-16 of ``Σ|b|²``, far below the noise floor)."""
-        key = (k, l)
-        hit = self._cache.get(key)
-        if hit is not None:
-            return hit
+        equations (the residual to ~1e-16 of ``Σ|b|²``, far below the noise floor; LAPACK's
+        solve, and the orthogonal one for a singular matrix)."""
         n = self.sys.n
         if k == 0 and l == n - 1:
-            out = (np.zeros(3), math.inf, 0)
-        else:
-            pre = self._solved.pop(key, None)
-            if pre is not None:  # interior run, from prefetch (the same values)
-                ata, atb, bb, x = pre
-                npar = self.p
-            else:
-                ata = self._ata[l + 1] - self._ata[k]
-                atb = self._atb[l + 1] - self._atb[k]
-                bb = float(self._bb[l + 1] - self._bb[k])
-                npar = 0
-                x = np.zeros(self.p)
-                if k == 0:
-                    x[:3] = -self.sys.W
-                elif l < n - 1:
-                    npar = self.p
-                    try:
-                        x = np.linalg.solve(ata, atb)
-                    except np.linalg.LinAlgError:
-                        x = self.exact(k, l)
-            rss = bb - 2.0 * float(x @ atb) + float(x @ ata @ x)
-            out = (x[:3], max(rss, 0.0), npar)
-        self._cache[key] = out
-        return out
-
-    def prefetch(self, pairs: Iterable[tuple[int, int]]) -> None:
-        """Solve the normal equations of the uncached interior runs among ``pairs`` in one
-        batched call (what :meth:`fit` then uses; a singular batch is left to :meth:`fit`)."""
-        n = self.sys.n
-        todo = sorted(
-            {(k, l) for k, l in pairs if 0 < k and l < n - 1}
-            - self._cache.keys()
-            - self._solved.keys()
-        )
-        if not todo:
-            return
-        kl = np.array(todo)
-        ata = self._ata[kl[:, 1] + 1] - self._ata[kl[:, 0]]
-        atb = self._atb[kl[:, 1] + 1] - self._atb[kl[:, 0]]
-        bb = (self._bb[kl[:, 1] + 1] - self._bb[kl[:, 0]]).tolist()
-        try:
-            x = np.linalg.solve(ata, atb[..., None])[..., 0]
-        except np.linalg.LinAlgError:
-            return
-        self._solved.update(zip(todo, zip(ata, atb, bb, x, strict=True), strict=True))
+            return np.zeros(3), math.inf, 0
+        ata = self._ata[l + 1] - self._ata[k]
+        atb = self._atb[l + 1] - self._atb[k]
+        bb = float(self._bb[l + 1] - self._bb[k])
+        npar = 0
+        x = np.zeros(self.p)
+        if k == 0:
+            x[:3] = -self.sys.W
+        elif l < n - 1:
+            npar = self.p
+            try:
+                x = np.linalg.solve(ata, atb)
+            except np.linalg.LinAlgError:
+                x = self.exact(k, l)
+        rss = bb - 2.0 * float(x @ atb) + float(x @ ata @ x)
+        return x[:3], max(rss, 0.0), npar
 
     def exact(self, k: int, l: int) -> FloatArray:
         """``[G, ...]`` of run ``k .. l`` by an orthogonal least-squares solve (the final
@@ -173,6 +160,143 @@ class RunFitter:
             a = self.blocks[k : l + 1].reshape(-1, self.p)
             x = np.linalg.lstsq(a, self.b[k : l + 1].ravel(), rcond=None)[0]
         return x
+
+
+@kernel
+def solve_small(m: FloatArray, x: FloatArray, p: int) -> bool:
+    """Solve ``m y = x`` (``p × p``, the leading block of ``m``) in place: ``x`` becomes
+    ``y`` and ``m`` its elimination.  Gaussian elimination with partial pivoting (backward
+    stable, as LAPACK's gesv); ``False`` (``x`` undefined) for an exactly zero pivot."""
+    for col in range(p):
+        piv = col
+        for r in range(col + 1, p):
+            if abs(m[r, col]) > abs(m[piv, col]):
+                piv = r
+        if m[piv, col] == 0.0:
+            return False
+        if piv != col:
+            for k in range(col, p):
+                m[col, k], m[piv, k] = m[piv, k], m[col, k]
+            x[col], x[piv] = x[piv], x[col]
+        for r in range(col + 1, p):
+            fac = m[r, col] / m[col, col]
+            for k in range(col, p):
+                m[r, k] -= fac * m[col, k]
+            x[r] -= fac * x[col]
+    for i in range(p - 1, -1, -1):
+        s = x[i]
+        for k in range(i + 1, p):
+            s -= m[i, k] * x[k]
+        x[i] = s / m[i, i]
+    return True
+
+
+@kernel
+def _dot(a: FloatArray, b: FloatArray, p: int) -> float:
+    s = 0.0
+    for i in range(p):
+        s += a[i] * b[i]
+    return s
+
+
+@kernel
+def _quad(m: FloatArray, x: FloatArray, p: int) -> float:
+    """``(x m) x`` of the leading ``p × p`` block."""
+    s = 0.0
+    for j in range(p):
+        v = 0.0
+        for i in range(p):
+            v += x[i] * m[i, j]
+        s += v * x[j]
+    return s
+
+
+@kernel
+def _normal_prefix(
+    skew_t: FloatArray, twist: FloatArray, b: FloatArray, p: int
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Prefix sums over the pieces of ``AᵀA`` (n+1, p, p), ``Aᵀb`` (n+1, p) and ``bᵀb``
+    (n+1,) of the rows ``A_i = [[t^i]_×, twist_i]`` (the twist column when ``p == 4``)."""
+    n = b.shape[0]
+    ata = np.zeros((n + 1, p, p))
+    atb = np.zeros((n + 1, p))
+    bb = np.zeros(n + 1)
+    blk = np.empty((3, p))
+    for i in range(n):
+        for a in range(3):
+            for c in range(3):
+                blk[a, c] = skew_t[i, a, c]
+            if p == 4:
+                blk[a, 3] = twist[i, a]
+        for c in range(p):
+            for d in range(p):
+                s = 0.0
+                for a in range(3):
+                    s += blk[a, c] * blk[a, d]
+                ata[i + 1, c, d] = ata[i, c, d] + s
+            s = 0.0
+            for a in range(3):
+                s += blk[a, c] * b[i, a]
+            atb[i + 1, c] = atb[i, c] + s
+        s = 0.0
+        for a in range(3):
+            s += b[i, a] * b[i, a]
+        bb[i + 1] = bb[i] + s
+    return ata, atb, bb
+
+
+@kernel
+def _run_scores(
+    masks: np.ndarray, ata: FloatArray, atb: FloatArray, bb: FloatArray, w: FloatArray, p: int
+) -> tuple[FloatArray, np.ndarray, np.ndarray, np.ndarray]:
+    """:meth:`RunFitter.scores` of the masks (m, n) (uint8, 1 disturbed) from the prefix
+    sums: rss (m,), rows (m,), free parameters (m,) and whether every run's normal matrix
+    was regular (m,) (else that mask's rss is not final)."""
+    m, n = masks.shape
+    rss = np.zeros(m)
+    rows = np.zeros(m, dtype=np.int64)
+    npar = np.zeros(m, dtype=np.int64)
+    ok = np.ones(m, dtype=np.bool_)
+    mat = np.empty((p, p))
+    atb_r = np.empty(p)
+    x = np.empty(p)
+    for c in range(m):
+        total = 0.0
+        i = 0
+        while i < n:
+            if masks[c, i] != 0:
+                i += 1
+                continue
+            k = i
+            while i < n and masks[c, i] == 0:
+                i += 1
+            l = i - 1
+            rows[c] += l - k + 1
+            if k == 0 and l == n - 1:
+                total += math.inf
+                continue
+            for a in range(p):
+                for d in range(p):
+                    mat[a, d] = ata[l + 1, a, d] - ata[k, a, d]
+                atb_r[a] = atb[l + 1, a] - atb[k, a]
+                x[a] = 0.0
+            bb_r = bb[l + 1] - bb[k]
+            if k == 0:
+                x[0], x[1], x[2] = -w[0], -w[1], -w[2]
+            elif l < n - 1:
+                npar[c] += p
+                for a in range(p):
+                    x[a] = atb_r[a]
+                lu = mat.copy()
+                if not solve_small(lu, x, p):
+                    ok[c] = False
+                    continue
+            r = bb_r - 2.0 * _dot(x, atb_r, p) + _quad(mat, x, p)
+            if r < 0.0:
+                r = 0.0
+            total += r
+        rss[c] = total
+    return rss, rows, npar, ok
 
 
 @dataclass(frozen=True)
