@@ -35,12 +35,12 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from ... import registry
+from ..._jit import kernel, readonly
 from ...problem import Problem, smooth_input
 from ...registry import Options
 from ...results import Estimate, Status, StatusCode
 from ...rod import FloatArray
 from ...sections import Run, build_estimate, rounding_force, runs_from_mask
-from ...so3 import cross
 from .backends import PassResult, Program, failed_pass, make_program, solve_unit
 from .cleanup import cleanup
 from .noise import MAX_DATA_SIGMA, noise_level, penalties, window_sigma
@@ -227,10 +227,8 @@ def convex_support(
         if not res.ok:
             nan = np.full(n, np.nan)
             return res, np.full((n, 3), np.nan), nan, nan, np.ones(n, dtype=bool)
-        jumps = sys.jumps(res.g)
-        d = np.linalg.norm(jumps, axis=1)
-        h = np.linalg.norm(res.u, axis=1)
-        return res, jumps, d, h, (d > thr) | (h > thr) | clamps
+        jumps, d, h, mask = _pass_support(res.g, res.u, sys.W, thr, clamps)
+        return res, jumps, d, h, mask
 
     def done(
         res: PassResult, mask: np.ndarray, settled: Settled | None
@@ -247,7 +245,7 @@ def convex_support(
             res.ok
             and (mask == warm.mask).all()
             and _clear_cut(d, h, mask, clamps, thr)
-            and not _at_a_node(sys.t, jumps, res.u, mask, clamps)
+            and not _at_a_node(readonly(sys.t), jumps, res.u, mask, clamps)
         ):
             diag["warm_start"] = True
             return done(res, mask, Settled(d / scale, h / scale, mask))
@@ -274,19 +272,50 @@ def convex_support(
     return done(res, mask, settled)
 
 
+@kernel
+def _pass_support(
+    g: FloatArray, u: FloatArray, w: FloatArray, thr: float, clamps: np.ndarray
+) -> tuple[FloatArray, FloatArray, FloatArray, np.ndarray]:
+    """A pass's jumps ``ΔG_i = G^{i-1} - G^i`` (N, (n, 3), ``G^{-1} = -W``), their norms and
+    the slacks' ``|U_i|`` (N, (n,) each) and its support: the pieces where either exceeds
+    ``thr``, and the clamps ((n,) bool)."""
+    n = g.shape[0]
+    jumps = np.empty((n, 3))
+    d = np.empty(n)
+    h = np.empty(n)
+    mask = np.empty(n, dtype=np.bool_)
+    for i in range(n):
+        for a in range(3):
+            before = -w[a] if i == 0 else g[i - 1, a]
+            jumps[i, a] = before - g[i, a]
+        j0, j1, j2 = jumps[i, 0], jumps[i, 1], jumps[i, 2]
+        d[i] = math.sqrt(j0 * j0 + j1 * j1 + j2 * j2)
+        u0, u1, u2 = u[i, 0], u[i, 1], u[i, 2]
+        h[i] = math.sqrt(u0 * u0 + u1 * u1 + u2 * u2)
+        mask[i] = d[i] > thr or h[i] > thr or clamps[i]
+    return jumps, d, h, mask
+
+
+@kernel
 def _clear_cut(
     d: FloatArray, h: FloatArray, mask: np.ndarray, clamps: np.ndarray, thr: float
 ) -> bool:
     """Whether the support of a pass is :data:`WARM_MARGIN` clear of the threshold ``thr``:
-    jumps and slacks ``d``, ``h`` (N, (n,)); the clamp pieces do not count."""
-    v = np.maximum(d, h)
-    on, off = v[mask & ~clamps], v[~mask]
-    return bool(
-        (on.size == 0 or on.min() >= WARM_MARGIN * thr)
-        and (off.size == 0 or off.max() <= thr / WARM_MARGIN)
-    )
+    jumps and slacks ``d``, ``h`` (N, (n,)); the clamp pieces do not count (a NaN is not
+    clear)."""
+    on_min = WARM_MARGIN * thr
+    off_max = thr / WARM_MARGIN
+    for i in range(d.size):
+        v = math.nan if math.isnan(d[i]) or math.isnan(h[i]) else max(d[i], h[i])
+        if mask[i]:
+            if not clamps[i] and not v >= on_min:
+                return False
+        elif not v <= off_max:
+            return False
+    return True
 
 
+@kernel
 def _at_a_node(
     t: FloatArray, jumps: FloatArray, slacks: FloatArray, mask: np.ndarray, clamps: np.ndarray
 ) -> bool:
@@ -299,19 +328,25 @@ def _at_a_node(
     exactly (and any split of it), so with the neighbour undisturbed the one-shot passes
     choose between the two by rounding, and a stream's warm start must not decide for them.
     (A node inside a disturbed section is not such a choice: the support keeps both pieces.)
+    A neighbour beyond a rod end counts as disturbed (no piece to move the force to).
     """
-    pieces = np.flatnonzero(mask & ~clamps)
-    if pieces.size == 0:
-        return False
-    c = cross(t[pieces], jumps[pieces])
-    cc = np.einsum("ij,ij->i", c, c)
-    phi = np.einsum("ij,ij->i", slacks[pieces], c) / np.where(cc > 0, cc, 1.0)
-    # A neighbour beyond a rod end counts as disturbed (no piece to move the force to).
-    padded = np.concatenate(([True], mask, [True]))
+    n = mask.size
     edge = 0.5 - NODE_TOL
-    at_end = (phi >= edge) & ~padded[pieces + 2]
-    at_start = (phi <= -edge) & ~padded[pieces]
-    return bool(np.any((cc > 0) & (at_end | at_start)))
+    for i in range(n):
+        if not mask[i] or clamps[i]:
+            continue
+        c0 = t[i, 1] * jumps[i, 2] - t[i, 2] * jumps[i, 1]
+        c1 = t[i, 2] * jumps[i, 0] - t[i, 0] * jumps[i, 2]
+        c2 = t[i, 0] * jumps[i, 1] - t[i, 1] * jumps[i, 0]
+        cc = (c0 * c0 + c2 * c2) + c1 * c1
+        if not cc > 0.0:
+            continue
+        phi = ((slacks[i, 0] * c0 + slacks[i, 2] * c2) + slacks[i, 1] * c1) / cc
+        if phi >= edge and i + 1 < n and not mask[i + 1]:
+            return True
+        if phi <= -edge and i > 0 and not mask[i - 1]:
+            return True
+    return False
 
 
 @dataclass(frozen=True)

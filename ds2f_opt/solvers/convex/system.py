@@ -181,9 +181,14 @@ class System:
         1e9 N are solved alike).
         """
         s = self.force_scale
-        return dataclasses.replace(
+        out = dataclasses.replace(
             self, b=self.b / s, W=self.W / s, beta=self.beta / s, force_scale=1.0
         )
+        # The cached terms of the tangents alone are the same.
+        for name in _TANGENT_TERMS:
+            if name in self.__dict__:
+                out.__dict__[name] = self.__dict__[name]
+        return out
 
     def unpack(self, z: FloatArray) -> tuple[FloatArray, FloatArray]:
         """``G`` (n, 3) including ``G^{n-1} = 0``, and ``U`` (n, 3), from ``z`` (N)."""
@@ -192,11 +197,6 @@ class System:
         g[:-1] = z[: 3 * (n - 1)].reshape(n - 1, 3)
         u = z[3 * (n - 1) : 3 * (n - 1) + 3 * n].reshape(n, 3)
         return g, u
-
-    def jumps(self, g: FloatArray) -> FloatArray:
-        """``d_i = G^{i-1} - G^i`` for every piece, shape (n, 3), N."""
-        before = np.vstack([-self.W[None], g[:-1]])
-        return before - g
 
     @functools.cached_property
     def skew_t(self) -> FloatArray:
@@ -217,6 +217,11 @@ class System:
         # The values gathered from one flat source array: [t^i]_× / 2 and 1 (the U identity).
         flat = np.concatenate([self.skew_t.ravel() * 0.5, np.ones(1)])
         return rows, cols, flat[src]
+
+
+#: The cached properties of a :class:`System` that depend on its tangents and structure only
+#: (:meth:`System.unit` keeps them).
+_TANGENT_TERMS = ("structure", "skew_t", "m_values")
 
 
 @functools.lru_cache(maxsize=32)
