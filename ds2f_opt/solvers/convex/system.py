@@ -18,11 +18,13 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import math
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from ..._jit import kernel, readonly
 from ...problem import Problem
 from ...rod import FloatArray
 from ...so3 import skew
@@ -30,7 +32,7 @@ from ...so3 import skew
 if TYPE_CHECKING:
     from ..twist import JointModel
 
-__all__ = ["Structure", "System", "axial_pieces", "cross3", "m_pattern", "probe_system"]
+__all__ = ["Structure", "System", "axial_pieces", "m_pattern", "probe_system"]
 
 #: What fixes the program's sparsity pattern: ``n`` and the pieces whose couple slack has no
 #: component along the tangent.
@@ -137,11 +139,8 @@ class System:
             a_next[:-1] = ellbar * dp / k / ell[:-1, None]
             a_prev[1:] = -ellbar * dq / k / ell[1:, None]
         rhs = problem.rhs_for(couples0)
-        b = rhs / ell[:, None]
-        big_w = problem.weights.sum(axis=0)
-        beta = b.copy()
-        beta[0] -= 0.5 * cross3(t[0], -big_w)
-        scale = max(float(np.linalg.norm(b, axis=1).max()), float(np.linalg.norm(big_w)))
+        b, beta, big_w, b_max = _rows(rhs, readonly(ell), readonly(t), readonly(problem.weights))
+        scale = max(b_max, float(np.linalg.norm(big_w)))
         if scale <= 0:
             scale = float(problem.material.bend_stiffness / ellbar**2 * 1e-12)
         return cls(
@@ -250,11 +249,32 @@ def m_pattern(n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return out  # type: ignore[return-value]
 
 
-def cross3(a: FloatArray, b: FloatArray) -> FloatArray:
-    """``np.cross`` of two 3-vectors (the same products; numpy's general one costs ~15 µs)."""
-    return np.array(
-        [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
-    )
+@kernel
+def _rows(
+    rhs: FloatArray, ell: FloatArray, t: FloatArray, weights: FloatArray
+) -> tuple[FloatArray, FloatArray, FloatArray, float]:
+    """The rows' ``b = g / ℓ`` and ``beta`` (N, (n, 3) each), the total weight ``W`` (N,
+    (3,)) and ``max_i |b_i|`` (NaN when one is) of :meth:`System.from_problem`."""
+    n = rhs.shape[0]
+    b = np.empty((n, 3))
+    w = np.zeros(3)
+    b_max = 0.0
+    for i in range(n):
+        for a in range(3):
+            b[i, a] = rhs[i, a] / ell[i]
+            w[a] += weights[i, a]
+        nb = math.sqrt(b[i, 0] * b[i, 0] + b[i, 1] * b[i, 1] + b[i, 2] * b[i, 2])
+        if math.isnan(nb) or math.isnan(b_max):
+            b_max = math.nan
+        elif nb > b_max:
+            b_max = nb
+    beta = b.copy()
+    # beta_0 = b_0 - ½ t^0 × (-W): the G^{-1} = -W term of row 0.
+    m0, m1, m2 = -w[0], -w[1], -w[2]
+    beta[0, 0] -= 0.5 * (t[0, 1] * m2 - t[0, 2] * m1)
+    beta[0, 1] -= 0.5 * (t[0, 2] * m0 - t[0, 0] * m2)
+    beta[0, 2] -= 0.5 * (t[0, 0] * m1 - t[0, 1] * m0)
+    return b, beta, w, b_max
 
 
 def probe_system(structure: Structure) -> System:
