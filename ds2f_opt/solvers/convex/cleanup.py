@@ -18,7 +18,6 @@ from __future__ import annotations
 import functools
 import itertools
 import math
-from collections.abc import Callable
 
 import numpy as np
 
@@ -46,12 +45,16 @@ def chi2_quantiles(max_df: int, level: float) -> FloatArray:
     return out
 
 
-def _candidates(
-    current: bytes, clamps: np.ndarray, clamped: Callable[[int, int], bool]
-) -> list[bytes]:
+@functools.lru_cache(maxsize=64)
+def _candidates(current: bytes, clamps: bytes) -> tuple[bytes, ...]:
     """The masks one move away from ``current`` (module docstring), without no-ops and
-    masks with a one-piece interior run (:func:`~.refit.merge_short_runs`)."""
+    masks with a one-piece interior run (:func:`~.refit.merge_short_runs`); ``clamps``: the
+    known clamp pieces as a mask.  Cached: a stream's frames meet the same supports."""
     cands: list[bytes] = []
+    clamp_count = [0, *itertools.accumulate(clamps)]  # clamps in [a, b]
+
+    def clamped(a: int, b: int) -> bool:
+        return clamp_count[b + 1] > clamp_count[a]
 
     def add(first: int, last: int, on: int = -1) -> None:
         new = bytearray(current)
@@ -76,7 +79,7 @@ def _candidates(
         if s2 - e1 - 1 <= MAX_MERGE_GAP and not clamped(s1, e2):
             for p in range(s1, e2 + 1):
                 add(s1, e2, p)
-    return [new for new in cands if new != current and SHORT_RUN not in new]
+    return tuple(new for new in cands if new != current and SHORT_RUN not in new)
 
 
 def cleanup(
@@ -102,17 +105,13 @@ def cleanup(
     # The masks are handled as bytes (b"\x01" disturbed): a candidate is a sliced copy and its
     # sections are regular-expression matches, and all of a move's candidates are scored in
     # one compiled call (RunFitter.scores), so a move costs microseconds.
-    clamp_count = [0, *np.cumsum(clamps, dtype=np.int64).tolist()]  # clamps in [a, b]
-
-    def clamped(a: int, b: int) -> bool:
-        return clamp_count[b + 1] > clamp_count[a]
-
+    clamp_key = np.ascontiguousarray(clamps, dtype=bool).tobytes()
     quant_l: list[float] = quant.tolist()
     nq = len(quant_l)
     current = np.ascontiguousarray(mask, dtype=bool).tobytes()
     drops = 0
     while True:
-        cands = _candidates(current, clamps, clamped)
+        cands = _candidates(current, clamp_key)
         # The current mask and every candidate scored in one compiled call.
         rss, rows, npar = fitter.scores([current, *cands])
         cur_rss, cur_rows, cur_npar = rss[0], rows[0], npar[0]

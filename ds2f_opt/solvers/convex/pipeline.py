@@ -40,11 +40,11 @@ from ...problem import Problem, smooth_input
 from ...registry import Options
 from ...results import Estimate, Status, StatusCode
 from ...rod import FloatArray
-from ...sections import Run, build_estimate, rounding_force, runs_from_mask
+from ...sections import Run, build_estimate, rounding_force
 from .backends import PassResult, Program, failed_pass, make_program, solve_unit
 from .cleanup import cleanup
 from .noise import MAX_DATA_SIGMA, noise_level, penalties, window_sigma
-from .refit import RunFitter, merge_short_runs, twist_refit
+from .refit import RunFitter, merge_short_runs, twist_refit, undisturbed_runs
 from .system import Structure, System
 
 if TYPE_CHECKING:
@@ -390,7 +390,7 @@ def _refit_stage(
         _count_drops(diag, drops)
     else:
         mask = merge_short_runs(mask)
-    pairs = runs_from_mask(~mask)
+    pairs = undisturbed_runs(mask)
     if not sys.positions_only:
         forces = [fitter.exact(k, l)[:3] for k, l in pairs]
         return _Stage(_runs(pairs, forces), mask, sys.couples0, None)
@@ -410,7 +410,7 @@ def _plain_stage(sys: System, res: PassResult, mask: np.ndarray) -> _Stage:
     """Runs of the program's support with the program's own forces (no refit): the mean
     ``G`` of an interior run, the boundary values at the ends."""
     n = sys.n
-    pairs = runs_from_mask(~mask)
+    pairs = undisturbed_runs(mask)
     forces = [
         -sys.W if k == 0 else (np.zeros(3) if l == n - 1 else res.g[k : l + 1].mean(axis=0))
         for k, l in pairs

@@ -27,7 +27,6 @@ import numpy as np
 
 from ..._jit import kernel, readonly
 from ...rod import FloatArray
-from ...sections import runs_from_mask
 from ...so3 import cross
 from .system import System
 
@@ -42,6 +41,7 @@ __all__ = [
     "merge_short_runs",
     "solve_small",
     "twist_refit",
+    "undisturbed_runs",
 ]
 
 #: Runs of a support mask as bytes, and an interior undisturbed run of one piece (what
@@ -56,6 +56,13 @@ TWIST_ITERATIONS = 8
 #: dense takes ~0.1 ms a step at n = 32 against ~1 ms, but grows as n³ (260 ms a step at
 #: n = 1500 against 8 ms sparse; about equal at n = 200).
 DENSE_COLUMNS = 250
+
+
+def undisturbed_runs(mask: np.ndarray) -> list[tuple[int, int]]:
+    """The maximal runs of undisturbed pieces of a support ``mask`` ((n,) bool) as inclusive
+    ``(first, last)`` pairs (:func:`ds2f_opt.sections.runs_from_mask` of ``~mask``)."""
+    key = np.ascontiguousarray(mask, dtype=bool).tobytes()
+    return [(m.start(), m.end() - 1) for m in UNDISTURBED_RUN.finditer(key)]
 
 
 def merge_short_runs(mask: np.ndarray, min_run: int = 2) -> np.ndarray:
@@ -350,7 +357,7 @@ _BASIS_INDEX = {m: (np.repeat(np.arange(3), m), np.tile(np.arange(m), 3)) for m 
 def _twist_columns(sys: System, mask: np.ndarray) -> _TwistColumns:
     """The column layout and support-fixed entries of :func:`twist_refit`."""
     n = sys.n
-    runs = runs_from_mask(~mask)
+    runs = undisturbed_runs(mask)
     col = 0
     g_cols: list[int | None] = []
     fixed_rows = np.zeros((n, 3))

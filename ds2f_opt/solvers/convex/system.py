@@ -180,13 +180,18 @@ class System:
         1e9 N are solved alike).
         """
         s = self.force_scale
-        out = dataclasses.replace(
-            self, b=self.b / s, W=self.W / s, beta=self.beta / s, force_scale=1.0
+        values = self.__dict__
+        # The fields and the cached terms of the tangents alone (the same), without the
+        # frozen dataclass's __init__ (one object.__setattr__ per field); no other state.
+        out = object.__new__(System)
+        out.__dict__.update(
+            {k: values[k] for k in _FIELDS},
+            **{k: values[k] for k in _TANGENT_TERMS if k in values},
+            b=self.b / s,
+            W=self.W / s,
+            beta=self.beta / s,
+            force_scale=1.0,
         )
-        # The cached terms of the tangents alone are the same.
-        for name in _TANGENT_TERMS:
-            if name in self.__dict__:
-                out.__dict__[name] = self.__dict__[name]
         return out
 
     def unpack(self, z: FloatArray) -> tuple[FloatArray, FloatArray]:
@@ -218,8 +223,9 @@ class System:
         return rows, cols, flat[src]
 
 
-#: The cached properties of a :class:`System` that depend on its tangents and structure only
-#: (:meth:`System.unit` keeps them).
+#: The fields of a :class:`System`, and its cached properties that depend on its tangents
+#: and structure only (:meth:`System.unit` keeps them).
+_FIELDS = tuple(f.name for f in dataclasses.fields(System))
 _TANGENT_TERMS = ("structure", "skew_t", "m_values")
 
 
