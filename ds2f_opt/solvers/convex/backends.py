@@ -24,7 +24,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from ...rod import FloatArray
-from .system import Structure, System, probe_system
+from .system import Structure, System, m_pattern
 
 __all__ = [
     "DEFAULT_SOLVER_OPTIONS",
@@ -467,13 +467,14 @@ class ClarabelProgram:
         self.n, self.penalty = n, penalty
         self._clarabel = clarabel
         self.settings = _clarabel_settings(solver_options)
-        m_rows, m_cols, _ = probe_system(structure).m_triplets()
-        self._m_rows_all, self._m_cols_all = m_rows, m_cols
+        m_rows, m_cols, m_src = m_pattern(n)
         off_r = 3 * (n - 1)  # x = [G (3(n-1)), r (3n), e]
         self._n_g = off_r
-        # M's entries on G (its U entries, the identity, are eliminated).
-        self._m_keep = np.flatnonzero(m_cols < off_r)
-        mr, mc = m_rows[self._m_keep], m_cols[self._m_keep]
+        # M's entries on G (its U entries, the identity, are eliminated): rows, columns and
+        # the sources of their values in [t^i]_× / 2 (n, 3, 3) flattened.
+        keep = np.flatnonzero(m_cols < off_r)
+        mr, mc = m_rows[keep], m_cols[keep]
+        self._mg_rows, self._mg_cols, self._mg_src = mr, mc, m_src[keep]
         self._non_axial = np.asarray(non_axial, dtype=np.int64)
         asm = _Assembly()
         _zero_cone(asm, self._non_axial, off_r)
@@ -486,7 +487,9 @@ class ClarabelProgram:
         self._p = sp.csc_matrix(sp.diags(p_diag))
         self._p.eliminate_zeros()
         self._solver: Any = None
-        self._loaded: System | None = None  # the system whose A and b the solver holds
+        # The system whose A and b the solver holds, and the values of its M on G.
+        self._loaded: System | None = None
+        self._loaded_mg: FloatArray | None = None
 
     def _q(self, lam_w: FloatArray, mu_w: FloatArray) -> FloatArray:
         """``q``: the penalty weights on the epigraph variables."""
@@ -497,20 +500,22 @@ class ClarabelProgram:
 
     def _data(
         self, sys: System, lam_w: FloatArray, mu_w: FloatArray
-    ) -> tuple[FloatArray, FloatArray, FloatArray]:
-        """``q``, ``A.data`` and ``b`` for one rod and one set of weights."""
+    ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+        """``q``, ``A.data`` and ``b`` for one rod and one set of weights, and the values of
+        ``M``'s entries on ``G``."""
         if sys.structure != self.structure:
             raise ValueError(f"rod structure {sys.structure} does not match {self.structure}")
-        m = sys.m_values[self._m_keep]
+        m = (sys.skew_t.ravel() * 0.5)[self._mg_src]
         av = self._a_template.copy()
         av[self._a_slots["M"]] = m
         if "-M" in self._a_slots:
             av[self._a_slots["-M"]] = -m
-        na = self._non_axial
-        av[self._a_slots["tangents"]] = sys.t[na].ravel()
         b = np.zeros(self._n_rows)
+        na = self._non_axial
+        if na.size:
+            av[self._a_slots["tangents"]] = sys.t[na].ravel()
+            b[: na.size] = -np.einsum("ij,ij->i", sys.t[na], sys.beta[na])
         beta = sys.beta.ravel()
-        b[: na.size] = -np.einsum("ij,ij->i", sys.t[na], sys.beta[na])
         lay = self._layout
         if self.penalty == "group":
             b[lay.d0_rows[:3]] = -sys.W  # d0 = (-W, 0, ..., 0): G^{-1} = -W
@@ -520,7 +525,7 @@ class ClarabelProgram:
             b[lay.d0_rows[1, :3]] = -sys.W
             b[lay.beta_rows[0]] = -beta
             b[lay.beta_rows[1]] = beta
-        return self._q(lam_w, mu_w), av, b
+        return self._q(lam_w, mu_w), av, b, m
 
     def _run_solver(
         self, sys: System, q: FloatArray, data: tuple[FloatArray, FloatArray] | None
@@ -547,35 +552,33 @@ class ClarabelProgram:
         ``b`` are then left in the solver (measured: the same iterates).
         """
         data: tuple[FloatArray, FloatArray] | None = None
-        if self._solver is not None and sys is self._loaded:
-            q = self._q(lam_w, mu_w)
+        if self._solver is not None and sys is self._loaded and self._loaded_mg is not None:
+            q, m = self._q(lam_w, mu_w), self._loaded_mg
         else:
-            q, av, b = self._data(sys, lam_w, mu_w)
+            q, av, b, m = self._data(sys, lam_w, mu_w)
             data = (av, b)
         t0 = time.perf_counter()
         try:
             sol = self._run_solver(sys, q, data)
         except Exception as exc:  # Clarabel raises a plain Exception on bad data
-            self._solver, self._loaded = None, None
+            self._solver, self._loaded, self._loaded_mg = None, None, None
             return failed_pass(
                 self.n, f"solver_error: {type(exc).__name__}: {exc}", time.perf_counter() - t0
             )
+        self._loaded_mg = m
         elapsed = time.perf_counter() - t0
         status = str(sol.status)
         accurate = status == "Solved"
         if not (accurate or status == "AlmostSolved"):
-            self._solver, self._loaded = None, None
+            self._solver, self._loaded, self._loaded_mg = None, None, None
             return failed_pass(self.n, status, elapsed)
         x = np.asarray(sol.x)
         n, n_g = self.n, self._n_g
-        z = np.zeros(3 * (n - 1) + 3 * n)
-        z[:n_g] = x[:n_g]
-        r = x[n_g : n_g + 3 * n]
-        # U = r - (M z with U = 0) + beta (M's triplets, as a bincount: no sparse matrix).
-        rows, cols = self._m_rows_all, self._m_cols_all
-        mz = np.bincount(rows, weights=sys.m_values * z[cols], minlength=3 * n)
-        z[n_g : n_g + 3 * n] = r - mz + sys.beta.ravel()
-        g, u = sys.unpack(z)
+        g = np.zeros((n, 3))
+        g[:-1] = x[:n_g].reshape(n - 1, 3)
+        # U = r - M_G G + beta (M's entries on G, as a bincount: no sparse matrix).
+        mz = np.bincount(self._mg_rows, weights=m * x[self._mg_cols], minlength=3 * n)
+        u = (x[n_g : n_g + 3 * n] - mz + sys.beta.ravel()).reshape(n, 3)
         return PassResult(
             g, u, True, accurate, status, float(sol.obj_val), elapsed, int(sol.iterations)
         )

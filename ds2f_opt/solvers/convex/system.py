@@ -32,7 +32,7 @@ from ...so3 import skew
 if TYPE_CHECKING:
     from ..twist import JointModel
 
-__all__ = ["Structure", "System", "axial_pieces", "m_pattern", "probe_system"]
+__all__ = ["Structure", "System", "axial_pieces", "m_pattern"]
 
 #: What fixes the program's sparsity pattern: ``n`` and the pieces whose couple slack has no
 #: component along the tangent.
@@ -139,8 +139,7 @@ class System:
             a_next[:-1] = ellbar * dp / k / ell[:-1, None]
             a_prev[1:] = -ellbar * dq / k / ell[1:, None]
         rhs = problem.rhs_for(couples0)
-        b, beta, big_w, b_max = _rows(rhs, readonly(ell), readonly(t), readonly(problem.weights))
-        scale = max(b_max, float(np.linalg.norm(big_w)))
+        b, beta, big_w, scale = _rows(rhs, readonly(ell), readonly(t), readonly(problem.weights))
         if scale <= 0:
             scale = float(problem.material.bend_stiffness / ellbar**2 * 1e-12)
         return cls(
@@ -194,14 +193,6 @@ class System:
         )
         return out
 
-    def unpack(self, z: FloatArray) -> tuple[FloatArray, FloatArray]:
-        """``G`` (n, 3) including ``G^{n-1} = 0``, and ``U`` (n, 3), from ``z`` (N)."""
-        n = self.n
-        g = np.zeros((n, 3))
-        g[:-1] = z[: 3 * (n - 1)].reshape(n - 1, 3)
-        u = z[3 * (n - 1) : 3 * (n - 1) + 3 * n].reshape(n, 3)
-        return g, u
-
     @functools.cached_property
     def skew_t(self) -> FloatArray:
         """``[t^i]_×`` of every piece, shape (n, 3, 3), read-only (computed once per system:
@@ -210,31 +201,20 @@ class System:
         out.setflags(write=False)
         return out
 
-    @functools.cached_property
-    def m_values(self) -> FloatArray:
-        """The values of :meth:`m_triplets` (computed once per system)."""
-        return self.m_triplets()[2]
-
-    def m_triplets(self) -> tuple[np.ndarray, np.ndarray, FloatArray]:
-        """Row, column and value arrays of ``M`` (3n × nz)."""
-        rows, cols, src = m_pattern(self.n)
-        # The values gathered from one flat source array: [t^i]_× / 2 and 1 (the U identity).
-        flat = np.concatenate([self.skew_t.ravel() * 0.5, np.ones(1)])
-        return rows, cols, flat[src]
-
 
 #: The fields of a :class:`System`, and its cached properties that depend on its tangents
 #: and structure only (:meth:`System.unit` keeps them).
 _FIELDS = tuple(f.name for f in dataclasses.fields(System))
-_TANGENT_TERMS = ("structure", "skew_t", "m_values")
+_TANGENT_TERMS = ("structure", "skew_t")
 
 
 @functools.lru_cache(maxsize=32)
 def m_pattern(n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Rows, columns and value sources of :meth:`System.m_triplets`.
+    """Rows, columns and value sources of the entries of ``M`` (3n × nz, module docstring).
 
-    The value of entry ``k`` is ``flat[src[k]]`` with ``flat = [skew(t)/2 (9n), 1]``; the
-    arrays are read-only (cached per ``n``).
+    The value of entry ``k`` is ``flat[src[k]]`` with ``flat = [skew(t)/2 (9n), 1]``
+    (:attr:`System.skew_t`; 1 the ``U`` identity); the arrays are read-only (cached per
+    ``n``).
     """
     rows, cols, src = [], [], []
     ii, aa, bb = np.meshgrid(np.arange(n), np.arange(3), np.arange(3), indexing="ij")
@@ -260,7 +240,8 @@ def _rows(
     rhs: FloatArray, ell: FloatArray, t: FloatArray, weights: FloatArray
 ) -> tuple[FloatArray, FloatArray, FloatArray, float]:
     """The rows' ``b = g / ℓ`` and ``beta`` (N, (n, 3) each), the total weight ``W`` (N,
-    (3,)) and ``max_i |b_i|`` (NaN when one is) of :meth:`System.from_problem`."""
+    (3,)) and the force scale ``max(max_i |b_i|, |W|)`` (NaN when a ``|b_i|`` is) of
+    :meth:`System.from_problem`."""
     n = rhs.shape[0]
     b = np.empty((n, 3))
     w = np.zeros(3)
@@ -280,26 +261,5 @@ def _rows(
     beta[0, 0] -= 0.5 * (t[0, 1] * m2 - t[0, 2] * m1)
     beta[0, 1] -= 0.5 * (t[0, 2] * m0 - t[0, 0] * m2)
     beta[0, 2] -= 0.5 * (t[0, 0] * m1 - t[0, 1] * m0)
-    return b, beta, w, b_max
-
-
-def probe_system(structure: Structure) -> System:
-    """A system with generic (non-zero) data, for building sparsity patterns."""
-    n, non_axial = structure
-    rng = np.random.default_rng(0)
-    t = rng.normal(size=(n, 3))
-    t /= np.linalg.norm(t, axis=1, keepdims=True)
-    axial = np.ones(n, dtype=bool)
-    axial[list(non_axial)] = False
-    return System(
-        n=n,
-        t=t,
-        ell=np.ones(n),
-        ellbar=1.0,
-        b=np.zeros((n, 3)),
-        W=np.zeros(3),
-        beta=np.zeros((n, 3)),
-        twist_dir=np.zeros((n, 3)),
-        axial=axial,
-        force_scale=1.0,
-    )
+    w_norm = math.sqrt(w[0] * w[0] + w[1] * w[1] + w[2] * w[2])
+    return b, beta, w, w_norm if w_norm > b_max else b_max
