@@ -238,15 +238,9 @@ def convex_support(
         return res, mask, settled
 
     if warm is not None and warm.mask.shape == (n,) and o.refit and o.reweight > 0:
-        lam_w = base_l * eps / (warm.jumps * scale + eps)
-        mu_w = base_m * eps / (warm.slacks * scale + eps)
+        lam_w, mu_w = _reweights(base_l, base_m, warm.jumps, warm.slacks, scale, eps)
         res, jumps, d, h, mask = solve_pass(lam_w, mu_w)
-        if (
-            res.ok
-            and (mask == warm.mask).all()
-            and _clear_cut(d, h, mask, clamps, thr)
-            and not _at_a_node(readonly(sys.t), jumps, res.u, mask, clamps)
-        ):
+        if res.ok and _warm_kept(d, h, mask, warm.mask, clamps, thr, readonly(sys.t), jumps, res.u):
             diag["warm_start"] = True
             return done(res, mask, Settled(d / scale, h / scale, mask))
         diag["warm_start_rejected"] = True
@@ -267,8 +261,7 @@ def convex_support(
                 break
         previous = mask
         if k < o.reweight:
-            lam_w = base_l * eps / (d + eps)
-            mu_w = base_m * eps / (h + eps)
+            lam_w, mu_w = _reweights(base_l, base_m, d, h, 1.0, eps)
     return done(res, mask, settled)
 
 
@@ -294,6 +287,44 @@ def _pass_support(
         h[i] = math.sqrt(u0 * u0 + u1 * u1 + u2 * u2)
         mask[i] = d[i] > thr or h[i] > thr or clamps[i]
     return jumps, d, h, mask
+
+
+@kernel
+def _reweights(
+    base_l: FloatArray, base_m: FloatArray, d: FloatArray, h: FloatArray, unit: float, eps: float
+) -> tuple[FloatArray, FloatArray]:
+    """The reweighted pass's weights ``λ_i ε / (|ΔG_i| + ε)`` and ``μ_i ε / (|U_i| + ε)`` (N,
+    (n,) each) from the base weights and a pass's jumps and slacks ``d``, ``h`` (``unit`` N
+    each)."""
+    n = d.size
+    lam = np.empty(n)
+    mu = np.empty(n)
+    for i in range(n):
+        lam[i] = base_l[i] * eps / (d[i] * unit + eps)
+        mu[i] = base_m[i] * eps / (h[i] * unit + eps)
+    return lam, mu
+
+
+@kernel
+def _warm_kept(
+    d: FloatArray,
+    h: FloatArray,
+    mask: np.ndarray,
+    warm_mask: np.ndarray,
+    clamps: np.ndarray,
+    thr: float,
+    t: FloatArray,
+    jumps: FloatArray,
+    slacks: FloatArray,
+) -> bool:
+    """Whether a stream's warm pass ends the reweighting (:func:`convex_support`): it keeps
+    the previous frame's support ``warm_mask``, the support is clear-cut
+    (:func:`_clear_cut`) and none of its forces acts at a node next to an undisturbed piece
+    (:func:`_at_a_node`)."""
+    for i in range(mask.size):
+        if mask[i] != warm_mask[i]:
+            return False
+    return _clear_cut(d, h, mask, clamps, thr) and not _at_a_node(t, jumps, slacks, mask, clamps)
 
 
 @kernel
