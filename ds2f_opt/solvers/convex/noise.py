@@ -25,7 +25,7 @@ import math
 
 import numpy as np
 
-from ..._jit import kernel, readonly
+from ..._jit import kernel
 from ...problem import Problem
 from ...rod import FloatArray
 from .refit import solve_small
@@ -76,7 +76,7 @@ def window_sigma(sys: System) -> float:
     disturbed), that one is used.
     """
     p = 4 if sys.positions_only else 3
-    rss = _window_rss(sys.skew_t, readonly(sys.twist_dir), readonly(sys.b), p)
+    rss = _window_rss(sys.skew_t, sys.twist_dir, sys.b, p)
     q, q_low = percentiles(rss, (WINDOW_PERCENTILE, LOW_PERCENTILE))
     sigma = math.sqrt(max(float(q), 0.0) / chi2_ppf(WINDOW_PERCENTILE / 100.0, 9 - p))
     low = math.sqrt(max(float(q_low), 0.0) / chi2_ppf(LOW_PERCENTILE / 100.0, 9 - p))

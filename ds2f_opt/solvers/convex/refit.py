@@ -25,7 +25,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..._jit import kernel, readonly
+from ..._jit import kernel
 from ...rod import FloatArray
 from ...so3 import cross
 from .system import System
@@ -102,9 +102,7 @@ class RunFitter:
         self._blocks: FloatArray | None = None
         # Prefix sums of the normal equations (AᵀA, Aᵀb, bᵀb): a run's fit in O(1) (the
         # clean-up tries many).
-        self._ata, self._atb, self._bb = _normal_prefix(
-            sys.skew_t, readonly(self._twist), readonly(b), self.p
-        )
+        self._ata, self._atb, self._bb = _normal_prefix(sys.skew_t, self._twist, b, self.p)
 
     @property
     def blocks(self) -> FloatArray:

@@ -139,10 +139,12 @@ class System:
             a_next[:-1] = ellbar * dp / k / ell[:-1, None]
             a_prev[1:] = -ellbar * dq / k / ell[1:, None]
         rhs = problem.rhs_for(couples0)
-        b, beta, big_w, scale = _rows(rhs, readonly(ell), readonly(t), readonly(problem.weights))
+        b, beta, big_w, scale, skew_t = _rows(
+            rhs, readonly(ell), readonly(t), readonly(problem.weights)
+        )
         if scale <= 0:
             scale = float(problem.material.bend_stiffness / ellbar**2 * 1e-12)
-        return cls(
+        out = cls(
             n=n,
             t=t,
             ell=ell,
@@ -159,6 +161,9 @@ class System:
             positions_only=positions_only,
             rhs=rhs,
         )
+        skew_t.setflags(write=False)
+        out.__dict__["skew_t"] = skew_t  # the cached property, from the same kernel
+        return out
 
     @property
     def nz(self) -> int:
@@ -195,8 +200,9 @@ class System:
 
     @functools.cached_property
     def skew_t(self) -> FloatArray:
-        """``[t^i]_×`` of every piece, shape (n, 3, 3), read-only (computed once per system:
-        the rows, the noise rule and the refits use it)."""
+        """``[t^i]_×`` of every piece, shape (n, 3, 3), read-only (computed once per system,
+        by :meth:`from_problem` with the rows: the program, the noise rule and the refits use
+        it)."""
         out = skew(self.t)
         out.setflags(write=False)
         return out
@@ -238,12 +244,18 @@ def m_pattern(n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 @kernel
 def _rows(
     rhs: FloatArray, ell: FloatArray, t: FloatArray, weights: FloatArray
-) -> tuple[FloatArray, FloatArray, FloatArray, float]:
+) -> tuple[FloatArray, FloatArray, FloatArray, float, FloatArray]:
     """The rows' ``b = g / ℓ`` and ``beta`` (N, (n, 3) each), the total weight ``W`` (N,
-    (3,)) and the force scale ``max(max_i |b_i|, |W|)`` (NaN when a ``|b_i|`` is) of
+    (3,)), the force scale ``max(max_i |b_i|, |W|)`` (NaN when a ``|b_i|`` is) and the
+    tangents' ``[t^i]_×`` ((n, 3, 3), :func:`ds2f_opt.so3.skew`) of
     :meth:`System.from_problem`."""
     n = rhs.shape[0]
     b = np.empty((n, 3))
+    sk = np.zeros((n, 3, 3))
+    for i in range(n):
+        sk[i, 0, 1], sk[i, 0, 2] = -t[i, 2], t[i, 1]
+        sk[i, 1, 0], sk[i, 1, 2] = t[i, 2], -t[i, 0]
+        sk[i, 2, 0], sk[i, 2, 1] = -t[i, 1], t[i, 0]
     w = np.zeros(3)
     b_max = 0.0
     for i in range(n):
@@ -262,4 +274,4 @@ def _rows(
     beta[0, 1] -= 0.5 * (t[0, 2] * m0 - t[0, 0] * m2)
     beta[0, 2] -= 0.5 * (t[0, 0] * m1 - t[0, 1] * m0)
     w_norm = math.sqrt(w[0] * w[0] + w[1] * w[1] + w[2] * w[2])
-    return b, beta, w, w_norm if w_norm > b_max else b_max
+    return b, beta, w, w_norm if w_norm > b_max else b_max, sk
