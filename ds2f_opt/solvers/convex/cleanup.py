@@ -45,11 +45,12 @@ def chi2_quantiles(max_df: int, level: float) -> FloatArray:
     return out
 
 
-@functools.lru_cache(maxsize=64)
+@functools.lru_cache(maxsize=8)
 def _candidates(current: bytes, clamps: bytes) -> tuple[bytes, ...]:
     """The masks one move away from ``current`` (module docstring), without no-ops and
     masks with a one-piece interior run (:func:`~.refit.merge_short_runs`); ``clamps``: the
-    known clamp pieces as a mask.  Cached: a stream's frames meet the same supports."""
+    known clamp pieces as a mask.  Cached (a few supports: a stream's frames meet the same
+    ones, and a long rod's candidates take n bytes each)."""
     cands: list[bytes] = []
     clamp_count = [0, *itertools.accumulate(clamps)]  # clamps in [a, b]
 

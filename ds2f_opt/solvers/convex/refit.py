@@ -116,9 +116,12 @@ class RunFitter:
 
     def scores(self, masks: Sequence[bytes]) -> tuple[list[float], list[int], list[int]]:
         """``(rss, rows, free parameters)`` of the undisturbed runs of each support mask
-        (``mask.tobytes()`` of (n,) bool: 1 disturbed), summed per mask (N², counts): each
-        run's :meth:`fit`, in one compiled call (a run whose normal matrix is singular as
-        :meth:`fit` solves it)."""
+        (``mask.tobytes()`` of (n,) bool: 1 disturbed), summed per mask (N², counts).
+
+        All masks in one compiled call: each run's normal equations by
+        :func:`solve_small`, its rss as in :meth:`fit`.  A mask with a singular normal
+        matrix (an exactly zero pivot) is scored run by run by :meth:`fit` instead.
+        """
         n = self.sys.n
         arr = np.frombuffer(b"".join(masks), dtype=np.uint8).reshape(len(masks), n)
         rss, rows, npar, ok = _run_scores(arr, self._ata, self._atb, self._bb, self.sys.W, self.p)
@@ -198,6 +201,7 @@ def solve_small(m: FloatArray, x: FloatArray, p: int) -> bool:
 
 @kernel
 def _dot(a: FloatArray, b: FloatArray, p: int) -> float:
+    """``a · b`` of the leading ``p`` entries."""
     s = 0.0
     for i in range(p):
         s += a[i] * b[i]
