@@ -275,7 +275,8 @@ class CvxpyProgram:
         g[:-1] = g_val
         return PassResult(
             g,
-            np.asarray(self._vars["U"].value, dtype=np.float64),
+            # C order, as the Clarabel backend's (one compiled specialisation downstream).
+            np.ascontiguousarray(self._vars["U"].value, dtype=np.float64),
             True,
             status == cp.OPTIMAL,
             status,

@@ -214,11 +214,15 @@ def convex_support(
     unit = sys.unit()  # one object: the backends re-use its data across passes
     thr = max(o.support_tol * scale, sigma)
 
+    t = readonly(sys.t)
+    no_support = np.zeros(0, dtype=bool)
+
     def solve_pass(
-        lam_w: FloatArray, mu_w: FloatArray
-    ) -> tuple[PassResult, FloatArray, FloatArray, FloatArray, np.ndarray]:
-        """One pass: its result, jumps ΔG_i (N, (n, 3)), their and the slacks' norms and
-        the support."""
+        lam_w: FloatArray, mu_w: FloatArray, previous: np.ndarray = no_support
+    ) -> tuple[PassResult, FloatArray, FloatArray, np.ndarray, bool]:
+        """One pass: its result, the jumps' and slacks' norms (N, (n,) each), the support and
+        whether it is a warm pass that ends the reweighting (keeping the support
+        ``previous``, :func:`_pass_support`)."""
         res = solve_unit(program, unit, lam_w, mu_w, scale)
         diag["solve_time_s"] = diag.get("solve_time_s", 0.0) + res.solve_time
         diag["iterations"] = diag.get("iterations", 0) + res.iterations
@@ -226,9 +230,9 @@ def convex_support(
         diag["solver_status"] = res.status
         if not res.ok:
             nan = np.full(n, np.nan)
-            return res, np.full((n, 3), np.nan), nan, nan, np.ones(n, dtype=bool)
-        jumps, d, h, mask = _pass_support(res.g, res.u, sys.W, thr, clamps)
-        return res, jumps, d, h, mask
+            return res, nan, nan, np.ones(n, dtype=bool), False
+        d, h, mask, kept = _pass_support(res.g, res.u, sys.W, thr, clamps, t, previous)
+        return res, d, h, mask, kept
 
     def done(
         res: PassResult, mask: np.ndarray, settled: Settled | None
@@ -239,8 +243,8 @@ def convex_support(
 
     if warm is not None and warm.mask.shape == (n,) and o.refit and o.reweight > 0:
         lam_w, mu_w = _reweights(base_l, base_m, warm.jumps, warm.slacks, scale, eps)
-        res, jumps, d, h, mask = solve_pass(lam_w, mu_w)
-        if res.ok and _warm_kept(d, h, mask, warm.mask, clamps, thr, readonly(sys.t), jumps, res.u):
+        res, d, h, mask, kept = solve_pass(lam_w, mu_w, warm.mask)
+        if kept:
             diag["warm_start"] = True
             return done(res, mask, Settled(d / scale, h / scale, mask))
         diag["warm_start_rejected"] = True
@@ -250,7 +254,7 @@ def convex_support(
     mask = clamps.copy()
     settled: Settled | None = None
     for k in range(o.reweight + 1):
-        res, _, d, h, mask = solve_pass(lam_w, mu_w)
+        res, d, h, mask, _ = solve_pass(lam_w, mu_w)
         if not res.ok:
             return res, mask, None
         # A reweighted pass that kept the support: further passes only shrink the bias,
@@ -267,11 +271,20 @@ def convex_support(
 
 @kernel
 def _pass_support(
-    g: FloatArray, u: FloatArray, w: FloatArray, thr: float, clamps: np.ndarray
-) -> tuple[FloatArray, FloatArray, FloatArray, np.ndarray]:
-    """A pass's jumps ``ΔG_i = G^{i-1} - G^i`` (N, (n, 3), ``G^{-1} = -W``), their norms and
-    the slacks' ``|U_i|`` (N, (n,) each) and its support: the pieces where either exceeds
-    ``thr``, and the clamps ((n,) bool)."""
+    g: FloatArray,
+    u: FloatArray,
+    w: FloatArray,
+    thr: float,
+    clamps: np.ndarray,
+    t: FloatArray,
+    previous: np.ndarray,
+) -> tuple[FloatArray, FloatArray, np.ndarray, bool]:
+    """A pass's jump norms ``|ΔG_i|`` (``ΔG_i = G^{i-1} - G^i``, ``G^{-1} = -W``) and slack
+    norms ``|U_i|`` (N, (n,) each), its support (the pieces where either exceeds ``thr``,
+    and the clamps; (n,) bool) and whether it is a stream's warm pass that ends the
+    reweighting (:func:`convex_support`): it keeps the support ``previous`` ((n,) bool; empty:
+    no warm pass), the support is clear-cut (:func:`_clear_cut`) and none of its forces acts
+    at a node next to an undisturbed piece (:func:`_at_a_node`; ``t`` the tangents)."""
     n = g.shape[0]
     jumps = np.empty((n, 3))
     d = np.empty(n)
@@ -286,7 +299,14 @@ def _pass_support(
         u0, u1, u2 = u[i, 0], u[i, 1], u[i, 2]
         h[i] = math.sqrt(u0 * u0 + u1 * u1 + u2 * u2)
         mask[i] = d[i] > thr or h[i] > thr or clamps[i]
-    return jumps, d, h, mask
+    kept = previous.size == n
+    for i in range(previous.size):
+        if mask[i] != previous[i]:
+            kept = False
+            break
+    if kept:
+        kept = _clear_cut(d, h, mask, clamps, thr) and not _at_a_node(t, jumps, u, mask, clamps)
+    return d, h, mask, kept
 
 
 @kernel
@@ -303,28 +323,6 @@ def _reweights(
         lam[i] = base_l[i] * eps / (d[i] * unit + eps)
         mu[i] = base_m[i] * eps / (h[i] * unit + eps)
     return lam, mu
-
-
-@kernel
-def _warm_kept(
-    d: FloatArray,
-    h: FloatArray,
-    mask: np.ndarray,
-    warm_mask: np.ndarray,
-    clamps: np.ndarray,
-    thr: float,
-    t: FloatArray,
-    jumps: FloatArray,
-    slacks: FloatArray,
-) -> bool:
-    """Whether a stream's warm pass ends the reweighting (:func:`convex_support`): it keeps
-    the previous frame's support ``warm_mask``, the support is clear-cut
-    (:func:`_clear_cut`) and none of its forces acts at a node next to an undisturbed piece
-    (:func:`_at_a_node`)."""
-    for i in range(mask.size):
-        if mask[i] != warm_mask[i]:
-            return False
-    return _clear_cut(d, h, mask, clamps, thr) and not _at_a_node(t, jumps, slacks, mask, clamps)
 
 
 @kernel
