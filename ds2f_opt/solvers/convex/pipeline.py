@@ -35,16 +35,16 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from ... import registry
+from ..._jit import kernel, readonly
 from ...problem import Problem, smooth_input
 from ...registry import Options
 from ...results import Estimate, Status, StatusCode
 from ...rod import FloatArray
-from ...sections import Run, build_estimate, rounding_force, runs_from_mask
-from ...so3 import cross
+from ...sections import Run, build_estimate, rounding_force
 from .backends import PassResult, Program, failed_pass, make_program, solve_unit
 from .cleanup import cleanup
 from .noise import MAX_DATA_SIGMA, noise_level, penalties, window_sigma
-from .refit import RunFitter, merge_short_runs, twist_refit
+from .refit import RunFitter, merge_short_runs, twist_refit, undisturbed_runs
 from .system import Structure, System
 
 if TYPE_CHECKING:
@@ -214,11 +214,15 @@ def convex_support(
     unit = sys.unit()  # one object: the backends re-use its data across passes
     thr = max(o.support_tol * scale, sigma)
 
+    t = readonly(sys.t)
+    no_support = np.zeros(0, dtype=bool)
+
     def solve_pass(
-        lam_w: FloatArray, mu_w: FloatArray
-    ) -> tuple[PassResult, FloatArray, FloatArray, FloatArray, np.ndarray]:
-        """One pass: its result, jumps ΔG_i (N, (n, 3)), their and the slacks' norms and
-        the support."""
+        lam_w: FloatArray, mu_w: FloatArray, previous: np.ndarray = no_support
+    ) -> tuple[PassResult, FloatArray, FloatArray, np.ndarray, bool]:
+        """One pass: its result, the jumps' and slacks' norms (N, (n,) each), the support and
+        whether it is a warm pass that ends the reweighting (keeping the support
+        ``previous``, :func:`_pass_support`)."""
         res = solve_unit(program, unit, lam_w, mu_w, scale)
         diag["solve_time_s"] = diag.get("solve_time_s", 0.0) + res.solve_time
         diag["iterations"] = diag.get("iterations", 0) + res.iterations
@@ -226,11 +230,9 @@ def convex_support(
         diag["solver_status"] = res.status
         if not res.ok:
             nan = np.full(n, np.nan)
-            return res, np.full((n, 3), np.nan), nan, nan, np.ones(n, dtype=bool)
-        jumps = sys.jumps(res.g)
-        d = np.linalg.norm(jumps, axis=1)
-        h = np.linalg.norm(res.u, axis=1)
-        return res, jumps, d, h, (d > thr) | (h > thr) | clamps
+            return res, nan, nan, np.ones(n, dtype=bool), False
+        d, h, mask, kept = _pass_support(res.g, res.u, sys.W, thr, clamps, t, previous)
+        return res, d, h, mask, kept
 
     def done(
         res: PassResult, mask: np.ndarray, settled: Settled | None
@@ -240,15 +242,9 @@ def convex_support(
         return res, mask, settled
 
     if warm is not None and warm.mask.shape == (n,) and o.refit and o.reweight > 0:
-        lam_w = base_l * eps / (warm.jumps * scale + eps)
-        mu_w = base_m * eps / (warm.slacks * scale + eps)
-        res, jumps, d, h, mask = solve_pass(lam_w, mu_w)
-        if (
-            res.ok
-            and (mask == warm.mask).all()
-            and _clear_cut(d, h, mask, clamps, thr)
-            and not _at_a_node(sys.t, jumps, res.u, mask, clamps)
-        ):
+        lam_w, mu_w = _reweights(base_l, base_m, warm.jumps, warm.slacks, scale, eps)
+        res, d, h, mask, kept = solve_pass(lam_w, mu_w, warm.mask)
+        if kept:
             diag["warm_start"] = True
             return done(res, mask, Settled(d / scale, h / scale, mask))
         diag["warm_start_rejected"] = True
@@ -258,7 +254,7 @@ def convex_support(
     mask = clamps.copy()
     settled: Settled | None = None
     for k in range(o.reweight + 1):
-        res, _, d, h, mask = solve_pass(lam_w, mu_w)
+        res, d, h, mask, _ = solve_pass(lam_w, mu_w)
         if not res.ok:
             return res, mask, None
         # A reweighted pass that kept the support: further passes only shrink the bias,
@@ -269,24 +265,86 @@ def convex_support(
                 break
         previous = mask
         if k < o.reweight:
-            lam_w = base_l * eps / (d + eps)
-            mu_w = base_m * eps / (h + eps)
+            lam_w, mu_w = _reweights(base_l, base_m, d, h, 1.0, eps)
     return done(res, mask, settled)
 
 
+@kernel
+def _pass_support(
+    g: FloatArray,
+    u: FloatArray,
+    w: FloatArray,
+    thr: float,
+    clamps: np.ndarray,
+    t: FloatArray,
+    previous: np.ndarray,
+) -> tuple[FloatArray, FloatArray, np.ndarray, bool]:
+    """A pass's jump norms ``|ΔG_i|`` (``ΔG_i = G^{i-1} - G^i``, ``G^{-1} = -W``) and slack
+    norms ``|U_i|`` (N, (n,) each), its support (the pieces where either exceeds ``thr``,
+    and the clamps; (n,) bool) and whether it is a stream's warm pass that ends the
+    reweighting (:func:`convex_support`): it keeps the support ``previous`` ((n,) bool; empty:
+    no warm pass), the support is clear-cut (:func:`_clear_cut`) and none of its forces acts
+    at a node next to an undisturbed piece (:func:`_at_a_node`; ``t`` the tangents)."""
+    n = g.shape[0]
+    jumps = np.empty((n, 3))
+    d = np.empty(n)
+    h = np.empty(n)
+    mask = np.empty(n, dtype=np.bool_)
+    for i in range(n):
+        for a in range(3):
+            before = -w[a] if i == 0 else g[i - 1, a]
+            jumps[i, a] = before - g[i, a]
+        j0, j1, j2 = jumps[i, 0], jumps[i, 1], jumps[i, 2]
+        d[i] = math.sqrt(j0 * j0 + j1 * j1 + j2 * j2)
+        u0, u1, u2 = u[i, 0], u[i, 1], u[i, 2]
+        h[i] = math.sqrt(u0 * u0 + u1 * u1 + u2 * u2)
+        mask[i] = d[i] > thr or h[i] > thr or clamps[i]
+    kept = previous.size == n
+    for i in range(previous.size):
+        if mask[i] != previous[i]:
+            kept = False
+            break
+    if kept:
+        kept = _clear_cut(d, h, mask, clamps, thr) and not _at_a_node(t, jumps, u, mask, clamps)
+    return d, h, mask, kept
+
+
+@kernel
+def _reweights(
+    base_l: FloatArray, base_m: FloatArray, d: FloatArray, h: FloatArray, unit: float, eps: float
+) -> tuple[FloatArray, FloatArray]:
+    """The reweighted pass's weights ``λ_i ε / (|ΔG_i| + ε)`` and ``μ_i ε / (|U_i| + ε)`` (N,
+    (n,) each) from the base weights and a pass's jumps and slacks ``d``, ``h`` (``unit`` N
+    each)."""
+    n = d.size
+    lam = np.empty(n)
+    mu = np.empty(n)
+    for i in range(n):
+        lam[i] = base_l[i] * eps / (d[i] * unit + eps)
+        mu[i] = base_m[i] * eps / (h[i] * unit + eps)
+    return lam, mu
+
+
+@kernel
 def _clear_cut(
     d: FloatArray, h: FloatArray, mask: np.ndarray, clamps: np.ndarray, thr: float
 ) -> bool:
     """Whether the support of a pass is :data:`WARM_MARGIN` clear of the threshold ``thr``:
-    jumps and slacks ``d``, ``h`` (N, (n,)); the clamp pieces do not count."""
-    v = np.maximum(d, h)
-    on, off = v[mask & ~clamps], v[~mask]
-    return bool(
-        (on.size == 0 or on.min() >= WARM_MARGIN * thr)
-        and (off.size == 0 or off.max() <= thr / WARM_MARGIN)
-    )
+    jumps and slacks ``d``, ``h`` (N, (n,)); the clamp pieces do not count (a NaN is not
+    clear)."""
+    on_min = WARM_MARGIN * thr
+    off_max = thr / WARM_MARGIN
+    for i in range(d.size):
+        v = math.nan if math.isnan(d[i]) or math.isnan(h[i]) else max(d[i], h[i])
+        if mask[i]:
+            if not clamps[i] and not v >= on_min:
+                return False
+        elif not v <= off_max:
+            return False
+    return True
 
 
+@kernel
 def _at_a_node(
     t: FloatArray, jumps: FloatArray, slacks: FloatArray, mask: np.ndarray, clamps: np.ndarray
 ) -> bool:
@@ -299,19 +357,25 @@ def _at_a_node(
     exactly (and any split of it), so with the neighbour undisturbed the one-shot passes
     choose between the two by rounding, and a stream's warm start must not decide for them.
     (A node inside a disturbed section is not such a choice: the support keeps both pieces.)
+    A neighbour beyond a rod end counts as disturbed (no piece to move the force to).
     """
-    pieces = np.flatnonzero(mask & ~clamps)
-    if pieces.size == 0:
-        return False
-    c = cross(t[pieces], jumps[pieces])
-    cc = np.einsum("ij,ij->i", c, c)
-    phi = np.einsum("ij,ij->i", slacks[pieces], c) / np.where(cc > 0, cc, 1.0)
-    # A neighbour beyond a rod end counts as disturbed (no piece to move the force to).
-    padded = np.concatenate(([True], mask, [True]))
+    n = mask.size
     edge = 0.5 - NODE_TOL
-    at_end = (phi >= edge) & ~padded[pieces + 2]
-    at_start = (phi <= -edge) & ~padded[pieces]
-    return bool(np.any((cc > 0) & (at_end | at_start)))
+    for i in range(n):
+        if not mask[i] or clamps[i]:
+            continue
+        c0 = t[i, 1] * jumps[i, 2] - t[i, 2] * jumps[i, 1]
+        c1 = t[i, 2] * jumps[i, 0] - t[i, 0] * jumps[i, 2]
+        c2 = t[i, 0] * jumps[i, 1] - t[i, 1] * jumps[i, 0]
+        cc = (c0 * c0 + c2 * c2) + c1 * c1
+        if not cc > 0.0:
+            continue
+        phi = ((slacks[i, 0] * c0 + slacks[i, 2] * c2) + slacks[i, 1] * c1) / cc
+        if phi >= edge and i + 1 < n and not mask[i + 1]:
+            return True
+        if phi <= -edge and i > 0 and not mask[i - 1]:
+            return True
+    return False
 
 
 @dataclass(frozen=True)
@@ -355,7 +419,7 @@ def _refit_stage(
         _count_drops(diag, drops)
     else:
         mask = merge_short_runs(mask)
-    pairs = runs_from_mask(~mask)
+    pairs = undisturbed_runs(mask)
     if not sys.positions_only:
         forces = [fitter.exact(k, l)[:3] for k, l in pairs]
         return _Stage(_runs(pairs, forces), mask, sys.couples0, None)
@@ -375,7 +439,7 @@ def _plain_stage(sys: System, res: PassResult, mask: np.ndarray) -> _Stage:
     """Runs of the program's support with the program's own forces (no refit): the mean
     ``G`` of an interior run, the boundary values at the ends."""
     n = sys.n
-    pairs = runs_from_mask(~mask)
+    pairs = undisturbed_runs(mask)
     forces = [
         -sys.W if k == 0 else (np.zeros(3) if l == n - 1 else res.g[k : l + 1].mean(axis=0))
         for k, l in pairs

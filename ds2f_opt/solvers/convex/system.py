@@ -18,11 +18,13 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import math
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from ..._jit import kernel, readonly
 from ...problem import Problem
 from ...rod import FloatArray
 from ...so3 import skew
@@ -30,7 +32,7 @@ from ...so3 import skew
 if TYPE_CHECKING:
     from ..twist import JointModel
 
-__all__ = ["Structure", "System", "axial_pieces", "cross3", "m_pattern", "probe_system"]
+__all__ = ["Structure", "System", "axial_pieces", "m_pattern"]
 
 #: What fixes the program's sparsity pattern: ``n`` and the pieces whose couple slack has no
 #: component along the tangent.
@@ -137,14 +139,12 @@ class System:
             a_next[:-1] = ellbar * dp / k / ell[:-1, None]
             a_prev[1:] = -ellbar * dq / k / ell[1:, None]
         rhs = problem.rhs_for(couples0)
-        b = rhs / ell[:, None]
-        big_w = problem.weights.sum(axis=0)
-        beta = b.copy()
-        beta[0] -= 0.5 * cross3(t[0], -big_w)
-        scale = max(float(np.linalg.norm(b, axis=1).max()), float(np.linalg.norm(big_w)))
+        b, beta, big_w, scale, skew_t = _rows(
+            rhs, readonly(ell), readonly(t), readonly(problem.weights)
+        )
         if scale <= 0:
             scale = float(problem.material.bend_stiffness / ellbar**2 * 1e-12)
-        return cls(
+        out = cls(
             n=n,
             t=t,
             ell=ell,
@@ -161,6 +161,9 @@ class System:
             positions_only=positions_only,
             rhs=rhs,
         )
+        skew_t.setflags(write=False)
+        out.__dict__["skew_t"] = skew_t  # the cached property, from the same kernel
+        return out
 
     @property
     def nz(self) -> int:
@@ -181,50 +184,43 @@ class System:
         1e9 N are solved alike).
         """
         s = self.force_scale
-        return dataclasses.replace(
-            self, b=self.b / s, W=self.W / s, beta=self.beta / s, force_scale=1.0
+        values = self.__dict__
+        # The fields and the cached terms of the tangents alone (the same), without the
+        # frozen dataclass's __init__ (one object.__setattr__ per field); no other state.
+        out = object.__new__(System)
+        out.__dict__.update(
+            {k: values[k] for k in _FIELDS},
+            **{k: values[k] for k in _TANGENT_TERMS if k in values},
+            b=self.b / s,
+            W=self.W / s,
+            beta=self.beta / s,
+            force_scale=1.0,
         )
-
-    def unpack(self, z: FloatArray) -> tuple[FloatArray, FloatArray]:
-        """``G`` (n, 3) including ``G^{n-1} = 0``, and ``U`` (n, 3), from ``z`` (N)."""
-        n = self.n
-        g = np.zeros((n, 3))
-        g[:-1] = z[: 3 * (n - 1)].reshape(n - 1, 3)
-        u = z[3 * (n - 1) : 3 * (n - 1) + 3 * n].reshape(n, 3)
-        return g, u
-
-    def jumps(self, g: FloatArray) -> FloatArray:
-        """``d_i = G^{i-1} - G^i`` for every piece, shape (n, 3), N."""
-        before = np.vstack([-self.W[None], g[:-1]])
-        return before - g
+        return out
 
     @functools.cached_property
     def skew_t(self) -> FloatArray:
-        """``[t^i]_×`` of every piece, shape (n, 3, 3), read-only (computed once per system:
-        the rows, the noise rule and the refits use it)."""
+        """``[t^i]_×`` of every piece, shape (n, 3, 3), read-only (computed once per system,
+        by :meth:`from_problem` with the rows: the program, the noise rule and the refits use
+        it)."""
         out = skew(self.t)
         out.setflags(write=False)
         return out
 
-    @functools.cached_property
-    def m_values(self) -> FloatArray:
-        """The values of :meth:`m_triplets` (computed once per system)."""
-        return self.m_triplets()[2]
 
-    def m_triplets(self) -> tuple[np.ndarray, np.ndarray, FloatArray]:
-        """Row, column and value arrays of ``M`` (3n × nz)."""
-        rows, cols, src = m_pattern(self.n)
-        # The values gathered from one flat source array: [t^i]_× / 2 and 1 (the U identity).
-        flat = np.concatenate([self.skew_t.ravel() * 0.5, np.ones(1)])
-        return rows, cols, flat[src]
+#: The fields of a :class:`System`, and its cached properties that depend on its tangents
+#: and structure only (:meth:`System.unit` keeps them).
+_FIELDS = tuple(f.name for f in dataclasses.fields(System))
+_TANGENT_TERMS = ("structure", "skew_t")
 
 
 @functools.lru_cache(maxsize=32)
 def m_pattern(n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Rows, columns and value sources of :meth:`System.m_triplets`.
+    """Rows, columns and value sources of the entries of ``M`` (3n × nz, module docstring).
 
-    The value of entry ``k`` is ``flat[src[k]]`` with ``flat = [skew(t)/2 (9n), 1]``; the
-    arrays are read-only (cached per ``n``).
+    The value of entry ``k`` is ``flat[src[k]]`` with ``flat = [skew(t)/2 (9n), 1]``
+    (:attr:`System.skew_t`; 1 the ``U`` identity); the arrays are read-only (cached per
+    ``n``).
     """
     rows, cols, src = [], [], []
     ii, aa, bb = np.meshgrid(np.arange(n), np.arange(3), np.arange(3), indexing="ij")
@@ -245,30 +241,37 @@ def m_pattern(n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return out  # type: ignore[return-value]
 
 
-def cross3(a: FloatArray, b: FloatArray) -> FloatArray:
-    """``np.cross`` of two 3-vectors (the same products; numpy's general one costs ~15 µs)."""
-    return np.array(
-        [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
-    )
-
-
-def probe_system(structure: Structure) -> System:
-    """A system with generic (non-zero) data, for building sparsity patterns."""
-    n, non_axial = structure
-    rng = np.random.default_rng(0)
-    t = rng.normal(size=(n, 3))
-    t /= np.linalg.norm(t, axis=1, keepdims=True)
-    axial = np.ones(n, dtype=bool)
-    axial[list(non_axial)] = False
-    return System(
-        n=n,
-        t=t,
-        ell=np.ones(n),
-        ellbar=1.0,
-        b=np.zeros((n, 3)),
-        W=np.zeros(3),
-        beta=np.zeros((n, 3)),
-        twist_dir=np.zeros((n, 3)),
-        axial=axial,
-        force_scale=1.0,
-    )
+@kernel
+def _rows(
+    rhs: FloatArray, ell: FloatArray, t: FloatArray, weights: FloatArray
+) -> tuple[FloatArray, FloatArray, FloatArray, float, FloatArray]:
+    """The rows' ``b = g / ℓ`` and ``beta`` (N, (n, 3) each), the total weight ``W`` (N,
+    (3,)), the force scale ``max(max_i |b_i|, |W|)`` (NaN when a ``|b_i|`` is) and the
+    tangents' ``[t^i]_×`` ((n, 3, 3), :func:`ds2f_opt.so3.skew`) of
+    :meth:`System.from_problem`."""
+    n = rhs.shape[0]
+    b = np.empty((n, 3))
+    sk = np.zeros((n, 3, 3))
+    for i in range(n):
+        sk[i, 0, 1], sk[i, 0, 2] = -t[i, 2], t[i, 1]
+        sk[i, 1, 0], sk[i, 1, 2] = t[i, 2], -t[i, 0]
+        sk[i, 2, 0], sk[i, 2, 1] = -t[i, 1], t[i, 0]
+    w = np.zeros(3)
+    b_max = 0.0
+    for i in range(n):
+        for a in range(3):
+            b[i, a] = rhs[i, a] / ell[i]
+            w[a] += weights[i, a]
+        nb = math.sqrt(b[i, 0] * b[i, 0] + b[i, 1] * b[i, 1] + b[i, 2] * b[i, 2])
+        if math.isnan(nb) or math.isnan(b_max):
+            b_max = math.nan
+        elif nb > b_max:
+            b_max = nb
+    beta = b.copy()
+    # beta_0 = b_0 - ½ t^0 × (-W): the G^{-1} = -W term of row 0.
+    m0, m1, m2 = -w[0], -w[1], -w[2]
+    beta[0, 0] -= 0.5 * (t[0, 1] * m2 - t[0, 2] * m1)
+    beta[0, 1] -= 0.5 * (t[0, 2] * m0 - t[0, 0] * m2)
+    beta[0, 2] -= 0.5 * (t[0, 0] * m1 - t[0, 1] * m0)
+    w_norm = math.sqrt(w[0] * w[0] + w[1] * w[1] + w[2] * w[2])
+    return b, beta, w, w_norm if w_norm > b_max else b_max, sk
