@@ -22,7 +22,8 @@ def run() -> None:
     from .elastic import elastic_torques
     from .estimate import estimate
     from .rod import Material, Rod
-    from .solvers import svd  # noqa: F401  (the last module defining kernels)
+    from .solvers import svd  # noqa: F401  (the kernels' modules: the check below sees all)
+    from .solvers.convex import noise, pipeline, refit, system  # noqa: F401
     from .stream import Estimator
 
     if not any(_jit._cache_is_cold(k._dispatcher()) for k in _jit._KERNELS):
