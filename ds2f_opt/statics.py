@@ -45,15 +45,14 @@ import numpy as np
 from numpy.typing import ArrayLike
 from scipy.linalg.lapack import get_lapack_funcs
 
+from ._jit import kernel
 from .elastic import (
     RestShape,
-    add_joint_couples,
     cable_joint_moments,
-    cable_moment_jacobians,
     rest_shape,
 )
 from .rod import FloatArray, Material, Rod
-from .so3 import cross, exp_so3, skew
+from .so3 import cross, exp_so3, right_jacobian_inverse
 
 __all__ = [
     "ClampPose",
@@ -66,7 +65,6 @@ __all__ = [
 ]
 
 _EX = np.array([1.0, 0.0, 0.0])
-_SKEW_EX = skew(_EX)
 
 
 #: A chord step (old Jacobian) is kept when it reduces the residual at least this much.
@@ -84,10 +82,328 @@ def _trusted_clamp(piece: int, origin: FloatArray, frame: FloatArray) -> ClampPo
     return c
 
 
-def _band_indices(size: int, bw: int) -> tuple[np.ndarray, np.ndarray]:
-    """Row and column indices of the entries of a (size, size) matrix within bandwidth bw."""
-    i, j = np.nonzero(np.abs(np.subtract.outer(np.arange(size), np.arange(size))) <= bw)
-    return i, j
+# --------------------------------------------------------------------------------------------
+# Compiled kernels of the residual, the Jacobians and the state update (docs/method.md, fit
+# history: the forward model's primitives ran ~100 small numpy calls each).  Each loops over
+# the free pieces; ``free`` (nf,) are their indices, ``free_index`` (n,) the inverse map (-1
+# on clamp pieces).
+# --------------------------------------------------------------------------------------------
+@kernel
+def _force_terms(
+    fcoef: FloatArray, q: FloatArray, run_map: FloatArray, run_forces: FloatArray
+) -> FloatArray:
+    """The force terms ``F^i`` (n, 3) of the free pieces: ``Σ_j fcoef[i, j] q_j`` (``q`` the
+    pieces' loads and weights, (n, 3)) plus the run force of piece ``i``'s inner run."""
+    n = fcoef.shape[0]
+    out = np.zeros((n, 3))
+    for i in range(n):
+        a0, a1, a2 = 0.0, 0.0, 0.0
+        for j in range(n):
+            c = fcoef[i, j]
+            if c != 0.0:
+                a0 += c * q[j, 0]
+                a1 += c * q[j, 1]
+                a2 += c * q[j, 2]
+        for k in range(run_map.shape[1]):
+            c = run_map[i, k]
+            if c != 0.0:
+                a0 += c * run_forces[k, 0]
+                a1 += c * run_forces[k, 1]
+                a2 += c * run_forces[k, 2]
+        out[i, 0], out[i, 1], out[i, 2] = a0, a1, a2
+    return out
+
+
+@kernel
+def _balance_rows(
+    frames: FloatArray,
+    lengths: FloatArray,
+    v: FloatArray,
+    tau: FloatArray,
+    m: FloatArray,
+    free: np.ndarray,
+    inner_first: np.ndarray,
+    inner_last: np.ndarray,
+    fixed_x: FloatArray,
+    moment_scale: float,
+    length_scale: float,
+) -> FloatArray:
+    """The residual (3 (nf + k),): the free pieces' moment balances ``(e^i × v_i + τ_i +
+    m_{i+1} - m_i) / moment_scale`` with ``e^i = l_i R_i e_x``, ``v`` (n, 3) the force terms
+    and ``m`` (n-1, 3) the world joint moments (``m[j-1] = m_j``), then per inner run
+    ``inner_first[k]..inner_last[k]`` the closure ``(x_a + Σ e^i - x_{b+1}) / length_scale``
+    between its clamps' nodes ``fixed_x``."""
+    n = frames.shape[0]
+    nf = free.shape[0]
+    ni = inner_first.shape[0]
+    out = np.empty(3 * (nf + ni))
+    for r in range(nf):
+        i = free[r]
+        ell = lengths[i]
+        e0, e1, e2 = ell * frames[i, 0, 0], ell * frames[i, 1, 0], ell * frames[i, 2, 0]
+        c0 = (e1 * v[i, 2] - e2 * v[i, 1]) + tau[i, 0]
+        c1 = (e2 * v[i, 0] - e0 * v[i, 2]) + tau[i, 1]
+        c2 = (e0 * v[i, 1] - e1 * v[i, 0]) + tau[i, 2]
+        if i < n - 1:
+            c0, c1, c2 = c0 + m[i, 0], c1 + m[i, 1], c2 + m[i, 2]
+        if i > 0:
+            c0, c1, c2 = c0 + -m[i - 1, 0], c1 + -m[i - 1, 1], c2 + -m[i - 1, 2]
+        out[3 * r] = c0 / moment_scale
+        out[3 * r + 1] = c1 / moment_scale
+        out[3 * r + 2] = c2 / moment_scale
+    for k in range(ni):
+        a, b = inner_first[k], inner_last[k]
+        x0, x1, x2 = fixed_x[a, 0], fixed_x[a, 1], fixed_x[a, 2]
+        for i in range(a, b + 1):
+            ell = lengths[i]
+            x0 += ell * frames[i, 0, 0]
+            x1 += ell * frames[i, 1, 0]
+            x2 += ell * frames[i, 2, 0]
+        out[3 * (nf + k)] = (x0 - fixed_x[b + 1, 0]) / length_scale
+        out[3 * (nf + k) + 1] = (x1 - fixed_x[b + 1, 1]) / length_scale
+        out[3 * (nf + k) + 2] = (x2 - fixed_x[b + 1, 2]) / length_scale
+    return out
+
+
+@kernel
+def _balance_jacobian(
+    frames: FloatArray,
+    lengths: FloatArray,
+    v: FloatArray,
+    left: FloatArray,
+    right: FloatArray,
+    free: np.ndarray,
+    free_index: np.ndarray,
+    inner_first: np.ndarray,
+    inner_last: np.ndarray,
+    moment_scale: float,
+    force_scale: float,
+    length_scale: float,
+) -> FloatArray:
+    """The forward Jacobian (:meth:`StaticRod.jacobian`), shape (3 (nf + k), 3 (nf + k)) for
+    ``k`` inner runs ``inner_first[r]..inner_last[r]``: moment rows against the rotation
+    increments (``l_i [v_i]× R_i [e_x]×`` and the joints' ``left``/``right`` (n-1, 3, 3)
+    derivatives), against the run forces, and the closure rows."""
+    n = frames.shape[0]
+    nf = free.shape[0]
+    ni = inner_first.shape[0]
+    size = 3 * (nf + ni)
+    jac = np.zeros((size, size))
+    s = np.empty((3, 3))  # R_i [e_x]×: columns 0, R_i[:, 2], -R_i[:, 1]
+    for r in range(nf):
+        i = free[r]
+        ell = lengths[i]
+        v0, v1, v2 = v[i, 0], v[i, 1], v[i, 2]
+        for a in range(3):
+            s[a, 0] = 0.0
+            s[a, 1] = frames[i, a, 2]
+            s[a, 2] = -frames[i, a, 1]
+        for c in range(3):
+            # [v]× s[:, c]
+            d0 = -v2 * s[1, c] + v1 * s[2, c]
+            d1 = v2 * s[0, c] - v0 * s[2, c]
+            d2 = -v1 * s[0, c] + v0 * s[1, c]
+            col = 3 * r + c
+            jac[3 * r, col] = ell * d0
+            jac[3 * r + 1, col] = ell * d1
+            jac[3 * r + 2, col] = ell * d2
+        for a in range(3):
+            for c in range(3):
+                x = jac[3 * r + a, 3 * r + c]
+                if i < n - 1:
+                    x += left[i, a, c]
+                if i > 0:
+                    x -= right[i - 1, a, c]
+                jac[3 * r + a, 3 * r + c] = x / moment_scale
+        if i < n - 1 and free_index[i + 1] >= 0:
+            q = free_index[i + 1]
+            for a in range(3):
+                for c in range(3):
+                    jac[3 * r + a, 3 * q + c] = right[i, a, c] / moment_scale
+        if i > 0 and free_index[i - 1] >= 0:
+            q = free_index[i - 1]
+            for a in range(3):
+                for c in range(3):
+                    jac[3 * r + a, 3 * q + c] = -left[i - 1, a, c] / moment_scale
+    ratio = force_scale / moment_scale
+    for k in range(ni):
+        col = 3 * (nf + k)
+        for i in range(inner_first[k], inner_last[k] + 1):
+            r = free_index[i]
+            ell = lengths[i]
+            e0, e1, e2 = ell * frames[i, 0, 0], ell * frames[i, 1, 0], ell * frames[i, 2, 0]
+            # [e]× times force_scale / moment_scale
+            jac[3 * r, col + 1] = -e2 * ratio
+            jac[3 * r, col + 2] = e1 * ratio
+            jac[3 * r + 1, col] = e2 * ratio
+            jac[3 * r + 1, col + 2] = -e0 * ratio
+            jac[3 * r + 2, col] = -e1 * ratio
+            jac[3 * r + 2, col + 1] = e0 * ratio
+            for a in range(3):
+                # -(l_i R_i [e_x]×) / length_scale
+                jac[col + a, 3 * r + 1] = -(ell * frames[i, a, 2]) / length_scale
+                jac[col + a, 3 * r + 2] = -(ell * -frames[i, a, 1]) / length_scale
+    return jac
+
+
+@kernel
+def _node_rows(
+    frames: FloatArray, lengths: FloatArray, sign: FloatArray, free: np.ndarray, size: int
+) -> FloatArray:
+    """``∂x/∂z`` (3 (n+1), size) of :meth:`StaticRod.node_jacobian`: node ``k`` moves by
+    ``sign[k, i] ∂e^i/∂δ_i`` with ``∂e^i/∂δ_i = -l_i R_i [e_x]×``."""
+    nn = sign.shape[0]
+    out = np.zeros((3 * nn, size))
+    for r in range(free.shape[0]):
+        i = free[r]
+        ell = lengths[i]
+        for k in range(nn):
+            sg = sign[k, i]
+            if sg == 0.0:
+                continue
+            for a in range(3):
+                out[3 * k + a, 3 * r + 1] = sg * -(ell * frames[i, a, 2])
+                out[3 * k + a, 3 * r + 2] = sg * -(ell * -frames[i, a, 1])
+    return out
+
+
+@kernel
+def _load_rows(
+    frames: FloatArray,
+    lengths: FloatArray,
+    fcoef: FloatArray,
+    pieces: np.ndarray,
+    fractions: FloatArray,
+    is_clamp: np.ndarray,
+    free: np.ndarray,
+    size: int,
+    scale: float,
+) -> FloatArray:
+    """``∂ residual / ∂ f_k`` (size, 3 k) of forces on ``pieces`` at ``fractions`` (k,): the
+    moment rows of free piece ``i`` move by ``c [e^i]× / scale`` with ``c = fcoef[i, p_k]``
+    (how much of the force reaches the pieces before it), plus the fraction on its own piece;
+    zero for a force on a clamp piece."""
+    nk = pieces.shape[0]
+    out = np.zeros((size, 3 * nk))
+    for r in range(free.shape[0]):
+        i = free[r]
+        ell = lengths[i]
+        e0, e1, e2 = ell * frames[i, 0, 0], ell * frames[i, 1, 0], ell * frames[i, 2, 0]
+        s01, s02, s12 = -e2 / scale, e1 / scale, -e0 / scale
+        s10, s20, s21 = e2 / scale, -e1 / scale, e0 / scale
+        for k in range(nk):
+            p = pieces[k]
+            if is_clamp[p]:
+                continue
+            c = fcoef[i, p]
+            if i == p:
+                c = c + fractions[k]
+            if c == 0.0:
+                continue
+            out[3 * r, 3 * k + 1] = c * s01
+            out[3 * r, 3 * k + 2] = c * s02
+            out[3 * r + 1, 3 * k] = c * s10
+            out[3 * r + 1, 3 * k + 2] = c * s12
+            out[3 * r + 2, 3 * k] = c * s20
+            out[3 * r + 2, 3 * k + 1] = c * s21
+    return out
+
+
+@kernel
+def _fraction_rows(
+    frames: FloatArray,
+    lengths: FloatArray,
+    pieces: np.ndarray,
+    forces: FloatArray,
+    free_index: np.ndarray,
+    size: int,
+    scale: float,
+) -> FloatArray:
+    """``∂ residual / ∂ r_k`` (size, k): ``e^p × f_k / scale`` on the moment rows of the load's
+    free piece ``p = pieces[k]`` (nothing on a clamp piece)."""
+    nk = pieces.shape[0]
+    out = np.zeros((size, nk))
+    for k in range(nk):
+        p = pieces[k]
+        r = free_index[p]
+        if r < 0:
+            continue
+        ell = lengths[p]
+        e0, e1, e2 = ell * frames[p, 0, 0], ell * frames[p, 1, 0], ell * frames[p, 2, 0]
+        f0, f1, f2 = forces[k, 0], forces[k, 1], forces[k, 2]
+        out[3 * r, k] = (e1 * f2 - e2 * f1) / scale
+        out[3 * r + 1, k] = (e2 * f0 - e0 * f2) / scale
+        out[3 * r + 2, k] = (e0 * f1 - e1 * f0) / scale
+    return out
+
+
+@kernel
+def _moment_derivatives(
+    frames: FloatArray,
+    jr: FloatArray,
+    local: FloatArray,
+    lengths: FloatArray,
+    twist: float,
+    bend: float,
+) -> tuple[FloatArray, FloatArray]:
+    """``∂m_j/∂δ_{j-1} = -R_{j-1} ([M_j]× + K_j J_r⁻ᵀ)`` and ``∂m_j/∂δ_j = R_{j-1} K_j J_r⁻¹``
+    (m, 3, 3) each of the cable moments (:func:`ds2f_opt.elastic.cable_moment_jacobians`),
+    from ``jr`` = ``J_r⁻¹(ω_j)`` (m, 3, 3), the local moments ``M_j`` (m, 3) and ``K_j =
+    diag(GJ, EI, EI) / l_{j-1}``."""
+    m = jr.shape[0]
+    left = np.empty((m, 3, 3))
+    right = np.empty((m, 3, 3))
+    a = np.empty((3, 3))
+    b = np.empty((3, 3))
+    for j in range(m):
+        k0, k1, k2 = twist / lengths[j], bend / lengths[j], bend / lengths[j]
+        m0, m1, m2 = local[j, 0], local[j, 1], local[j, 2]
+        for c in range(3):
+            a[0, c] = k0 * jr[j, 0, c]
+            a[1, c] = k1 * jr[j, 1, c]
+            a[2, c] = k2 * jr[j, 2, c]
+            b[0, c] = k0 * jr[j, c, 0]
+            b[1, c] = k1 * jr[j, c, 1]
+            b[2, c] = k2 * jr[j, c, 2]
+        # + [M]×
+        b[0, 1] += -m2
+        b[0, 2] += m1
+        b[1, 0] += m2
+        b[1, 2] += -m0
+        b[2, 0] += -m1
+        b[2, 1] += m0
+        for r in range(3):
+            f0, f1, f2 = frames[j, r, 0], frames[j, r, 1], frames[j, r, 2]
+            for c in range(3):
+                right[j, r, c] = f0 * a[0, c] + f1 * a[1, c] + f2 * a[2, c]
+                left[j, r, c] = -(f0 * b[0, c] + f1 * b[1, c] + f2 * b[2, c])
+    return left, right
+
+
+@kernel
+def _rotate_pieces(frames: FloatArray, free: np.ndarray, rot: FloatArray) -> FloatArray:
+    """``frames`` with ``R_i <- R_i rot[r]`` for the free pieces ``i = free[r]`` (a copy)."""
+    out = frames.copy()
+    for r in range(free.shape[0]):
+        i = free[r]
+        for a in range(3):
+            f0, f1, f2 = frames[i, a, 0], frames[i, a, 1], frames[i, a, 2]
+            for b in range(3):
+                out[i, a, b] = f0 * rot[r, 0, b] + f1 * rot[r, 1, b] + f2 * rot[r, 2, b]
+    return out
+
+
+@kernel
+def _band_storage(jac: FloatArray, n_rot: int, bw: int) -> FloatArray:
+    """LAPACK band storage (``dgbtrf``, ``3 bw + 1`` rows) of the leading (n_rot, n_rot)
+    block of ``jac`` within bandwidth ``bw``."""
+    ab = np.zeros((3 * bw + 1, n_rot))
+    for j in range(n_rot):
+        lo = max(0, j - bw)
+        hi = min(n_rot, j + bw + 1)
+        for i in range(lo, hi):
+            ab[2 * bw + i - j, j] = jac[i, j]
+    return ab
 
 
 class _LinearSolver:
@@ -102,16 +418,12 @@ class _LinearSolver:
 
     _BW = 5
 
-    def __init__(
-        self, jac: FloatArray, n_rot: int, band: tuple[np.ndarray, np.ndarray] | None = None
-    ) -> None:
+    def __init__(self, jac: FloatArray, n_rot: int) -> None:
         self.n_rot = n_rot
         self.dense = jac
         bw = self._BW
-        ab = np.zeros((3 * bw + 1, n_rot))
-        i, j = band if band is not None else _band_indices(n_rot, bw)
-        ab[2 * bw + i - j, j] = jac[i, j]
-        self.ok = bool(np.all(np.isfinite(jac)))
+        ab = _band_storage(jac, n_rot, bw)
+        self.ok = bool(np.isfinite(jac).all())
         self.lu, self.piv = ab, np.zeros(n_rot, dtype=np.int32)
         if self.ok and n_rot:
             self.lu, self.piv, info = _GBTRF(ab, bw, bw)
@@ -123,7 +435,7 @@ class _LinearSolver:
         if self.ok and self.b.shape[1]:
             self.ainv_b = self._banded(self.b)
             self.schur = self.c @ self.ainv_b
-            if not np.all(np.isfinite(self.schur)):
+            if not np.isfinite(self.schur).all():
                 self.ok = False
 
     def _banded(self, rhs: FloatArray) -> FloatArray:
@@ -144,8 +456,10 @@ class _LinearSolver:
                 out = u0
             else:
                 v = np.linalg.solve(self.schur, self.c @ u0 - r[self.n_rot :])
-                out = np.vstack([u0 - self.ainv_b @ v, v])
-            if not np.all(np.isfinite(out)):
+                out = np.empty((r.shape[0], r.shape[1]))
+                np.subtract(u0, self.ainv_b @ v, out=out[: self.n_rot])
+                out[self.n_rot :] = v
+            if not np.isfinite(out).all():
                 raise np.linalg.LinAlgError("non-finite solution")
         except (np.linalg.LinAlgError, ValueError):
             try:
@@ -402,15 +716,19 @@ class StaticRod:
         self._structure()
         self._set_geometry(ell, tuple(clamps))
 
-    def _set_geometry(self, lengths: FloatArray, clamps: tuple[ClampPose, ...]) -> None:
-        """Everything that depends on the piece lengths and the clamp poses."""
+    def _set_geometry(
+        self, lengths: FloatArray, clamps: tuple[ClampPose, ...], same_lengths: bool = False
+    ) -> None:
+        """Everything that depends on the piece lengths and the clamp poses (``same_lengths``:
+        the lengths are this rod's already, only the clamps change)."""
         ell = lengths
-        self.lengths = ell
+        if not same_lengths:
+            self.lengths = ell
+            self.length_scale = float(ell.mean())
+            self.moment_scale = self.material.bend_stiffness / self.length_scale
+            self.force_scale = self.material.bend_stiffness / self.length_scale**2
+            self.weights = self.material.mass_per_length * ell[:, None] * self.gravity[None]
         self.clamps = clamps
-        self.length_scale = float(ell.mean())
-        self.moment_scale = self.material.bend_stiffness / self.length_scale
-        self.force_scale = self.material.bend_stiffness / self.length_scale**2
-        self.weights = self.material.mass_per_length * ell[:, None] * self.gravity[None]
         self.clamp_frames = np.stack([c.frame for c in clamps])
         self.clamp_origins = np.stack([c.origin for c in clamps])
         fx = np.zeros((self.n + 1, 3))
@@ -431,7 +749,7 @@ class StaticRod:
         out = object.__new__(StaticRod)
         out.__dict__.update(self.__dict__)
         ell = self.lengths if lengths is None else np.asarray(lengths, dtype=np.float64)
-        if ell.shape != (self.n,) or np.any(~(ell > 0)):
+        if lengths is not None and (ell.shape != (self.n,) or not (ell > 0).all()):
             raise ValueError(f"lengths must be positive with shape ({self.n},), got {ell.shape}")
         clamps = self.clamps
         if clamp_frames is not None:
@@ -443,7 +761,7 @@ class StaticRod:
             clamps = tuple(
                 _trusted_clamp(c.piece, c.origin, f) for c, f in zip(clamps, cf, strict=True)
             )
-        out._set_geometry(ell, clamps)
+        out._set_geometry(ell, clamps, same_lengths=lengths is None)
         return out
 
     def with_rest_rotations(self, rotations: ArrayLike | None) -> StaticRod:
@@ -473,8 +791,6 @@ class StaticRod:
         sign = np.zeros((n + 1, n))
         anchor = np.arange(n + 1)
         closure = np.zeros((self.n_inner, n))
-        closure_anchor = np.zeros(self.n_inner, dtype=int)
-        closure_target = np.zeros(self.n_inner, dtype=int)
         kk = 0
         for seg in self.segments:
             a, b = seg.first, seg.last
@@ -493,24 +809,14 @@ class StaticRod:
                 if seg.kind == "inner":
                     run_map[a : b + 1, kk] = 1.0
                     closure[kk, a : b + 1] = 1.0
-                    closure_anchor[kk] = a
-                    closure_target[kk] = b + 1
                     kk += 1
         self._fcoef = fcoef
         self._run_map = run_map
         self._sign = sign
         self._anchor = anchor
         self._closure = closure
-        self._closure_anchor = closure_anchor
-        self._closure_target = closure_target
-        free = self.free
-        self._prev_free = free[(free > 0)]
-        self._prev_free = self._prev_free[~self.is_clamp[self._prev_free - 1]]
-        self._next_free = free[(free < n - 1)]
-        self._next_free = self._next_free[~self.is_clamp[self._next_free + 1]]
-        self._has_next = free < n - 1
-        self._has_prev = free > 0
-        self._band = _band_indices(3 * self.n_free, 5)
+        self._inner_first = np.array([seg.first for seg in self.inner], dtype=np.int64)
+        self._inner_last = np.array([seg.last for seg in self.inner], dtype=np.int64)
 
     # ---------------------------------------------------------------- construction helpers
     def load_arrays(self, loads: Iterable[PointLoad]) -> LoadArrays:
@@ -609,11 +915,6 @@ class StaticRod:
         x[self.fixed_nodes] = self._fixed_x[self.fixed_nodes]
         return x
 
-    def _closure_residual(self, frames: FloatArray) -> FloatArray:
-        e = self.lengths[:, None] * frames[:, :, 0]
-        end = self._fixed_x[self._closure_anchor] + self._closure @ e
-        return end - self._fixed_x[self._closure_target]
-
     def _joints(self, frames: FloatArray, derivatives: bool = False) -> _Joints:
         mat = self.material
         omega, mloc, m = cable_joint_moments(
@@ -624,8 +925,13 @@ class StaticRod:
 
     def _joint_derivatives(self, frames: FloatArray, jt: _Joints) -> _Joints:
         mat = self.material
-        left, right = cable_moment_jacobians(
-            frames, jt.omega, jt.mloc, self.lengths, mat.twist_stiffness, mat.bend_stiffness
+        left, right = _moment_derivatives(
+            frames,
+            right_jacobian_inverse(jt.omega),
+            jt.mloc,
+            self.lengths,
+            float(mat.twist_stiffness),
+            float(mat.bend_stiffness),
         )
         return _Joints(jt.omega, jt.mloc, jt.m, left, right)
 
@@ -659,15 +965,24 @@ class StaticRod:
     def _residual(
         self, frames: FloatArray, run_forces: FloatArray, loads: LoadArrays, jt: _Joints
     ) -> FloatArray:
-        e = self.lengths[:, None] * frames[:, :, 0]
-        v = self._free_forces(run_forces, loads) + 0.5 * self.weights + loads.rf
-        r = cross(e, v) + loads.tau
-        add_joint_couples(r, jt.m, -jt.m)
-        out = r[self.free].ravel() / self.moment_scale
-        if self.n_inner:
-            clo = self._closure_residual(frames).ravel() / self.length_scale
-            out = np.concatenate([out, clo])
-        return out
+        return _balance_rows(
+            frames,
+            self.lengths,
+            self._force_terms(run_forces, loads),
+            loads.tau,
+            jt.m,
+            self.free,
+            self._inner_first,
+            self._inner_last,
+            self._fixed_x,
+            self.moment_scale,
+            self.length_scale,
+        )
+
+    def _force_terms(self, run_forces: FloatArray, loads: LoadArrays) -> FloatArray:
+        """``F^i + w_i / 2 + Σ r f`` (n, 3): the force terms of the pieces' moment balances."""
+        forces = _force_terms(self._fcoef, loads.f + self.weights, self._run_map, run_forces)
+        return forces + 0.5 * self.weights + loads.rf
 
     def jacobian(
         self,
@@ -677,48 +992,31 @@ class StaticRod:
         jt: _Joints | None = None,
     ) -> FloatArray:
         """Jacobian of :meth:`residual` w.r.t. the scaled unknowns, shape (size, size)."""
-        nf = self.n_free
         if jt is None:
             jt = self._joints(frames, derivatives=True)
         elif jt.left is None:
             jt = self._joint_derivatives(frames, jt)
-        nb = nf + self.n_inner
-        blocks = np.zeros((nb, nb, 3, 3))
-        ell = self.lengths
-        free = self.free
-        fi = self.free_index
-        v = self._free_forces(run_forces, loads) + 0.5 * self.weights + loads.rf
-        rs = np.matmul(frames[free], _SKEW_EX)  # R_i [e_x]×
-        # ∂(e^i × V_i)/∂δ_i = l_i [V_i]× R_i [e_x]×
-        diag = ell[free, None, None] * np.matmul(skew(v[free]), rs)
-        # couples c^i = m_{i+1} - m_i: joint i+1 (left piece i), joint i (right piece i)
-        diag[self._has_next] += jt.left[free[self._has_next]]
-        diag[self._has_prev] -= jt.right[free[self._has_prev] - 1]
-        ar = np.arange(nf)
-        blocks[ar, ar] = diag
-        ip = self._next_free
-        blocks[fi[ip], fi[ip + 1]] = jt.right[ip]
-        im = self._prev_free
-        blocks[fi[im], fi[im - 1]] = -jt.left[im - 1]
-        if self.n_inner:
-            e = ell[:, None] * frames[:, :, 0]
-            se = skew(e) * (self.force_scale / self.moment_scale)
-            de = -(ell[:, None, None] * np.matmul(frames, _SKEW_EX)) / self.length_scale
-            for kk, seg in enumerate(self.inner):
-                idx = np.arange(seg.first, seg.last + 1)
-                blocks[fi[idx], nf + kk] = se[idx]
-                blocks[nf + kk, fi[idx]] = de[idx]
-        jac = blocks.transpose(0, 2, 1, 3).reshape(3 * nb, 3 * nb)
-        jac[: 3 * nf, : 3 * nf] /= self.moment_scale
-        return jac
+        return _balance_jacobian(
+            frames,
+            self.lengths,
+            self._force_terms(run_forces, loads),
+            jt.left,
+            jt.right,
+            self.free,
+            self.free_index,
+            self._inner_first,
+            self._inner_last,
+            self.moment_scale,
+            self.force_scale,
+            self.length_scale,
+        )
 
     # ---------------------------------------------------------------- state updates
     def apply_step(
         self, frames: FloatArray, run_forces: FloatArray, step: FloatArray
     ) -> tuple[FloatArray, FloatArray]:
         nf = self.n_free
-        out = frames.copy()
-        out[self.free] = np.matmul(frames[self.free], exp_so3(step[: 3 * nf].reshape(nf, 3)))
+        out = _rotate_pieces(frames, self.free, exp_so3(step[: 3 * nf].reshape(nf, 3)))
         rf = run_forces + step[3 * nf :].reshape(self.n_inner, 3) * self.force_scale
         return out, rf
 
@@ -782,7 +1080,7 @@ class StaticRod:
             if len(history) > 4 and history[-1] > 0.5 * history[-4]:
                 break
             jac = self.jacobian(frames, run_forces, loads, jt)
-            solver = _LinearSolver(jac, nf3, self._band)
+            solver = _LinearSolver(jac, nf3)
             step = -solver.solve(r)
             if not np.all(np.isfinite(step)):
                 break
@@ -912,13 +1210,7 @@ class StaticRod:
 
         Rows of nodes fixed by clamps are zero; run forces do not move nodes.
         """
-        free = self.free
-        d = -(self.lengths[free, None, None] * np.matmul(frames[free], _SKEW_EX))  # ∂e^i/∂δ_i
-        sign = self._sign[:, free]
-        blk = sign[:, None, :, None] * np.transpose(d, (1, 0, 2))[None]  # (n+1, 3, nf, 3)
-        out = np.zeros((3 * (self.n + 1), self.size))
-        out[:, : 3 * self.n_free] = blk.reshape(3 * (self.n + 1), 3 * self.n_free)
-        return out
+        return _node_rows(frames, self.lengths, self._sign, self.free, self.size)
 
     def load_jacobian(
         self, frames: FloatArray, pieces: Sequence[int], fractions: ArrayLike
@@ -927,34 +1219,31 @@ class StaticRod:
 
         Forces on clamp pieces give zero columns (the clamp takes them).
         """
-        pieces = np.asarray(pieces, dtype=int)
-        k = pieces.size
-        fr = np.broadcast_to(np.asarray(fractions, dtype=np.float64), (k,))
-        free = self.free
-        coef = self._fcoef[np.ix_(free, pieces)].copy()  # (nf, k)
-        hit = free[:, None] == pieces[None, :]
-        coef += hit * fr[None, :]
-        coef[:, self.is_clamp[pieces]] = 0.0
-        e = self.lengths[free, None] * frames[free, :, 0]
-        se = skew(e) / self.moment_scale  # (nf, 3, 3)
-        blk = coef[:, None, :, None] * se[:, :, None, :]  # (nf, 3, k, 3)
-        out = np.zeros((self.size, 3 * k))
-        out[: 3 * self.n_free] = blk.reshape(3 * self.n_free, 3 * k)
-        return out
+        pieces = np.asarray(pieces, dtype=np.int64)
+        fr = np.ascontiguousarray(
+            np.broadcast_to(np.asarray(fractions, dtype=np.float64), (pieces.size,))
+        )
+        return _load_rows(
+            frames,
+            self.lengths,
+            self._fcoef,
+            pieces,
+            fr,
+            self.is_clamp,
+            self.free,
+            self.size,
+            self.moment_scale,
+        )
 
     def fraction_jacobian(
         self, frames: FloatArray, pieces: Sequence[int], forces: ArrayLike
     ) -> FloatArray:
         """``∂ residual / ∂ r_k`` for the fraction of each listed load, (size, len(pieces))."""
-        f = np.asarray(forces, dtype=np.float64).reshape(-1, 3)
-        e = self.lengths[:, None] * frames[:, :, 0]
-        out = np.zeros((self.size, len(pieces)))
-        for col, k in enumerate(pieces):
-            if self.is_clamp[k]:
-                continue
-            rr = self.free_index[k]
-            out[3 * rr : 3 * rr + 3, col] = np.cross(e[k], f[col]) / self.moment_scale
-        return out
+        f = np.ascontiguousarray(np.asarray(forces, dtype=np.float64).reshape(-1, 3))
+        pieces = np.asarray(pieces, dtype=np.int64)
+        return _fraction_rows(
+            frames, self.lengths, pieces, f, self.free_index, self.size, self.moment_scale
+        )
 
     def roll_jacobian(self, frames: FloatArray, run: int) -> FloatArray:
         """``∂ residual / ∂ψ`` for a roll ``R_c <- R_c Exp(ψ e_x)`` of every piece of a clamp run.
@@ -1004,8 +1293,13 @@ class StaticRod:
         omega, mloc, _ = cable_joint_moments(
             pair, ell, mat.twist_stiffness, mat.bend_stiffness, rest
         )
-        left, right = cable_moment_jacobians(
-            pair, omega, mloc, ell, mat.twist_stiffness, mat.bend_stiffness
+        left, right = _moment_derivatives(
+            pair,
+            right_jacobian_inverse(omega),
+            mloc,
+            ell,
+            float(mat.twist_stiffness),
+            float(mat.bend_stiffness),
         )
         return left[0], right[0]
 
@@ -1044,7 +1338,7 @@ class StaticRod:
         self, frames: FloatArray, run_forces: FloatArray, loads: LoadArrays
     ) -> _LinearSolver:
         """A solver with the Jacobian at a state (``.solve(rhs)``, for the sensitivities)."""
-        return _LinearSolver(self.jacobian(frames, run_forces, loads), 3 * self.n_free, self._band)
+        return _LinearSolver(self.jacobian(frames, run_forces, loads), 3 * self.n_free)
 
 
 def _hermite_run(

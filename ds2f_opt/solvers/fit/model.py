@@ -469,18 +469,27 @@ class Fitter:
         """The forward model with these clamp rolls (rad), length scale and rest-nuisance
         coefficients (default zero)."""
         t = self.template
-        lengths = np.where(t.is_clamp, self.base_lengths, scale * self.base_lengths)
+        # The template has the base lengths (scale 1).
+        lengths = (
+            None
+            if scale == 1.0
+            else np.where(t.is_clamp, self.base_lengths, scale * self.base_lengths)
+        )
         frames = None
         if self.n_roll:
             frames = self.template.clamp_frames.copy()
             k = 0
             shift = 0 if self.roll_first else 1  # roll index of clamp run r: r - shift
             for r, (s, e) in enumerate(t.clamp_runs):
-                for _c in range(s, e + 1):
-                    if r >= shift:
-                        frames[k] = frames[k] @ exp_so3(np.array([rolls[r - shift], 0.0, 0.0]))[0]
-                    k += 1
-        model = t.variant(lengths, frames)
+                if r >= shift:
+                    turn = exp_so3(np.array([rolls[r - shift], 0.0, 0.0]))[0]
+                    for j in range(k, k + e + 1 - s):
+                        frames[j] = frames[j] @ turn
+                k += e + 1 - s
+        if lengths is None and frames is None:
+            model = t
+        else:
+            model = t.variant(lengths, frames)
         if self.n_rest:
             coef = np.zeros(self.n_rest) if rest is None else rest
             model = model.with_rest_rotations(self.rest_rotations(coef))
@@ -606,14 +615,15 @@ class Fitter:
 
     def forward_parameter_jacobian(
         self, state: State, p: FloatArray, pieces: tuple[int, ...]
-    ) -> tuple[FloatArray, FloatArray]:
-        """∂(forward residual)/∂θ (size, q) and the direct ∂x/∂θ (3(n+1), q)."""
+    ) -> tuple[FloatArray, FloatArray | None]:
+        """∂(forward residual)/∂θ (size, q) and the direct ∂x/∂θ (3(n+1), q) (None: zero, no
+        fitted length)."""
         model = state.rod
         k = len(pieces)
         forces, fr, _rolls, _scale = self.unpack(p, k)
         q = self.n_params(k)
         jp = np.zeros((model.size, q))
-        direct = np.zeros((3 * (self.n + 1), q))
+        direct = np.zeros((3 * (self.n + 1), q)) if self.fit_scale else None
         if k:
             jp[:, : 3 * k] = model.load_jacobian(state.frames, pieces, fr)
         i = 3 * k
@@ -629,7 +639,7 @@ class Fitter:
                 state.frames, state.run_forces, state.loads, self.base_lengths
             )
             jp[:, i] = dres
-            direct[:, i] = dx.ravel()
+            direct[:, i] = dx.ravel()  # type: ignore[index]
             i += 1
         if self.n_rest:
             jp[:, i:] = model.rest_jacobian(state.frames) @ self.rest_map
@@ -650,7 +660,9 @@ class Fitter:
         dz = -lu.solve(jp)
         state.dz_dp = dz
         self.anchor = state
-        dx = nj @ dz + direct
+        dx = nj @ dz
+        if direct is not None:
+            dx += direct
         out = dx[self.rows] / self.sigma
         if self.n_rest:
             prior = np.zeros((self.n_rest, q))
