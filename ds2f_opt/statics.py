@@ -43,7 +43,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import ArrayLike
-from scipy.linalg.lapack import get_lapack_funcs
 
 from ._jit import kernel
 from .elastic import (
@@ -69,8 +68,6 @@ _EX = np.array([1.0, 0.0, 0.0])
 
 #: A chord step (old Jacobian) is kept when it reduces the residual at least this much.
 _CHORD_RATE = 0.25
-
-_GBTRF, _GBTRS = get_lapack_funcs(("gbtrf", "gbtrs"), (np.zeros(1),))
 
 
 def _trusted_clamp(piece: int, origin: FloatArray, frame: FloatArray) -> ClampPose:
@@ -394,16 +391,123 @@ def _rotate_pieces(frames: FloatArray, free: np.ndarray, rot: FloatArray) -> Flo
 
 
 @kernel
-def _band_storage(jac: FloatArray, n_rot: int, bw: int) -> FloatArray:
-    """LAPACK band storage (``dgbtrf``, ``3 bw + 1`` rows) of the leading (n_rot, n_rot)
-    block of ``jac`` within bandwidth ``bw``."""
-    ab = np.zeros((3 * bw + 1, n_rot))
-    for j in range(n_rot):
-        lo = max(0, j - bw)
-        hi = min(n_rot, j + bw + 1)
-        for i in range(lo, hi):
-            ab[2 * bw + i - j, j] = jac[i, j]
-    return ab
+def _band_lu(jac: FloatArray, n: int, bw: int) -> tuple[FloatArray, np.ndarray, int]:
+    """LU factors with partial pivoting of the leading (n, n) block of ``jac`` within
+    bandwidth ``bw`` (both sides), in LAPACK's band storage (``3 bw + 1`` rows, ``A[i, j]`` at
+    ``[2 bw + i - j, j]``) and LAPACK's column order (``dgbtf2``), the row interchanges and
+    ``info`` (0, or ``j + 1`` for a zero pivot in column ``j``)."""
+    kl = bw
+    kv = 2 * bw
+    ab = np.zeros((3 * bw + 1, n))
+    for j in range(n):
+        for i in range(max(0, j - bw), min(n, j + bw + 1)):
+            ab[kv + i - j, j] = jac[i, j]
+    piv = np.zeros(n, dtype=np.int64)
+    info = 0
+    ju = 0
+    for j in range(n):
+        km = min(kl, n - 1 - j)
+        jp = 0
+        big = abs(ab[kv, j])
+        for i in range(1, km + 1):
+            x = abs(ab[kv + i, j])
+            if x > big:
+                big, jp = x, i
+        piv[j] = j + jp
+        if ab[kv + jp, j] == 0.0:
+            if info == 0:
+                info = j + 1
+            continue
+        ju = max(ju, min(j + bw + jp, n - 1))
+        if jp != 0:
+            for c in range(j, ju + 1):
+                a, b = kv + jp + j - c, kv + j - c
+                ab[a, c], ab[b, c] = ab[b, c], ab[a, c]
+        if km > 0:
+            inv = 1.0 / ab[kv, j]
+            for i in range(1, km + 1):
+                ab[kv + i, j] *= inv
+            for c in range(j + 1, ju + 1):
+                u = ab[kv + j - c, c]
+                if u != 0.0:
+                    for i in range(1, km + 1):
+                        ab[kv + j + i - c, c] -= ab[kv + i, j] * u
+    return ab, piv, info
+
+
+@kernel
+def _band_solve(lu: FloatArray, piv: np.ndarray, bw: int, rhs: FloatArray) -> FloatArray:
+    """``A⁻¹ rhs`` (n, k) from :func:`_band_lu`'s factors (LAPACK ``dgbtrs`` order)."""
+    n = lu.shape[1]
+    kv = 2 * bw
+    x = rhs.copy()
+    for col in range(x.shape[1]):
+        for j in range(n - 1):
+            lm = min(bw, n - 1 - j)
+            p = piv[j]
+            if p != j:
+                x[p, col], x[j, col] = x[j, col], x[p, col]
+            b = x[j, col]
+            if b != 0.0:
+                for i in range(1, lm + 1):
+                    x[j + i, col] -= lu[kv + i, j] * b
+        for j in range(n - 1, -1, -1):
+            if x[j, col] != 0.0:
+                x[j, col] /= lu[kv, j]
+                b = x[j, col]
+                for i in range(max(0, j - kv), j):
+                    x[i, col] -= b * lu[kv + i - j, j]
+    return x
+
+
+@kernel
+def _schur_solve(
+    u0: FloatArray,
+    bottom: FloatArray,
+    c: FloatArray,
+    ainv_b: FloatArray,
+    schur: FloatArray,
+) -> FloatArray:
+    """The bordered solve's rest: ``v = S⁻¹ (C u0 - bottom)`` (Gaussian elimination with
+    partial pivoting of the small Schur complement ``S``) and ``[u0 - A⁻¹B v; v]``."""
+    n, k = u0.shape
+    m = schur.shape[0]
+    out = np.empty((n + m, k))
+    a = np.empty((m, m))
+    y = np.empty(m)
+    for col in range(k):
+        for i in range(m):
+            acc = 0.0
+            for j in range(n):
+                acc += c[i, j] * u0[j, col]
+            y[i] = acc - bottom[i, col]
+            for j in range(m):
+                a[i, j] = schur[i, j]
+        for j in range(m):
+            p = j
+            for i in range(j + 1, m):
+                if abs(a[i, j]) > abs(a[p, j]):
+                    p = i
+            if p != j:
+                for q in range(m):
+                    a[p, q], a[j, q] = a[j, q], a[p, q]
+                y[p], y[j] = y[j], y[p]
+            for i in range(j + 1, m):
+                f = a[i, j] / a[j, j]
+                for q in range(j, m):
+                    a[i, q] -= f * a[j, q]
+                y[i] -= f * y[j]
+        for j in range(m - 1, -1, -1):
+            acc = y[j]
+            for q in range(j + 1, m):
+                acc -= a[j, q] * out[n + q, col]
+            out[n + j, col] = acc / a[j, j]
+        for i in range(n):
+            acc = u0[i, col]
+            for q in range(m):
+                acc -= ainv_b[i, q] * out[n + q, col]
+            out[i, col] = acc
+    return out
 
 
 class _LinearSolver:
@@ -411,9 +515,10 @@ class _LinearSolver:
 
     The Jacobian is ``[[A, B], [C, 0]]``: ``A`` the moment rows against the free pieces'
     rotations (block tridiagonal, scalar bandwidth 5), ``B`` the run-force columns, ``C`` the
-    closure rows.  ``A`` is factored once as a band matrix (LAPACK ``dgbtrf``) and the borders
-    are handled by the Schur complement ``C A^{-1} B`` (3 × inner runs).  Dense multithreaded
-    BLAS solves of such small systems are slow on a loaded machine; band solves are not.
+    closure rows.  ``A`` is factored once as a band matrix (:func:`_band_lu`, LAPACK's
+    ``dgbtf2`` compiled) and the borders are handled by the Schur complement ``C A^{-1} B``
+    (3 × inner runs).  Dense multithreaded BLAS solves of such small systems are slow on a
+    loaded machine, and LAPACK's calls cost more than these sizes' arithmetic.
     """
 
     _BW = 5
@@ -421,50 +526,36 @@ class _LinearSolver:
     def __init__(self, jac: FloatArray, n_rot: int) -> None:
         self.n_rot = n_rot
         self.dense = jac
-        bw = self._BW
-        ab = _band_storage(jac, n_rot, bw)
         self.ok = bool(np.isfinite(jac).all())
-        self.lu, self.piv = ab, np.zeros(n_rot, dtype=np.int32)
-        if self.ok and n_rot:
-            self.lu, self.piv, info = _GBTRF(ab, bw, bw)
-            self.ok = info == 0
+        self.lu, self.piv, info = _band_lu(jac, n_rot, self._BW)
+        self.ok = self.ok and info == 0
         self.b = jac[:n_rot, n_rot:]
-        self.c = jac[n_rot:, :n_rot]
+        self.c = np.ascontiguousarray(jac[n_rot:, :n_rot])
         self.schur: FloatArray | None = None
         self.ainv_b: FloatArray | None = None
         if self.ok and self.b.shape[1]:
-            self.ainv_b = self._banded(self.b)
+            self.ainv_b = _band_solve(self.lu, self.piv, self._BW, np.ascontiguousarray(self.b))
             self.schur = self.c @ self.ainv_b
             if not np.isfinite(self.schur).all():
                 self.ok = False
-
-    def _banded(self, rhs: FloatArray) -> FloatArray:
-        x, info = _GBTRS(self.lu, self._BW, self._BW, rhs, self.piv)
-        if info != 0:
-            raise np.linalg.LinAlgError("band solve failed")
-        return x
 
     def solve(self, rhs: FloatArray) -> FloatArray:
         """``J^{-1} rhs`` for rhs of shape (size,) or (size, k)."""
         one = rhs.ndim == 1
         r = np.ascontiguousarray(rhs[:, None] if one else rhs, dtype=np.float64)
-        try:
-            if not self.ok:
-                raise np.linalg.LinAlgError("structured solve unavailable")
-            u0 = self._banded(r[: self.n_rot])
+        out = None
+        if self.ok:
+            u0 = _band_solve(self.lu, self.piv, self._BW, r[: self.n_rot])
             if self.schur is None:
                 out = u0
             else:
-                v = np.linalg.solve(self.schur, self.c @ u0 - r[self.n_rot :])
-                out = np.empty((r.shape[0], r.shape[1]))
-                np.subtract(u0, self.ainv_b @ v, out=out[: self.n_rot])
-                out[self.n_rot :] = v
+                out = _schur_solve(u0, r[self.n_rot :], self.c, self.ainv_b, self.schur)
             if not np.isfinite(out).all():
-                raise np.linalg.LinAlgError("non-finite solution")
-        except (np.linalg.LinAlgError, ValueError):
+                out = None
+        if out is None:
             try:
-                if not np.all(np.isfinite(self.dense)) or not np.all(np.isfinite(r)):
-                    raise np.linalg.LinAlgError("non-finite system") from None
+                if not np.isfinite(self.dense).all() or not np.isfinite(r).all():
+                    raise np.linalg.LinAlgError("non-finite system")
                 out = np.linalg.lstsq(self.dense, r, rcond=None)[0]
             except (np.linalg.LinAlgError, ValueError):
                 out = np.full((self.dense.shape[1], r.shape[1]), np.nan)
