@@ -38,7 +38,7 @@ relative roll of the clamps; a curved rest shape breaks it.
 from __future__ import annotations
 
 import itertools
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -1467,19 +1467,39 @@ def _hermite_run(
     def arc(pts: FloatArray) -> float:
         return float(np.linalg.norm(np.diff(pts, axis=0), axis=1).sum())
 
+    def root(length: Callable[[float], float], hi: float) -> float:
+        """``k`` in [0, hi] with ``length(k) = total`` (increasing): false position with the
+        Illinois rule, to a relative bracket of 1e-15 (bisection's answer in ~10 calls)."""
+        lo, f_lo, f_hi = 0.0, length(0.0) - total, length(hi) - total
+        if f_hi <= 0.0:
+            return hi
+        side = 0
+        for _ in range(100):
+            if hi - lo <= 1e-15 * max(hi, 1e-300):
+                break
+            mid = (lo * f_hi - hi * f_lo) / (f_hi - f_lo)
+            if not lo < mid < hi:
+                mid = 0.5 * (lo + hi)
+            f_mid = length(mid) - total
+            if f_mid == 0.0:
+                return mid
+            if f_mid < 0.0:
+                lo, f_lo = mid, f_mid
+                if side < 0:
+                    f_hi *= 0.5
+                side = -1
+            else:
+                hi, f_hi = mid, f_mid
+                if side > 0:
+                    f_lo *= 0.5
+                side = 1
+        return 0.5 * (lo + hi)
+
     scale = max(chord, 1e-9)
     if arc(curve(scale, 0.0)) <= total:
-        lo, hi = 0.0, total
-        for _ in range(60):
-            mid = 0.5 * (lo + hi)
-            lo, hi = (mid, hi) if arc(curve(scale, mid)) < total else (lo, mid)
-        pts = curve(scale, 0.5 * (lo + hi))
+        pts = curve(scale, root(lambda k: arc(curve(scale, k)), total))
     else:
-        lo, hi = 0.0, scale
-        for _ in range(60):
-            mid = 0.5 * (lo + hi)
-            lo, hi = (mid, hi) if arc(curve(mid, 0.0)) < total else (lo, mid)
-        pts = curve(0.5 * (lo + hi), 0.0)
+        pts = curve(root(lambda k: arc(curve(k, 0.0)), scale), 0.0)
     cum = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(pts, axis=0), axis=1))])
     targets = np.concatenate([[0.0], np.cumsum(lengths)]) * cum[-1] / total
     out = np.stack([np.interp(targets, cum, pts[:, k]) for k in range(3)], axis=1)

@@ -26,7 +26,7 @@ from typing import NamedTuple
 import numpy as np
 
 from ...rod import FloatArray
-from .model import LS_TOL, FitResult, Fitter, parameter_covariance, wald_statistics
+from .model import LS_TOL, FitResult, Fitter, State, parameter_covariance, wald_statistics
 
 __all__ = ["FRACTION_EDGE", "QUICK_NFEV", "ROLL_RESTART", "SCREEN_MARGIN", "Search", "Start"]
 
@@ -91,10 +91,13 @@ class Search:
         *,
         quick: bool = False,
         tol: float = LS_TOL,
+        start: State | None = None,
     ) -> FitResult:
         """Fit a contact set (cached).  ``quick``: only a few least-squares evaluations
         (:data:`QUICK_NFEV`), to screen candidates; :meth:`complete` finishes it.  ``tol``:
-        the least squares' tolerance (:meth:`Fitter.fit <.model.Fitter.fit>`)."""
+        the least squares' tolerance (:meth:`Fitter.fit <.model.Fitter.fit>`).  ``start``:
+        the equilibrium the forward solves start from (default ``base``'s, else the fitter's
+        start state), e.g. that of :meth:`damped_start` at the start parameters."""
         pieces = tuple(sorted(pieces))
         fitter = self.fitter
         cached = self.results.get(pieces)
@@ -112,7 +115,10 @@ class Search:
                 return cached
         if quick and pieces in self.partial:
             return self.partial[pieces]
-        fitter.last = base.state if base is not None else fitter.start_state
+        if start is not None:
+            fitter.last = start
+        else:
+            fitter.last = base.state if base is not None else fitter.start_state
         r = fitter.fit(pieces, p0, max_nfev=QUICK_NFEV if quick else None, tol=tol)
         if not quick and not r.success and math.isfinite(r.chi2):
             # Out of evaluations (or a failed trial step): continue once from where it stopped.
@@ -286,8 +292,8 @@ class Search:
             if q == best.pieces[idx]:
                 continue
             f2, r2 = self.fitter.contact_forces(reduced)
-            f2[q] = self.damped_start(reduced, q, fl[j])
-            cand = self.fit((*rest, q), reduced, f2, r2)
+            f2[q], state = self.damped_start(reduced, q, fl[j])
+            cand = self.fit((*rest, q), reduced, f2, r2, start=state)
             if cand.chi2 < best.chi2:
                 best = cand
         return best
@@ -316,8 +322,10 @@ class Search:
             if not self.budget_left():
                 break
             forces, fracs = self.fitter.contact_forces(r)
-            forces[cands[j]] = self.damped_start(r, cands[j], f[j])
-            new = self.fit((*r.pieces, cands[j]), r, forces, fracs, quick=len(peaks) > 1)
+            forces[cands[j]], state = self.damped_start(r, cands[j], f[j])
+            new = self.fit(
+                (*r.pieces, cands[j]), r, forces, fracs, quick=len(peaks) > 1, start=state
+            )
             if best is None or new.crit < best.crit:
                 best = new
         return None if best is None else self.complete(best)
@@ -344,14 +352,17 @@ class Search:
         r.crit = fitter.criterion(r)
         return r
 
-    def damped_start(self, r: FitResult, piece: int, f_lin: FloatArray) -> FloatArray:
+    def damped_start(
+        self, r: FitResult, piece: int, f_lin: FloatArray
+    ) -> tuple[FloatArray, State | None]:
         """Start force of a new contact: the score test's linearised force ``f_lin`` scaled by
         the best of α = 1/4, 1/2, 1 (increasing, each warm-started from the previous; the
-        linearisation from a far model overshoots), 0 if none lowers χ²."""
+        linearisation from a far model overshoots), 0 if none lowers χ²; and the equilibrium
+        at that force (None for α = 0: ``r``'s)."""
         fitter = self.fitter
         pieces = tuple(sorted((*r.pieces, piece)))
         forces, fracs = fitter.contact_forces(r)
-        best_a, best_chi2 = 0.0, r.chi2
+        best_a, best_chi2, best_state = 0.0, r.chi2, None
         fitter.last = r.state
         for a in (0.25, 0.5, 1.0):
             forces[piece] = a * np.asarray(f_lin)
@@ -361,8 +372,9 @@ class Search:
             if not chi2 < best_chi2:
                 break
             best_a, best_chi2 = a, chi2
+            best_state = fitter.evaluate(p, pieces)[0]
         fitter.last = r.state
-        return best_a * np.asarray(f_lin)
+        return best_a * np.asarray(f_lin), best_state
 
     def prune(self, r: FitResult) -> FitResult:
         """Drop contacts while that lowers the criterion (a contact placed early from a poor
