@@ -51,6 +51,8 @@ from ...statics import ClampPose, LoadArrays, StaticRod
 
 __all__ = [
     "FORCE_TYPICAL",
+    "HOMOTOPY_ROTATION",
+    "HOMOTOPY_STEPS",
     "LS_TOL",
     "MAX_FORCE_FACTOR",
     "UNEQUAL_LENGTHS",
@@ -74,6 +76,11 @@ MAX_FORCE_FACTOR = 1000.0
 #: Free pieces whose smoothed lengths differ from their mean by more than this fraction are
 #: rejected with ``lengths="fit"`` or ``"uniform"`` (one shared length cannot describe them).
 UNEQUAL_LENGTHS = 0.25
+#: Largest rotation (rad) of a piece in one predicted continuation step of the forward solve
+#: (:meth:`Fitter._homotopy`).
+HOMOTOPY_ROTATION = 0.4
+#: Most continuation steps of one forward solve.
+HOMOTOPY_STEPS = 40
 #: Largest ``m · n · k`` of one matrix product in :func:`_product`: OpenBLAS runs larger
 #: products on several threads, whose hand-over and spinning cost far more than such a
 #: product on a loaded machine (measured ~16 ms against 36 µs for (99, 93) @ (93, 66)).
@@ -557,8 +564,11 @@ class Fitter:
         self, start: State, la: LoadArrays, rolls: FloatArray, scale: float, rest: FloatArray
     ) -> tuple[State, bool]:
         """Equilibrium at (loads, rolls, scale, rest) by Newton from ``start``, else by
-        continuation along the straight line from the start's parameters (steps halved on
-        failure)."""
+        continuation along the straight line from the start's parameters: each step goes as
+        far toward the target as a Newton step from the current equilibrium turns no piece by
+        more than :data:`HOMOTOPY_ROTATION` (that step, scaled, is the predictor; Newton
+        corrects it), the allowed rotation halved on failure (given up after five failures in
+        a row or :data:`HOMOTOPY_STEPS` steps)."""
         rest0 = start.rest if start.rest is not None else np.zeros(self.n_rest)
 
         def at(s: float) -> tuple[StaticRod, LoadArrays, FloatArray, float, FloatArray]:
@@ -572,27 +582,48 @@ class Fitter:
             )
             return self.rod_for(r_s, sc, c_s), l_s, r_s, sc, c_s
 
-        cur = start
-        s_done, ds = 0.0, 1.0
-        while s_done < 1.0:
-            s_try = min(1.0, s_done + ds)
+        target, l_1, r_1, sc_1, c_1 = at(1.0)
+        frames, rf, ok, it, _res = target.newton(
+            l_1, start.frames, start.run_forces, tol=self.tol, max_iter=25, solver=start.solver
+        )
+        self.evaluations += 1
+        self.newton_iterations += it
+        if ok:
+            return State(frames, rf, l_1, target, r_1, sc_1, c_1), True
+        clamps = list(target.clamp_pieces)
+        nf3 = 3 * target.n_free
+        self.homotopy_steps += 1
+        cur, s_done, theta = start, 0.0, HOMOTOPY_ROTATION
+        for _ in range(HOMOTOPY_STEPS):
+            if theta < HOMOTOPY_ROTATION / 16.0:
+                break
+            solver = cur.solver
+            if solver is None:
+                solver = cur.solver = cur.rod.factor(cur.frames, cur.run_forces, cur.loads)
+            toward = cur.frames.copy()
+            toward[clamps] = target.clamp_frames
+            step = -solver.solve(target.residual(toward, cur.run_forces, l_1))
+            big = float(np.abs(step[:nf3]).max(initial=0.0))
+            if not np.isfinite(big):
+                break
+            frac = 1.0 if big <= theta else theta / big
+            s_try = 1.0 if frac == 1.0 else s_done + frac * (1.0 - s_done)
             model, l_s, r_s, sc, c_s = at(s_try)
+            pred, pred_rf = model.apply_step(toward, cur.run_forces, frac * step)
             frames, rf, ok, it, _res = model.newton(
-                l_s, cur.frames, cur.run_forces, tol=self.tol, max_iter=25, solver=cur.solver
+                l_s, pred, pred_rf, tol=self.tol, max_iter=25, solver=solver
             )
             self.evaluations += s_try == 1.0
             self.newton_iterations += it
-            if ok:
-                cur = State(frames, rf, l_s, model, r_s, sc, c_s)
-                s_done = s_try
-                ds = min(2.0 * ds, 1.0 - s_done) if s_done < 1.0 else ds
-            else:
-                ds *= 0.5
+            if not ok:
+                theta *= 0.5
                 self.homotopy_steps += 1
-                if ds < 1.0 / 16.0:
-                    model, l_s, r_s, sc, c_s = at(1.0)
-                    return State(frames, rf, l_s, model, r_s, sc, c_s), False
-        return cur, True
+                continue
+            cur = State(frames, rf, l_s, model, r_s, sc, c_s)
+            if s_try == 1.0:
+                return cur, True
+            s_done, theta = s_try, min(2.0 * theta, HOMOTOPY_ROTATION)
+        return State(frames, rf, l_1, target, r_1, sc_1, c_1), False
 
     def residual(self, p: FloatArray, pieces: tuple[int, ...]) -> FloatArray:
         """Weighted residuals ``(x_k(θ) - y_k) / σ`` of the free nodes, then the nuisance's
