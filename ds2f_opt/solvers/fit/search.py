@@ -358,7 +358,8 @@ class Search:
         """Start force of a new contact: the score test's linearised force ``f_lin`` scaled by
         the best of α = 1/4, 1/2, 1 (increasing, each warm-started from the previous; the
         linearisation from a far model overshoots), 0 if none lowers χ²; and the equilibrium
-        at that force (None for α = 0: ``r``'s)."""
+        at that force (None for α = 0: ``r``'s, and for a force beyond ``max_force``, which
+        the fit clips)."""
         fitter = self.fitter
         pieces = tuple(sorted((*r.pieces, piece)))
         forces, fracs = fitter.contact_forces(r)
@@ -374,7 +375,10 @@ class Search:
             best_a, best_chi2 = a, chi2
             best_state = fitter.evaluate(p, pieces)[0]
         fitter.last = r.state
-        return best_a * np.asarray(f_lin), best_state
+        force = best_a * np.asarray(f_lin)
+        if np.abs(force).max() >= fitter.max_force:  # the fit starts on the bound instead
+            best_state = None
+        return force, best_state
 
     def prune(self, r: FitResult) -> FitResult:
         """Drop contacts while that lowers the criterion (a contact placed early from a poor
