@@ -808,10 +808,15 @@ class StaticRod:
         self._set_geometry(ell, tuple(clamps))
 
     def _set_geometry(
-        self, lengths: FloatArray, clamps: tuple[ClampPose, ...], same_lengths: bool = False
+        self,
+        lengths: FloatArray,
+        clamps: tuple[ClampPose, ...],
+        same_lengths: bool = False,
+        clamp_frames: FloatArray | None = None,
     ) -> None:
         """Everything that depends on the piece lengths and the clamp poses (``same_lengths``:
-        the lengths are this rod's already, only the clamps change)."""
+        the lengths are this rod's already; ``clamp_frames``: the frames of ``clamps``
+        stacked, whose origins are this rod's)."""
         ell = lengths
         if not same_lengths:
             self.lengths = ell
@@ -820,13 +825,15 @@ class StaticRod:
             self.force_scale = self.material.bend_stiffness / self.length_scale**2
             self.weights = self.material.mass_per_length * ell[:, None] * self.gravity[None]
         self.clamps = clamps
-        self.clamp_frames = np.stack([c.frame for c in clamps])
-        self.clamp_origins = np.stack([c.origin for c in clamps])
+        if clamp_frames is None:
+            self.clamp_frames = np.stack([c.frame for c in clamps])
+            self.clamp_origins = np.stack([c.origin for c in clamps])
+        else:
+            self.clamp_frames = clamp_frames
+        pieces = np.array([c.piece for c in clamps])
         fx = np.zeros((self.n + 1, 3))
-        for c in clamps:
-            fx[c.piece + 1] = c.origin + ell[c.piece] * c.frame[:, 0]
-        for c in clamps:
-            fx[c.piece] = c.origin
+        fx[pieces + 1] = self.clamp_origins + ell[pieces, None] * self.clamp_frames[:, :, 0]
+        fx[pieces] = self.clamp_origins
         self._fixed_x = fx
 
     def variant(
@@ -843,8 +850,9 @@ class StaticRod:
         if lengths is not None and (ell.shape != (self.n,) or not (ell > 0).all()):
             raise ValueError(f"lengths must be positive with shape ({self.n},), got {ell.shape}")
         clamps = self.clamps
+        cf = None
         if clamp_frames is not None:
-            cf = np.asarray(clamp_frames, dtype=np.float64)
+            cf = np.array(clamp_frames, dtype=np.float64)
             if cf.shape != (len(clamps), 3, 3):
                 raise ValueError(
                     f"clamp_frames must have shape ({len(clamps)}, 3, 3), got {cf.shape}"
@@ -852,7 +860,7 @@ class StaticRod:
             clamps = tuple(
                 _trusted_clamp(c.piece, c.origin, f) for c, f in zip(clamps, cf, strict=True)
             )
-        out._set_geometry(ell, clamps, same_lengths=lengths is None)
+        out._set_geometry(ell, clamps, same_lengths=lengths is None, clamp_frames=cf)
         return out
 
     def with_rest_rotations(self, rotations: ArrayLike | None) -> StaticRod:
