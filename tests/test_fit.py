@@ -15,6 +15,7 @@ import ds2f_opt as ds
 from ds2f_opt.rod import zero_twist_frames
 from ds2f_opt.sim import SceneSpec, initial_nodes
 from ds2f_opt.solvers.fit import FitState
+from ds2f_opt.solvers.fit.model import point_loads
 from ds2f_opt.statics import ClampPose, PointLoad, equilibrium
 
 SPEC = SceneSpec(kind="clamped", n_pieces=16)
@@ -333,3 +334,36 @@ def test_model_error_is_not_taken_for_contacts() -> None:
     (c,) = [c for c in loaded.external_contacts if c.magnitude > 0.02]
     assert abs(c.first_piece - LOAD[0]) <= 1
     assert np.linalg.norm(c.force - LOAD[1]) < 0.25 * np.linalg.norm(LOAD[1])
+
+
+def test_continuation_reaches_the_equilibrium_newton_misses() -> None:
+    """A large load change from the contact-free equilibrium: Newton alone fails, the
+    forward solve's continuation (predicted steps of at most HOMOTOPY_ROTATION) converges to
+    the equilibrium that statics.equilibrium finds."""
+    from ds2f_opt import registry
+    from ds2f_opt.problem import make_problem
+    from ds2f_opt.solvers.fit.model import Fitter
+    from ds2f_opt.solvers.fit.options import check_problem
+
+    force, piece, fraction = np.array([0.0, 1.6, -1.0]), 8, 0.5
+    eq, frames = make_case([(piece, tuple(force), fraction)])
+    problem = make_problem(
+        ds.Rod(eq.nodes),
+        MAT,
+        gravity=GRAVITY,
+        clamps=CLAMPS,
+        method=registry.get("fit"),
+        options={"clamp_frames": frames},
+        noise=1e-4,
+    )
+    fitter = Fitter(problem, 1e-4, eq.nodes, check_problem(problem).replace(lengths="data"))
+    start = fitter.start_state
+    la = point_loads(SPEC.n, (piece,), force[None], np.array([fraction]))
+    *_, direct_ok, _, _ = start.rod.newton(
+        la, start.frames, start.run_forces, tol=fitter.tol, max_iter=25
+    )
+    assert not direct_ok  # the case needs the continuation
+    p = fitter.pack(force[None], np.array([fraction]), np.zeros(0), 1.0)
+    state, ok = fitter.evaluate(p, (piece,))
+    assert ok and fitter.homotopy_steps > 0
+    assert np.abs(state.rod.nodes(state.frames) - eq.nodes).max() < 1e-8

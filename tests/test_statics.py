@@ -192,3 +192,58 @@ def test_rest_rotations_variant_is_the_rest_shape_model() -> None:
     la = a.load_arrays(())
     rf = np.zeros((a.n_inner, 3))
     assert np.array_equal(a.residual(frames, rf, la), b.residual(frames, rf, la))
+
+
+@pytest.mark.parametrize("clamp_pieces", [(0, 15), (0,), (0, 1, 8, 15)])
+def test_structured_solve_equals_the_dense_solve(clamp_pieces: tuple[int, ...]) -> None:
+    """The band LU with its Schur complement (compiled) solves the forward Jacobian as a
+    dense solve does, for one right-hand side and for several."""
+    spec = SceneSpec(kind="clamped", n_pieces=16)
+    x0 = initial_nodes(spec)
+    f0 = zero_twist_frames(x0)
+    model = StaticRod(
+        np.full(16, spec.piece_length), MAT, [ClampPose(c, x0[c], f0[c]) for c in clamp_pieces]
+    )
+    rng = np.random.default_rng(2)
+    frames = model.initial_frames(x0)
+    frames[model.free] = frames[model.free] @ exp_so3(rng.normal(0, 0.2, (model.n_free, 3)))
+    run_forces = rng.normal(0, 0.5, (model.n_inner, 3))
+    la = model.load_arrays([PointLoad(5, np.array([0.2, -0.1, 0.3]), 0.6)])
+    jac = model.jacobian(frames, run_forces, la)
+    solver = model.factor(frames, run_forces, la)
+    for rhs in (rng.normal(size=model.size), rng.normal(size=(model.size, 7))):
+        dense = np.linalg.solve(jac, rhs)
+        assert np.abs(solver.solve(rhs) - dense).max() < 1e-10 * np.abs(dense).max()
+
+
+def test_fraction_and_roll_jacobians_match_finite_differences() -> None:
+    ell, clamps, x0 = clamped_setup()
+    model = StaticRod(ell, MAT, clamps, GRAVITY)
+    rng = np.random.default_rng(3)
+    frames = model.initial_frames(x0)
+    frames[model.free] = frames[model.free] @ exp_so3(rng.normal(0, 0.2, (model.n_free, 3)))
+    run_forces = rng.normal(0, 0.5, (model.n_inner, 3))
+    f = np.array([[0.2, 0.5, -0.4], [-0.3, 0.1, 0.2]])
+    pieces, fr = [4, 11], np.array([0.3, 0.7])
+
+    def residual(fractions: np.ndarray, roll: float = 0.0) -> np.ndarray:
+        turned = model.clamp_frames.copy()
+        turned[1] = turned[1] @ exp_so3(np.array([roll, 0.0, 0.0]))[0]
+        m = model.variant(clamp_frames=turned)
+        la = m.load_arrays(
+            [PointLoad(p, fk, r) for p, fk, r in zip(pieces, f, fractions, strict=True)]
+        )
+        start = frames.copy()
+        start[list(m.clamp_pieces)] = m.clamp_frames
+        return m.residual(start, run_forces, la)
+
+    h = 1e-6
+    jf = model.fraction_jacobian(frames, pieces, f)
+    for k in range(2):
+        e = np.zeros(2)
+        e[k] = h
+        num = (residual(fr + e) - residual(fr - e)) / (2 * h)
+        assert np.abs(jf[:, k] - num).max() < 1e-7 * max(1.0, np.abs(num).max())
+    jr = model.roll_jacobian(frames, 1)
+    num = (residual(fr, h) - residual(fr, -h)) / (2 * h)
+    assert np.abs(jr - num).max() < 1e-7 * max(1.0, np.abs(num).max())
