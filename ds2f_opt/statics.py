@@ -87,12 +87,22 @@ def _trusted_clamp(piece: int, origin: FloatArray, frame: FloatArray) -> ClampPo
 # --------------------------------------------------------------------------------------------
 @kernel
 def _force_terms(
-    fcoef: FloatArray, q: FloatArray, run_map: FloatArray, run_forces: FloatArray
+    fcoef: FloatArray,
+    f: FloatArray,
+    w: FloatArray,
+    rf: FloatArray,
+    run_map: FloatArray,
+    run_forces: FloatArray,
 ) -> FloatArray:
-    """The force terms ``F^i`` (n, 3) of the free pieces: ``Σ_j fcoef[i, j] q_j`` (``q`` the
-    pieces' loads and weights, (n, 3)) plus the run force of piece ``i``'s inner run."""
+    """The force terms of the pieces' moment balances, (n, 3): ``F^i + w_i / 2 + Σ r f`` with
+    ``F^i = Σ_j fcoef[i, j] (f_j + w_j)`` (contact forces ``f`` and weights ``w``, (n, 3))
+    plus the run force of piece ``i``'s inner run, and ``rf`` the loads' ``Σ r f``."""
     n = fcoef.shape[0]
-    out = np.zeros((n, 3))
+    out = np.empty((n, 3))
+    q = np.empty((n, 3))
+    for j in range(n):
+        for d in range(3):
+            q[j, d] = f[j, d] + w[j, d]
     for i in range(n):
         a0, a1, a2 = 0.0, 0.0, 0.0
         for j in range(n):
@@ -107,8 +117,43 @@ def _force_terms(
                 a0 += c * run_forces[k, 0]
                 a1 += c * run_forces[k, 1]
                 a2 += c * run_forces[k, 2]
-        out[i, 0], out[i, 1], out[i, 2] = a0, a1, a2
+        out[i, 0] = (a0 + 0.5 * w[i, 0]) + rf[i, 0]
+        out[i, 1] = (a1 + 0.5 * w[i, 1]) + rf[i, 1]
+        out[i, 2] = (a2 + 0.5 * w[i, 2]) + rf[i, 2]
     return out
+
+
+@kernel
+def _chain_nodes(
+    frames: FloatArray,
+    lengths: FloatArray,
+    sign: FloatArray,
+    anchor: np.ndarray,
+    fixed_x: FloatArray,
+    fixed: np.ndarray,
+) -> FloatArray:
+    """Node positions (n+1, 3): ``x_k = x_anchor[k] + Σ_i sign[k, i] e^i`` with ``e^i = l_i
+    R_i e_x``, the clamp pieces' nodes (``fixed``) from ``fixed_x``."""
+    nn = sign.shape[0]
+    n = frames.shape[0]
+    x = np.empty((nn, 3))
+    for k in range(nn):
+        if fixed[k]:
+            x[k, 0], x[k, 1], x[k, 2] = fixed_x[k, 0], fixed_x[k, 1], fixed_x[k, 2]
+            continue
+        a = anchor[k]
+        a0, a1, a2 = 0.0, 0.0, 0.0
+        for i in range(n):
+            sg = sign[k, i]
+            if sg != 0.0:
+                ell = lengths[i]
+                a0 += sg * (ell * frames[i, 0, 0])
+                a1 += sg * (ell * frames[i, 1, 0])
+                a2 += sg * (ell * frames[i, 2, 0])
+        x[k, 0] = fixed_x[a, 0] + a0
+        x[k, 1] = fixed_x[a, 1] + a1
+        x[k, 2] = fixed_x[a, 2] + a2
+    return x
 
 
 @kernel
@@ -437,26 +482,52 @@ def _band_lu(jac: FloatArray, n: int, bw: int) -> tuple[FloatArray, np.ndarray, 
 
 @kernel
 def _band_solve(lu: FloatArray, piv: np.ndarray, bw: int, rhs: FloatArray) -> FloatArray:
-    """``A⁻¹ rhs`` (n, k) from :func:`_band_lu`'s factors (LAPACK ``dgbtrs`` order)."""
+    """``A⁻¹ rhs`` (n, k) from :func:`_band_lu`'s factors (LAPACK ``dgbtrs`` order, each
+    column by itself; for several columns the loops run along the rows of ``rhs``)."""
     n = lu.shape[1]
+    m = rhs.shape[1]
     kv = 2 * bw
     x = rhs.copy()
-    for col in range(x.shape[1]):
+    if m == 1:  # the same operations, without the loop over columns
         for j in range(n - 1):
             lm = min(bw, n - 1 - j)
             p = piv[j]
             if p != j:
-                x[p, col], x[j, col] = x[j, col], x[p, col]
-            b = x[j, col]
+                x[p, 0], x[j, 0] = x[j, 0], x[p, 0]
+            b = x[j, 0]
             if b != 0.0:
                 for i in range(1, lm + 1):
-                    x[j + i, col] -= lu[kv + i, j] * b
+                    x[j + i, 0] -= lu[kv + i, j] * b
         for j in range(n - 1, -1, -1):
-            if x[j, col] != 0.0:
-                x[j, col] /= lu[kv, j]
-                b = x[j, col]
+            if x[j, 0] != 0.0:
+                x[j, 0] /= lu[kv, j]
+                b = x[j, 0]
                 for i in range(max(0, j - kv), j):
-                    x[i, col] -= b * lu[kv + i - j, j]
+                    x[i, 0] -= b * lu[kv + i - j, j]
+        return x
+    for j in range(n - 1):
+        lm = min(bw, n - 1 - j)
+        p = piv[j]
+        if p != j:
+            for col in range(m):
+                x[p, col], x[j, col] = x[j, col], x[p, col]
+        for i in range(1, lm + 1):
+            el = lu[kv + i, j]
+            for col in range(m):
+                b = x[j, col]
+                if b != 0.0:
+                    x[j + i, col] -= el * b
+    for j in range(n - 1, -1, -1):
+        d = lu[kv, j]
+        for col in range(m):
+            if x[j, col] != 0.0:
+                x[j, col] /= d
+        for i in range(max(0, j - kv), j):
+            u = lu[kv + i - j, j]
+            for col in range(m):
+                b = x[j, col]
+                if b != 0.0:
+                    x[i, col] -= b * u
     return x
 
 
@@ -1009,10 +1080,14 @@ class StaticRod:
     # ---------------------------------------------------------------- kinematics
     def nodes(self, frames: FloatArray) -> FloatArray:
         """Node positions of a state, (n+1, 3), m: chained from the clamps, clamp nodes exact."""
-        e = self.lengths[:, None] * frames[:, :, 0]
-        x = self._fixed_x[self._anchor] + self._sign @ e
-        x[self.fixed_nodes] = self._fixed_x[self.fixed_nodes]
-        return x
+        return _chain_nodes(
+            np.ascontiguousarray(frames),
+            self.lengths,
+            self._sign,
+            self._anchor,
+            self._fixed_x,
+            self.fixed_nodes,
+        )
 
     def _joints(self, frames: FloatArray, derivatives: bool = False) -> _Joints:
         mat = self.material
@@ -1080,8 +1155,7 @@ class StaticRod:
 
     def _force_terms(self, run_forces: FloatArray, loads: LoadArrays) -> FloatArray:
         """``F^i + w_i / 2 + Σ r f`` (n, 3): the force terms of the pieces' moment balances."""
-        forces = _force_terms(self._fcoef, loads.f + self.weights, self._run_map, run_forces)
-        return forces + 0.5 * self.weights + loads.rf
+        return _force_terms(self._fcoef, loads.f, self.weights, loads.rf, self._run_map, run_forces)
 
     def jacobian(
         self,
