@@ -29,6 +29,9 @@ the piece length that the fit needs (implicit function theorem: ``dz/dθ = -J⁻
 :meth:`StaticRod.factor`, :meth:`~StaticRod.load_jacobian`,
 :meth:`~StaticRod.fraction_jacobian`, :meth:`~StaticRod.roll_jacobian`,
 :meth:`~StaticRod.scale_jacobian`, and ``dx/dz`` from :meth:`~StaticRod.node_jacobian`).
+The residual, the Jacobians, the node chain, the state update and the band LU with its solves
+(LAPACK's ``dgbtf2``/``dgbtrs`` order) are compiled kernels (:mod:`ds2f_opt._jit`): at these
+sizes numpy's and LAPACK's per-call costs exceeded the arithmetic.
 
 With a straight rest shape the uniform roll of every frame about its own tangent is a symmetry
 of the model (the bending stiffness is isotropic), so a positions-only fit needs only the

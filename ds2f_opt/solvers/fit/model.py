@@ -28,9 +28,10 @@ The residuals are the free nodes' misfit ``(x_k(θ) - y_k) / σ`` (and the prior
 nuisance), so ``χ² = |r|²`` is the weighted (penalised) least-squares criterion.
 ``x(θ)`` is the forward equilibrium (collocation and
 Newton), started from a first-order prediction along the previous state's parameter
-sensitivity, with continuation when Newton fails; ``∂x/∂θ`` follows from the forward Jacobian
-by the implicit function theorem, so scipy's trust-region least squares (``trf``) gets exact
-derivatives.  The data are never differentiated.
+sensitivity, with continuation when Newton fails (:meth:`Fitter._homotopy`: predicted steps
+turning no piece by more than :data:`HOMOTOPY_ROTATION`); ``∂x/∂θ`` follows from the forward
+Jacobian by the implicit function theorem, so scipy's trust-region least squares (``trf``)
+gets exact derivatives.  The data are never differentiated.
 """
 
 from __future__ import annotations
