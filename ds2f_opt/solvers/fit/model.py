@@ -28,9 +28,10 @@ The residuals are the free nodes' misfit ``(x_k(θ) - y_k) / σ`` (and the prior
 nuisance), so ``χ² = |r|²`` is the weighted (penalised) least-squares criterion.
 ``x(θ)`` is the forward equilibrium (collocation and
 Newton), started from a first-order prediction along the previous state's parameter
-sensitivity, with continuation when Newton fails; ``∂x/∂θ`` follows from the forward Jacobian
-by the implicit function theorem, so scipy's trust-region least squares (``trf``) gets exact
-derivatives.  The data are never differentiated.
+sensitivity, with continuation when Newton fails (:meth:`Fitter._homotopy`: predicted steps
+turning no piece by more than :data:`HOMOTOPY_ROTATION`); ``∂x/∂θ`` follows from the forward
+Jacobian by the implicit function theorem, so scipy's trust-region least squares (``trf``)
+gets exact derivatives.  The data are never differentiated.
 """
 
 from __future__ import annotations
@@ -51,6 +52,8 @@ from ...statics import ClampPose, LoadArrays, StaticRod
 
 __all__ = [
     "FORCE_TYPICAL",
+    "HOMOTOPY_ROTATION",
+    "HOMOTOPY_STEPS",
     "LS_TOL",
     "MAX_FORCE_FACTOR",
     "UNEQUAL_LENGTHS",
@@ -74,6 +77,11 @@ MAX_FORCE_FACTOR = 1000.0
 #: Free pieces whose smoothed lengths differ from their mean by more than this fraction are
 #: rejected with ``lengths="fit"`` or ``"uniform"`` (one shared length cannot describe them).
 UNEQUAL_LENGTHS = 0.25
+#: Largest rotation (rad) of a piece in one predicted continuation step of the forward solve
+#: (:meth:`Fitter._homotopy`).
+HOMOTOPY_ROTATION = 0.4
+#: Most continuation steps of one forward solve.
+HOMOTOPY_STEPS = 40
 #: Largest ``m · n · k`` of one matrix product in :func:`_product`: OpenBLAS runs larger
 #: products on several threads, whose hand-over and spinning cost far more than such a
 #: product on a loaded machine (measured ~16 ms against 36 µs for (99, 93) @ (93, 66)).
@@ -473,18 +481,27 @@ class Fitter:
         """The forward model with these clamp rolls (rad), length scale and rest-nuisance
         coefficients (default zero)."""
         t = self.template
-        lengths = np.where(t.is_clamp, self.base_lengths, scale * self.base_lengths)
+        # The template has the base lengths (scale 1).
+        lengths = (
+            None
+            if scale == 1.0
+            else np.where(t.is_clamp, self.base_lengths, scale * self.base_lengths)
+        )
         frames = None
         if self.n_roll:
             frames = self.template.clamp_frames.copy()
             k = 0
             shift = 0 if self.roll_first else 1  # roll index of clamp run r: r - shift
             for r, (s, e) in enumerate(t.clamp_runs):
-                for _c in range(s, e + 1):
-                    if r >= shift:
-                        frames[k] = frames[k] @ exp_so3(np.array([rolls[r - shift], 0.0, 0.0]))[0]
-                    k += 1
-        model = t.variant(lengths, frames)
+                if r >= shift:
+                    turn = exp_so3(np.array([rolls[r - shift], 0.0, 0.0]))[0]
+                    for j in range(k, k + e + 1 - s):
+                        frames[j] = frames[j] @ turn
+                k += e + 1 - s
+        if lengths is None and frames is None:
+            model = t
+        else:
+            model = t.variant(lengths, frames)
         if self.n_rest:
             coef = np.zeros(self.n_rest) if rest is None else rest
             model = model.with_rest_rotations(self.rest_rotations(coef))
@@ -554,8 +571,11 @@ class Fitter:
         self, start: State, la: LoadArrays, rolls: FloatArray, scale: float, rest: FloatArray
     ) -> tuple[State, bool]:
         """Equilibrium at (loads, rolls, scale, rest) by Newton from ``start``, else by
-        continuation along the straight line from the start's parameters (steps halved on
-        failure)."""
+        continuation along the straight line from the start's parameters: each step goes as
+        far toward the target as a Newton step from the current equilibrium turns no piece by
+        more than :data:`HOMOTOPY_ROTATION` (that step, scaled, is the predictor; Newton
+        corrects it), the allowed rotation halved on failure (given up after five failures in
+        a row or :data:`HOMOTOPY_STEPS` steps)."""
         rest0 = start.rest if start.rest is not None else np.zeros(self.n_rest)
 
         def at(s: float) -> tuple[StaticRod, LoadArrays, FloatArray, float, FloatArray]:
@@ -569,27 +589,48 @@ class Fitter:
             )
             return self.rod_for(r_s, sc, c_s), l_s, r_s, sc, c_s
 
-        cur = start
-        s_done, ds = 0.0, 1.0
-        while s_done < 1.0:
-            s_try = min(1.0, s_done + ds)
+        target, l_1, r_1, sc_1, c_1 = at(1.0)
+        frames, rf, ok, it, _res = target.newton(
+            l_1, start.frames, start.run_forces, tol=self.tol, max_iter=25, solver=start.solver
+        )
+        self.evaluations += 1
+        self.newton_iterations += it
+        if ok:
+            return State(frames, rf, l_1, target, r_1, sc_1, c_1), True
+        clamps = list(target.clamp_pieces)
+        nf3 = 3 * target.n_free
+        self.homotopy_steps += 1
+        cur, s_done, theta = start, 0.0, HOMOTOPY_ROTATION
+        for _ in range(HOMOTOPY_STEPS):
+            if theta < HOMOTOPY_ROTATION / 16.0:
+                break
+            solver = cur.solver
+            if solver is None:
+                solver = cur.solver = cur.rod.factor(cur.frames, cur.run_forces, cur.loads)
+            toward = cur.frames.copy()
+            toward[clamps] = target.clamp_frames
+            step = -solver.solve(target.residual(toward, cur.run_forces, l_1))
+            big = float(np.abs(step[:nf3]).max(initial=0.0))
+            if not np.isfinite(big):
+                break
+            frac = 1.0 if big <= theta else theta / big
+            s_try = 1.0 if frac == 1.0 else s_done + frac * (1.0 - s_done)
             model, l_s, r_s, sc, c_s = at(s_try)
+            pred, pred_rf = model.apply_step(toward, cur.run_forces, frac * step)
             frames, rf, ok, it, _res = model.newton(
-                l_s, cur.frames, cur.run_forces, tol=self.tol, max_iter=25, solver=cur.solver
+                l_s, pred, pred_rf, tol=self.tol, max_iter=25, solver=solver
             )
             self.evaluations += s_try == 1.0
             self.newton_iterations += it
-            if ok:
-                cur = State(frames, rf, l_s, model, r_s, sc, c_s)
-                s_done = s_try
-                ds = min(2.0 * ds, 1.0 - s_done) if s_done < 1.0 else ds
-            else:
-                ds *= 0.5
+            if not ok:
+                theta *= 0.5
                 self.homotopy_steps += 1
-                if ds < 1.0 / 16.0:
-                    model, l_s, r_s, sc, c_s = at(1.0)
-                    return State(frames, rf, l_s, model, r_s, sc, c_s), False
-        return cur, True
+                continue
+            cur = State(frames, rf, l_s, model, r_s, sc, c_s)
+            if s_try == 1.0:
+                return cur, True
+            s_done, theta = s_try, min(2.0 * theta, HOMOTOPY_ROTATION)
+        return State(frames, rf, l_1, target, r_1, sc_1, c_1), False
 
     def _from_data(
         self, failed: State, la: LoadArrays, rolls: FloatArray, scale: float, rest: FloatArray
@@ -628,14 +669,15 @@ class Fitter:
 
     def forward_parameter_jacobian(
         self, state: State, p: FloatArray, pieces: tuple[int, ...]
-    ) -> tuple[FloatArray, FloatArray]:
-        """∂(forward residual)/∂θ (size, q) and the direct ∂x/∂θ (3(n+1), q)."""
+    ) -> tuple[FloatArray, FloatArray | None]:
+        """∂(forward residual)/∂θ (size, q) and the direct ∂x/∂θ (3(n+1), q) (None: zero, no
+        fitted length)."""
         model = state.rod
         k = len(pieces)
         forces, fr, _rolls, _scale = self.unpack(p, k)
         q = self.n_params(k)
         jp = np.zeros((model.size, q))
-        direct = np.zeros((3 * (self.n + 1), q))
+        direct = np.zeros((3 * (self.n + 1), q)) if self.fit_scale else None
         if k:
             jp[:, : 3 * k] = model.load_jacobian(state.frames, pieces, fr)
         i = 3 * k
@@ -651,7 +693,7 @@ class Fitter:
                 state.frames, state.run_forces, state.loads, self.base_lengths
             )
             jp[:, i] = dres
-            direct[:, i] = dx.ravel()
+            direct[:, i] = dx.ravel()  # type: ignore[index]
             i += 1
         if self.n_rest:
             jp[:, i:] = model.rest_jacobian(state.frames) @ self.rest_map
@@ -672,7 +714,9 @@ class Fitter:
         dz = -lu.solve(jp)
         state.dz_dp = dz
         self.anchor = state
-        dx = nj @ dz + direct
+        dx = nj @ dz
+        if direct is not None:
+            dx += direct
         out = dx[self.rows] / self.sigma
         if self.n_rest:
             prior = np.zeros((self.n_rest, q))
