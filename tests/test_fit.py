@@ -119,6 +119,36 @@ def test_exact_buckled_wire_recovers_the_push(frames: bool, noise: float) -> Non
     assert np.linalg.norm(c.force - (0.0, 0.4, -0.2)) < 1e-5 * np.linalg.norm((0.0, 0.4, -0.2))
 
 
+def test_a_load_taken_up_by_two_neighbouring_contacts_is_merged() -> None:
+    """Exact shape, positions only: the load on piece 3 was fitted as two contacts on pieces
+    2 and 4, each at the node it shares with piece 3 (χ² ~ 1e-9 either way, one contact
+    more, reported ok); the search must join them into the one load."""
+    mat = ds.Material(bend_stiffness=2e-3, twist_stiffness=1.5e-3, mass_per_length=0.05)
+    far = np.array(
+        [
+            [0.7813072953108582, 0.31593152539674213, 0.5382807646150097],
+            [-0.4131856440231533, 0.9082019115071133, 0.0666851670763283],
+            [-0.4677996727951012, -0.2745114919184868, 0.840123149864044],
+        ]
+    )
+    poses = [
+        ClampPose(0, np.zeros(3), np.eye(3)),
+        ClampPose(15, (0.4043520740296392, 0.01141936947634453, 0.012928758251487059), far),
+    ]
+    loads = [
+        PointLoad(3, (0.014716384147593495, 0.6007177750935765, 0.056555757753739666), 0.67147),
+        PointLoad(10, (-0.11326905156984246, -0.3273438352857586, -0.3833040499159824), 0.75924),
+    ]
+    g = (0.0, 0.0, -9.81)
+    eq = equilibrium(np.full(16, 0.4421981118280918 / 16), mat, poses, loads, g)
+    assert eq.converged
+    est = ds.estimate(ds.Rod(eq.nodes), mat, method="fit", gravity=g, clamps=(0, 15), noise=0.0)
+    assert est.success, est.status
+    assert [c.first_piece for c in est.external_contacts] == [3, 10]
+    for c, load in zip(est.external_contacts, loads, strict=True):
+        assert np.linalg.norm(c.force - load.force) < 1e-6 * np.linalg.norm(load.force)
+
+
 def test_noise_free_declared_on_noisy_nodes_is_inaccurate() -> None:
     """``noise=0`` declares exact nodes: a fit that leaves 0.2 mm of residual is not "ok"."""
     eq, cframes = make_case([LOAD])

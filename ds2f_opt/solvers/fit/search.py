@@ -476,12 +476,48 @@ class Search:
                 new = self.relocate(new)
             if new.crit >= best.crit:
                 break
-            best = self.refine(new)
+            best = self.merge_close(self.refine(new))
             # A move can leave a contact with nothing to carry (another took its load).
             weak = self._weakest_wald(best) < self.fitter.penalty_per_contact()
             if len(best.pieces) > 1 and weak:
                 best = self.prune(best)
         return best
+
+    def merge_close(self, r: FitResult) -> FitResult:
+        """Fit each pair of contacts at most ``min_separation`` pieces apart as one contact;
+        kept when the criterion drops.
+
+        One load can be taken up by two contacts on either side of its piece, each at the end
+        node it shares with that piece: together they act like the single load (plus a couple
+        the data need not show), and sliding cannot join them (two contacts on one piece are
+        not a placement).  The merged contact carries the summed force ``F`` at the arc
+        position ``s = Σ_k (f_k·F / |F|²) s_k`` (``s_k`` = piece + fraction of contact ``k``),
+        on the piece containing ``s``.
+        """
+        fitter = self.fitter
+        best = r
+        for a, b in itertools.pairwise(r.pieces):
+            if b - a > self.min_separation or not self.budget_left():
+                continue
+            forces, fracs = fitter.contact_forces(r)
+            total = forces[a] + forces[b]
+            norm2 = float(total @ total)
+            if norm2 <= 0.0:
+                continue
+            w = np.array([forces[a] @ total, forces[b] @ total]) / norm2
+            pos = float(w @ [a + fracs[a], b + fracs[b]])
+            q = int(min(max(math.floor(pos), a), b))
+            rest = tuple(p for p in r.pieces if p not in (a, b))
+            if not self.valid((*rest, q)):
+                continue
+            f2 = {p: v for p, v in forces.items() if p not in (a, b)}
+            r2 = {p: v for p, v in fracs.items() if p not in (a, b)}
+            f2[q] = total
+            r2[q] = float(min(max(pos - q, 0.0), 1.0)) if fitter.fit_fraction else fracs[a]
+            cand = self.fit((*rest, q), r, f2, r2)
+            if cand.success and cand.crit < best.crit:
+                best = cand
+        return best if best is r else self.refine(best)
 
 
 def _score_peaks(s: FloatArray, cands: list[int], gate: float) -> list[int]:
