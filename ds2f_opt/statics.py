@@ -53,6 +53,7 @@ from .elastic import (
     cable_joint_moments,
     rest_shape,
 )
+from .linalg import solve_small
 from .rod import FloatArray, Material, Rod
 from .so3 import cross, exp_so3, right_jacobian_inverse
 
@@ -542,8 +543,9 @@ def _schur_solve(
     ainv_b: FloatArray,
     schur: FloatArray,
 ) -> FloatArray:
-    """The bordered solve's rest: ``v = S⁻¹ (C u0 - bottom)`` (Gaussian elimination with
-    partial pivoting of the small Schur complement ``S``) and ``[u0 - A⁻¹B v; v]``."""
+    """The bordered solve's rest: ``v = S⁻¹ (C u0 - bottom)`` (the small Schur complement
+    ``S`` by :func:`~ds2f_opt.linalg.solve_small`; NaN when it is singular) and
+    ``[u0 - A⁻¹B v; v]``."""
     n, k = u0.shape
     m = schur.shape[0]
     out = np.empty((n + m, k))
@@ -557,25 +559,10 @@ def _schur_solve(
             y[i] = acc - bottom[i, col]
             for j in range(m):
                 a[i, j] = schur[i, j]
+        if not solve_small(a, y, m):  # a singular Schur complement: no solution
+            y[:] = np.nan
         for j in range(m):
-            p = j
-            for i in range(j + 1, m):
-                if abs(a[i, j]) > abs(a[p, j]):
-                    p = i
-            if p != j:
-                for q in range(m):
-                    a[p, q], a[j, q] = a[j, q], a[p, q]
-                y[p], y[j] = y[j], y[p]
-            for i in range(j + 1, m):
-                f = a[i, j] / a[j, j]
-                for q in range(j, m):
-                    a[i, q] -= f * a[j, q]
-                y[i] -= f * y[j]
-        for j in range(m - 1, -1, -1):
-            acc = y[j]
-            for q in range(j + 1, m):
-                acc -= a[j, q] * out[n + q, col]
-            out[n + j, col] = acc / a[j, j]
+            out[n + j, col] = y[j]
         for i in range(n):
             acc = u0[i, col]
             for q in range(m):

@@ -2,7 +2,7 @@
 
 Layers, lowest first (a module imports only from its own layer or below):
 
-0. rod, results, _jit, so3, extras: data types, kernels, optional dependencies;
+0. rod, results, _jit, so3, linalg, extras: data types, kernels, optional dependencies;
 1. elastic, mechanics, io: the elastic model, loads and balance, measured shapes;
 2. registry, problem, sections, statics, identify: the method contract, the problem, sections,
    the forward model and its inversion for the material and rest shape (identification);
@@ -33,6 +33,7 @@ LAYERS: dict[str, int] = {
     "ds2f_opt.results": 0,
     "ds2f_opt._jit": 0,
     "ds2f_opt.so3": 0,
+    "ds2f_opt.linalg": 0,
     "ds2f_opt.extras": 0,
     "ds2f_opt.version": 0,
     "ds2f_opt.elastic": 1,

@@ -47,6 +47,7 @@ ESTIMATOR_SOURCES = (
     "statics.py",
     "identification.py",
     "so3.py",
+    "linalg.py",
     "sections.py",
     "rod.py",
     "results.py",

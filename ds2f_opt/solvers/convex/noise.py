@@ -26,9 +26,9 @@ import math
 import numpy as np
 
 from ..._jit import kernel
+from ...linalg import solve_small
 from ...problem import Problem
 from ...rod import FloatArray
-from .refit import solve_small
 from .system import System
 
 __all__ = [
@@ -92,7 +92,7 @@ def _window_rss(skew_t: FloatArray, twist: FloatArray, b: FloatArray, p: int) ->
 
     The windows' normal equations with a relative ridge of 1e-12 of their trace (straight
     windows are singular along the tangent; the ridge leaves their residual unchanged to
-    ~1e-12), solved by :func:`~.refit.solve_small`; the residual from the rows themselves.
+    ~1e-12), solved by :func:`~ds2f_opt.linalg.solve_small`; the residual from the rows themselves.
     """
     n = b.shape[0]
     ata = np.zeros((n, p, p))

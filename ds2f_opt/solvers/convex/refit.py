@@ -26,6 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..._jit import kernel
+from ...linalg import solve_small
 from ...rod import FloatArray
 from ...so3 import cross
 from .system import System
@@ -39,7 +40,6 @@ __all__ = [
     "RunFitter",
     "TwistFit",
     "merge_short_runs",
-    "solve_small",
     "twist_refit",
     "undisturbed_runs",
 ]
@@ -119,8 +119,9 @@ class RunFitter:
         (``mask.tobytes()`` of (n,) bool: 1 disturbed), summed per mask (N², counts).
 
         All masks in one compiled call: each run's normal equations by
-        :func:`solve_small`, its rss as in :meth:`fit`.  A mask with a singular normal
-        matrix (an exactly zero pivot) is scored run by run by :meth:`fit` instead.
+        :func:`~ds2f_opt.linalg.solve_small`, its rss as in :meth:`fit`.  A mask with a
+        singular normal matrix (an exactly zero pivot) is scored run by run by :meth:`fit`
+        instead.
         """
         n = self.sys.n
         arr = np.frombuffer(b"".join(masks), dtype=np.uint8).reshape(len(masks), n)
@@ -168,35 +169,6 @@ class RunFitter:
             a = self.blocks[k : l + 1].reshape(-1, self.p)
             x = np.linalg.lstsq(a, self.b[k : l + 1].ravel(), rcond=None)[0]
         return x
-
-
-@kernel
-def solve_small(m: FloatArray, x: FloatArray, p: int) -> bool:
-    """Solve ``m y = x`` (``p × p``, the leading block of ``m``) in place: ``x`` becomes
-    ``y`` and ``m`` its elimination.  Gaussian elimination with partial pivoting (backward
-    stable, as LAPACK's gesv); ``False`` (``x`` undefined) for an exactly zero pivot."""
-    for col in range(p):
-        piv = col
-        for r in range(col + 1, p):
-            if abs(m[r, col]) > abs(m[piv, col]):
-                piv = r
-        if m[piv, col] == 0.0:
-            return False
-        if piv != col:
-            for k in range(col, p):
-                m[col, k], m[piv, k] = m[piv, k], m[col, k]
-            x[col], x[piv] = x[piv], x[col]
-        for r in range(col + 1, p):
-            fac = m[r, col] / m[col, col]
-            for k in range(col, p):
-                m[r, k] -= fac * m[col, k]
-            x[r] -= fac * x[col]
-    for i in range(p - 1, -1, -1):
-        s = x[i]
-        for k in range(i + 1, p):
-            s -= m[i, k] * x[k]
-        x[i] = s / m[i, i]
-    return True
 
 
 @kernel
