@@ -119,10 +119,11 @@ _announced: set[str] = set()
 
 #: A kernel that calls no other kernel and has run this long interpreted (s, in total) while
 #: the background compilation runs is compiled here (a loop calls it often: a fit's Newton
-#: iterations).  About what compiling such a kernel costs (0.5-2 s), so at most about twice
-#: the better of the two choices; a kernel with callees (a long compilation: the svd
-#: pipeline's takes ~10 s) waits for the background process however long it runs.
-HOT_SECONDS = 0.5
+#: iterations).  A fraction of what compiling such a kernel costs (0.3-2 s): a kernel that
+#: hot in the first estimate stays hot (the fit's forward model runs a dozen of them
+#: thousands of times); a kernel with callees (a long compilation: the svd pipeline's takes
+#: ~10 s) waits for the background process however long it runs.
+HOT_SECONDS = 0.1
 
 #: Every kernel, in definition order (for :func:`interpreted`).
 _KERNELS: list[_Kernel] = []
