@@ -72,7 +72,6 @@ from .so3 import (
     exp_so3,
     joint_rotation_vectors,
     right_jacobian_inverse,
-    skew,
 )
 
 __all__ = [
@@ -426,13 +425,56 @@ def cable_moment_jacobians(
     right : ndarray, shape (n-1, 3, 3)
         ``∂m_j/∂δ_j = R_{j-1} K_j J_r⁻¹(ω_j)`` (N·m/rad).
     """
-    m = omega.shape[0]
-    r0 = frames[:m]
-    stiffness = np.array([twist_stiffness, bend_stiffness, bend_stiffness])
-    kl = (stiffness[None, :] / np.asarray(lengths)[:m, None])[:, :, None]
-    jr = right_jacobian_inverse(omega)
-    right = np.matmul(r0, kl * jr)
-    left = -np.matmul(r0, skew(local) + kl * np.transpose(jr, (0, 2, 1)))
+    return _moment_derivatives(
+        frames,
+        right_jacobian_inverse(omega),
+        local,
+        np.asarray(lengths, dtype=np.float64),
+        float(twist_stiffness),
+        float(bend_stiffness),
+    )
+
+
+@kernel
+def _moment_derivatives(
+    frames: FloatArray,
+    jr: FloatArray,
+    local: FloatArray,
+    lengths: FloatArray,
+    twist: float,
+    bend: float,
+) -> tuple[FloatArray, FloatArray]:
+    """``∂m_j/∂δ_{j-1} = -R_{j-1} ([M_j]× + K_j J_r⁻ᵀ)`` and ``∂m_j/∂δ_j = R_{j-1} K_j J_r⁻¹``
+    (m, 3, 3) each of the cable moments (:func:`cable_moment_jacobians`), from ``jr`` =
+    ``J_r⁻¹(ω_j)`` (m, 3, 3), the local moments ``M_j`` (m, 3) and ``K_j = diag(GJ, EI, EI) /
+    l_{j-1}``."""
+    m = jr.shape[0]
+    left = np.empty((m, 3, 3))
+    right = np.empty((m, 3, 3))
+    a = np.empty((3, 3))
+    b = np.empty((3, 3))
+    for j in range(m):
+        k0, k1, k2 = twist / lengths[j], bend / lengths[j], bend / lengths[j]
+        m0, m1, m2 = local[j, 0], local[j, 1], local[j, 2]
+        for c in range(3):
+            a[0, c] = k0 * jr[j, 0, c]
+            a[1, c] = k1 * jr[j, 1, c]
+            a[2, c] = k2 * jr[j, 2, c]
+            b[0, c] = k0 * jr[j, c, 0]
+            b[1, c] = k1 * jr[j, c, 1]
+            b[2, c] = k2 * jr[j, c, 2]
+        # + [M]×
+        b[0, 1] += -m2
+        b[0, 2] += m1
+        b[1, 0] += m2
+        b[1, 2] += -m0
+        b[2, 0] += -m1
+        b[2, 1] += m0
+        for r in range(3):
+            f0, f1, f2 = frames[j, r, 0], frames[j, r, 1], frames[j, r, 2]
+            for c in range(3):
+                right[j, r, c] = f0 * a[0, c] + f1 * a[1, c] + f2 * a[2, c]
+                left[j, r, c] = -(f0 * b[0, c] + f1 * b[1, c] + f2 * b[2, c])
     return left, right
 
 

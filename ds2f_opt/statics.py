@@ -51,11 +51,12 @@ from ._jit import kernel
 from .elastic import (
     RestShape,
     cable_joint_moments,
+    cable_moment_jacobians,
     rest_shape,
 )
 from .linalg import solve_small
 from .rod import FloatArray, Material, Rod
-from .so3 import cross, exp_so3, right_jacobian_inverse
+from .so3 import cross, exp_so3
 
 __all__ = [
     "ClampPose",
@@ -381,49 +382,6 @@ def _fraction_rows(
         out[3 * r + 1, k] = (e2 * f0 - e0 * f2) / scale
         out[3 * r + 2, k] = (e0 * f1 - e1 * f0) / scale
     return out
-
-
-@kernel
-def _moment_derivatives(
-    frames: FloatArray,
-    jr: FloatArray,
-    local: FloatArray,
-    lengths: FloatArray,
-    twist: float,
-    bend: float,
-) -> tuple[FloatArray, FloatArray]:
-    """``∂m_j/∂δ_{j-1} = -R_{j-1} ([M_j]× + K_j J_r⁻ᵀ)`` and ``∂m_j/∂δ_j = R_{j-1} K_j J_r⁻¹``
-    (m, 3, 3) each of the cable moments (:func:`ds2f_opt.elastic.cable_moment_jacobians`),
-    from ``jr`` = ``J_r⁻¹(ω_j)`` (m, 3, 3), the local moments ``M_j`` (m, 3) and ``K_j =
-    diag(GJ, EI, EI) / l_{j-1}``."""
-    m = jr.shape[0]
-    left = np.empty((m, 3, 3))
-    right = np.empty((m, 3, 3))
-    a = np.empty((3, 3))
-    b = np.empty((3, 3))
-    for j in range(m):
-        k0, k1, k2 = twist / lengths[j], bend / lengths[j], bend / lengths[j]
-        m0, m1, m2 = local[j, 0], local[j, 1], local[j, 2]
-        for c in range(3):
-            a[0, c] = k0 * jr[j, 0, c]
-            a[1, c] = k1 * jr[j, 1, c]
-            a[2, c] = k2 * jr[j, 2, c]
-            b[0, c] = k0 * jr[j, c, 0]
-            b[1, c] = k1 * jr[j, c, 1]
-            b[2, c] = k2 * jr[j, c, 2]
-        # + [M]×
-        b[0, 1] += -m2
-        b[0, 2] += m1
-        b[1, 0] += m2
-        b[1, 2] += -m0
-        b[2, 0] += -m1
-        b[2, 1] += m0
-        for r in range(3):
-            f0, f1, f2 = frames[j, r, 0], frames[j, r, 1], frames[j, r, 2]
-            for c in range(3):
-                right[j, r, c] = f0 * a[0, c] + f1 * a[1, c] + f2 * a[2, c]
-                left[j, r, c] = -(f0 * b[0, c] + f1 * b[1, c] + f2 * b[2, c])
-    return left, right
 
 
 @kernel
@@ -1089,13 +1047,8 @@ class StaticRod:
 
     def _joint_derivatives(self, frames: FloatArray, jt: _Joints) -> _Joints:
         mat = self.material
-        left, right = _moment_derivatives(
-            frames,
-            right_jacobian_inverse(jt.omega),
-            jt.mloc,
-            self.lengths,
-            float(mat.twist_stiffness),
-            float(mat.bend_stiffness),
+        left, right = cable_moment_jacobians(
+            frames, jt.omega, jt.mloc, self.lengths, mat.twist_stiffness, mat.bend_stiffness
         )
         return _Joints(jt.omega, jt.mloc, jt.m, left, right)
 
@@ -1456,13 +1409,8 @@ class StaticRod:
         omega, mloc, _ = cable_joint_moments(
             pair, ell, mat.twist_stiffness, mat.bend_stiffness, rest
         )
-        left, right = _moment_derivatives(
-            pair,
-            right_jacobian_inverse(omega),
-            mloc,
-            ell,
-            float(mat.twist_stiffness),
-            float(mat.bend_stiffness),
+        left, right = cable_moment_jacobians(
+            pair, omega, mloc, ell, mat.twist_stiffness, mat.bend_stiffness
         )
         return left[0], right[0]
 
@@ -1481,7 +1429,7 @@ class StaticRod:
         b = np.where(self.is_clamp, 0.0, np.asarray(base, dtype=np.float64))
         t = frames[:, :, 0]
         jt = self._joints(frames)
-        v = self._free_forces(run_forces, loads) + 0.5 * self.weights + loads.rf
+        v = self._force_terms(run_forces, loads)
         dw = b[:, None] * (self.material.mass_per_length * self.gravity)[None]  # ∂w_i/∂s
         dforce = self._fcoef @ dw
         e = self.lengths[:, None] * t
