@@ -503,8 +503,7 @@ def _twist_restarts(
 def _status(problem: Problem, fitter: Fitter, best: FitResult, diag: dict[str, Any]) -> Status:
     """Not converged, inaccurate (χ²/dof above :data:`CHI2_INACCURATE` at a given σ > 0; an
     RMS node residual above :data:`NOISE_FREE_RMS` piece lengths with ``noise=0``), or ok."""
-    chi2 = fitter.data_chi2(best)
-    chi2_dof = chi2 / fitter.dof(len(best.pieces))
+    chi2_dof = fitter.data_chi2(best) / fitter.dof(len(best.pieces))
     if not best.success:
         return Status(
             StatusCode.NOT_CONVERGED, f"least squares or forward solve failed: {best.message}"
@@ -535,7 +534,7 @@ def _status(problem: Problem, fitter: Fitter, best: FitResult, diag: dict[str, A
             f"chi2/dof = {chi2_dof:.3g} > {CHI2_INACCURATE} at the given noise",
         )
     if problem.noise == 0:
-        rms = fitter.sigma * math.sqrt(chi2 / max(fitter.m, 1))
+        rms = fitter.rms_node_residual(best)
         tol = NOISE_FREE_RMS * float(problem.rod.lengths.mean())
         if not rms <= tol:
             return Status(

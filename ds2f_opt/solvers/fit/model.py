@@ -667,6 +667,10 @@ class Fitter:
         d = r.residual[: self.m]
         return float(d @ d) if math.isfinite(r.chi2) else math.inf
 
+    def rms_node_residual(self, r: FitResult) -> float:
+        """RMS of a fit's node residuals per coordinate (m): ``σ √(χ²_data / m)``."""
+        return float(np.sqrt(self.data_chi2(r) / max(self.m, 1)) * self.sigma)
+
     def forward_parameter_jacobian(
         self, state: State, p: FloatArray, pieces: tuple[int, ...]
     ) -> tuple[FloatArray, FloatArray | None]:

@@ -150,7 +150,7 @@ def _fit_diagnostics(
         "piece_length": float(scale * free_length)
         if free_length is not None
         else float(fitter.base_lengths.mean()),
-        "rms_node_residual": float(np.sqrt(chi2 / max(fitter.m, 1)) * fitter.sigma),
+        "rms_node_residual": fitter.rms_node_residual(r),
         "rest_curvature_prior": fitter.opts.rest_curvature,
         "clamp_angle_prior": fitter.opts.clamp_angle,
         "forward_residual": residual,

@@ -496,10 +496,10 @@ class Search:
         """
         fitter = self.fitter
         best = r
+        forces, fracs = fitter.contact_forces(r)
         for a, b in itertools.pairwise(r.pieces):
             if b - a > self.min_separation or not self.budget_left():
                 continue
-            forces, fracs = fitter.contact_forces(r)
             total = forces[a] + forces[b]
             norm2 = float(total @ total)
             if norm2 <= 0.0:
