@@ -434,3 +434,63 @@ def test_continuation_reaches_the_equilibrium_newton_misses() -> None:
     state, ok = fitter.evaluate(p, (piece,))
     assert ok and fitter.homotopy_steps > 0
     assert np.abs(state.rod.nodes(state.frames) - eq.nodes).max() < 1e-8
+
+
+def floppy_cantilever(seed: int) -> tuple[np.ndarray, np.ndarray, ds.Material, np.ndarray]:
+    """A floppy 32-piece cantilever (0.5 m, EI = 1.9e-3 N m², its weight 0.28 N; wql³/EI ≈ 36)
+    bent by two small loads (0.065 N on pieces 11 and 19), seen with 0.5 mm of node noise
+    (the clamp's two nodes exact): noisy nodes, exact nodes, material, gravity."""
+    mat = ds.Material.round(radius=3e-3, youngs_modulus=3e7, shear_modulus=1e7, density=2000)
+    th = np.radians(30.0)
+    frame = np.array([[np.cos(th), 0, -np.sin(th)], [0, 1, 0], [np.sin(th), 0, np.cos(th)]])
+    loads = [
+        PointLoad(11, (0.03, 0.05, -0.03), 0.5),
+        PointLoad(19, (-0.02, -0.04, 0.05), 0.3),
+    ]
+    gravity = np.array([0.0, 0.0, -9.81])
+    eq = equilibrium(np.full(32, 0.5 / 32), mat, [ClampPose(0, np.zeros(3), frame)], loads)
+    assert eq.converged
+    y = eq.nodes + np.random.default_rng(seed).normal(0.0, 5e-4, eq.nodes.shape)
+    y[:2] = eq.nodes[:2]
+    return y, np.asarray(eq.nodes), mat, gravity
+
+
+def test_the_pair_score_test_finds_two_loads_the_single_one_puts_at_the_tip() -> None:
+    """Far from the data (the contact-free cantilever misses it by ~40 σ per node) the best
+    single new contact of the score test is at the free end, where it takes up the two
+    loads' net effect; the two-contact score test puts its best pair at both loads."""
+    from ds2f_opt import registry
+    from ds2f_opt.problem import make_problem
+    from ds2f_opt.solvers.fit.model import Fitter
+    from ds2f_opt.solvers.fit.options import check_problem
+    from ds2f_opt.solvers.fit.search import Search
+
+    y, _, mat, gravity = floppy_cantilever(1)
+    problem = make_problem(
+        ds.Rod(y), mat, gravity=gravity, clamps=(0,), method=registry.get("fit"), noise=5e-4
+    )
+    fitter = Fitter(problem, 5e-4, y, check_problem(problem).replace(lengths="clamps"))
+    search = Search(fitter, max_contacts=4, min_separation=2, max_moves=8, max_fits=40)
+    empty = search.fit((), None, {})
+    cands = search.candidates(())
+    single, _ = search.scores(empty, cands)
+    drops, pairs, forces = fitter.pair_scores(empty, cands, 2)
+    assert cands[int(np.argmax(single))] >= 26
+    assert drops[0] > single.max() + fitter.penalty_per_contact()
+    assert np.all(drops[:-1] >= drops[1:])
+    a, b = (cands[int(k)] for k in pairs[0])
+    assert abs(a - 11) <= 1 and abs(b - 19) <= 1
+    assert forces.shape == (len(drops), 2, 3)
+
+
+@pytest.mark.parametrize("seed", [1, 4])
+def test_a_floppy_cantilever_with_two_loads_is_fitted_with_both(seed: int) -> None:
+    """Forward selection alone from the contact-free fit ends in a wrong local minimum
+    (contacts near the clamp and the tip carrying ~1.5 N along the wire, not converged); the
+    search from the best pair finds both loads, each within a piece, with a lower criterion."""
+    y, _, mat, gravity = floppy_cantilever(seed)
+    est = ds.estimate(ds.Rod(y), mat, method="fit", noise=5e-4, gravity=gravity, clamps=(0,))
+    assert est.success, est.status
+    pieces = sorted(c.first_piece for c in est.external_contacts)
+    assert len(pieces) == 2 and abs(pieces[0] - 11) <= 1 and abs(pieces[1] - 19) <= 1
+    assert est.diagnostics["chi2_dof"] < 1.5

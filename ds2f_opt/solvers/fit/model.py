@@ -41,6 +41,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 from scipy.optimize import least_squares
 
 from ...elastic import rest_curvature_modes, rest_shape
@@ -159,6 +160,23 @@ def point_loads(
         la.f[piece] += forces[j]
         la.rf[piece] += fractions[j] * forces[j]
     return la
+
+
+def _block_scores(mtm: FloatArray, g: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """Score statistics ``gᵀ M⁻¹ g`` and linearised parameters ``-M⁻¹ g`` of a batch of
+    normal equations: ``mtm`` (B, q, q), ``g`` (B, q); a non-finite score is 0."""
+    mtm = mtm + np.eye(mtm.shape[1])[None] * 1e-12 * np.trace(mtm, axis1=1, axis2=2)[:, None, None]
+    try:
+        sol = np.linalg.solve(mtm, g[:, :, None])[:, :, 0]
+    except np.linalg.LinAlgError:
+        sol = np.stack(
+            [np.linalg.lstsq(mm, gg, rcond=None)[0] for mm, gg in zip(mtm, g, strict=True)]
+        )
+    s = np.einsum("ci,ci->c", g, sol)
+    bad = ~np.isfinite(s)
+    s[bad] = 0.0
+    sol[bad] = 0.0
+    return s, -sol
 
 
 def _product(a: FloatArray, b: FloatArray) -> FloatArray:
@@ -811,16 +829,9 @@ class Fitter:
         return result.chi2 + len(result.pieces) * self.penalty_per_contact()
 
     # ---------------------------------------------------------------- score test
-    def scores(self, result: FitResult, candidates: list[int]) -> tuple[FloatArray, FloatArray]:
-        """Predicted χ² drop and linearised force for a new contact on each candidate piece.
-
-        The score (Lagrange-multiplier) statistic ``S_j = g_jᵀ (A_jᵀ P A_j)^{-1} g_j`` with
-        ``A_j`` the residuals' sensitivity to a force on piece ``j``, ``P`` the projector
-        orthogonal to the current parameters and ``g_j = A_jᵀ r``, for all candidates from one
-        factorisation.
-        """
-        if not candidates:
-            return np.zeros(0), np.zeros((0, 3))
+    def _new_force_sensitivity(self, result: FitResult, candidates: list[int]) -> FloatArray:
+        """``P A``: the residuals' sensitivity to a new force on each candidate piece, projected
+        orthogonal to the current parameters; shape (m, C, 3), from one factorisation."""
         state = result.state
         lu, nj = self.factor(state)
         lj = state.rod.load_jacobian(state.frames, candidates, 0.5)
@@ -832,21 +843,57 @@ class Fitter:
             jtj = j.T @ j
             jtj += np.eye(jtj.shape[0]) * 1e-12 * max(float(np.trace(jtj)), 1e-300)
             a = a - j @ np.linalg.solve(jtj, j.T @ a)
-        a = a.reshape(a.shape[0], len(candidates), 3)
+        return a.reshape(a.shape[0], len(candidates), 3)
+
+    def scores(self, result: FitResult, candidates: list[int]) -> tuple[FloatArray, FloatArray]:
+        """Predicted χ² drop and linearised force for a new contact on each candidate piece.
+
+        The score (Lagrange-multiplier) statistic ``S_j = g_jᵀ (A_jᵀ P A_j)^{-1} g_j`` with
+        ``A_j`` the residuals' sensitivity to a force on piece ``j``, ``P`` the projector
+        orthogonal to the current parameters and ``g_j = A_jᵀ r``, for all candidates from one
+        factorisation.
+        """
+        if not candidates:
+            return np.zeros(0), np.zeros((0, 3))
+        a = self._new_force_sensitivity(result, candidates)
         mtm = np.einsum("mci,mcj->cij", a, a)
         g = np.einsum("mci,m->ci", a, result.residual)
-        mtm += np.eye(3)[None] * 1e-12 * np.trace(mtm, axis1=1, axis2=2)[:, None, None]
-        try:
-            sol = np.linalg.solve(mtm, g[:, :, None])[:, :, 0]
-        except np.linalg.LinAlgError:
-            sol = np.stack(
-                [np.linalg.lstsq(mm, gg, rcond=None)[0] for mm, gg in zip(mtm, g, strict=True)]
-            )
-        s = np.einsum("ci,ci->c", g, sol)
-        bad = ~np.isfinite(s)
-        s[bad] = 0.0
-        sol[bad] = 0.0
-        return s, -sol
+        return _block_scores(mtm, g)
+
+    def pair_scores(
+        self, result: FitResult, candidates: list[int], min_separation: int
+    ) -> tuple[FloatArray, NDArray[np.intp], FloatArray]:
+        """The score test for two new contacts at once, on every pair of candidate pieces at
+        least ``min_separation`` apart.
+
+        ``S_ij = g_ijᵀ (A_ijᵀ P A_ij)^{-1} g_ij`` with ``A_ij = [A_i A_j]`` (six columns): far
+        from the data (the contact-free model of a shape bent by two loads) the best single
+        contact of :meth:`scores` can sit where neither load is while the best pair is at both.
+
+        Returns
+        -------
+        drops : ndarray, shape (P,)
+            Predicted χ² drop of each pair, best first.
+        pairs : ndarray of int, shape (P, 2)
+            Indices into ``candidates``.
+        forces : ndarray, shape (P, 2, 3)
+            Linearised forces (N).
+        """
+        c = np.asarray(candidates)
+        ii, jj = np.nonzero(c[None, :] - c[:, None] >= min_separation)
+        if not ii.size:
+            return np.zeros(0), np.zeros((0, 2), dtype=np.intp), np.zeros((0, 2, 3))
+        a = self._new_force_sensitivity(result, candidates)
+        gram = np.einsum("mci,mdj->cdij", a, a)  # (C, C, 3, 3)
+        g = np.einsum("mci,m->ci", a, result.residual)
+        mtm = np.empty((ii.size, 6, 6))
+        mtm[:, :3, :3] = gram[ii, ii]
+        mtm[:, :3, 3:] = gram[ii, jj]
+        mtm[:, 3:, :3] = gram[jj, ii]
+        mtm[:, 3:, 3:] = gram[jj, jj]
+        s, f = _block_scores(mtm, np.hstack([g[ii], g[jj]]))
+        order = np.argsort(-s)
+        return s[order], np.stack([ii, jj], axis=1)[order], f[order].reshape(-1, 2, 3)
 
     # ---------------------------------------------------------------- start vectors
     def start_params(

@@ -28,7 +28,15 @@ import numpy as np
 from ...rod import FloatArray
 from .model import LS_TOL, FitResult, Fitter, State, parameter_covariance, wald_statistics
 
-__all__ = ["FRACTION_EDGE", "QUICK_NFEV", "ROLL_RESTART", "SCREEN_MARGIN", "Search", "Start"]
+__all__ = [
+    "CHI2_EXCESS",
+    "FRACTION_EDGE",
+    "QUICK_NFEV",
+    "ROLL_RESTART",
+    "SCREEN_MARGIN",
+    "Search",
+    "Start",
+]
 
 #: Least-squares evaluations of a screening fit (candidate moves and additions).
 QUICK_NFEV = 5
@@ -42,6 +50,10 @@ FRACTION_EDGE = 1e-6
 WARM_TOL = 1e-4
 #: A screened move is fitted fully when its χ² is within this fraction of the current one.
 SCREEN_MARGIN = 0.1
+#: A fit "fits the noise" when its χ² exceeds its degrees of freedom by at most this many
+#: standard deviations of χ² (:meth:`Search.fits_noise`); else the search also starts from
+#: two contacts at once (:meth:`Search.pair_fit`).
+CHI2_EXCESS = 3.0
 
 
 class Start(NamedTuple):
@@ -292,7 +304,8 @@ class Search:
             if q == best.pieces[idx]:
                 continue
             f2, r2 = self.fitter.contact_forces(reduced)
-            f2[q], state = self.damped_start(reduced, q, fl[j])
+            start, state = self.damped_start(reduced, {q: fl[j]})
+            f2.update(start)
             cand = self.fit((*rest, q), reduced, f2, r2, start=state)
             if cand.chi2 < best.chi2:
                 best = cand
@@ -317,18 +330,49 @@ class Search:
         s, f = self.scores(r, cands)
         peaks = _score_peaks(s, cands, 0.5 * self.fitter.penalty_per_contact())
         n_try = 3 if not r.pieces else 2
+        trials = [{cands[j]: f[j]} for j in peaks[:n_try]]
         best: FitResult | None = None
-        for j in peaks[:n_try]:
+        for lin in trials:
             if not self.budget_left():
                 break
             forces, fracs = self.fitter.contact_forces(r)
-            forces[cands[j]], state = self.damped_start(r, cands[j], f[j])
-            new = self.fit(
-                (*r.pieces, cands[j]), r, forces, fracs, quick=len(peaks) > 1, start=state
-            )
+            start, state = self.damped_start(r, lin)
+            forces.update(start)
+            new = self.fit((*r.pieces, *lin), r, forces, fracs, quick=len(trials) > 1, start=state)
             if best is None or new.crit < best.crit:
                 best = new
         return None if best is None else self.complete(best)
+
+    def pair_fit(self, empty: FitResult) -> FitResult | None:
+        """The fit of two contacts at once from the contact-free fit ``empty``: at the pair of
+        candidate pieces of the largest predicted χ² drop (the two-contact score test,
+        :meth:`Fitter.pair_scores <.model.Fitter.pair_scores>`), when that drop exceeds the
+        best single contact's by more than one contact's penalty (the second contact pays for
+        itself); else None.
+
+        Far from the data (a floppy wire bent by two loads) the contact-free model's
+        linearisation is poor: its best single contact can sit where neither load is (at a
+        cantilever's tip, taking up their net effect), and forward selection from there can
+        end in another local minimum; the best pair is often at both loads.
+        """
+        if self.max_contacts < 2 or not self.budget_left():
+            return None
+        cands = self.candidates(())
+        if len(cands) < 2:
+            return None
+        base = empty
+        if self.fitter.n_roll and self.roll_on_bound(empty):
+            base = self.empty_base()
+        single, _ = self.scores(base, cands)
+        drops, pairs, lin = self.fitter.pair_scores(base, cands, self.min_separation)
+        if not drops.size or drops[0] <= float(np.max(single)) + self.fitter.penalty_per_contact():
+            return None
+        a, b = (int(k) for k in pairs[0])
+        new = {cands[a]: lin[0, 0], cands[b]: lin[0, 1]}
+        if not self.valid(tuple(new)):
+            return None
+        forces, state = self.damped_start(base, new)
+        return self.fit(tuple(new), base, forces, {}, start=state)
 
     def roll_on_bound(self, r: FitResult) -> bool:
         """Whether a fit's roll ended on its bound (unconstrained, e.g. without contacts)."""
@@ -353,32 +397,32 @@ class Search:
         return r
 
     def damped_start(
-        self, r: FitResult, piece: int, f_lin: FloatArray
-    ) -> tuple[FloatArray, State | None]:
-        """Start force of a new contact: the score test's linearised force ``f_lin`` scaled by
-        the best of α = 1/4, 1/2, 1 (increasing, each warm-started from the previous; the
-        linearisation from a far model overshoots), 0 if none lowers χ²; and the equilibrium
-        at that force (None for α = 0: ``r``'s, and for a force beyond ``max_force``, which
-        the fit clips)."""
+        self, r: FitResult, new: dict[int, FloatArray]
+    ) -> tuple[dict[int, FloatArray], State | None]:
+        """Start forces of new contacts: the score test's linearised forces ``new`` (piece:
+        force, N) scaled together by the best of α = 1/4, 1/2, 1 (increasing, each
+        warm-started from the previous; the linearisation from a far model overshoots), 0 if
+        none lowers χ²; and the equilibrium at those forces (None for α = 0: ``r``'s, and for
+        a force beyond ``max_force``, which the fit clips)."""
         fitter = self.fitter
-        pieces = tuple(sorted((*r.pieces, piece)))
+        pieces = tuple(sorted((*r.pieces, *new)))
         forces, fracs = fitter.contact_forces(r)
         best_a, best_chi2, best_state = 0.0, r.chi2, None
         fitter.last = r.state
         for a in (0.25, 0.5, 1.0):
-            forces[piece] = a * np.asarray(f_lin)
+            for q, f_lin in new.items():
+                forces[q] = a * np.asarray(f_lin)
             p = fitter.start_params(r, pieces, forces, fracs)
             res = fitter.residual(p, pieces)
             chi2 = float(res @ res)
             if not chi2 < best_chi2:
                 break
-            best_a, best_chi2 = a, chi2
-            best_state = fitter.evaluate(p, pieces)[0]
+            best_a, best_chi2, best_state = a, chi2, fitter.evaluate(p, pieces)[0]
         fitter.last = r.state
-        force = best_a * np.asarray(f_lin)
-        if np.abs(force).max() >= fitter.max_force:  # the fit starts on the bound instead
-            best_state = None
-        return force, best_state
+        out = {q: best_a * np.asarray(f_lin) for q, f_lin in new.items()}
+        if any(np.abs(f).max() >= fitter.max_force for f in out.values()):
+            best_state = None  # the fit starts on the bound instead
+        return out, best_state
 
     def prune(self, r: FitResult) -> FitResult:
         """Drop contacts while that lowers the criterion (a contact placed early from a poor
@@ -403,10 +447,11 @@ class Search:
 
     # ---------------------------------------------------------------- the search
     def run(self, starts: list[Start], from_empty: bool = True) -> FitResult:
-        """Best model by the criterion over two searches: forward selection from the start
-        contacts (the initial estimate or a previous frame), and from no contact at all
+        """Best model by the criterion over the searches: forward selection from the start
+        contacts (the initial estimate or a previous frame) and from no contact at all
         (``from_empty``; a warm start from a previous frame skips it and takes the short path
-        of :meth:`warm` when that answers)."""
+        of :meth:`warm` when that answers), and when their best does not fit the noise
+        (:meth:`fits_noise`) from the pair of :meth:`pair_fit`."""
         if not from_empty and len(starts) == 1:
             warm = self.warm(starts[0])
             if warm is not None:
@@ -427,8 +472,18 @@ class Search:
             finals.append(self.forward(self.refine(r) if r.crit < empty.crit else empty))
         if from_empty or not finals:
             finals.append(self.forward(empty))
-        ok = [r for r in finals if r.success] or finals
-        return min(ok, key=lambda r: r.crit)
+            if not self.fits_noise(_best(finals)):
+                pair = self.pair_fit(empty)
+                if pair is not None and pair.crit < empty.crit:
+                    finals.append(self.forward(self.refine(self.prune(pair))))
+        return _best(finals)
+
+    def fits_noise(self, r: FitResult) -> bool:
+        """Whether a fit converged and its χ² is within :data:`CHI2_EXCESS` standard
+        deviations of its degrees of freedom (χ² of ``dof`` has standard deviation
+        ``√(2 dof)``)."""
+        dof = self.fitter.dof(len(r.pieces))
+        return r.success and self.fitter.data_chi2(r) <= dof + CHI2_EXCESS * math.sqrt(2 * dof)
 
     def warm(self, start: Start) -> FitResult | None:
         """The short search of a frame that follows a fit of the same wire: the previous
@@ -518,6 +573,11 @@ class Search:
             if cand.success and cand.crit < best.crit:
                 best = cand
         return best if best is r else self.refine(best)
+
+
+def _best(fits: list[FitResult]) -> FitResult:
+    """The fit of the lowest criterion among the converged ones (else among all)."""
+    return min([r for r in fits if r.success] or fits, key=lambda r: r.crit)
 
 
 def _score_peaks(s: FloatArray, cands: list[int], gate: float) -> list[int]:
