@@ -483,11 +483,14 @@ def test_the_pair_score_test_finds_two_loads_the_single_one_puts_at_the_tip() ->
     assert forces.shape == (len(drops), 2, 3)
 
 
-@pytest.mark.parametrize("seed", [1, 4])
+@pytest.mark.parametrize("seed", [1, 4, 9])
 def test_a_floppy_cantilever_with_two_loads_is_fitted_with_both(seed: int) -> None:
-    """Forward selection alone from the contact-free fit ends in a wrong local minimum
-    (contacts near the clamp and the tip carrying ~1.5 N along the wire, not converged); the
-    search from the best pair finds both loads, each within a piece, with a lower criterion."""
+    """Seeds 1, 4: forward selection alone from the contact-free fit ends in a wrong local
+    minimum (contacts near the clamp and the tip carrying ~1.5 N along the wire, not
+    converged); the search from the best pair finds both loads, each within a piece, with a
+    lower criterion.  Seed 9: the right contacts, but the least squares creep along a flat
+    valley until ``max_nfev`` (χ² 76.39 → 76.31 in the last 60 evaluations); a Gauss-Newton
+    step would gain less than ``DECREMENT_TOL`` of χ², so the fit has converged."""
     y, _, mat, gravity = floppy_cantilever(seed)
     est = ds.estimate(ds.Rod(y), mat, method="fit", noise=5e-4, gravity=gravity, clamps=(0,))
     assert est.success, est.status

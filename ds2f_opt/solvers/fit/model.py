@@ -52,6 +52,7 @@ from ...so3 import exp_so3
 from ...statics import ClampPose, LoadArrays, StaticRod
 
 __all__ = [
+    "DECREMENT_TOL",
     "FORCE_TYPICAL",
     "HOMOTOPY_ROTATION",
     "HOMOTOPY_STEPS",
@@ -70,6 +71,11 @@ __all__ = [
 
 #: Tolerance of the least squares (scipy's ``xtol``, ``ftol``, ``gtol``).
 LS_TOL = 1e-8
+#: A full fit that runs out of evaluations has converged when the χ² drop left by a
+#: Gauss-Newton step from where it stopped (``rᵀ J (JᵀJ)⁻¹ Jᵀ r`` over the parameters off
+#: their bounds) is below this: its parameters are within ~0.1 standard errors of the
+#: linearised optimum (a creeping trust region in a flat, curved valley).
+DECREMENT_TOL = 1e-2
 #: Typical contact force (N): the unit of the force variables inside the least squares.
 FORCE_TYPICAL = 0.1
 #: Default bound of each force component: this many times ``EI / L²`` (L the rod length),
@@ -812,12 +818,19 @@ class Fitter:
                 gtol=tol,
             )
             p, ok_ls, msg, nfev = to_p(sol.x), sol.status > 0, str(sol.message), int(sol.nfev)
+            free = sol.active_mask == 0
         except (ValueError, np.linalg.LinAlgError) as exc:
             p, ok_ls, msg, nfev = p0, False, f"{type(exc).__name__}: {exc}", 0
+            free = np.zeros(len(p0), dtype=bool)
         state, ok = self.evaluate(p, pieces)
         res = self.residual(p, pieces)
         jac_p = self.jacobian(p, pieces)
         chi2 = float(res @ res) if ok else math.inf
+        if ok and not ok_ls and max_nfev is None and nfev > 0 and free.any():
+            gn = jac_p[:, free] @ np.linalg.lstsq(jac_p[:, free], res, rcond=None)[0]
+            drop = float(gn @ gn)
+            if drop < DECREMENT_TOL:
+                ok_ls, msg = True, f"{msg} (within {drop:.1e} of the optimum's χ²)"
         return FitResult(pieces, p, chi2, res, jac_p, state, bool(ok and ok_ls), nfev, msg)
 
     def penalty_per_contact(self) -> float:
