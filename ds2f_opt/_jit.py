@@ -89,6 +89,7 @@ __all__ = [
     "BACKGROUND_MESSAGE",
     "COMPILE_MESSAGE",
     "WARMUP_MODULE",
+    "compile_kernels",
     "interpreted",
     "kernel",
     "readonly",
@@ -157,7 +158,7 @@ _background: _Background | None = None
 #: package (``flock`` on this file), the package the parent imported, the warm-up.
 _SCRIPT = """
 import os, sys
-if hasattr(os, "nice"):
+if {nice} and hasattr(os, "nice"):
     os.nice(19)
 try:
     import fcntl
@@ -219,13 +220,9 @@ def _start_background() -> _Background | None:
     import subprocess
     import threading
 
-    here = os.path.abspath(__file__)
-    script = _SCRIPT.format(
-        lock=here, root=os.path.dirname(os.path.dirname(here)), module=WARMUP_MODULE
-    )
     try:
         process = subprocess.Popen(
-            [sys.executable, "-c", script],
+            [sys.executable, "-c", _script(nice=True)],
             stdin=subprocess.DEVNULL,
             stdout=subprocess.DEVNULL,
             stderr=subprocess.DEVNULL,
@@ -238,6 +235,38 @@ def _start_background() -> _Background | None:
     threading.Thread(target=process.wait, name="ds2f_opt-kernels", daemon=True).start()
     _background = _Background(process)
     return _background
+
+
+def _script(nice: bool) -> str:
+    """The warm-up script of a compiling process (:data:`_SCRIPT`) for this package."""
+    here = os.path.abspath(__file__)
+    root = os.path.dirname(os.path.dirname(here))
+    return _SCRIPT.format(nice=nice, lock=here, root=root, module=WARMUP_MODULE)
+
+
+def compile_kernels() -> tuple[int, float]:
+    """Compile every kernel into numba's disk cache now, in a child process at normal priority
+    (the background process's warm-up, :data:`WARMUP_MODULE`, waited for): the step to run
+    once after an install (``ds2f-opt compile``) so that even the first estimate loads
+    compiled code.
+
+    Returns
+    -------
+    exit_code : int
+        The child's exit code (0: every kernel is on disk).
+    seconds : float
+        Wall time (s); ~1 s when the cache was filled already.
+    """
+    import subprocess
+
+    t0 = time.perf_counter()
+    done = subprocess.run(
+        [sys.executable, "-W", "ignore", "-c", _script(nice=False)],
+        stdin=subprocess.DEVNULL,
+        env={**os.environ, BACKGROUND_COMPILE_ENV: "0"},
+        check=False,
+    )
+    return done.returncode, time.perf_counter() - t0
 
 
 def wait_for_background(timeout: float | None = None) -> int | None:

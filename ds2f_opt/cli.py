@@ -8,6 +8,7 @@ Subcommands::
     ds2f-opt demo [--out demo.png]
     ds2f-opt experiment NAME [--quick] [--workers N] [--out DIR] [--update-docs] | --list
     ds2f-opt live [--headless --steps N --frames DIR]
+    ds2f-opt compile
 
 Exit codes: 0 success; 1 an estimation did not succeed or an equilibrium did not settle; 2 bad
 usage or input, or a missing optional dependency (one line on stderr, no traceback).  Heavy
@@ -443,6 +444,29 @@ def _add_demo(sub: Any) -> None:
     p.set_defaults(func=cmd_demo)
 
 
+def _add_compile(sub: Any) -> None:
+    p = sub.add_parser(
+        "compile",
+        help="compile the estimators' kernels now (once after an install)",
+        description="Compile every compiled kernel of the estimators into numba's disk cache "
+        "and wait for it (~30-40 s of one core, once per install; ~1 s when done already), "
+        "so that the first estimate of every later process loads compiled code instead of "
+        "running interpreted while a background process compiles.",
+    )
+    p.set_defaults(func=cmd_compile)
+
+
+def cmd_compile(args: argparse.Namespace, out: TextIO) -> int:
+    from . import _jit
+
+    code, seconds = _jit.compile_kernels()
+    if code != 0:
+        sys.stderr.write(f"{PROG}: error: the compiling process exited with code {code}\n")
+        return EXIT_NOT_SUCCESSFUL
+    out.write(f"kernels compiled into the disk cache ({seconds:.1f} s)\n")
+    return EXIT_OK
+
+
 def _studies_epilog() -> str:
     from .lab.config import studies
 
@@ -569,7 +593,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"{PROG} {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     sub.required = True
-    for add in (_add_estimate, _add_identify, _add_simulate, _add_demo, _add_experiment, _add_live):
+    adders = (_add_estimate, _add_identify, _add_simulate, _add_demo, _add_experiment, _add_live)
+    for add in (*adders, _add_compile):
         add(sub)
     return parser
 

@@ -449,3 +449,21 @@ def test_the_background_process_fills_the_cache(
         d = k._ds2f_kernel._compiled
         assert d is not None and d._cache_hits and not d._cache_misses
     assert capsys.readouterr().err == _jit.BACKGROUND_MESSAGE + "\n"
+
+
+def test_compile_kernels_fills_the_cache_before_the_first_call(
+    cold: types.ModuleType, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """``ds2f-opt compile`` (``_jit.compile_kernels``: the warm-up in a child process, waited
+    for) on an empty cache: afterwards the first calls of this process load every kernel
+    from disk, compile nothing here and start no background process."""
+    from ds2f_opt.cli import main
+
+    assert main(["compile"]) == 0
+    assert capsys.readouterr().out.startswith("kernels compiled into the disk cache (")
+    assert cold.outer(1.0) == 3.0 and cold.twice(3.0) == 6.0
+    assert _jit._background is None
+    for k in (cold.outer, cold.twice):
+        d = k._ds2f_kernel._compiled
+        assert d is not None and d._cache_hits and not d._cache_misses
+    assert capsys.readouterr().err == ""
