@@ -43,6 +43,7 @@ from __future__ import annotations
 import itertools
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -736,6 +737,34 @@ class LoadArrays:
     tau: FloatArray
 
 
+def _continuation(
+    step: Callable[[float, FloatArray, FloatArray], tuple[Any, ...]],
+    frames: FloatArray,
+    run_forces: FloatArray,
+    iterations: int,
+    max_halvings: int,
+) -> tuple[FloatArray, FloatArray, bool, int, float]:
+    """Follow a path of equilibria from ``s = 0`` (``frames``, ``run_forces`` solve it) to
+    ``s = 1``: ``step(s, frames, run_forces)`` is Newton at ``s`` from the last solution (the
+    :meth:`StaticRod.newton` tuple); steps of 1/4, doubled after a success, halved after a
+    failure, at most ``max_halvings`` failures.  ``iterations``: Newton iterations so far."""
+    f0, rf0 = frames, run_forces
+    s, ds, halvings, total_it, res = 0.0, 0.25, 0, iterations, float("inf")
+    while s < 1.0:
+        s_try = min(1.0, s + ds)
+        f1, rf1, ok, it, res = step(s_try, f0, rf0)
+        total_it += it
+        if ok:
+            f0, rf0, s = f1, rf1, s_try
+            ds = min(2.0 * ds, 1.0)
+        else:
+            halvings += 1
+            ds *= 0.5
+            if halvings > max_halvings:
+                return f0, rf0, False, total_it, res
+    return f0, rf0, True, total_it, res
+
+
 class StaticRod:
     """The discrete cable rod with known clamp poses: residuals, Jacobians, Newton solve.
 
@@ -1155,12 +1184,15 @@ class StaticRod:
         tol: float = 1e-11,
         max_iter: int = 40,
         solver: _LinearSolver | None = None,
+        offset: FloatArray | None = None,
     ) -> tuple[FloatArray, FloatArray, bool, int, float]:
         """Newton's method with backtracking from a given state.
 
         A factorised Jacobian is reused (chord steps) while a full step cuts the residual by
         :data:`_CHORD_RATE`; otherwise it is rebuilt and the step is line-searched.  ``solver``
-        may hold the factorisation of a nearby state (a warm start).
+        may hold the factorisation of a nearby state (a warm start).  ``offset`` (the
+        residual's shape): solve ``residual = offset`` instead of ``residual = 0`` (the steps
+        of :meth:`solve_from`).
 
         Returns
         -------
@@ -1173,6 +1205,8 @@ class StaticRod:
         run_forces = np.array(run_forces, dtype=np.float64).reshape(self.n_inner, 3)
         jt = self._joints(frames)
         r = self._residual(frames, run_forces, loads, jt)
+        if offset is not None:
+            r = r - offset
         phi = float(r @ r)
         res = float(np.abs(r).max())
         history = [res]  # residuals after steps with a fresh Jacobian
@@ -1187,6 +1221,8 @@ class StaticRod:
                     f_new, rf_new = self.apply_step(frames, run_forces, step)
                     jt_new = self._joints(f_new)
                     r_new = self._residual(f_new, rf_new, loads, jt_new)
+                    if offset is not None:
+                        r_new = r_new - offset
                     res_new = float(np.abs(r_new).max())
                     if np.isfinite(res_new) and res_new < _CHORD_RATE * res:
                         frames, run_forces, jt, r = f_new, rf_new, jt_new, r_new
@@ -1208,6 +1244,8 @@ class StaticRod:
                 f_new, rf_new = self.apply_step(frames, run_forces, alpha * step)
                 jt_new = self._joints(f_new)
                 r_new = self._residual(f_new, rf_new, loads, jt_new)
+                if offset is not None:
+                    r_new = r_new - offset
                 phi_new = float(r_new @ r_new)
                 if np.isfinite(phi_new) and phi_new <= (1.0 - 1e-4 * alpha) * phi:
                     accepted = True
@@ -1258,26 +1296,52 @@ class StaticRod:
         total_it += it
         if not ok:
             return f0, rf0, False, total_it, res
-        s, ds = 0.0, 0.25
-        halvings = 0
-        while s < 1.0:
-            s_try = min(1.0, s + ds)
+
+        def step(s: float, f: FloatArray, rf: FloatArray) -> tuple[Any, ...]:
             mix = LoadArrays(
-                base.f + s_try * (la.f - base.f),
-                base.rf + s_try * (la.rf - base.rf),
-                base.tau + s_try * (la.tau - base.tau),
+                base.f + s * (la.f - base.f),
+                base.rf + s * (la.rf - base.rf),
+                base.tau + s * (la.tau - base.tau),
             )
-            f1, rf1, ok, it, res = self.newton(mix, f0, rf0, tol=tol, max_iter=max_iter)
-            total_it += it
-            if ok:
-                f0, rf0, s = f1, rf1, s_try
-                ds = min(2 * ds, 1.0)
-            else:
-                halvings += 1
-                ds *= 0.5
-                if halvings > max_halvings:
-                    return f0, rf0, False, total_it, res
-        return f0, rf0, True, total_it, res
+            return self.newton(mix, f, rf, tol=tol, max_iter=max_iter)
+
+        return _continuation(step, f0, rf0, total_it, max_halvings)
+
+    def solve_from(
+        self,
+        loads: LoadArrays,
+        frames: FloatArray,
+        *,
+        tol: float = 1e-11,
+        max_iter: int = 25,
+        max_halvings: int = 8,
+    ) -> tuple[FloatArray, FloatArray, bool, int, float]:
+        """Equilibrium for ``loads`` on the branch of a shape that is no equilibrium (e.g. a
+        measured one): the fixed-point homotopy ``residual(z) = (1 - s) residual(z₀)`` from
+        ``s = 0``, where the start state ``z₀`` (``frames``, their guessed run forces) solves
+        it, to ``s = 1``, each step Newton from the last (steps of 1/4 doubled after a success,
+        halved after a failure, at most ``max_halvings`` failures).
+
+        Where Newton from ``z₀`` itself stalls or goes elsewhere (e.g. from a loaded wire's
+        shape to its unloaded equilibrium far from it), the path keeps to the equilibrium
+        connected to the shape.
+
+        Returns
+        -------
+        frames, run_forces, converged, iterations, residual (max-norm, scaled)
+        """
+        f0 = np.array(frames, dtype=np.float64)
+        f0[list(self.clamp_pieces)] = self.clamp_frames
+        rf0 = self.initial_run_forces(f0, loads)
+        r0 = self._residual(f0, rf0, loads, self._joints(f0))
+        if not np.all(np.isfinite(r0)):
+            return f0, rf0, False, 0, float("inf")
+
+        def step(s: float, f: FloatArray, rf: FloatArray) -> tuple[Any, ...]:
+            off = None if s >= 1.0 else (1.0 - s) * r0
+            return self.newton(loads, f, rf, tol=tol, max_iter=max_iter, offset=off)
+
+        return _continuation(step, f0, rf0, 0, max_halvings)
 
     # ---------------------------------------------------------------- outputs
     def equilibrium_result(

@@ -1,7 +1,9 @@
 """Accuracy of ``method="fit"`` on noisy positions-only shapes (MuJoCo ground truth).
 
-Scenes: the MuJoCo clamped wire (32 pieces of 15.6 mm, both end pieces welded), one or two
-contacts of 0.3–1.5 N on pieces 5–26 (two contacts at least 6 pieces apart), uniformly random
+Scenes: the MuJoCo clamped wire (32 pieces of 15.6 mm, both end pieces welded; ``--kind
+dangling``: the paper's 58-piece wire welded at pieces 13 and 44, both ends free, loads on
+pieces 3–55 but not on or next to a clamp), one or two contacts of 0.3–1.5 N on pieces 5–26
+(two contacts at least 6 pieces apart), uniformly random
 directions at least 10° from the loaded piece's tangent, random points of application (fraction
 0.2–0.8 along the piece).  Each scene is settled once (``tol=1e-8``) and cached as ``.npz``.
 
@@ -85,17 +87,34 @@ def _unit(v: np.ndarray) -> np.ndarray:
     return v / np.linalg.norm(v)
 
 
-def make_scene(n_contacts: int, seed: int, cache: Path, n_pieces: int = 32) -> GroundTruth:
-    """A settled clamped scene with ``n_contacts`` random loads (cached by seed)."""
-    path = cache / f"fit_clamped_n{n_pieces}_k{n_contacts}_s{seed}.npz"
+def make_scene(
+    n_contacts: int, seed: int, cache: Path, n_pieces: int = 32, kind: str = "clamped"
+) -> GroundTruth:
+    """A settled scene with ``n_contacts`` random loads (cached by seed).  ``kind``:
+    ``"clamped"`` (``n_pieces``, loads on :data:`PIECE_RANGE`) or ``"dangling"`` (the paper's
+    58-piece scene, clamps on pieces 13 and 44, ends free: loads on pieces 3 to n - 3, not
+    on or next to a clamp)."""
+    if kind == "clamped":
+        path = cache / f"fit_clamped_n{n_pieces}_k{n_contacts}_s{seed}.npz"
+        spec = SceneSpec(kind="clamped", n_pieces=n_pieces)
+        allowed = list(range(PIECE_RANGE[0], PIECE_RANGE[1] + 1))
+    else:
+        path = cache / f"fit_{kind}_k{n_contacts}_s{seed}.npz"
+        spec = SceneSpec(kind=kind)
+        near = {c + d for c in spec.clamp_pieces for d in (-1, 0, 1)}
+        allowed = [p for p in range(3, spec.n_pieces - 2) if p not in near]
     if path.exists():
         return GroundTruth.load(path)
-    rng = np.random.default_rng([seed, n_contacts, n_pieces])
-    spec = SceneSpec(kind="clamped", n_pieces=n_pieces)
+    rng = np.random.default_rng([seed, n_contacts, spec.n_pieces])
     for _attempt in range(30):
         pieces: list[int] = []
         while len(pieces) < n_contacts:
-            p = int(rng.integers(PIECE_RANGE[0], PIECE_RANGE[1] + 1))
+            # (clamped: the draw of the scenes cached before the dangling kind was added)
+            p = int(
+                rng.integers(allowed[0], allowed[-1] + 1)
+                if kind == "clamped"
+                else rng.choice(allowed)
+            )
             if all(abs(p - q) >= MIN_GAP for q in pieces):
                 pieces.append(p)
         loads = [
@@ -206,6 +225,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     ap.add_argument("--scenes", type=int, default=20, help="scenes per contact count")
     ap.add_argument("--draws", type=int, default=2, help="noise draws per scene and σ > 0")
     ap.add_argument("--twist", choices=("known", "fit"), default="known")
+    ap.add_argument("--kind", choices=("clamped", "dangling"), default="clamped", help="scene")
     ap.add_argument(
         "--init", choices=("auto", "convex", "svd", "none"), default=None, help="fit's init="
     )
@@ -225,7 +245,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for k in args.contacts:
-        scenes = [make_scene(k, seed, args.cache) for seed in range(args.scenes)]
+        scenes = [make_scene(k, seed, args.cache, kind=args.kind) for seed in range(args.scenes)]
         for sigma_mm in args.sigmas:
             sigma = sigma_mm * 1e-3
             rows = []

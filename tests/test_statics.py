@@ -247,3 +247,32 @@ def test_fraction_and_roll_jacobians_match_finite_differences() -> None:
     jr = model.roll_jacobian(frames, 1)
     num = (residual(fr, h) - residual(fr, -h)) / (2 * h)
     assert np.abs(jr - num).max() < 1e-7 * max(1.0, np.abs(num).max())
+
+
+def test_solve_from_a_loaded_shape_reaches_the_unloaded_equilibrium_newton_misses() -> None:
+    """From the shape of a dangling wire under three loads (ends lifted by up to 66 mm), the
+    fixed-point homotopy reaches the gravity-only equilibrium (unique here: one stable
+    hanging shape), where Newton from the same frames stalls."""
+    spec = SceneSpec(kind="dangling")
+    ell, clamps, _ = clamped_setup(spec)
+    g, mat = np.array(spec.gravity), spec.material
+    loads = [
+        PointLoad(4, np.array([-0.051, 0.0, 0.036]), 0.5),
+        PointLoad(17, np.array([0.141, 0.263, 0.077]), 0.5),
+        PointLoad(53, np.array([-0.008, -0.021, 0.084]), 0.5),
+    ]
+    loaded = equilibrium(ell, mat, clamps, loads, g)
+    hanging = equilibrium(ell, mat, clamps, (), g)
+    assert loaded.converged and hanging.converged
+    assert np.abs(loaded.nodes - hanging.nodes).max() > 0.05
+    model = StaticRod(ell, mat, clamps, g)
+    zero = model.load_arrays(())
+    start = model.initial_frames(loaded.nodes)
+    assert not model.newton(zero, start, None, tol=1e-10, max_iter=25)[2]
+    frames, _, ok, _, res = model.solve_from(zero, start, tol=1e-10)
+    assert ok and res <= 1e-10
+    assert np.abs(model.nodes(frames) - hanging.nodes).max() < 1e-9
+    # From an equilibrium's shape at its own loads, the path ends at that equilibrium.
+    la = model.load_arrays(loads)
+    frames, _, ok, _, _ = model.solve_from(la, model.initial_frames(loaded.nodes), tol=1e-10)
+    assert ok and np.abs(model.nodes(frames) - loaded.nodes).max() < 1e-9

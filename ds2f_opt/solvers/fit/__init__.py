@@ -201,7 +201,8 @@ def _fit_model(
         best = search.fit(opts.pieces, None, {p: forces.get(p, np.zeros(3)) for p in opts.pieces})
     else:
         best = search.run(starts, from_empty=opts.initial is None)
-        if fitter.n_roll and _misfit(fitter, best, problem.noise is not None):
+        failed = not math.isfinite(best.chi2)
+        if fitter.n_roll and (failed or _misfit(fitter, best, problem.noise is not None)):
             fitter, best = _twist_restarts(problem, fitter, search, best, starts, diag)
     return fitter, search, best
 
@@ -476,16 +477,23 @@ def _twist_restarts(
     starts: list[Start],
     diag: dict[str, Any],
 ) -> tuple[Fitter, FitResult]:
-    """A fit that cannot explain the data with an unknown twist may sit in a wrong twist
-    basin: search again from other start twists (:data:`ROLL_OFFSETS`), keep the best by the
-    criterion.  The searches' fit counts go to ``search``."""
-    for offset in ROLL_OFFSETS:
+    """A fit that cannot explain the data with an unknown twist (or whose forward solve
+    failed from the start) may sit in a wrong twist basin: search again from other start
+    twists, keep the best by the criterion.  The start twists: none (the smoothed shape's own
+    zero-twist frames, when the start was another method's solved twist: on a noisy shape
+    that can be far off, and the contact-free equilibrium at it out of reach), then the
+    start twist turned by each of :data:`ROLL_OFFSETS`.  The searches' fit counts go to
+    ``search``."""
+    rolls = [fitter.roll0 + offset for offset in ROLL_OFFSETS]
+    if np.any(fitter.roll0 != 0.0):
+        rolls.insert(0, np.zeros_like(fitter.roll0))
+    for roll0 in rolls:
         alt_f = Fitter(
             problem,
             fitter.sigma,
             fitter.smoothed,
             fitter.opts,
-            roll0=fitter.roll0 + offset,
+            roll0=roll0,
             reference=fitter.kept_reference,
         )
         alt_s = _search(alt_f, fitter.opts)
