@@ -14,6 +14,7 @@ import pytest
 import ds2f_opt as ds
 from ds2f_opt.rod import zero_twist_frames
 from ds2f_opt.sim import SceneSpec, initial_nodes
+from ds2f_opt.solvers import fit as fit_solver
 from ds2f_opt.solvers.fit import FitState
 from ds2f_opt.solvers.fit.model import point_loads
 from ds2f_opt.statics import ClampPose, PointLoad, equilibrium
@@ -156,6 +157,22 @@ def test_noise_free_declared_on_noisy_nodes_is_inaccurate() -> None:
     assert est.status.code is ds.StatusCode.INACCURATE
     assert "noise=0" in est.status.message
     assert est.diagnostics["rms_node_residual"] > 1e-4
+
+
+def test_a_stated_noise_the_residual_far_exceeds_is_inaccurate() -> None:
+    """A stated σ 40 % below the nodes' (χ² 2.8 times its expectation): χ²/dof below 4 but
+    far outside the χ² of 35 degrees of freedom (sd √70 ≈ 8.4): not "ok"; at the true σ the
+    same fit is."""
+    eq, cframes = make_case([LOAD])
+    y = noisy(eq, 5e-4, seed=6)
+    assert fit(y, 5e-4, clamp_frames=cframes, pieces=(8,)).success
+    est = fit(y, 3e-4, clamp_frames=cframes, pieces=(8,))
+    assert est.status.code is ds.StatusCode.INACCURATE
+    assert "standard deviations of chi2" in est.status.message
+    dof = est.diagnostics["dof"]
+    excess = (est.diagnostics["chi2_dof"] - 1.0) * dof / np.sqrt(2.0 * dof)
+    assert est.diagnostics["chi2_dof"] < fit_solver.CHI2_INACCURATE
+    assert excess > fit_solver.CHI2_EXCESS_INACCURATE
 
 
 def test_noisy_single_contact_within_its_standard_errors() -> None:

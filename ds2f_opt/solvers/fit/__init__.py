@@ -35,8 +35,9 @@ Uncertainty (:mod:`.result`)
     ``Cov(θ) = (Jᵀ J)^{-1}``: ``Contact.force_std`` of contacts and clamp reactions,
     ``Contact.significance``, ``tangential_weak`` flags, ``chi2_dof`` (goodness of fit) in the
     diagnostics.  Not a success (status ``inaccurate``): a force on its bound, a search that
-    stopped at ``max_contacts`` while the score test asks for more, ``χ²/dof`` above
-    :data:`CHI2_INACCURATE` at a given σ.
+    stopped at ``max_contacts`` while the score test asks for more, a χ² that does not fit a
+    given σ (``χ²/dof`` above :data:`CHI2_INACCURATE`, or ``χ²`` more than
+    :data:`CHI2_EXCESS_INACCURATE` standard deviations ``√(2 dof)`` above ``dof``).
 Frames (:mod:`.stream`)
     Over the frames of one wire (``ds2f_opt.Estimator``) each fit starts from the previous
     frame's (``initial=``: its contacts, equilibrium and rolls, within the bounds of the cold
@@ -73,7 +74,15 @@ from .search import Search, Start
 from .start import FitState, auto_lengths, initial_guess, warm_start
 from .stream import FitStream
 
-__all__ = ["CHI2_INACCURATE", "METHOD", "TANGENTIAL_STD_RATIO", "FitState", "FitStream", "solve"]
+__all__ = [
+    "CHI2_EXCESS_INACCURATE",
+    "CHI2_INACCURATE",
+    "METHOD",
+    "TANGENTIAL_STD_RATIO",
+    "FitState",
+    "FitStream",
+    "solve",
+]
 
 #: Start-twist offsets (rad) tried when a fit with an unknown twist cannot explain the data.
 ROLL_OFFSETS = (math.pi / 2, -math.pi / 2, math.pi)
@@ -81,6 +90,10 @@ ROLL_OFFSETS = (math.pi / 2, -math.pi / 2, math.pi)
 SIGMA_FLOOR = 1e-7
 #: χ²/dof above this (with a given σ) marks the fit "inaccurate" (model or noise mismatch).
 CHI2_INACCURATE = 4.0
+#: χ² more than this many of its standard deviations ``√(2 dof)`` above ``dof`` (with a
+#: given σ) also marks the fit "inaccurate": for many nodes a χ²/dof well below 4 is already
+#: far outside the noise (dof = 170: χ²/dof above 1.54).
+CHI2_EXCESS_INACCURATE = 5.0
 #: With ``noise=0`` (exact nodes), an RMS node residual above this times the mean piece
 #: length marks the fit "inaccurate": far above the forward model's round-off, far below
 #: any measurement error.
@@ -509,7 +522,8 @@ def _twist_restarts(
 
 
 def _status(problem: Problem, fitter: Fitter, best: FitResult, diag: dict[str, Any]) -> Status:
-    """Not converged, inaccurate (χ²/dof above :data:`CHI2_INACCURATE` at a given σ > 0; an
+    """Not converged, inaccurate (χ² outside a given σ > 0: ``χ²/dof`` above
+    :data:`CHI2_INACCURATE` or :data:`CHI2_EXCESS_INACCURATE` standard deviations above; an
     RMS node residual above :data:`NOISE_FREE_RMS` piece lengths with ``noise=0``), or ok."""
     chi2_dof = fitter.data_chi2(best) / fitter.dof(len(best.pieces))
     if not best.success:
@@ -536,11 +550,16 @@ def _status(problem: Problem, fitter: Fitter, best: FitResult, diag: dict[str, A
             f"the search stopped at max_contacts = {k} while the score test still asks for "
             f"another contact on piece {diag['cap_binding']}: raise max_contacts",
         )
-    if problem.noise is not None and problem.noise > 0 and chi2_dof > CHI2_INACCURATE:
-        return Status(
-            StatusCode.INACCURATE,
-            f"chi2/dof = {chi2_dof:.3g} > {CHI2_INACCURATE} at the given noise",
-        )
+    if problem.noise is not None and problem.noise > 0:
+        dof = fitter.dof(len(best.pieces))
+        excess = (chi2_dof - 1.0) * dof / math.sqrt(2.0 * dof)
+        if chi2_dof > CHI2_INACCURATE or excess > CHI2_EXCESS_INACCURATE:
+            return Status(
+                StatusCode.INACCURATE,
+                f"chi2/dof = {chi2_dof:.3g} for {dof} degrees of freedom ({excess:.1f} "
+                "standard deviations of chi2 above its expectation) at the given noise: the "
+                "model does not explain the shape",
+            )
     if problem.noise == 0:
         rms = fitter.rms_node_residual(best)
         tol = NOISE_FREE_RMS * float(problem.rod.lengths.mean())
