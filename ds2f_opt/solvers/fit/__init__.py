@@ -71,7 +71,7 @@ from .model import FitResult, Fitter, parameter_covariance, wald_statistics
 from .options import OPTIONS, REST_CURVATURE_PRIOR, check_problem
 from .result import TANGENTIAL_STD_RATIO, candidate_sites, fit_estimate, significance
 from .search import Search, Start
-from .start import FitState, auto_lengths, initial_guess, warm_start
+from .start import INIT_METHODS, FitState, auto_lengths, initial_guess, warm_start
 from .stream import FitStream
 
 __all__ = [
@@ -148,6 +148,10 @@ def solve(problem: Problem) -> Estimate:
         opts = opts.replace(rest_curvature=float(prior) if prior is not None else 0.0)
         auto_rest = prior is None
     fitter, search, best = _fit_model(problem, opts, sigma, smoothed, starts, roll0, scale0, diag)
+    if opts.init == "auto" and diag["init"] == "svd" and problem.noise is not None:
+        fitter, search, best = _second_init(
+            problem, opts, sigma, sigma_data, smoothed, scale0, diag, (fitter, search, best)
+        )
     if problem.noise is None and opts.pieces is None and _model_error(fitter, best):
         # Even the best model leaves far more than the data's own (third-difference) noise,
         # or a residual correlated along the wire: model error (rest shape, stiffness,
@@ -450,10 +454,51 @@ def _starts(
         start, centre, scale = warm_start(opts.initial.warm_start)
         return ([start] if start.pieces else []), centre, scale, "initial"
     starts, twist0, used = initial_guess(problem, smoothed, sigma_data, opts.init)
-    roll0 = None
+    return starts, _start_roll(problem, twist0), 1.0, used
+
+
+def _second_init(
+    problem: Problem,
+    opts: Options,
+    sigma: float,
+    sigma_data: float,
+    smoothed: FloatArray,
+    scale0: float,
+    diag: dict[str, Any],
+    first: tuple[Fitter, Search, FitResult],
+) -> tuple[Fitter, Search, FitResult]:
+    """``init="auto"`` with a given σ: when the search started from svd's estimate ends
+    with a fit that does not fit the noise (:meth:`.search.Search.fits_noise`), search
+    again from convex's (:data:`.start.INIT_METHODS`) and keep the better by the criterion.
+    On a noisy shape svd's sections, and above all its solved twist, can start the search
+    in a wrong basin that the convex program's group-sparse estimate avoids."""
+    _, search, best = first
+    if opts.pieces is not None or search.fits_noise(best):
+        return first
+    starts, twist0, used = initial_guess(problem, smoothed, sigma_data, INIT_METHODS[1])
+    if used != INIT_METHODS[1]:
+        return first
+    alt_diag: dict[str, Any] = {}
+    alt = _fit_model(
+        problem, opts, sigma, smoothed, starts, _start_roll(problem, twist0), scale0, alt_diag
+    )
+    diag["second_init"] = used
+    n_fits, n_quick = search.n_fits + alt[1].n_fits, search.n_quick + alt[1].n_quick
+    out = first
+    if alt[2].success and alt[2].crit < best.crit:
+        diag.update(alt_diag)
+        diag["init"] = f"{diag['init']}+{used}"
+        out = alt
+    out[1].n_fits, out[1].n_quick = n_fits, n_quick
+    return out
+
+
+def _start_roll(problem: Problem, twist0: float) -> FloatArray | None:
+    """The start roll of the clamps after the first (rad) from an estimator's solved twist
+    between the outer clamps; None (zero) with given frames or one clamp."""
     if not problem.rod.frames_given and len(problem.clamps) >= 2 and twist0 != 0.0:
-        roll0 = np.array([twist0])
-    return starts, roll0, 1.0, used
+        return np.array([twist0])
+    return None
 
 
 def _search(fitter: Fitter, opts: Options) -> Search:
