@@ -16,7 +16,10 @@ twist between the clamps instead.
 Scores (:func:`ds2f_opt.metrics.score_estimate`, a contact matches a true one on its piece or a
 neighbouring one): relative force error and angle of the matched contacts (a missed contact
 counts as error 1 and angle 90°), the fraction located, the fraction of frames with a spurious
-(unmatched) contact, the fraction flagged ``tangential_weak``, and the time per fit.
+(unmatched) contact, the fraction flagged ``tangential_weak``, the time per fit, and the
+efficiency of the matched contacts: the RMS of the force errors in units of the fit's own
+standard errors (``Contact.force_std``: 1 when the reported uncertainty is right) and the
+median of ``|force_std| / |F|`` (the relative error the data allow at that noise).
 
 Run::
 
@@ -186,15 +189,31 @@ def score(gt: GroundTruth, est: ds.Estimate) -> dict[str, Any]:
     for ci, c in enumerate(est.contacts):
         if ci in matched and not c.clamp:
             weak.append(c.tangential_weak)
+    # The errors in units of the fit's own standard errors, and those relative to the load.
+    z, rel_std = [], []
+    for ci, ti in fs.matches:
+        c = est.contacts[ci]
+        if c.clamp:  # (a clamp's match indexes the true clamps)
+            continue
+        true = loads[ti]
+        if c.force_std is not None and np.all(c.force_std > 0):
+            z.extend(((c.force - true.force) / c.force_std).tolist())
+            rel_std.append(float(np.linalg.norm(c.force_std) / np.linalg.norm(true.force)))
     return {
         "rel": rel,
         "angle": ang,
         "located": located,
         "spurious": fs.contacts.fp,
         "weak": weak,
+        "z": z,
+        "rel_std": rel_std,
         "chi2_dof": float(est.diagnostics.get("chi2_dof", math.nan)),
         "success": est.success,
     }
+
+
+def _cat(rows: list[dict[str, Any]], key: str) -> np.ndarray:
+    return np.array([v for r in rows for v in r[key]], dtype=np.float64)
 
 
 def summarise(rows: list[dict[str, Any]]) -> dict[str, Any]:
@@ -213,6 +232,8 @@ def summarise(rows: list[dict[str, Any]]) -> dict[str, Any]:
         "spurious_frames": float(np.mean([r["spurious"] > 0 for r in rows])),
         "weak": float(np.mean(weak)) if weak else 0.0,
         "median_chi2_dof": float(np.median([r["chi2_dof"] for r in rows])),
+        "z_rms": float(np.sqrt(np.mean(np.square(z)))) if (z := _cat(rows, "z")).size else math.nan,
+        "median_rel_std": float(np.median(rs)) if (rs := _cat(rows, "rel_std")).size else math.nan,
         "median_time_s": float(np.median(times)),
         "max_time_s": float(times.max()),
     }
@@ -241,8 +262,9 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     results: dict[str, Any] = {"config": {k: str(v) for k, v in vars(args).items()}, "rows": []}
     table = [
         "| σ (mm) | contacts | frames | median rel. error | p90 rel. error | median angle (°) "
-        "| located | spurious frames | weak flag | median χ²/dof | median time (s) |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
+        "| located | spurious frames | weak flag | median χ²/dof | median time (s) "
+        "| error / std (RMS) | median std / load |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for k in args.contacts:
         scenes = [make_scene(k, seed, args.cache, kind=args.kind) for seed in range(args.scenes)]
@@ -275,7 +297,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
                 f"{100 * s['p90_rel']:.1f}% | {s['median_angle']:.2f} | "
                 f"{100 * s['located']:.0f}% | {100 * s['spurious_frames']:.0f}% | "
                 f"{100 * s['weak']:.0f}% | {s['median_chi2_dof']:.2f} | "
-                f"{s['median_time_s']:.2f} |"
+                f"{s['median_time_s']:.2f} | {s['z_rms']:.2f} | {100 * s['median_rel_std']:.1f}% |"
             )
             print(table[-1], flush=True)
     print()
