@@ -1,7 +1,8 @@
 """Temporal fusion of a static wire: force error against the number of fused frames.
 
 Scenes: the MuJoCo clamped wire of ``experiments/fit_noise.py`` (32 pieces of 15.6 mm, both
-end pieces welded, one contact of 0.3–1.5 N on pieces 5–26, settled once and cached).  A
+end pieces welded, one contact of 0.3–1.5 N on pieces 5–26, or ``--contacts 2`` two at least
+6 pieces apart, settled once and cached).  A
 sequence is ``--frames`` independent noisy views of the same settled shape (iid Gaussian noise
 σ on every coordinate except the clamp pieces' nodes, positions only).  One
 ``ds.Estimator(..., noise=σ, fuse=True)`` runs over each sequence; the estimate of frame ``k``
@@ -10,7 +11,7 @@ sequence is ``--frames`` independent noisy views of the same settled shape (iid 
 ``--twist known`` gives the fit the clamp pieces' orientations (``clamp_frames=``, a
 gripper's known pose); by default (``fit``) the twist between the clamps is fitted.
 
-Scores (:func:`fit_noise.score`): relative force error of the true contact (a missed contact
+Scores (:func:`fit_noise.score`): relative force error of each true contact (a missed contact
 counts 1); the table gives the median and the root mean square over scenes and draws, the RMS
 relative to ``k = 1`` (``÷ k=1``) and the ``1/√k`` of independent noise.
 
@@ -18,6 +19,7 @@ Run::
 
     .venv/bin/python experiments/stream_fusion.py                  # the table of docs/results.md
     .venv/bin/python experiments/stream_fusion.py --twist known --methods fit
+    .venv/bin/python experiments/stream_fusion.py --contacts 2 --methods fit
     .venv/bin/python experiments/stream_fusion.py --quick          # 2 scenes, 1 draw
 
 Prints a markdown table and writes ``--out`` (JSON) if given.
@@ -110,6 +112,7 @@ def main() -> None:
     ap.add_argument("--scenes", type=int, default=8)
     ap.add_argument("--draws", type=int, default=2, help="noise sequences per scene")
     ap.add_argument("--sigma", type=float, default=0.5, help="node noise σ in mm")
+    ap.add_argument("--contacts", type=int, default=1, help="loads per scene (fit_noise's)")
     ap.add_argument("--methods", nargs="+", default=["fit", "convex"])
     ap.add_argument(
         "--twist",
@@ -126,7 +129,7 @@ def main() -> None:
     if args.quick:
         args.scenes, args.draws = 2, 1
     sigma = args.sigma * 1e-3
-    scenes = [make_scene(1, seed, args.cache) for seed in range(args.scenes)]
+    scenes = [make_scene(args.contacts, seed, args.cache) for seed in range(args.scenes)]
     rows: list[dict[str, Any]] = []
     for m in args.methods:
         for s, gt in enumerate(scenes):
