@@ -86,20 +86,28 @@ def test_half_millimetre_noise_one_contact_claim(tmp_path_factory: pytest.TempPa
 
 
 @pytest.mark.slow
+@pytest.mark.parametrize("noise", [5e-4, None])
 def test_dangling_wire_two_loads_found_past_a_misleading_svd_start(
-    tmp_path_factory: pytest.TempPathFactory,
+    tmp_path_factory: pytest.TempPathFactory, noise: float | None
 ) -> None:
     """The paper's dangling wire (welds on pieces 13 and 44), two loads, σ = 0.5 mm,
-    positions only, the default init: the search from svd's estimate (twist 1.3 rad off)
-    ends on one contact at 2.8 times its force, far outside the noise (χ²/dof 3.9 for 160
-    degrees of freedom); the second search from convex's finds both, within four standard
-    errors, and fits the noise."""
+    positions only, the default init, σ given or not: the search from svd's estimate (twist
+    1.3 rad off) ends on one contact at 2.8 times its force, far outside the noise (χ²/dof
+    3.9 for 160 degrees of freedom at the given σ); the second search from convex's finds
+    both, within four standard errors, and fits the noise."""
     fn = load_experiment()
     gt = fn.make_scene(2, 1, tmp_path_factory.mktemp("fit-dangling"), kind="dangling")
     loads = dict(zip(gt.load_pieces.tolist(), gt.load_forces, strict=True))
     assert sorted(loads) == [17, 41]
     nodes = fn.noisy_nodes(gt, 5e-4, np.random.default_rng([1, 0, 2, 500]))
-    est, _ = fn.run_fit(gt, nodes, 5e-4, "fit")
+    est = ds.estimate(
+        ds.Rod(nodes),
+        gt.material,
+        method="fit",
+        gravity=gt.gravity,
+        clamps=tuple(int(c) for c in gt.clamp_pieces),
+        noise=noise,
+    )
     assert est.success
     assert est.diagnostics["init"] == "svd+convex"
     assert est.diagnostics["chi2_dof"] < 1.3

@@ -148,7 +148,7 @@ def solve(problem: Problem) -> Estimate:
         opts = opts.replace(rest_curvature=float(prior) if prior is not None else 0.0)
         auto_rest = prior is None
     fitter, search, best = _fit_model(problem, opts, sigma, smoothed, starts, roll0, scale0, diag)
-    if opts.init == "auto" and diag["init"] == "svd" and problem.noise is not None:
+    if opts.init == "auto" and diag["init"] == "svd":
         fitter, search, best = _second_init(
             problem, opts, sigma, sigma_data, smoothed, scale0, diag, (fitter, search, best)
         )
@@ -467,13 +467,17 @@ def _second_init(
     diag: dict[str, Any],
     first: tuple[Fitter, Search, FitResult],
 ) -> tuple[Fitter, Search, FitResult]:
-    """``init="auto"`` with a given σ: when the search started from svd's estimate ends
-    with a fit that does not fit the noise (:meth:`.search.Search.fits_noise`), search
-    again from convex's (:data:`.start.INIT_METHODS`) and keep the better by the criterion.
-    On a noisy shape svd's sections, and above all its solved twist, can start the search
-    in a wrong basin that the convex program's group-sparse estimate avoids."""
-    _, search, best = first
-    if opts.pieces is not None or search.fits_noise(best):
+    """``init="auto"``: when the search started from svd's estimate ends with a fit that
+    does not fit the noise (a given σ: :meth:`.search.Search.fits_noise`; σ not given: the
+    misfit of :func:`_model_error`), search again from convex's (:data:`.start.INIT_METHODS`)
+    and keep the better by the criterion (σ not given: only a fit without model error).  On a
+    noisy shape svd's sections, and above all its solved twist, can start the search in a
+    wrong basin that the convex program's group-sparse estimate avoids."""
+    fitter, search, best = first
+    given = problem.noise is not None
+    if opts.pieces is not None:
+        return first
+    if search.fits_noise(best) if given else not _model_error(fitter, best):
         return first
     starts, twist0, used = initial_guess(problem, smoothed, sigma_data, INIT_METHODS[1])
     if used != INIT_METHODS[1]:
@@ -485,7 +489,7 @@ def _second_init(
     diag["second_init"] = used
     n_fits, n_quick = search.n_fits + alt[1].n_fits, search.n_quick + alt[1].n_quick
     out = first
-    if alt[2].success and alt[2].crit < best.crit:
+    if alt[2].success and alt[2].crit < best.crit and (given or not _model_error(alt[0], alt[2])):
         diag.update(alt_diag)
         diag["init"] = f"{diag['init']}+{used}"
         out = alt

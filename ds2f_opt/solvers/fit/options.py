@@ -27,9 +27,9 @@ penalty : float
 init : {"auto", "svd", "convex", "none"}
     Method run on the smoothed shape (through the registry, its own smoothing off) for a
     second start of the search besides the contact-free model (default ``"auto"``: svd, else
-    convex, else none; with a given σ, when the search from svd's estimate ends outside the
-    noise, it searches again from convex's and keeps the better fit: diagnostics ``init``
-    ``"svd+convex"``).
+    convex, else none; when the search from svd's estimate ends outside the noise (σ not
+    given: shows model error), it searches again from convex's and keeps the better fit (σ
+    not given: only one without model error): diagnostics ``init`` ``"svd+convex"``).
 initial : Estimate
     A previous fit of the same wire (e.g. the last frame of a sequence): its
     ``warm_start`` (:class:`~ds2f_opt.solvers.fit.start.FitState`: contacts, fractions, roll
