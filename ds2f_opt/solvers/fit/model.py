@@ -402,21 +402,30 @@ class Fitter:
         return State(out, rf, la, model, self.roll_start.copy(), self.scale0, np.zeros(self.n_rest))
 
     def _initial_state(self) -> State:
-        """An equilibrium without contacts to start from: Newton from the smoothed shape, else
-        the fixed-point homotopy from it (:meth:`StaticRod.solve_from`: the equilibrium on
-        the smoothed shape's branch), else from a guessed shape with gravity continuation
-        (:meth:`StaticRod.solve`)."""
+        """An equilibrium without contacts to start from: Newton from the smoothed shape;
+        where that fails, of the fixed-point homotopy from the smoothed shape
+        (:meth:`StaticRod.solve_from`: the equilibrium on its branch) and a guessed shape
+        with gravity continuation (:meth:`StaticRod.solve`), the converged one whose nodes
+        are nearer the data (the two can be different equilibria: a buckled wire's other
+        branch, free ends that the guessed shape does not bring down)."""
         model = self.rod_for(self.roll_start, self.scale0, np.zeros(self.n_rest))
         zero = model.load_arrays(())
         frames0 = model.initial_frames(self.smoothed)
         frames, rf, ok, it, _ = model.newton(zero, frames0, None, tol=self.tol, max_iter=25)
         self.newton_iterations += it
         if not ok:
-            frames, rf, ok, it, _ = model.solve_from(zero, frames0, tol=self.tol)
-            self.newton_iterations += it
-        if not ok:
-            frames, rf, ok, it, _ = model.solve(zero, model.initial_frames(), tol=self.tol)
-            self.newton_iterations += it
+            best = math.inf
+            for out in (
+                model.solve_from(zero, frames0, tol=self.tol),
+                model.solve(zero, model.initial_frames(), tol=self.tol),
+            ):
+                self.newton_iterations += out[3]
+                if not out[2]:
+                    continue
+                miss = (model.nodes(out[0]) - self.y).ravel()[self.rows]
+                if float(miss @ miss) < best:
+                    best = float(miss @ miss)
+                    frames, rf, ok = out[0], out[1], True
         self.start_ok = ok
         return State(
             frames, rf, zero, model, self.roll_start.copy(), self.scale0, np.zeros(self.n_rest)
