@@ -574,7 +574,8 @@ def _status(problem: Problem, fitter: Fitter, best: FitResult, diag: dict[str, A
     """Not converged, inaccurate (χ² outside a given σ > 0: ``χ²/dof`` above
     :data:`CHI2_INACCURATE` or :data:`CHI2_EXCESS_INACCURATE` standard deviations above; an
     RMS node residual above :data:`NOISE_FREE_RMS` piece lengths with ``noise=0``), or ok."""
-    chi2_dof = fitter.data_chi2(best) / fitter.dof(len(best.pieces))
+    dof = fitter.dof(len(best.pieces))
+    chi2_dof = fitter.data_chi2(best) / dof
     if not best.success:
         return Status(
             StatusCode.NOT_CONVERGED, f"least squares or forward solve failed: {best.message}"
@@ -600,8 +601,7 @@ def _status(problem: Problem, fitter: Fitter, best: FitResult, diag: dict[str, A
             f"another contact on piece {diag['cap_binding']}: raise max_contacts",
         )
     if problem.noise is not None and problem.noise > 0:
-        dof = fitter.dof(len(best.pieces))
-        excess = (chi2_dof - 1.0) * dof / math.sqrt(2.0 * dof)
+        excess = fitter.chi2_excess(best)
         if chi2_dof > CHI2_INACCURATE or excess > CHI2_EXCESS_INACCURATE:
             return Status(
                 StatusCode.INACCURATE,

@@ -705,6 +705,13 @@ class Fitter:
         d = r.residual[: self.m]
         return float(d @ d) if math.isfinite(r.chi2) else math.inf
 
+    def chi2_excess(self, r: FitResult) -> float:
+        """How far a fit's data χ² lies above its degrees of freedom, in standard deviations
+        of χ² (``(χ² - dof) / √(2 dof)``): near 0 (within a few) for a right model at the
+        right σ."""
+        dof = self.dof(len(r.pieces))
+        return (self.data_chi2(r) - dof) / math.sqrt(2.0 * dof)
+
     def rms_node_residual(self, r: FitResult) -> float:
         """RMS of a fit's node residuals per coordinate (m): ``σ √(χ²_data / m)``."""
         return float(np.sqrt(self.data_chi2(r) / max(self.m, 1)) * self.sigma)

@@ -482,8 +482,7 @@ class Search:
         """Whether a fit converged and its χ² is within :data:`CHI2_EXCESS` standard
         deviations of its degrees of freedom (χ² of ``dof`` has standard deviation
         ``√(2 dof)``)."""
-        dof = self.fitter.dof(len(r.pieces))
-        return r.success and self.fitter.data_chi2(r) <= dof + CHI2_EXCESS * math.sqrt(2 * dof)
+        return r.success and self.fitter.chi2_excess(r) <= CHI2_EXCESS
 
     def warm(self, start: Start) -> FitResult | None:
         """The short search of a frame that follows a fit of the same wire: the previous
