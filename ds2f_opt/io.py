@@ -54,6 +54,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import scipy.linalg as sla
 import scipy.sparse as sp
 import scipy.sparse.csgraph as csgraph
 import scipy.sparse.linalg as spla
@@ -1382,16 +1383,23 @@ class _BendingSystem:
         self.df = d[:, self.free]
         self.dc = d[:, self.fixed]
         self.dtd = (self.df.T @ self.df).tocsc()
+        # DᵀD over the free nodes is pentadiagonal (free nodes keep their order), also held
+        # in the upper banded form of scipy.linalg.solveh_banded for one-off solves.
+        m = self.free.size
+        self.dtd_banded = np.zeros((3, m))
+        for k in range(min(3, m)):
+            self.dtd_banded[2 - k, k:] = self.dtd.diagonal(k)
         self.rhs_c = self.df.T @ (self.dc @ y[self.fixed]) if self.fixed.size else 0.0
-        self.eye = sp.identity(self.free.size, format="csc")
+        self.eye = sp.identity(m, format="csc")
 
     def solve(self, lam: float) -> FloatArray:
         x = self.y.copy()
         if self.free.size == 0:
             return x
-        a = (self.eye + lam * self.dtd).tocsc()
+        ab = lam * self.dtd_banded
+        ab[2] += 1.0
         b = self.y[self.free] - lam * self.rhs_c
-        x[self.free] = spla.splu(a).solve(np.ascontiguousarray(b))
+        x[self.free] = sla.solveh_banded(ab, b, check_finite=False)
         return x
 
     def misfit(self, x: FloatArray) -> float:

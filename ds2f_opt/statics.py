@@ -1006,10 +1006,12 @@ class StaticRod:
             else:
                 order = range(seg.first, seg.last + 1)
                 prev = seg.first - 1
-            for i in order:
-                frames[i] = (
-                    minimal_rotations(frames[prev][:, 0][None], t[i][None])[0] @ frames[prev]
-                )
+            # Parallel transport: the minimal rotations between consecutive tangents at once,
+            # then their running product (the transported frame's first column is the tangent).
+            idx = list(order)
+            rots = minimal_rotations(t[[prev, *idx[:-1]]], t[idx])
+            for i, rot in zip(idx, rots, strict=True):
+                frames[i] = rot @ frames[prev]
                 prev = i
             if seg.kind == "inner":
                 # Roll mismatch to the next clamp, spread over the run's joints.
@@ -1019,8 +1021,9 @@ class StaticRod:
                 rel = trans.T @ nxt
                 psi = float(np.arctan2(rel[2, 1], rel[1, 1]))
                 count = seg.last - seg.first + 2
-                for k, i in enumerate(range(seg.first, seg.last + 1)):
-                    frames[i] = frames[i] @ exp_so3(np.array([psi * (k + 1) / count, 0, 0]))[0]
+                rolls = np.zeros((count - 1, 3))
+                rolls[:, 0] = psi * np.arange(1, count) / count
+                frames[seg.first : seg.last + 1] = frames[seg.first : seg.last + 1] @ exp_so3(rolls)
         return frames
 
     def guess_nodes(self) -> FloatArray:

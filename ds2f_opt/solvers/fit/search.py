@@ -273,7 +273,7 @@ class Search:
             forces = {(p_new if q == p_old else q): v for q, v in forces.items()}
             fracs = {(p_new if q == p_old else q): v for q, v in fracs.items()}
             cand = self.fit(new, cur, forces, fracs, quick=True)
-            if cand.chi2 < cur.chi2 + SCREEN_MARGIN * max(cur.chi2, 1.0):
+            if self._close(cand, cur):
                 cand = self.complete(cand)
             if not cand.chi2 < cur.chi2 - 1e-9 * max(cur.chi2, 1.0):
                 return cur
@@ -286,7 +286,9 @@ class Search:
         A contact placed early (e.g. the single contact that first explained two loads) can
         sit pieces away from any load once another contact joins it; sliding would take one
         fit per piece.  For each contact: the fit without it, the score test there, and a fit
-        with it on the best piece if that is elsewhere (kept when χ² drops).
+        with it on the best piece if that is elsewhere (kept when χ² drops; not fitted when a
+        screening fit of that placement, an addition's trial, ended beyond
+        :data:`SCREEN_MARGIN` of the current χ²).
         """
         best = r
         for idx in range(len(r.pieces)):
@@ -306,10 +308,19 @@ class Search:
             f2, r2 = self.fitter.contact_forces(reduced)
             start, state = self.damped_start(reduced, {q: fl[j]})
             f2.update(start)
+            screened = self.partial.get(tuple(sorted((*rest, q))))
+            if screened is not None and not self._close(screened, best):
+                continue  # screened out already (an addition's trial)
             cand = self.fit((*rest, q), reduced, f2, r2, start=state)
             if cand.chi2 < best.chi2:
                 best = cand
         return best
+
+    @staticmethod
+    def _close(cand: FitResult, cur: FitResult) -> bool:
+        """Whether a screening fit's χ² is within :data:`SCREEN_MARGIN` of the current fit's
+        (the screened placement is then fitted fully)."""
+        return cand.chi2 < cur.chi2 + SCREEN_MARGIN * max(cur.chi2, 1.0)
 
     # ---------------------------------------------------------------- additions, removals
     def add_best(self, r: FitResult) -> FitResult | None:
