@@ -7,7 +7,7 @@ contacts sliding 1 mm per frame along the wire, their forces growing 3 % per fra
 
 - ``one-shot ms``: median of ``ds.estimate(rod, ...)`` over the frames;
 - ``first frame ms``: ``Estimator.update`` on the first frame (the cold frame: the convex
-  program is built, the fit starts cold);
+  program is built, the fit starts cold), median over ``--repeats`` new estimators;
 - ``warm frames ms``: median of ``Estimator.update`` on the later frames;
 - ``warm``: the fraction of later frames the fit warm-started (``diagnostics["init"] ==
   "initial"``); ``prog``: convex re-solved the program built on the first frame; ``-``: svd
@@ -25,7 +25,7 @@ per-install one (``bench_svd.py --first-call``).  Median of the frames,
 
 Run::
 
-    .venv/bin/python benchmarks/bench_stream.py [--frames 12] [--methods fit fit+frames]
+    .venv/bin/python benchmarks/bench_stream.py [--frames 12] [--repeats 3] [--methods fit ...]
 """
 
 from __future__ import annotations
@@ -108,6 +108,9 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--frames", type=int, default=12)
     ap.add_argument(
+        "--repeats", type=int, default=3, help="new estimators timed on the first frame"
+    )
+    ap.add_argument(
         "--methods", nargs="+", default=None, help="rows to run (default all): svd convex fit ..."
     )
     args = ap.parse_args()
@@ -148,6 +151,13 @@ def main() -> None:
             one = [t for _, t in shots]
             tracker = ds.Estimator(mat, name, **kw)
             runs = [timed(lambda y=y, tr=tracker: tr.update(ds.Rod(y))) for y in frames]
+            cold = [runs[0][1]] + [
+                timed(
+                    lambda m=name, kw=kw, y=frames[0]: ds.Estimator(mat, m, **kw).update(ds.Rod(y))
+                )[1]
+                for _ in range(args.repeats - 1)
+            ]
+            t_cold = float(np.median(cold))
             later = [t for _, t in runs[1:]]
             share = np.mean([e.diagnostics.get("init") == "initial" for e, _ in runs[1:]])
             # svd is stateless; convex re-solves its program (no warm start of Clarabel).
@@ -156,14 +166,14 @@ def main() -> None:
             err_one = np.median(errors([e for e, _ in shots[1:]], truth[1:]))
             err_warm = np.median(errors([e for e, _ in runs[1:]], truth[1:]))
             print(
-                f"{label:11s} {k:2d} {1e3 * t_one:12.1f} {1e3 * runs[0][1]:15.1f} "
+                f"{label:11s} {k:2d} {1e3 * t_one:12.1f} {1e3 * t_cold:15.1f} "
                 f"{1e3 * t_warm:15.1f} {t_one / t_warm:8.2f}x {warm:>5s} "
                 f"{100 * err_one:12.1f}% {100 * err_warm:10.1f}%",
                 flush=True,
             )
             if name == "fit":  # issue 15: the fit at camera rate
                 targets.append((f"{label} K = {k} warm frames", 33.0, 1e3 * t_warm))
-                targets.append((f"{label} K = {k} first frame", 150.0, 1e3 * runs[0][1]))
+                targets.append((f"{label} K = {k} first frame", 150.0, 1e3 * t_cold))
     print()
     print(target_table(targets))
 

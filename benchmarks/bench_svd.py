@@ -26,8 +26,11 @@ time of the first estimate's process (``time.process_time``: what it costs on a 
 where the background process has the other core); ``compiled after`` is when
 the background compilation (``ds2f_opt/_jit.py``) had ended, from the start of the process,
 ``compiled here`` the kernels compiled in the process itself (numba's cache misses: 0 when
-everything was interpreted or loaded).  ``--in-process`` adds a run with an empty cache and
-``DS2F_OPT_BACKGROUND_COMPILE=0`` (everything compiled in the process).
+everything was interpreted or loaded).  A third run, ``after compile``, has another empty
+cache that ``ds2f-opt compile`` (:func:`ds2f_opt._jit.compile_kernels`) filled first: the
+first process after the README's install; its ``import+rod`` plus ``first`` is issue 15's
+first estimate after an install (target 3 s).  ``--in-process`` adds a run with an empty cache
+and ``DS2F_OPT_BACKGROUND_COMPILE=0`` (everything compiled in the process).
 
 Run::
 
@@ -120,6 +123,13 @@ here = sum(sum(k._numba._cache_misses.values()) for k in _jit._KERNELS if k._num
 print(f"{t1 - t0:.2f} {t2 - t1:.3f} {c2 - c1:.3f} {t3 - t2:.3f} {done} {here}")
 """
 
+#: ``ds2f-opt compile`` in a new process (the README's install step).
+_COMPILE = """
+from ds2f_opt import _jit
+code, seconds = _jit.compile_kernels()
+print(code, f"{seconds:.1f}")
+"""
+
 #: The first-call cases: what the new process estimates (n = 32, one clamp, gravity).
 FIRST_CALL_CASES = ("svd frames", "svd positions", "convex", "fit")
 #: Node noise of the fit's first-call case (m).
@@ -157,20 +167,30 @@ def first_call(in_process: bool) -> None:
             material=material,
             noise=FIRST_CALL_NOISE,
         )
+        targets: list[tuple[str, float, float]] = []
         for case in FIRST_CALL_CASES:
-            runs = [("empty", {}), ("filled", {})]
+            runs = [("empty", {}), ("filled", {}), ("after compile", {})]
             if in_process:
                 runs.append(("empty, in-process", {"DS2F_OPT_BACKGROUND_COMPILE": "0"}))
-            with tempfile.TemporaryDirectory() as cache, tempfile.TemporaryDirectory() as cold:
+            with (
+                tempfile.TemporaryDirectory() as cache,
+                tempfile.TemporaryDirectory() as cold,
+                tempfile.TemporaryDirectory() as installed,
+            ):
+                run_script(_COMPILE, here, installed)
                 for label, env in runs:
-                    where = cold if env else cache
+                    where = cold if env else installed if label == "after compile" else cache
                     out = run_script(_FIRST_CALL, here, where, case, path, **env)
                     print(
                         f"{case:14s} {label:22s} {out[0]:>10s} {out[1]:>7s} {out[2]:>7s}"
                         f" {out[3]:>7s} {out[4]:>14s} {out[5]:>13s}",
                         flush=True,
                     )
+                    if label == "after compile":
+                        first = float(out[0]) + float(out[1])
+                        targets.append((f"{case}: first estimate after install", 3.0, first))
     print(machine_state())
+    print(target_table(targets, unit="s"))
 
 
 def main() -> None:
