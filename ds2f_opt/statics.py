@@ -48,16 +48,17 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike
 
-from ._jit import kernel
+from ._jit import kernel, readonly
 from .elastic import (
     RestShape,
+    _joint_moments,
     cable_joint_moments,
     cable_moment_jacobians,
     rest_shape,
 )
 from .linalg import solve_small
 from .rod import FloatArray, Material, Rod
-from .so3 import cross, exp_so3
+from .so3 import _joint_rotvecs, _series_rows, cross, exp_so3
 
 __all__ = [
     "ClampPose",
@@ -396,6 +397,53 @@ def _rotate_pieces(frames: FloatArray, free: np.ndarray, rot: FloatArray) -> Flo
             for b in range(3):
                 out[i, a, b] = f0 * rot[r, 0, b] + f1 * rot[r, 1, b] + f2 * rot[r, 2, b]
     return out
+
+
+@kernel
+def _trial_state(
+    frames: FloatArray,
+    free: np.ndarray,
+    rotation_step: FloatArray,
+    lengths: FloatArray,
+    twist: float,
+    bend: float,
+    rest: FloatArray,
+    fcoef: FloatArray,
+    f: FloatArray,
+    w: FloatArray,
+    rf: FloatArray,
+    run_map: FloatArray,
+    run_forces: FloatArray,
+    tau: FloatArray,
+    inner_first: np.ndarray,
+    inner_last: np.ndarray,
+    fixed_x: FloatArray,
+    moment_scale: float,
+    length_scale: float,
+) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray]:
+    """One Newton trial in one call: the free pieces turned by ``Exp(rotation_step[r])``
+    (nf, 3), then their joints and the residual (the same operations as
+    :meth:`StaticRod.apply_step`, :func:`~ds2f_opt.elastic.cable_joint_moments` with the rest
+    rotations ``rest`` (n-1, 3) and :func:`_balance_rows`).  Returns the frames, ``ω``, the
+    local and world joint moments and the residual."""
+    out = _rotate_pieces(frames, free, _series_rows(rotation_step, False))
+    omega = _joint_rotvecs(out)
+    local, world = _joint_moments(out, omega - rest, lengths, twist, bend)
+    v = _force_terms(fcoef, f, w, rf, run_map, run_forces)
+    r = _balance_rows(
+        out,
+        lengths,
+        v,
+        tau,
+        world,
+        free,
+        inner_first,
+        inner_last,
+        fixed_x,
+        moment_scale,
+        length_scale,
+    )
+    return out, omega, local, world, r
 
 
 @kernel
@@ -959,6 +1007,7 @@ class StaticRod:
                     kk += 1
         self._fcoef = fcoef
         self._run_map = run_map
+        self._zero_rest = readonly(np.zeros((n - 1, 3)))
         self._sign = sign
         self._anchor = anchor
         self._closure = closure
@@ -1168,6 +1217,37 @@ class StaticRod:
         rf = run_forces + step[3 * nf :].reshape(self.n_inner, 3) * self.force_scale
         return out, rf
 
+    def _trial(
+        self, frames: FloatArray, run_forces: FloatArray, step: FloatArray, loads: LoadArrays
+    ) -> tuple[FloatArray, FloatArray, _Joints, FloatArray]:
+        """:meth:`apply_step`, then the joints and the residual there (one kernel call)."""
+        nf = self.n_free
+        rf = run_forces + step[3 * nf :].reshape(self.n_inner, 3) * self.force_scale
+        rest = self.rest_rotations
+        mat = self.material
+        out, omega, mloc, m, r = _trial_state(
+            frames,
+            self.free,
+            np.ascontiguousarray(step[: 3 * nf].reshape(nf, 3)),
+            readonly(self.lengths),
+            float(mat.twist_stiffness),
+            float(mat.bend_stiffness),
+            self._zero_rest if rest is None else readonly(rest),
+            self._fcoef,
+            loads.f,
+            self.weights,
+            loads.rf,
+            self._run_map,
+            rf,
+            loads.tau,
+            self._inner_first,
+            self._inner_last,
+            self._fixed_x,
+            self.moment_scale,
+            self.length_scale,
+        )
+        return out, rf, _Joints(omega, mloc, m, None, None), r
+
     def initial_run_forces(self, frames: FloatArray, loads: LoadArrays) -> FloatArray:
         """Run forces minimising the moment residuals of the given frames (linear LSQ)."""
         if not self.inner:
@@ -1221,9 +1301,7 @@ class StaticRod:
             if solver is not None:
                 step = -solver.solve(r)
                 if np.all(np.isfinite(step)) and np.abs(step[:nf3]).max(initial=0.0) < 0.5:
-                    f_new, rf_new = self.apply_step(frames, run_forces, step)
-                    jt_new = self._joints(f_new)
-                    r_new = self._residual(f_new, rf_new, loads, jt_new)
+                    f_new, rf_new, jt_new, r_new = self._trial(frames, run_forces, step, loads)
                     if offset is not None:
                         r_new = r_new - offset
                     res_new = float(np.abs(r_new).max())
@@ -1244,9 +1322,7 @@ class StaticRod:
             alpha = min(1.0, 0.5 / big) if big > 0 else 1.0
             accepted = False
             for _ in range(12):
-                f_new, rf_new = self.apply_step(frames, run_forces, alpha * step)
-                jt_new = self._joints(f_new)
-                r_new = self._residual(f_new, rf_new, loads, jt_new)
+                f_new, rf_new, jt_new, r_new = self._trial(frames, run_forces, alpha * step, loads)
                 if offset is not None:
                     r_new = r_new - offset
                 phi_new = float(r_new @ r_new)

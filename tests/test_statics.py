@@ -276,3 +276,34 @@ def test_solve_from_a_loaded_shape_reaches_the_unloaded_equilibrium_newton_misse
     la = model.load_arrays(loads)
     frames, _, ok, _, _ = model.solve_from(la, model.initial_frames(loaded.nodes), tol=1e-10)
     assert ok and np.abs(model.nodes(frames) - loaded.nodes).max() < 1e-9
+
+
+@pytest.mark.parametrize("clamp_pieces", [(0, 15), (0,), (0, 1, 8, 15)])
+@pytest.mark.parametrize("curved", [False, True])
+def test_newton_trial_kernel_is_the_step_then_the_residual(
+    clamp_pieces: tuple[int, ...], curved: bool
+) -> None:
+    """Newton's one-call trial (``StaticRod._trial``) gives the state, joints and residual of
+    apply_step, then the joints and the residual, to the bit (straight and curved at rest,
+    with and without runs between clamps)."""
+    spec = SceneSpec(kind="clamped", n_pieces=16)
+    x0 = initial_nodes(spec)
+    f0 = zero_twist_frames(x0)
+    ell = np.full(spec.n, spec.piece_length)
+    model = StaticRod(ell, MAT, [ClampPose(c, x0[c], f0[c]) for c in clamp_pieces], GRAVITY)
+    rng = np.random.default_rng(7)
+    if curved:
+        model = model.with_rest_rotations(rng.normal(0, 0.05, (model.n - 1, 3)))
+    la = model.load_arrays([PointLoad(6, np.array([0.2, 0.5, -0.4]), 0.3, np.array([0, 1e-3, 0]))])
+    frames = model.initial_frames(x0)
+    frames[model.free] = frames[model.free] @ exp_so3(rng.normal(0, 0.2, (model.n_free, 3)))
+    run_forces = rng.normal(0, 0.5, (model.n_inner, 3))
+    step = rng.normal(0, 0.05, model.size)
+    f_ref, rf_ref = model.apply_step(frames, run_forces, step)
+    jt_ref = model._joints(f_ref)
+    r_ref = model._residual(f_ref, rf_ref, la, jt_ref)
+    f_new, rf_new, jt_new, r_new = model._trial(frames, run_forces, step, la)
+    assert np.array_equal(f_new, f_ref) and np.array_equal(rf_new, rf_ref)
+    assert np.array_equal(jt_new.omega, jt_ref.omega) and np.array_equal(jt_new.m, jt_ref.m)
+    assert np.array_equal(jt_new.mloc, jt_ref.mloc)
+    assert np.array_equal(r_new, r_ref)
