@@ -58,7 +58,7 @@ from .elastic import (
 )
 from .linalg import solve_small
 from .rod import FloatArray, Material, Rod
-from .so3 import _joint_rotvecs, _series_rows, cross, exp_so3
+from .so3 import _joint_rotvecs, _series_rows, cross, exp_so3, log_so3
 
 __all__ = [
     "ClampPose",
@@ -75,6 +75,10 @@ _EX = np.array([1.0, 0.0, 0.0])
 
 #: A chord step (old Jacobian) is kept when it reduces the residual at least this much.
 _CHORD_RATE = 0.25
+#: Steps of a load or homotopy continuation (:func:`_continuation`) before it gives up.
+CONTINUATION_STEPS = 200
+#: A continuation whose step has shrunk below this (of the whole path) has stalled.
+_CONTINUATION_MIN_STEP = 1e-6
 
 
 def _trusted_clamp(piece: int, origin: FloatArray, frame: FloatArray) -> ClampPose:
@@ -794,23 +798,38 @@ def _continuation(
 ) -> tuple[FloatArray, FloatArray, bool, int, float]:
     """Follow a path of equilibria from ``s = 0`` (``frames``, ``run_forces`` solve it) to
     ``s = 1``: ``step(s, frames, run_forces)`` is Newton at ``s`` from the last solution (the
-    :meth:`StaticRod.newton` tuple); steps of 1/4, doubled after a success, halved after a
-    failure, at most ``max_halvings`` failures.  ``iterations``: Newton iterations so far."""
+    :meth:`StaticRod.newton` tuple) from the secant prediction of the last two solutions (from
+    the last one after the first step); steps of 1/4, doubled after a success, halved after a
+    failure; given up after more than ``max_halvings`` failures in a row (a step of
+    ``1/4 · 2^-max_halvings`` failing) or :data:`CONTINUATION_STEPS` steps.  ``iterations``:
+    Newton iterations so far."""
     f0, rf0 = frames, run_forces
-    s, ds, halvings, total_it, res = 0.0, 0.25, 0, iterations, float("inf")
-    while s < 1.0:
+    s, ds, fails, total_it, res = 0.0, 0.25, 0, iterations, float("inf")
+    last: tuple[float, FloatArray, FloatArray] | None = None  # the solution before (s, f0)
+    for _ in range(CONTINUATION_STEPS):
+        if s >= 1.0:
+            return f0, rf0, True, total_it, res
+        if ds < _CONTINUATION_MIN_STEP:
+            break  # stalled
         s_try = min(1.0, s + ds)
-        f1, rf1, ok, it, res = step(s_try, f0, rf0)
+        start, start_rf = f0, rf0
+        if last is not None:  # secant predictor along the last two solutions
+            ratio = (s_try - s) / (s - last[0])
+            turn = log_so3(np.einsum("nji,njk->nik", last[1], f0))
+            start = f0 @ exp_so3(ratio * turn)
+            start_rf = rf0 + ratio * (rf0 - last[2])
+        f1, rf1, ok, it, res = step(s_try, start, start_rf)
         total_it += it
         if ok:
-            f0, rf0, s = f1, rf1, s_try
+            last = (s, f0, rf0)
+            f0, rf0, s, fails = f1, rf1, s_try, 0
             ds = min(2.0 * ds, 1.0)
         else:
-            halvings += 1
+            fails += 1
             ds *= 0.5
-            if halvings > max_halvings:
-                return f0, rf0, False, total_it, res
-    return f0, rf0, True, total_it, res
+            if fails > max_halvings:
+                break
+    return f0, rf0, s >= 1.0, total_it, res
 
 
 class StaticRod:
@@ -1351,20 +1370,29 @@ class StaticRod:
         max_iter: int = 40,
         from_loads: LoadArrays | None = None,
         max_halvings: int = 8,
+        direct: bool = True,
     ) -> tuple[FloatArray, FloatArray, bool, int, float]:
         """Equilibrium for ``loads`` from a start state, with load continuation on failure.
 
         ``from_loads`` are the loads at which the start state is an equilibrium (default: no
         contact loads, gravity only); continuation moves from them to ``loads`` in steps,
-        halving a step that fails.
+        halving a step that fails, given up after more than ``max_halvings`` failures in a
+        row (:func:`_continuation`), and past a fold of that path by arc length
+        (:meth:`_arclength`).  ``direct``: Newton at ``loads`` from the start state first
+        (a start near the solution); ``False`` always follows the load path (a start that
+        knows nothing of the loads, such as :meth:`initial_frames`' guess: Newton at the full
+        loads from it can end on an unstable equilibrium, e.g. a free end curled up against a
+        pull down, where the loading path reaches the one a slowly loaded wire takes).
         """
         la = loads if isinstance(loads, LoadArrays) else self.load_arrays(loads)
         if frames is None:
             frames = self.initial_frames()
-        out = self.newton(la, frames, run_forces, tol=tol, max_iter=max_iter)
-        if out[2]:
-            return out
-        total_it = out[3]
+        total_it = 0
+        if direct:
+            out = self.newton(la, frames, run_forces, tol=tol, max_iter=max_iter)
+            if out[2]:
+                return out
+            total_it = out[3]
         # Continuation from ``from_loads`` (solve that first if needed).
         base = (
             from_loads
@@ -1384,7 +1412,102 @@ class StaticRod:
             )
             return self.newton(mix, f, rf, tol=tol, max_iter=max_iter)
 
-        return _continuation(step, f0, rf0, total_it, max_halvings)
+        out = _continuation(step, f0, rf0, total_it, max_halvings)
+        if out[2]:
+            return out
+        # The path in the load has a fold (the wire snaps through): follow it by arc length.
+        arc = self._arclength(base, la, f0, rf0, tol=tol, max_iter=max_iter, iterations=out[3])
+        return arc if arc[2] else (*out[:3], arc[3], out[4])
+
+    def _arclength(
+        self,
+        base: LoadArrays,
+        target: LoadArrays,
+        frames: FloatArray,
+        run_forces: FloatArray,
+        *,
+        tol: float,
+        max_iter: int,
+        iterations: int,
+    ) -> tuple[FloatArray, FloatArray, bool, int, float]:
+        """Equilibrium at ``target`` by pseudo-arclength continuation in the load factor ``s``
+        of ``base + s (target - base)`` from the equilibrium ``frames, run_forces`` at
+        ``s = 0`` (Keller): each step predicts along the path's unit tangent ``t`` (the null
+        vector of ``[J, ∂r/∂s]``, oriented as the last) and corrects by Newton on the
+        equilibrium and the hyperplane ``t · (z - z_pred) = 0`` (the bordered system, dense), so
+        that the path passes folds where ``s`` turns back (a snap-through); on crossing
+        ``s = 1``, Newton at the target.  The residual is affine in the loads, so ``∂r/∂s =
+        r(target) - r(base)`` exactly.  Step lengths 0.1 (in the scaled unknowns and ``s``),
+        ×1.5 after a success, halved after a failure, at most :data:`CONTINUATION_STEPS`
+        steps."""
+        size, nf3 = self.size, 3 * self.n_free
+
+        def at(s: float) -> LoadArrays:
+            return LoadArrays(
+                base.f + s * (target.f - base.f),
+                base.rf + s * (target.rf - base.rf),
+                base.tau + s * (target.tau - base.tau),
+            )
+
+        def system(f: FloatArray, rf: FloatArray, s: float) -> tuple[FloatArray, FloatArray]:
+            jt = self._joints(f)
+            r0 = self._residual(f, rf, base, jt)
+            rs = self._residual(f, rf, target, jt) - r0
+            bordered = np.zeros((size + 1, size + 1))
+            bordered[:size, :size] = self.jacobian(f, rf, at(s), jt)
+            bordered[:size, size] = rs
+            return r0 + s * rs, bordered
+
+        def solve_bordered(a: FloatArray, rhs: FloatArray) -> FloatArray | None:
+            try:
+                out = np.linalg.solve(a, rhs)
+            except np.linalg.LinAlgError:
+                return None
+            return out if np.all(np.isfinite(out)) else None
+
+        f, rf, s = np.array(frames, dtype=np.float64), np.array(run_forces, dtype=np.float64), 0.0
+        tangent = np.zeros(size + 1)
+        tangent[size] = 1.0
+        h, total_it, res = 0.1, iterations, float("inf")
+        for _ in range(CONTINUATION_STEPS):
+            if h < _CONTINUATION_MIN_STEP:
+                break
+            r, a = system(f, rf, s)
+            a[size] = tangent
+            e = np.zeros(size + 1)
+            e[size] = 1.0
+            t = solve_bordered(a, e)
+            if t is None:
+                break
+            t /= np.linalg.norm(t)
+            if t @ tangent < 0:
+                t = -t
+            fc, rfc = self.apply_step(f, rf, h * t[:size])
+            sc, moved, ok = s + h * t[size], np.zeros(size + 1), False
+            for _it in range(max_iter):
+                total_it += 1
+                r, a = system(fc, rfc, sc)
+                a[size] = t
+                gap = float(t @ moved)
+                res = float(np.abs(r).max())
+                if res < tol and abs(gap) < tol:
+                    ok = True
+                    break
+                d = solve_bordered(a, -np.append(r, gap))
+                if d is None or np.abs(d[:nf3]).max(initial=0.0) > 0.5:
+                    break
+                fc, rfc = self.apply_step(fc, rfc, d[:size])
+                sc += float(d[size])
+                moved += d
+            if not ok:
+                h *= 0.5
+                continue
+            if sc >= 1.0:  # crossed the target: Newton there from the point past it
+                out = self.newton(target, fc, rfc, tol=tol, max_iter=max_iter)
+                return out[0], out[1], out[2], total_it + out[3], out[4]
+            f, rf, s, tangent = fc, rfc, sc, t
+            h = min(1.5 * h, 0.5)
+        return f, rf, False, total_it, res
 
     def solve_from(
         self,
@@ -1398,8 +1521,9 @@ class StaticRod:
         """Equilibrium for ``loads`` on the branch of a shape that is no equilibrium (e.g. a
         measured one): the fixed-point homotopy ``residual(z) = (1 - s) residual(z₀)`` from
         ``s = 0``, where the start state ``z₀`` (``frames``, their guessed run forces) solves
-        it, to ``s = 1``, each step Newton from the last (steps of 1/4 doubled after a success,
-        halved after a failure, at most ``max_halvings`` failures).
+        it, to ``s = 1``, each step Newton from the secant prediction of the last two solutions
+        (:func:`_continuation`; steps of 1/4 doubled after a success,
+        halved after a failure, at most ``max_halvings`` failures in a row).
 
         Where Newton from ``z₀`` itself stalls or goes elsewhere (e.g. from a loaded wire's
         shape to its unloaded equilibrium far from it), the path keeps to the equilibrium
@@ -1708,8 +1832,9 @@ def equilibrium(
         m/s².
     initial : Rod or ndarray, optional
         Start shape: a Rod (its frames, e.g. a previous equilibrium), frames (n, 3, 3) or
-        nodes (n+1, 3).  Default: straight continuation of the first clamp, then load
-        continuation.
+        nodes (n+1, 3), from which Newton starts at the full loads.  Default: straight
+        continuation of the clamps (:meth:`StaticRod.guess_nodes`), its equilibrium under
+        gravity, then continuation in the loads (the path of a slowly loaded wire).
     tol : float
         Max-norm of the scaled residual (moments over ``EI/l``, closures over ``l``).
     max_iter : int
@@ -1725,6 +1850,7 @@ def equilibrium(
     """
     model = StaticRod(lengths, material, clamps, gravity, rest=rest)
     la = model.load_arrays(loads)
+    direct = initial is not None
     if initial is None:
         frames = model.initial_frames()
     elif isinstance(initial, Rod):
@@ -1740,5 +1866,5 @@ def equilibrium(
                 f"initial must be a Rod, frames ({model.n}, 3, 3) or nodes ({model.n + 1}, 3), "
                 f"got {arr.shape}"
             )
-    fr, rf, ok, it, res = model.solve(la, frames, tol=tol, max_iter=max_iter)
+    fr, rf, ok, it, res = model.solve(la, frames, tol=tol, max_iter=max_iter, direct=direct)
     return model.equilibrium_result(fr, rf, la, ok, it, res)

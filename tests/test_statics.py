@@ -307,3 +307,83 @@ def test_newton_trial_kernel_is_the_step_then_the_residual(
     assert np.array_equal(jt_new.omega, jt_ref.omega) and np.array_equal(jt_new.m, jt_ref.m)
     assert np.array_equal(jt_new.mloc, jt_ref.mloc)
     assert np.array_equal(r_new, r_ref)
+
+
+#: Inner loads on the paper's dangling scene (piece, force in N at the middle of the piece)
+#: whose load continuation from the unloaded wire gave up before its failures were counted
+#: in a row and its steps started from a secant prediction: the path needs steps of ~1 % of
+#: the load where the loop between the welds swings (10-25 Newton iterations from the last
+#: solution).
+DANGLING_LOADS = [(35, (0.21, 0.75, 0.55)), (20, (0.54, 1.39, 0.14)), (25, (-0.08, 0.46, 0.87))]
+#: A load on the same scene whose path from the unloaded wire has a fold (snap-through).
+FOLD_LOAD = (26, (0.4, 0.02, 0.85))
+#: A pull down on a free end of the same scene (piece 51).
+END_PULL = (51, (-0.767, 0.024, -0.822))
+
+
+@pytest.mark.parametrize(("piece", "force"), DANGLING_LOADS)
+def test_equilibrium_of_a_dangling_loop_pushed_sideways_converges_and_balances(
+    piece: int, force: tuple[float, float, float]
+) -> None:
+    spec = SceneSpec(kind="dangling")
+    ell, clamps, _x0 = clamped_setup(spec)
+    f = np.array(force)
+    eq = equilibrium(ell, spec.material, clamps, [PointLoad(piece, f, 0.5)], spec.gravity)
+    assert eq.converged
+    rod = eq.rod
+    couples = ds.elastic_torques(rod, spec.material, "cable")
+    w = piece_weights(rod, spec.material, spec.gravity)
+    res = balance_residual(rod, eq.internal_forces, folded_rhs(rod, couples, w))
+    free = [i for i in range(spec.n) if i not in spec.clamp_pieces and i != piece]
+    assert np.abs(res[free]).max() < 1e-10 * np.abs(couples).max()
+    assert np.abs(eq.clamp_forces.sum(axis=0) + f + w.sum(axis=0)).max() < 1e-10
+
+
+def test_equilibrium_past_a_fold_of_the_load_path() -> None:
+    """A push up on the dangling loop (piece 26, 0.94 N) whose equilibrium branch from the
+    unloaded wire ends at a fold near 70 % of the load (the Jacobian's smallest singular
+    value falls from 5e-3 to 1e-5): the arclength continuation passes it and converges at
+    the full load on a balanced equilibrium (MuJoCo's: the slow test below)."""
+    spec = SceneSpec(kind="dangling")
+    ell, clamps, _x0 = clamped_setup(spec)
+    f = np.array(FOLD_LOAD[1])
+    eq = equilibrium(ell, spec.material, clamps, [PointLoad(FOLD_LOAD[0], f, 0.5)], spec.gravity)
+    assert eq.converged
+    w = piece_weights(eq.rod, spec.material, spec.gravity)
+    assert np.abs(eq.clamp_forces.sum(axis=0) + f + w.sum(axis=0)).max() < 1e-10
+
+
+def test_default_equilibrium_follows_the_loading_path_not_newton_from_the_guess() -> None:
+    """A free end of the dangling scene pulled down (piece 51, 1.1 N down and back): Newton
+    at the full load from the straight guess ends on an equilibrium with the end curled up
+    against the pull (tip 0.17 m above the weld, 0.30 J against 0.13 J of elastic, gravity
+    and load energy); the default path (gravity, then the load) gives the hanging one."""
+    spec = SceneSpec(kind="dangling")
+    ell, clamps, _x0 = clamped_setup(spec)
+    load = PointLoad(END_PULL[0], np.array(END_PULL[1]), 0.5)
+    eq = equilibrium(ell, spec.material, clamps, [load], spec.gravity)
+    assert eq.converged
+    weld = eq.nodes[spec.clamp_pieces[-1] + 1]
+    assert eq.nodes[-1, 2] < weld[2] - 0.1  # hangs below the weld
+    model = StaticRod(ell, spec.material, clamps, spec.gravity)
+    direct = model.solve(model.load_arrays([load]), model.initial_frames(), direct=True)
+    assert direct[2] and model.nodes(direct[0])[-1, 2] > weld[2]  # the unstable one
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(("piece", "force"), [DANGLING_LOADS[0], FOLD_LOAD, END_PULL])
+def test_dangling_loop_pushed_sideways_is_mujocos_equilibrium(
+    piece: int, force: tuple[float, float, float]
+) -> None:
+    """The equilibrium the continuation reaches is the one MuJoCo settles to (measured:
+    nodes within 1e-6 m on all five loads, the fold's and the end pull's included)."""
+    from ds2f_opt.sim import Load, simulate
+
+    spec = SceneSpec(kind="dangling")
+    gt = simulate(spec, [Load(piece=piece, force=force, fraction=0.5)], tol=1e-8, max_steps=60000)
+    assert gt.converged
+    clamps = [ClampPose(int(c), gt.nodes[c], gt.frames[c]) for c in gt.clamp_pieces]
+    ell = np.full(spec.n, spec.piece_length)
+    eq = equilibrium(ell, gt.material, clamps, [PointLoad(piece, np.array(force), 0.5)], gt.gravity)
+    assert eq.converged
+    assert np.abs(eq.nodes - gt.nodes).max() < 1e-6
