@@ -1379,10 +1379,12 @@ class StaticRod:
         halving a step that fails, given up after more than ``max_halvings`` failures in a
         row (:func:`_continuation`), and past a fold of that path by arc length
         (:meth:`_arclength`).  ``direct``: Newton at ``loads`` from the start state first
-        (a start near the solution); ``False`` always follows the load path (a start that
-        knows nothing of the loads, such as :meth:`initial_frames`' guess: Newton at the full
-        loads from it can end on an unstable equilibrium, e.g. a free end curled up against a
-        pull down, where the loading path reaches the one a slowly loaded wire takes).
+        (a start near the solution); ``False`` (and no ``from_loads``) follows the path of a
+        slowly loaded wire instead: the weightless wire's equilibrium from the start state
+        (:meth:`initial_frames`' guess is that of a single clamp), gravity by continuation,
+        then the loads.  Newton at the full loads from a start that knows nothing of them can
+        end on an unstable equilibrium (a free end curled up against a pull down, a floppy
+        cantilever standing up).
         """
         la = loads if isinstance(loads, LoadArrays) else self.load_arrays(loads)
         if frames is None:
@@ -1393,30 +1395,57 @@ class StaticRod:
             if out[2]:
                 return out
             total_it = out[3]
-        # Continuation from ``from_loads`` (solve that first if needed).
-        base = (
-            from_loads
-            if from_loads is not None
-            else LoadArrays(np.zeros_like(la.f), np.zeros_like(la.rf), np.zeros_like(la.tau))
-        )
-        f0, rf0, ok, it, res = self.newton(base, frames, run_forces, tol=tol, max_iter=max_iter)
-        total_it += it
+        zero = np.zeros_like(la.f)
+        base = from_loads if from_loads is not None else LoadArrays(zero, zero, zero)
+        if direct or from_loads is not None:
+            f0, rf0, ok, it, res = self.newton(base, frames, run_forces, tol=tol, max_iter=max_iter)
+            total_it += it
+        else:
+            # The wire without weight first (a counter-load cancels each piece's weight at its
+            # middle; the guess of a single clamp is its exact equilibrium), then gravity.
+            weightless = LoadArrays(-self.weights, -0.5 * self.weights, zero)
+            f0, rf0, ok, it, res = self.newton(
+                weightless, frames, run_forces, tol=tol, max_iter=max_iter
+            )
+            total_it += it
+            if ok:
+                f0, rf0, ok, total_it, res = self._path(
+                    weightless, base, f0, rf0, tol, max_iter, max_halvings, total_it
+                )
         if not ok:
             return f0, rf0, False, total_it, res
+        return self._path(base, la, f0, rf0, tol, max_iter, max_halvings, total_it)
+
+    def _path(
+        self,
+        base: LoadArrays,
+        target: LoadArrays,
+        frames: FloatArray,
+        run_forces: FloatArray,
+        tol: float,
+        max_iter: int,
+        max_halvings: int,
+        iterations: int,
+    ) -> tuple[FloatArray, FloatArray, bool, int, float]:
+        """From the equilibrium ``frames, run_forces`` at ``base`` to ``target`` along the
+        loads ``base + s (target - base)``: natural continuation (:func:`_continuation`), past
+        a fold by arc length (:meth:`_arclength`)."""
 
         def step(s: float, f: FloatArray, rf: FloatArray) -> tuple[Any, ...]:
             mix = LoadArrays(
-                base.f + s * (la.f - base.f),
-                base.rf + s * (la.rf - base.rf),
-                base.tau + s * (la.tau - base.tau),
+                base.f + s * (target.f - base.f),
+                base.rf + s * (target.rf - base.rf),
+                base.tau + s * (target.tau - base.tau),
             )
             return self.newton(mix, f, rf, tol=tol, max_iter=max_iter)
 
-        out = _continuation(step, f0, rf0, total_it, max_halvings)
+        out = _continuation(step, frames, run_forces, iterations, max_halvings)
         if out[2]:
             return out
-        # The path in the load has a fold (the wire snaps through): follow it by arc length.
-        arc = self._arclength(base, la, f0, rf0, tol=tol, max_iter=max_iter, iterations=out[3])
+        # The path has a fold (the wire snaps through): follow it by arc length.
+        arc = self._arclength(
+            base, target, frames, run_forces, tol=tol, max_iter=max_iter, iterations=out[3]
+        )
         return arc if arc[2] else (*out[:3], arc[3], out[4])
 
     def _arclength(

@@ -387,3 +387,52 @@ def test_dangling_loop_pushed_sideways_is_mujocos_equilibrium(
     eq = equilibrium(ell, gt.material, clamps, [PointLoad(piece, np.array(force), 0.5)], gt.gravity)
     assert eq.converged
     assert np.abs(eq.nodes - gt.nodes).max() < 1e-6
+
+
+def _energy_hessian_min(model: StaticRod, frames: np.ndarray, loads: list[PointLoad]) -> float:
+    """Smallest eigenvalue of the Hessian of the total energy (cable joints' elastic energy,
+    gravity, dead loads) in the free pieces' rotation increments, by central differences
+    (one clamp: no closure constraint).  Positive: a stable equilibrium."""
+    mat, ell = model.material, model.lengths
+    w = mat.mass_per_length * ell * -model.gravity[2]
+
+    def energy(d: np.ndarray) -> float:
+        f = frames.copy()
+        f[model.free] = frames[model.free] @ exp_so3(d.reshape(-1, 3))
+        om = ds.so3.joint_rotation_vectors(f)
+        k = np.array([mat.twist_stiffness, mat.bend_stiffness, mat.bend_stiffness])
+        elastic = 0.5 * float(((om * om) @ k / ell[:-1]).sum())
+        x = model.nodes(f)
+        out = elastic + float(w @ (0.5 * (x[1:, 2] + x[:-1, 2])))
+        for ld in loads:
+            out -= float(ld.force @ (x[ld.piece] + ld.fraction * (x[ld.piece + 1] - x[ld.piece])))
+        return out
+
+    size, h = 3 * model.n_free, 1e-4
+    eye = np.eye(size) * h
+    e0 = energy(np.zeros(size))
+    ep = np.array([energy(e) for e in eye])
+    hess = np.empty((size, size))
+    for i in range(size):
+        for j in range(i, size):
+            hess[i, j] = hess[j, i] = (energy(eye[i] + eye[j]) - ep[i] - ep[j] + e0) / (h * h)
+    return float(np.linalg.eigvalsh(hess).min())
+
+
+def test_default_equilibrium_of_a_floppy_cantilever_is_stable() -> None:
+    """A 0.5 m cantilever of w L³/EI ≈ 36 clamped 28° up with a small load (scene 1 of
+    experiments/fit_cantilever.py): Newton at the full load from the straight guess ends on an
+    equilibrium standing up (energy Hessian with negative eigenvalues, -2e-3: unstable); the
+    default path (weightless, gravity, then the load) ends on the drooping one (Hessian
+    positive definite, smallest eigenvalue 1.7e-4; finite-difference error ~1e-8)."""
+    th = 0.48099126430485967
+    frame = np.array([[np.cos(th), 0, -np.sin(th)], [0, 1, 0], [np.sin(th), 0, np.cos(th)]])
+    clamps = [ClampPose(0, np.zeros(3), frame)]
+    ell = np.full(32, 0.5 / 32)
+    loads = [PointLoad(9, np.array([-0.0195077, 0.0035134, -0.0624970]), 0.3709387)]
+    eq = equilibrium(ell, MAT, clamps, loads, GRAVITY, max_iter=200)
+    assert eq.converged
+    model = StaticRod(ell, MAT, clamps, GRAVITY)
+    assert _energy_hessian_min(model, eq.frames, loads) > 1e-5
+    direct = model.solve(model.load_arrays(loads), model.initial_frames(), max_iter=200)
+    assert direct[2] and _energy_hessian_min(model, direct[0], loads) < -1e-4
