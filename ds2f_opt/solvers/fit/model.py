@@ -404,9 +404,10 @@ class Fitter:
     def _initial_state(self) -> State:
         """An equilibrium without contacts to start from: Newton from the smoothed shape;
         where that fails, of the fixed-point homotopy from the smoothed shape
-        (:meth:`StaticRod.solve_from`: the equilibrium on its branch) and a guessed shape
-        with gravity continuation (:meth:`StaticRod.solve`), the converged one whose nodes
-        are nearer the data (the two can be different equilibria: a buckled wire's other
+        (:meth:`StaticRod.solve_from`: the equilibrium on its branch) and the guessed shape
+        brought to gravity as a slowly loaded wire (:meth:`StaticRod.solve` with ``direct=
+        False``: weightless first, a stable equilibrium), the converged one whose nodes are
+        nearer the data (the two can be different equilibria: a buckled wire's other
         branch, free ends that the guessed shape does not bring down)."""
         model = self.rod_for(self.roll_start, self.scale0, np.zeros(self.n_rest))
         zero = model.load_arrays(())
@@ -417,7 +418,7 @@ class Fitter:
             best = math.inf
             for out in (
                 model.solve_from(zero, frames0, tol=self.tol),
-                model.solve(zero, model.initial_frames(), tol=self.tol),
+                model.solve(zero, model.initial_frames(), tol=self.tol, direct=False),
             ):
                 self.newton_iterations += out[3]
                 if not out[2]:
