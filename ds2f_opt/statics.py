@@ -1384,34 +1384,38 @@ class StaticRod:
         (:meth:`initial_frames`' guess is that of a single clamp), gravity by continuation,
         then the loads.  Newton at the full loads from a start that knows nothing of them can
         end on an unstable equilibrium (a free end curled up against a pull down, a floppy
-        cantilever standing up).
+        cantilever standing up).  Where that path fails, the direct one is taken.
         """
         la = loads if isinstance(loads, LoadArrays) else self.load_arrays(loads)
         if frames is None:
             frames = self.initial_frames()
-        total_it = 0
-        if direct:
-            out = self.newton(la, frames, run_forces, tol=tol, max_iter=max_iter)
-            if out[2]:
-                return out
-            total_it = out[3]
         zero = np.zeros_like(la.f)
         base = from_loads if from_loads is not None else LoadArrays(zero, zero, zero)
-        if direct or from_loads is not None:
-            f0, rf0, ok, it, res = self.newton(base, frames, run_forces, tol=tol, max_iter=max_iter)
-            total_it += it
-        else:
+        total_it = 0
+        if not direct and from_loads is None:
             # The wire without weight first (a counter-load cancels each piece's weight at its
-            # middle; the guess of a single clamp is its exact equilibrium), then gravity.
+            # middle; the guess of a single clamp is its exact equilibrium), then gravity, then
+            # the loads; where that fails (Newton from a guess far from the weightless shape,
+            # e.g. a long sagging span), the direct path below.
             weightless = LoadArrays(-self.weights, -0.5 * self.weights, zero)
-            f0, rf0, ok, it, res = self.newton(
+            f0, rf0, ok, total_it, res = self.newton(
                 weightless, frames, run_forces, tol=tol, max_iter=max_iter
             )
-            total_it += it
             if ok:
                 f0, rf0, ok, total_it, res = self._path(
                     weightless, base, f0, rf0, tol, max_iter, max_halvings, total_it
                 )
+            if ok:
+                out = self._path(base, la, f0, rf0, tol, max_iter, max_halvings, total_it)
+                if out[2]:
+                    return out
+                total_it = out[3]
+        out = self.newton(la, frames, run_forces, tol=tol, max_iter=max_iter)
+        if out[2]:
+            return out[0], out[1], True, total_it + out[3], out[4]
+        total_it += out[3]
+        f0, rf0, ok, it, res = self.newton(base, frames, run_forces, tol=tol, max_iter=max_iter)
+        total_it += it
         if not ok:
             return f0, rf0, False, total_it, res
         return self._path(base, la, f0, rf0, tol, max_iter, max_halvings, total_it)
