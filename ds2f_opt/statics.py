@@ -789,6 +789,15 @@ class LoadArrays:
     tau: FloatArray
 
 
+def _mix_loads(base: LoadArrays, target: LoadArrays, s: float) -> LoadArrays:
+    """The loads ``base + s (target - base)`` of a continuation path."""
+    return LoadArrays(
+        base.f + s * (target.f - base.f),
+        base.rf + s * (target.rf - base.rf),
+        base.tau + s * (target.tau - base.tau),
+    )
+
+
 def _continuation(
     step: Callable[[float, FloatArray, FloatArray], tuple[Any, ...]],
     frames: FloatArray,
@@ -1436,12 +1445,7 @@ class StaticRod:
         a fold by arc length (:meth:`_arclength`)."""
 
         def step(s: float, f: FloatArray, rf: FloatArray) -> tuple[Any, ...]:
-            mix = LoadArrays(
-                base.f + s * (target.f - base.f),
-                base.rf + s * (target.rf - base.rf),
-                base.tau + s * (target.tau - base.tau),
-            )
-            return self.newton(mix, f, rf, tol=tol, max_iter=max_iter)
+            return self.newton(_mix_loads(base, target, s), f, rf, tol=tol, max_iter=max_iter)
 
         out = _continuation(step, frames, run_forces, iterations, max_halvings)
         if out[2]:
@@ -1475,19 +1479,12 @@ class StaticRod:
         steps."""
         size, nf3 = self.size, 3 * self.n_free
 
-        def at(s: float) -> LoadArrays:
-            return LoadArrays(
-                base.f + s * (target.f - base.f),
-                base.rf + s * (target.rf - base.rf),
-                base.tau + s * (target.tau - base.tau),
-            )
-
         def system(f: FloatArray, rf: FloatArray, s: float) -> tuple[FloatArray, FloatArray]:
             jt = self._joints(f)
             r0 = self._residual(f, rf, base, jt)
             rs = self._residual(f, rf, target, jt) - r0
             bordered = np.zeros((size + 1, size + 1))
-            bordered[:size, :size] = self.jacobian(f, rf, at(s), jt)
+            bordered[:size, :size] = self.jacobian(f, rf, _mix_loads(base, target, s), jt)
             bordered[:size, size] = rs
             return r0 + s * rs, bordered
 

@@ -25,6 +25,15 @@ def clamped_setup(spec: SceneSpec = SPEC) -> tuple[np.ndarray, list[ClampPose], 
     return ell, [ClampPose(c, x0[c], f0[c]) for c in spec.clamp_pieces], x0
 
 
+def balance_of(eq, spec: SceneSpec) -> tuple[np.ndarray, float, np.ndarray]:
+    """The pieces' balance residuals (n, 3) of an equilibrium with mechanics.elastic_torques
+    (cable), the largest couple (their scale, N·m) and the piece weights (n, 3), N."""
+    couples = ds.elastic_torques(eq.rod, spec.material, "cable")
+    w = piece_weights(eq.rod, spec.material, spec.gravity)
+    res = balance_residual(eq.rod, eq.internal_forces, folded_rhs(eq.rod, couples, w))
+    return res, float(np.abs(couples).max()), w
+
+
 def test_so3_log_inverts_exp() -> None:
     rng = np.random.default_rng(0)
     v = rng.normal(size=(50, 3))
@@ -65,10 +74,7 @@ def test_equilibrium_balances_every_free_piece(kind: str) -> None:
     eq = equilibrium(ell, spec.material, clamps, [PointLoad(piece, force, 0.25)], spec.gravity)
     assert eq.converged
     rod = eq.rod
-    couples = ds.elastic_torques(rod, spec.material, "cable")
-    w = piece_weights(rod, spec.material, spec.gravity)
-    res = balance_residual(rod, eq.internal_forces, folded_rhs(rod, couples, w))
-    scale = np.abs(couples).max()
+    res, scale, w = balance_of(eq, spec)
     free = [i for i in range(spec.n) if i not in spec.clamp_pieces and i != piece]
     assert np.abs(res[free]).max() < 1e-10 * scale
     # On the loaded piece the residual is minus the load's own moment about x_piece.
@@ -330,12 +336,9 @@ def test_equilibrium_of_a_dangling_loop_pushed_sideways_converges_and_balances(
     f = np.array(force)
     eq = equilibrium(ell, spec.material, clamps, [PointLoad(piece, f, 0.5)], spec.gravity)
     assert eq.converged
-    rod = eq.rod
-    couples = ds.elastic_torques(rod, spec.material, "cable")
-    w = piece_weights(rod, spec.material, spec.gravity)
-    res = balance_residual(rod, eq.internal_forces, folded_rhs(rod, couples, w))
+    res, scale, w = balance_of(eq, spec)
     free = [i for i in range(spec.n) if i not in spec.clamp_pieces and i != piece]
-    assert np.abs(res[free]).max() < 1e-10 * np.abs(couples).max()
+    assert np.abs(res[free]).max() < 1e-10 * scale
     assert np.abs(eq.clamp_forces.sum(axis=0) + f + w.sum(axis=0)).max() < 1e-10
 
 
