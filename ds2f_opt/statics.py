@@ -788,14 +788,13 @@ class LoadArrays:
     rf: FloatArray
     tau: FloatArray
 
-
-def _mix_loads(base: LoadArrays, target: LoadArrays, s: float) -> LoadArrays:
-    """The loads ``base + s (target - base)`` of a continuation path."""
-    return LoadArrays(
-        base.f + s * (target.f - base.f),
-        base.rf + s * (target.rf - base.rf),
-        base.tau + s * (target.tau - base.tau),
-    )
+    def toward(self, target: LoadArrays, s: float) -> LoadArrays:
+        """The loads ``self + s (target - self)`` (a point of a continuation path)."""
+        return LoadArrays(
+            self.f + s * (target.f - self.f),
+            self.rf + s * (target.rf - self.rf),
+            self.tau + s * (target.tau - self.tau),
+        )
 
 
 def _continuation(
@@ -1445,7 +1444,7 @@ class StaticRod:
         a fold by arc length (:meth:`_arclength`)."""
 
         def step(s: float, f: FloatArray, rf: FloatArray) -> tuple[Any, ...]:
-            return self.newton(_mix_loads(base, target, s), f, rf, tol=tol, max_iter=max_iter)
+            return self.newton(base.toward(target, s), f, rf, tol=tol, max_iter=max_iter)
 
         out = _continuation(step, frames, run_forces, iterations, max_halvings)
         if out[2]:
@@ -1484,7 +1483,7 @@ class StaticRod:
             r0 = self._residual(f, rf, base, jt)
             rs = self._residual(f, rf, target, jt) - r0
             bordered = np.zeros((size + 1, size + 1))
-            bordered[:size, :size] = self.jacobian(f, rf, _mix_loads(base, target, s), jt)
+            bordered[:size, :size] = self.jacobian(f, rf, base.toward(target, s), jt)
             bordered[:size, size] = rs
             return r0 + s * rs, bordered
 
@@ -1498,14 +1497,14 @@ class StaticRod:
         f, rf, s = np.array(frames, dtype=np.float64), np.array(run_forces, dtype=np.float64), 0.0
         tangent = np.zeros(size + 1)
         tangent[size] = 1.0
+        e = tangent.copy()  # the tangent's bordered right-hand side
+        _, at_point = system(f, rf, s)  # the bordered matrix at the last point on the path
         h, total_it, res = 0.1, iterations, float("inf")
         for _ in range(CONTINUATION_STEPS):
             if h < _CONTINUATION_MIN_STEP:
                 break
-            r, a = system(f, rf, s)
+            a = at_point.copy()
             a[size] = tangent
-            e = np.zeros(size + 1)
-            e[size] = 1.0
             t = solve_bordered(a, e)
             if t is None:
                 break
@@ -1535,7 +1534,7 @@ class StaticRod:
             if sc >= 1.0:  # crossed the target: Newton there from the point past it
                 out = self.newton(target, fc, rfc, tol=tol, max_iter=max_iter)
                 return out[0], out[1], out[2], total_it + out[3], out[4]
-            f, rf, s, tangent = fc, rfc, sc, t
+            f, rf, s, tangent, at_point = fc, rfc, sc, t, a
             h = min(1.5 * h, 0.5)
         return f, rf, False, total_it, res
 

@@ -621,12 +621,7 @@ class Fitter:
             r_s = start.rolls + s * (rolls - start.rolls)
             sc = start.scale + s * (scale - start.scale)
             c_s = rest0 + s * (rest - rest0)
-            l_s = LoadArrays(
-                start.loads.f + s * (la.f - start.loads.f),
-                start.loads.rf + s * (la.rf - start.loads.rf),
-                start.loads.tau + s * (la.tau - start.loads.tau),
-            )
-            return self.rod_for(r_s, sc, c_s), l_s, r_s, sc, c_s
+            return self.rod_for(r_s, sc, c_s), start.loads.toward(la, s), r_s, sc, c_s
 
         target, l_1, r_1, sc_1, c_1 = at(1.0)
         frames, rf, ok, it, _res = target.newton(

@@ -305,12 +305,12 @@ class Search:
             q = cands[j]
             if q == best.pieces[idx]:
                 continue
-            f2, r2 = self.fitter.contact_forces(reduced)
-            start, state = self.damped_start(reduced, {q: fl[j]})
-            f2.update(start)
             screened = self.partial.get(tuple(sorted((*rest, q))))
             if screened is not None and not self._close(screened, best):
                 continue  # screened out already (an addition's trial)
+            f2, r2 = self.fitter.contact_forces(reduced)
+            start, state = self.damped_start(reduced, {q: fl[j]})
+            f2.update(start)
             cand = self.fit((*rest, q), reduced, f2, r2, start=state)
             if cand.chi2 < best.chi2:
                 best = cand
