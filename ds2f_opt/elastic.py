@@ -62,6 +62,7 @@ from dataclasses import dataclass
 from typing import Literal
 
 import numpy as np
+import scipy.linalg
 from numpy.typing import ArrayLike
 
 from ._jit import kernel, readonly
@@ -280,7 +281,7 @@ def rest_curvature_modes(
         raise ValueError(f"correlation_length must be positive, got {correlation_length}")
     s = np.cumsum(ell)[:-1]
     cov = np.exp(-0.5 * ((s[:, None] - s[None, :]) / float(correlation_length)) ** 2)
-    lam, vec = np.linalg.eigh(cov)
+    lam, vec = scipy.linalg.eigh(cov)  # numpy's can stall on its BLAS threads (~30 ms)
     order = np.argsort(lam)[::-1]
     lam, vec = lam[order], vec[:, order]
     keep = lam >= tol * lam[0]

@@ -259,9 +259,10 @@ def test_fixed_pieces_and_max_contacts() -> None:
     est = fit(y, 5e-4, clamp_frames=cframes, pieces=[8], fraction=0.5)
     assert [c.first_piece for c in est.external_contacts] == [8]
     assert est.diagnostics["fit_fractions"] == [0.5]
-    none = fit(y, 5e-4, clamp_frames=cframes, max_contacts=0)
+    # Straight at rest (known): without contacts the load is not explained.
+    none = fit(y, 5e-4, clamp_frames=cframes, max_contacts=0, rest_curvature=0.0)
     assert none.external_contacts == ()
-    assert none.diagnostics["chi2_dof"] > 10  # the load is not explained
+    assert none.diagnostics["chi2_dof"] > 10
 
 
 @pytest.mark.parametrize(
@@ -507,9 +508,14 @@ def test_a_floppy_cantilever_with_two_loads_is_fitted_with_both(seed: int) -> No
     converged); the search from the best pair finds both loads, each within a piece, with a
     lower criterion.  Seed 9: the right contacts, but the least squares creep along a flat
     valley until ``max_nfev`` (χ² 76.39 → 76.31 in the last 60 evaluations); a Gauss-Newton
-    step would gain less than ``DECREMENT_TOL`` of χ², so the fit has converged."""
+    step would gain less than ``DECREMENT_TOL`` of χ², so the fit has converged.  The wire is
+    straight at rest and said to be (``rest_curvature=0``): with the default ``"auto"``, seed
+    4's two 0.065 N loads are explained as well by a rest curvature (the evidences differ by
+    3.1, reported as an ambiguous rest shape)."""
     y, _, mat, gravity = floppy_cantilever(seed)
-    est = ds.estimate(ds.Rod(y), mat, method="fit", noise=5e-4, gravity=gravity, clamps=(0,))
+    est = ds.estimate(
+        ds.Rod(y), mat, method="fit", noise=5e-4, gravity=gravity, clamps=(0,), rest_curvature=0.0
+    )
     assert est.success, est.status
     pieces = sorted(c.first_piece for c in est.external_contacts)
     assert len(pieces) == 2 and abs(pieces[0] - 11) <= 1 and abs(pieces[1] - 19) <= 1

@@ -367,12 +367,13 @@ def _external(est: ds.Estimate, floor: float = 0.02) -> list[ds.Contact]:
 @pytest.mark.parametrize("draw", [0, 1])
 def test_fit_auto_rest_does_not_take_a_curved_rest_for_contacts(draw: int) -> None:
     """A wire curved at rest (RMS 2 1/m), nothing touching it, σ = 0.5 mm, positions only,
-    rest shape not given.  The default straight-rest fit explains the rest curvature by
-    contacts of 0.06-0.27 N; ``rest_curvature="auto"`` selects the rest-curvature nuisance by
-    the evidence and reports no external force above 0.02 N (three draws measured: none)."""
+    rest shape not given.  The straight-rest fit (``rest_curvature=0``) explains the rest
+    curvature by contacts of 0.06-0.27 N; ``rest_curvature="auto"`` selects the
+    rest-curvature nuisance by the evidence and reports no external force above 0.02 N
+    (three draws measured: none)."""
     gt = _load("curved_rest_0")
     nodes = _noisy_frame(gt, draw)
-    straight = _fit_noisy(gt, nodes)
+    straight = _fit_noisy(gt, nodes, rest_curvature=0.0)
     assert _external(straight), "the straight-rest fit was expected to invent a contact"
     est = _fit_noisy(gt, nodes, rest_curvature="auto")
     assert est.diagnostics["rest_nuisance"] is True
@@ -381,20 +382,21 @@ def test_fit_auto_rest_does_not_take_a_curved_rest_for_contacts(draw: int) -> No
 
 
 def test_fit_auto_rest_finds_a_contact_on_a_curved_wire() -> None:
-    """One 0.37 N contact on a wire curved at rest, σ = 0.5 mm, rest not given: the default
-    straight-rest fit adds a second, invented contact of 0.6-1.7 N near a clamp;
-    ``rest_curvature="auto"`` finds the one contact within one piece, with a force error of
-    6-12 % on three draws (bound 30 %: a few standard errors at this noise)."""
+    """One 0.37 N contact on a wire curved at rest, σ = 0.5 mm, rest not given: the
+    straight-rest fit (``rest_curvature=0``) adds a second, invented contact of 0.6-1.7 N near
+    a clamp; ``rest_curvature="auto"`` finds the one contact within one piece, with a force error of
+    6-12 % on three draws (bound 30 %: a few standard errors at this noise).  It is the
+    default: the call without ``rest_curvature`` gives the same contact."""
     gt = _load("curved_rest_1")
     nodes = _noisy_frame(gt, 0)
-    est = _fit_noisy(gt, nodes, rest_curvature="auto")
+    est = _fit_noisy(gt, nodes)
     found = _external(est)
     assert len(found) == 1
     (p,) = gt.load_pieces
     assert abs(found[0].first_piece - int(p)) <= 1
     f_true = np.asarray(gt.load_forces[0])
     assert np.linalg.norm(found[0].force - f_true) / np.linalg.norm(f_true) < 0.3
-    assert len(_external(_fit_noisy(gt, nodes))) == 2
+    assert len(_external(_fit_noisy(gt, nodes, rest_curvature=0.0))) == 2
 
 
 def test_fit_auto_rest_stream_keeps_the_first_frames_choice() -> None:
@@ -418,3 +420,65 @@ def test_fit_auto_rest_stream_keeps_the_first_frames_choice() -> None:
     assert "rest_evidence" not in second.diagnostics
     assert second.diagnostics["rest_curvature_prior"] == first.diagnostics["rest_curvature_prior"]
     assert not _external(second)
+
+
+def test_log_evidence_of_a_linear_gaussian_model_is_its_marginal_likelihood() -> None:
+    """For a model linear in its parameters with Gaussian priors (forces ``N(0, F0²)``, the
+    rest nuisance ``N(0, prior²)``), Laplace's ``-2 ln p(y)`` is exact: evaluated at the
+    posterior mode it equals ``yᵀ C⁻¹ y + ln det C`` with ``C = I + J Σ Jᵀ`` (whitened data),
+    plus the placement prior ``2 ln P`` of one contact, up to round-off."""
+    from ds2f_opt.solvers.fit.model import FitResult, Fitter
+    from ds2f_opt.solvers.fit.options import check_problem
+
+    n = 12
+    x = np.column_stack([np.linspace(0.0, 0.3, n + 1), np.zeros(n + 1), np.zeros(n + 1)])
+    rod = ds.Rod(x, zero_twist_frames(x))
+    mat = ds.Material.round(radius=1e-3, youngs_modulus=1e8, shear_modulus=4e7, density=1e3)
+    options = {"fraction": "midpoint", "rest_curvature": 2.0, "force_prior": 0.3}
+    method = get("fit")
+    problem = make_problem(
+        rod, mat, gravity=(0, 0, 0), clamps=(0, n - 1), noise=1e-4, method=method, options=options
+    )
+    fitter = Fitter(problem, 1e-4, x, check_problem(problem))
+    q_z = fitter.n_rest
+    assert fitter.n_roll == 0 and not fitter.fit_scale and q_z > 0
+    rng = np.random.default_rng(3)
+    m = fitter.m
+    jd = rng.normal(size=(m, 3 + q_z))
+    y = rng.normal(size=m)
+    cov = np.diag(np.r_[np.full(3, 0.3**2), fitter.rest_prior**2])
+    # The posterior mode, and the fit's residual rows (data, then the nuisance's prior rows).
+    a = np.vstack([jd, np.diag(1.0 / np.sqrt(np.diag(cov)))])
+    theta = np.linalg.lstsq(a, np.r_[y, np.zeros(3 + q_z)], rcond=None)[0]
+    jac = np.vstack([jd, np.hstack([np.zeros((q_z, 3)), np.diag(1.0 / fitter.rest_prior)])])
+    res = np.r_[jd @ theta - y, theta[3:] / fitter.rest_prior]
+    r = FitResult((5,), theta, float(res @ res), res, jac, None, True, 0)  # type: ignore[arg-type]
+    c = np.eye(m) + jd @ cov @ jd.T
+    exact = float(y @ np.linalg.solve(c, y)) + np.linalg.slogdet(c)[1] + 2 * np.log(9)
+    assert fitter.log_evidence(r, placements=9) == pytest.approx(exact, rel=1e-10)
+
+
+def test_default_fit_of_a_straight_pushed_wire_runs_no_rest_nuisance_search() -> None:
+    """The README's pushed wire (straight at rest, 0.45 N on piece 12, no gravity), σ = 0.5 mm,
+    positions only, the default call (``rest_curvature="auto"``): the linearised rest gate
+    finds that a rest-curvature nuisance cannot win (gate > 0; measured 3.6-15.2 over 16 draws,
+    none below 0), so only the straight-rest search runs, and the push is found."""
+    mat = ds.Material.round(radius=3e-3, youngs_modulus=3e7, shear_modulus=1e7, density=2000)
+    n, ell = 32, np.full(32, 0.5 / 32)
+    held = [
+        ClampPose(0, np.zeros(3), np.eye(3)),
+        ClampPose(n - 1, [0.42 - ell[-1], 0, 0], np.eye(3)),
+    ]
+    force = np.array([0.0, 0.4, -0.2])
+    x = np.asarray(equilibrium(ell, mat, held, [PointLoad(12, force, 0.5)]).nodes)
+    for seed in (0, 1):
+        nodes = x + np.random.default_rng(100 + seed).normal(0.0, 5e-4, x.shape)
+        nodes[[0, 1, n - 1, n]] = x[[0, 1, n - 1, n]]
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", ds.WeakEstimateWarning)
+            est = ds.estimate(ds.Rod(nodes), mat, method="fit", noise=5e-4, clamps=(0, n - 1))
+        assert est.diagnostics["rest_gate"] > 0
+        assert "rest_evidence" not in est.diagnostics
+        assert est.diagnostics["rest_curvature_prior"] == 0
+        (c,) = _external(est)
+        assert abs(c.first_piece - 12) <= 1

@@ -55,6 +55,7 @@ The measurements behind the defaults: docs/method.md, "Implementation history: f
 
 from __future__ import annotations
 
+import itertools
 import math
 import time
 from typing import Any
@@ -67,7 +68,7 @@ from ...registry import Capabilities, Method, Options
 from ...results import Estimate, Status, StatusCode
 from ...rod import FloatArray
 from ...sections import build_estimate
-from .model import FitResult, Fitter, parameter_covariance, wald_statistics
+from .model import FitResult, Fitter, parameter_covariance, rest_nuisance, wald_statistics
 from .options import OPTIONS, REST_CURVATURE_PRIOR, check_problem
 from .result import TANGENTIAL_STD_RATIO, candidate_sites, fit_estimate, significance
 from .search import Search, Start
@@ -104,6 +105,12 @@ MAX_CORRELATION = 0.9
 WHITE_CORRELATION = 0.5
 #: A contact whose look-elsewhere corrected p-value exceeds this is removed.
 SIGNIFICANCE_LEVEL = 0.01
+#: ``rest_curvature="auto"`` runs the search with a rest-curvature nuisance when
+#: :func:`rest_gate` (a predicted ``-2 ln`` evidence difference) is below this.
+REST_GATE = 0.0
+#: A straight-or-curved rest choice whose two ``-2 ln`` evidences differ by less than this (a
+#: Bayes factor below 20) is reported as ambiguous in the status message.
+REST_AMBIGUOUS = 6.0
 
 
 def solve(problem: Problem) -> Estimate:
@@ -224,20 +231,58 @@ def _fit_model(
     return fitter, search, best
 
 
-def rest_evidence(fitter: Fitter, r: FitResult) -> float:
-    """``-2 ln`` of a model's Laplace evidence up to a constant common to the models of one
-    problem: the criterion (``χ²`` with the nuisance's prior rows, plus the contacts' BIC
-    penalty) plus the Occam factor of the rest-curvature nuisance, ``ln det(I + Ĵᵀ Ĵ)`` with
-    ``Ĵ`` the data residuals' Jacobian in the nuisance's prior-whitened coefficients
-    (docs/method.md section 10); ``inf`` for a fit without a finite χ²."""
-    if not math.isfinite(r.chi2):
+def _placements(search: Search) -> int:
+    """Number of pieces a contact may go on (the prior of a contact's piece)."""
+    return len(search.candidates(()))
+
+
+def rest_gate(fitter: Fitter, search: Search, r: FitResult, rest_map: FloatArray) -> float:
+    """How much a rest-curvature nuisance (``rest_map``, unit prior) may gain over the
+    straight-rest fit ``r``, linearised at ``r``: the smallest predicted
+    :meth:`~.model.Fitter.log_evidence` of the nuisance with any subset of ``r``'s contacts
+    (each dropped contact's force set to zero along the fit's Jacobian, the rest refitted by
+    linear least squares with the priors as rows) minus ``r``'s own.  Negative: the
+    nuisance model may explain the data better (a rest curvature taken for contacts), and
+    :func:`_choose_rest` runs its search; ``inf`` for a fit without a finite χ²."""
+    e_straight = fitter.log_evidence(r, _placements(search))
+    if not math.isfinite(e_straight):
         return math.inf
-    crit = fitter.criterion(r)
-    if fitter.n_rest:
-        j = r.jac[: fitter.m, r.jac.shape[1] - fitter.n_rest :] * fitter.rest_prior[None, :]
-        sign, logdet = np.linalg.slogdet(np.eye(fitter.n_rest) + j.T @ j)
-        crit += logdet if sign > 0 else math.inf
-    return crit
+    k = len(r.pieces)
+    q = r.jac.shape[1]
+    n_z = rest_map.shape[1]
+    extra = np.zeros((r.jac.shape[0], n_z))  # no entry in a given nuisance's prior rows
+    extra[: fitter.m] = fitter.nuisance_columns(r, rest_map)
+    jac = np.hstack([r.jac, extra])
+    scales = np.concatenate([fitter.prior_scales(k), np.ones(n_z)])
+    params = np.concatenate([r.params, np.zeros(n_z)])
+    per = fitter.per_contact()
+    placements = _placements(search)
+    best = math.inf
+    for keep in itertools.product((True, False), repeat=k):
+        kept = [i for i in range(k) if keep[i]]
+        cols = [3 * i + a for i in kept for a in range(3)]
+        if per == 4:
+            cols += [3 * k + i for i in kept]
+        cols += list(range(per * k, q + n_z))
+        dropped = [3 * i + a for i in range(k) if not keep[i] for a in range(3)]
+        res = r.residual - jac[:, dropped] @ params[dropped]
+        # Prior rows: the kept forces' N(0, F0²) and the nuisance's N(0, 1).
+        prior_cols = [c for c in cols if c < 3 * k or c >= q]
+        prior = np.zeros((len(prior_cols), len(cols)))
+        prior[np.arange(len(prior_cols)), [cols.index(c) for c in prior_cols]] = 1.0
+        prior /= scales[prior_cols][:, None]
+        a = np.vstack([jac[:, cols], prior])
+        b = np.concatenate([res, params[prior_cols] / scales[prior_cols]])
+        step = np.linalg.lstsq(a, -b, rcond=None)[0]
+        chi2 = float(np.sum((b + a @ step) ** 2))
+        s = scales[cols]
+        sign, logdet = np.linalg.slogdet(s[:, None] * (a.T @ a) * s[None, :])
+        if sign <= 0:
+            continue
+        n = len(kept)
+        choose = math.lgamma(placements + 1) - math.lgamma(n + 1) - math.lgamma(placements - n + 1)
+        best = min(best, chi2 + logdet + 2 * choose)
+    return best - e_straight
 
 
 def _choose_rest(
@@ -254,45 +299,46 @@ def _choose_rest(
     """Option ``rest_curvature="auto"``: which model explains the data, a straight rest or one
     with a rest-curvature nuisance of :data:`~.options.REST_CURVATURE_PRIOR`.
 
-    ``straight`` is the straight-rest model search (fitter, search, best).  The contacts are
-    selected by the search with the nuisance (a smooth rest curvature is not taken for
-    contacts), started also from the straight search's contacts (those the nuisance does not
-    explain better survive its pruning); that contact set is then fitted with a straight
-    rest and moved locally, and the model of the smaller :func:`rest_evidence` is returned
-    (``diag["rest_nuisance"]``, the two evidences in ``diag["rest_evidence"]``).  A nuisance
-    search without a finite χ² leaves the straight-rest search's result."""
+    ``straight`` is the straight-rest model search (fitter, search, best).  When
+    :func:`rest_gate` is negative, the search with the nuisance runs, started also from the
+    straight search's contacts, and of every full fit of the two searches the one of the
+    smallest :meth:`~.model.Fitter.log_evidence` is returned (``diag["rest_nuisance"]``:
+    whether it has the nuisance; ``diag["rest_evidence"]``: the smallest of each model).
+    Otherwise (or when the nuisance search has no finite χ²) the straight search's result
+    stands.  ``diag["rest_gate"]``: the gate's value."""
     fitter, search, best = straight
+    nuisance_opts = opts.replace(rest_curvature=REST_CURVATURE_PRIOR)
+    rest_map = rest_nuisance(
+        problem, fitter.base_lengths, REST_CURVATURE_PRIOR, nuisance_opts.rest_length, 0.0
+    )[0]
+    gate = rest_gate(fitter, search, best, rest_map)
+    diag["rest_gate"] = gate
+    diag["rest_nuisance"] = False
+    if not gate < REST_GATE:
+        return straight
     seeded = [*starts, _as_start(fitter, best)] if best.pieces else list(starts)
-    curved = _fit_model(
-        problem,
-        opts.replace(rest_curvature=REST_CURVATURE_PRIOR),
-        sigma,
-        smoothed,
-        seeded,
-        roll0,
-        scale0,
-        diag,
-    )
-    fc, sc, bc = curved
+    fc, sc, _ = _fit_model(problem, nuisance_opts, sigma, smoothed, seeded, roll0, scale0, diag)
     search.n_fits += sc.n_fits
     search.n_quick += sc.n_quick
-    e_curved = rest_evidence(fc, bc)
-    diag["rest_nuisance"] = False
-    if not math.isfinite(e_curved):
-        diag["rest_evidence"] = [rest_evidence(fitter, best), e_curved]
-        return straight
-    pieces, forces, fractions = _as_start(fc, bc)
-    same = search.fit(pieces, None, forces, fractions)
-    same.crit = fitter.criterion(same)
-    if same.pieces:
-        same = search.refine(same)  # the nuisance may have shifted a contact
-    e_straight = rest_evidence(fitter, same)
+    placements = _placements(search)
+
+    def smallest(f: Fitter, s: Search) -> tuple[float, FitResult | None]:
+        scored = [(f.log_evidence(r, placements), r) for r in s.results.values()]
+        scored = [(e, r) for e, r in scored if math.isfinite(e)]
+        if not scored:
+            return math.inf, None
+        return min(scored, key=lambda t: t[0])
+
+    e_straight, r_straight = smallest(fitter, search)
+    e_curved, r_curved = smallest(fc, sc)
     diag["rest_evidence"] = [e_straight, e_curved]
-    if e_curved < e_straight:
+    if r_curved is not None and e_curved < e_straight:
         diag["rest_nuisance"] = True
         sc.n_fits, sc.n_quick = search.n_fits, search.n_quick
-        return curved
-    return fitter, search, same
+        return fc, sc, r_curved
+    if r_straight is None:
+        return straight
+    return fitter, search, r_straight
 
 
 def _as_start(fitter: Fitter, r: FitResult) -> Start:
@@ -618,6 +664,16 @@ def _status(problem: Problem, fitter: Fitter, best: FitResult, diag: dict[str, A
                 f"RMS node residual {rms:.3g} m > {tol:.3g} m with noise=0 (exact nodes "
                 "declared): the best fit does not reproduce the shape",
             )
+    evidence = diag.get("rest_evidence")
+    if evidence is not None and abs(evidence[0] - evidence[1]) < REST_AMBIGUOUS:
+        chosen = "a curved rest" if diag.get("rest_nuisance") else "a straight rest"
+        return Status(
+            StatusCode.OK,
+            f"rest shape ambiguous: {chosen} was chosen, but a straight rest with contacts and "
+            "a curved rest explain the shape nearly equally (-2 ln evidence "
+            f"{evidence[0]:.1f} and {evidence[1]:.1f}); the contacts depend on the rest shape: "
+            "give rest= (ds.identify) or rest_curvature=0 for a wire known to be straight",
+        )
     if diag.get("model_error"):
         return Status(
             StatusCode.OK,

@@ -53,6 +53,7 @@ from ...statics import ClampPose, LoadArrays, StaticRod
 
 __all__ = [
     "DECREMENT_TOL",
+    "FORCE_PRIOR_FACTOR",
     "FORCE_TYPICAL",
     "HOMOTOPY_ROTATION",
     "HOMOTOPY_STEPS",
@@ -63,9 +64,11 @@ __all__ = [
     "Fitter",
     "State",
     "base_lengths",
+    "force_prior",
     "parameter_covariance",
     "point_loads",
     "reference_frames",
+    "rest_nuisance",
     "wald_statistics",
 ]
 
@@ -81,6 +84,8 @@ FORCE_TYPICAL = 0.1
 #: Default bound of each force component: this many times ``EI / L²`` (L the rod length),
 #: about ten times the force that bends a clamped rod by its own length.
 MAX_FORCE_FACTOR = 1000.0
+#: Default prior scale of a contact force's components (:func:`force_prior`), in ``EI / ℓ²``.
+FORCE_PRIOR_FACTOR = 50.0
 #: Free pieces whose smoothed lengths differ from their mean by more than this fraction are
 #: rejected with ``lengths="fit"`` or ``"uniform"`` (one shared length cannot describe them).
 UNEQUAL_LENGTHS = 0.25
@@ -93,6 +98,20 @@ HOMOTOPY_STEPS = 40
 #: products on several threads, whose hand-over and spinning cost far more than such a
 #: product on a loaded machine (measured ~16 ms against 36 µs for (99, 93) @ (93, 66)).
 PRODUCT_BLOCK = 1 << 18
+
+
+def force_prior(problem: Problem) -> float:
+    """Default prior scale ``F0`` (N) of a contact force component (:meth:`Fitter.
+    log_evidence`): :data:`FORCE_PRIOR_FACTOR` ``EI / ℓ²``, ``ℓ`` the length of the free
+    pieces between the outermost clamp pieces (the whole wire with one clamp).  Between two
+    clamps it deflects the middle of the span by about a quarter of its length (linear beam
+    theory, ``δ = F ℓ³ / (192 EI)``): a contact that visibly deforms the wire."""
+    lengths = problem.rod.lengths
+    first, last = min(problem.clamps), max(problem.clamps)
+    span = float(lengths[first + 1 : last].sum())
+    if not span > 0:
+        span = float(lengths.sum())
+    return FORCE_PRIOR_FACTOR * problem.material.bend_stiffness / span**2
 
 
 @dataclass
@@ -308,8 +327,11 @@ class Fitter:
         self.y = rod.nodes
         self.base_lengths = base_lengths(problem, smoothed, opts.lengths)
         self.fit_scale = opts.lengths == "fit"
-        self.rest_map, self.rest_prior = _rest_nuisance(
-            problem, self.base_lengths, opts.rest_curvature, opts.rest_length, opts.clamp_angle
+        # rest_curvature="auto" is chosen between models by solve(); a fitter of its own is the
+        # straight-rest (or given-rest) model.
+        curvature = 0.0 if opts.rest_curvature == "auto" else float(opts.rest_curvature)
+        self.rest_map, self.rest_prior = rest_nuisance(
+            problem, self.base_lengths, curvature, opts.rest_length, opts.clamp_angle
         )
         self.n_rest = self.rest_prior.size
         self.base_rest = None if problem.rest is None else rest_shape(problem.rest).rotations
@@ -319,6 +341,10 @@ class Fitter:
             float(opts.max_force)
             if opts.max_force is not None
             else MAX_FORCE_FACTOR * problem.material.bend_stiffness / total**2
+        )
+        #: Prior scale F0 (N) of a contact force's components (:meth:`log_evidence`).
+        self.force_prior = (
+            float(opts.force_prior) if opts.force_prior != "auto" else force_prior(problem)
         )
         self.fit_fraction = opts.fraction == "fit"
         self.fixed_fraction = 0.5 if self.fit_fraction else float(opts.fraction)
@@ -850,6 +876,59 @@ class Fitter:
                 ok_ls, msg = True, f"{msg} (within {drop:.1e} of the optimum's χ²)"
         return FitResult(pieces, p, chi2, res, jac_p, state, bool(ok and ok_ls), nfev, msg)
 
+    def prior_scales(self, k: int) -> FloatArray:
+        """Prior width of each parameter of a model with ``k`` contacts (:meth:`log_evidence`):
+        ``F0`` (:attr:`force_prior`, N) for the force components (Gaussian prior), ``R/√(2π)``
+        for a uniform prior of range ``R`` (fractions: 1; rolls: 2π rad; length scale: its
+        bounds' width), the nuisance's prior standard deviations; shape (q,)."""
+        parts = [np.full(3 * k, self.force_prior)]
+        if self.fit_fraction:
+            parts.append(np.full(k, 1.0 / math.sqrt(2.0 * math.pi)))
+        parts.append(np.full(self.n_roll, math.sqrt(2.0 * math.pi)))
+        if self.fit_scale:
+            parts.append(np.array([0.4 / math.sqrt(2.0 * math.pi)]))
+        parts.append(self.rest_prior)
+        return np.concatenate(parts)
+
+    def log_evidence(self, result: FitResult, placements: int) -> float:
+        """``-2 ln p(y | model)`` of a fitted contact set by Laplace's method, up to a constant
+        common to the models of one problem (the same data and σ); ``inf`` for a fit without a
+        finite χ².
+
+        ``-2 ln p ≈ χ² + |f|² / F0² + ln det(S (Jᵀ J + D) S) + 2 ln C(P, K)``: ``χ²`` with the
+        nuisance's prior rows, ``f`` the forces with a Gaussian prior ``N(0, F0² I)``
+        (``D`` its precision on the force components), ``J`` the weighted residual Jacobian,
+        ``S`` :meth:`prior_scales` (uniform priors of fractions, rolls and length scale; the
+        nuisance's Gaussian prior, held by its prior rows), and the ``K`` contacts' pieces
+        uniform among the ``C(P, K)`` sets of ``placements`` candidate pieces.  For a linear
+        model with Gaussian priors it is the exact marginal likelihood.  Unlike BIC, the price
+        of a contact grows with how well the data determine its force (the Occam factor
+        ``ln det``) and with its size against ``F0`` — a rest curvature explained by large
+        invented contacts costs more than the nuisance that explains it (docs/method.md
+        section 10)."""
+        if not math.isfinite(result.chi2):
+            return math.inf
+        k = len(result.pieces)
+        scales = self.prior_scales(k)
+        hess = result.jac.T @ result.jac
+        idx = np.arange(3 * k)
+        hess[idx, idx] += 1.0 / self.force_prior**2
+        sign, logdet = np.linalg.slogdet(scales[:, None] * hess * scales[None, :])
+        if sign <= 0:
+            return math.inf
+        forces = result.params[: 3 * k]
+        p = max(int(placements), k)
+        choose = math.lgamma(p + 1) - math.lgamma(k + 1) - math.lgamma(p - k + 1)
+        return float(result.chi2 + forces @ forces / self.force_prior**2 + logdet + 2 * choose)
+
+    def nuisance_columns(self, result: FitResult, rest_map: FloatArray) -> FloatArray:
+        """∂(data residual)/∂c of extra rest joint rotations ``rest_map @ c`` at a fit's
+        equilibrium, by the implicit function theorem: shape (m, rest_map.shape[1])."""
+        state = result.state
+        lu, nj = self.factor(state)
+        dz = -lu.solve(state.rod.rest_jacobian(state.frames) @ rest_map)
+        return (nj @ dz)[self.rows] / self.sigma
+
     def penalty_per_contact(self) -> float:
         """BIC penalty of one contact: ``penalty · q · ln(m)``."""
         return self.opts.penalty * self.per_contact() * math.log(max(self.m, 2))
@@ -957,7 +1036,7 @@ class Fitter:
         )
 
 
-def _rest_nuisance(
+def rest_nuisance(
     problem: Problem,
     lengths: FloatArray,
     curvature_prior: float,

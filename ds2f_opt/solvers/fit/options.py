@@ -52,12 +52,18 @@ max_force : float
     Bound of each force component (N); default ``1000 EI / L²`` (``L`` the rod length).
 rest_curvature : "auto" or float
     Prior standard deviation (1/m) of an unknown smooth rest curvature, fitted as a nuisance
-    on top of the given (or straight) rest shape (:mod:`.model`); 0 (default) = the rest
-    shape is known.  ``"auto"``: when the shape fits an exact model within its noise, the
-    contacts are selected with a nuisance of :data:`REST_CURVATURE_PRIOR` (3 1/m, coiled
-    wires) and their forces taken from the fit, with or without the nuisance, of the higher
-    Laplace evidence (``diagnostics["rest_nuisance"]``; docs/method.md section 10); with
-    ``rest=`` or ``pieces`` it is 0.
+    on top of the given (or straight) rest shape (:mod:`.model`); 0 = the rest shape is
+    known (straight when ``rest=`` is not given).  ``"auto"`` (default; 0 with ``rest=`` or
+    ``pieces``): when the shape fits an exact model within its noise, a straight rest or one
+    with a nuisance of :data:`REST_CURVATURE_PRIOR` (3 1/m, coiled wires), whichever model
+    has the larger Laplace evidence (:meth:`.model.Fitter.log_evidence`); the search with
+    the nuisance runs only when the straight-rest fit, linearised, says the nuisance model
+    may win (``diagnostics["rest_gate"]`` < 0; docs/method.md section 10).  With model error
+    (noise not given, real photos) the straight-rest model and the model-error rule decide.
+force_prior : "auto" or float
+    Prior scale ``F0`` (N) of each contact force component in the Laplace evidence of
+    ``rest_curvature="auto"``; ``"auto"``: ``50 EI / ℓ²`` (:func:`~.model.force_prior`;
+    ``ℓ`` the span between the outermost clamps, the wire's length with one clamp).
 rest_length : "auto" or float
     Correlation length (m) of that prior, a squared-exponential Gaussian process in arc
     length (:func:`ds2f_opt.elastic.rest_curvature_modes`); ``"auto"``:
@@ -192,12 +198,22 @@ OPTIONS: tuple[Option, ...] = (
     ),
     Option(
         "rest_curvature",
-        0.0,
+        "auto",
         "prior std (1/m) of an unknown smooth rest curvature (a nuisance); 0: rest known; "
         "auto: with or without one of REST_CURVATURE_PRIOR, chosen by the evidence",
         ("str", "float"),
         choices=("auto",),
         low=0.0,
+    ),
+    Option(
+        "force_prior",
+        "auto",
+        "prior scale (N) of a contact force component in the evidence of rest_curvature=auto; "
+        "auto: 50 EI / span²",
+        ("str", "float"),
+        choices=("auto",),
+        low=0.0,
+        low_open=True,
     ),
     Option(
         "rest_length",
