@@ -41,6 +41,7 @@ relative roll of the clamps; a curved rest shape breaks it.
 from __future__ import annotations
 
 import itertools
+import math
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -52,6 +53,7 @@ from ._jit import kernel, readonly
 from .elastic import (
     RestShape,
     _joint_moments,
+    _moment_derivatives,
     cable_joint_moments,
     cable_moment_jacobians,
     rest_shape,
@@ -300,6 +302,53 @@ def _balance_jacobian(
 
 
 @kernel
+def _forward_jacobian(
+    frames: FloatArray,
+    omega: FloatArray,
+    local: FloatArray,
+    lengths: FloatArray,
+    twist: float,
+    bend: float,
+    fcoef: FloatArray,
+    f: FloatArray,
+    w: FloatArray,
+    rf: FloatArray,
+    run_map: FloatArray,
+    run_forces: FloatArray,
+    free: np.ndarray,
+    free_index: np.ndarray,
+    inner_first: np.ndarray,
+    inner_last: np.ndarray,
+    moment_scale: float,
+    force_scale: float,
+    length_scale: float,
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """:meth:`StaticRod.jacobian` in one call: the joints' moment derivatives
+    (:func:`~ds2f_opt.elastic.cable_moment_jacobians` of ``ω`` and the local moments, both
+    (n-1, 3)), the force terms (:func:`_force_terms`) and :func:`_balance_jacobian`.  Returns
+    the Jacobian and the derivatives ``left``, ``right`` (n-1, 3, 3)."""
+    left, right = _moment_derivatives(
+        frames, _series_rows(omega, True), local, lengths, twist, bend
+    )
+    v = _force_terms(fcoef, f, w, rf, run_map, run_forces)
+    jac = _balance_jacobian(
+        frames,
+        lengths,
+        v,
+        left,
+        right,
+        free,
+        free_index,
+        inner_first,
+        inner_last,
+        moment_scale,
+        force_scale,
+        length_scale,
+    )
+    return jac, left, right
+
+
+@kernel
 def _node_rows(
     frames: FloatArray, lengths: FloatArray, sign: FloatArray, free: np.ndarray, size: int
 ) -> FloatArray:
@@ -407,7 +456,7 @@ def _rotate_pieces(frames: FloatArray, free: np.ndarray, rot: FloatArray) -> Flo
 def _trial_state(
     frames: FloatArray,
     free: np.ndarray,
-    rotation_step: FloatArray,
+    step: FloatArray,
     lengths: FloatArray,
     twist: float,
     bend: float,
@@ -423,17 +472,29 @@ def _trial_state(
     inner_last: np.ndarray,
     fixed_x: FloatArray,
     moment_scale: float,
+    force_scale: float,
     length_scale: float,
-) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray]:
-    """One Newton trial in one call: the free pieces turned by ``Exp(rotation_step[r])``
-    (nf, 3), then their joints and the residual (the same operations as
-    :meth:`StaticRod.apply_step`, :func:`~ds2f_opt.elastic.cable_joint_moments` with the rest
-    rotations ``rest`` (n-1, 3) and :func:`_balance_rows`).  Returns the frames, ``ω``, the
-    local and world joint moments and the residual."""
-    out = _rotate_pieces(frames, free, _series_rows(rotation_step, False))
+) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray, FloatArray, float]:
+    """One Newton trial in one call: the free pieces turned by ``Exp`` of the rotation part of
+    ``step`` (3 nf + 3 k,), the run forces ``run_forces + step[3 nf:] force_scale``, then the
+    joints and the residual (the same operations as :meth:`StaticRod.apply_step`,
+    :func:`~ds2f_opt.elastic.cable_joint_moments` with the rest rotations ``rest`` (n-1, 3) and
+    :func:`_balance_rows`).  Returns the frames, the run forces, ``ω``, the local and world
+    joint moments, the residual and its max-norm (NaN when it has a NaN)."""
+    nf = free.shape[0]
+    nk = run_forces.shape[0]
+    rot = np.empty((nf, 3))
+    for r in range(nf):
+        for d in range(3):
+            rot[r, d] = step[3 * r + d]
+    forces = np.empty((nk, 3))
+    for k in range(nk):
+        for d in range(3):
+            forces[k, d] = run_forces[k, d] + step[3 * (nf + k) + d] * force_scale
+    out = _rotate_pieces(frames, free, _series_rows(rot, False))
     omega = _joint_rotvecs(out)
     local, world = _joint_moments(out, omega - rest, lengths, twist, bend)
-    v = _force_terms(fcoef, f, w, rf, run_map, run_forces)
+    v = _force_terms(fcoef, f, w, rf, run_map, forces)
     r = _balance_rows(
         out,
         lengths,
@@ -447,7 +508,20 @@ def _trial_state(
         moment_scale,
         length_scale,
     )
-    return out, omega, local, world, r
+    return out, forces, omega, local, world, r, _max_abs(r, r.shape[0])
+
+
+@kernel
+def _max_abs(x: FloatArray, stop: int) -> float:
+    """``max |x[:stop]|`` of a vector (0 for none; NaN when one of them is NaN, as numpy's)."""
+    big = 0.0
+    for i in range(stop):
+        a = abs(x[i])
+        if a != a:
+            return a
+        if a > big:
+            big = a
+    return big
 
 
 @kernel
@@ -582,6 +656,59 @@ def _schur_solve(
     return out
 
 
+@kernel
+def _band_factor(
+    jac: FloatArray, n: int, bw: int
+) -> tuple[FloatArray, np.ndarray, bool, FloatArray]:
+    """:func:`_band_lu` of the leading (n, n) block of ``jac`` and ``A⁻¹ B`` of its border
+    columns ``B = jac[:n, n:]`` (:func:`_band_solve`; ``B`` itself when there are none or the
+    factors are no good); the flag: ``jac`` is finite and its band has no zero pivot."""
+    finite = True
+    for i in range(jac.shape[0]):
+        for j in range(jac.shape[1]):
+            if not np.isfinite(jac[i, j]):
+                finite = False
+    lu, piv, info = _band_lu(jac, n, bw)
+    ok = finite and info == 0
+    k = jac.shape[1] - n
+    b = np.empty((n, k))
+    for i in range(n):
+        for j in range(k):
+            b[i, j] = jac[i, n + j]
+    if ok and k > 0:
+        return lu, piv, ok, _band_solve(lu, piv, bw, b)
+    return lu, piv, ok, b
+
+
+@kernel
+def _bordered_solve(
+    lu: FloatArray,
+    piv: np.ndarray,
+    bw: int,
+    rhs: FloatArray,
+    c: FloatArray,
+    ainv_b: FloatArray,
+    schur: FloatArray,
+    n_check: int,
+) -> tuple[FloatArray, bool, float]:
+    """``J⁻¹ rhs`` (size, k) by the band factors of ``A`` (:func:`_band_solve`) and, with
+    border rows (``schur`` not empty), :func:`_schur_solve`; whether it is finite, and the
+    largest ``|J⁻¹ rhs|`` of its first ``n_check`` rows (0 for none)."""
+    n = lu.shape[1]
+    u0 = _band_solve(lu, piv, bw, rhs[:n])
+    out = u0 if schur.shape[0] == 0 else _schur_solve(u0, rhs[n:], c, ainv_b, schur)
+    finite = True
+    big = 0.0
+    for i in range(out.shape[0]):
+        for j in range(out.shape[1]):
+            x = out[i, j]
+            if not np.isfinite(x):
+                finite = False
+            elif i < n_check and abs(x) > big:
+                big = abs(x)
+    return out, finite, big
+
+
 class _LinearSolver:
     """Solves with the forward Jacobian by its structure, without dense LAPACK solves.
 
@@ -591,6 +718,12 @@ class _LinearSolver:
     ``dgbtf2`` compiled) and the borders are handled by the Schur complement ``C A^{-1} B``
     (3 × inner runs).  Dense multithreaded BLAS solves of such small systems are slow on a
     loaded machine, and LAPACK's calls cost more than these sizes' arithmetic.
+
+    Attributes
+    ----------
+    moment_jacobians : tuple of ndarray, optional
+        The joints' ``∂m_j/∂δ_{j-1}`` and ``∂m_j/∂δ_j`` (n-1, 3, 3) at the state of the
+        Jacobian, when :meth:`StaticRod.factor` made it.
     """
 
     _BW = 5
@@ -598,40 +731,49 @@ class _LinearSolver:
     def __init__(self, jac: FloatArray, n_rot: int) -> None:
         self.n_rot = n_rot
         self.dense = jac
-        self.ok = bool(np.isfinite(jac).all())
-        self.lu, self.piv, info = _band_lu(jac, n_rot, self._BW)
-        self.ok = self.ok and info == 0
-        self.b = jac[:n_rot, n_rot:]
+        jac = np.ascontiguousarray(jac, dtype=np.float64)
+        self.lu, self.piv, ok, self.ainv_b = _band_factor(jac, n_rot, self._BW)
         self.c = np.ascontiguousarray(jac[n_rot:, :n_rot])
-        self.schur: FloatArray | None = None
-        self.ainv_b: FloatArray | None = None
-        if self.ok and self.b.shape[1]:
-            self.ainv_b = _band_solve(self.lu, self.piv, self._BW, np.ascontiguousarray(self.b))
+        self.schur = np.zeros((0, 0))
+        if ok and self.ainv_b.shape[1]:
             self.schur = self.c @ self.ainv_b
-            if not np.isfinite(self.schur).all():
-                self.ok = False
+            ok = bool(np.isfinite(self.schur).all())
+        self.ok = bool(ok)
+        self.moment_jacobians: tuple[FloatArray, FloatArray] | None = None
+
+    def _solve(self, r: FloatArray, n_check: int) -> tuple[FloatArray, float]:
+        """``J^{-1} r`` of a C-contiguous (size, k) ``r`` and the largest ``|J^{-1} r|`` of its
+        first ``n_check`` rows (NaN when the solution is not finite); dense least squares where
+        the factors fail."""
+        if self.ok:
+            out, finite, big = _bordered_solve(
+                self.lu, self.piv, self._BW, r, self.c, self.ainv_b, self.schur, n_check
+            )
+            if finite:
+                return out, big
+        try:
+            if not np.isfinite(self.dense).all() or not np.isfinite(r).all():
+                raise np.linalg.LinAlgError("non-finite system")
+            out = np.linalg.lstsq(self.dense, r, rcond=None)[0]
+        except (np.linalg.LinAlgError, ValueError):
+            out = np.full((self.dense.shape[1], r.shape[1]), np.nan)
+        if not np.isfinite(out).all():
+            return out, float("nan")
+        return out, float(np.abs(out[:n_check]).max(initial=0.0))
 
     def solve(self, rhs: FloatArray) -> FloatArray:
         """``J^{-1} rhs`` for rhs of shape (size,) or (size, k)."""
         one = rhs.ndim == 1
         r = np.ascontiguousarray(rhs[:, None] if one else rhs, dtype=np.float64)
-        out = None
-        if self.ok:
-            u0 = _band_solve(self.lu, self.piv, self._BW, r[: self.n_rot])
-            if self.schur is None:
-                out = u0
-            else:
-                out = _schur_solve(u0, r[self.n_rot :], self.c, self.ainv_b, self.schur)
-            if not np.isfinite(out).all():
-                out = None
-        if out is None:
-            try:
-                if not np.isfinite(self.dense).all() or not np.isfinite(r).all():
-                    raise np.linalg.LinAlgError("non-finite system")
-                out = np.linalg.lstsq(self.dense, r, rcond=None)[0]
-            except (np.linalg.LinAlgError, ValueError):
-                out = np.full((self.dense.shape[1], r.shape[1]), np.nan)
+        out = self._solve(r, 0)[0]
         return out[:, 0] if one else out
+
+    def step(self, residual: FloatArray) -> tuple[FloatArray, float]:
+        """The Newton step ``-J^{-1} residual`` (size,) and its largest rotation component
+        (absolute, rad; NaN when the step is not finite)."""
+        r = np.ascontiguousarray(residual[:, None], dtype=np.float64)
+        out, big = self._solve(r, self.n_rot)
+        return -out[:, 0], big
 
 
 # --------------------------------------------------------------------------------------------
@@ -898,6 +1040,7 @@ class StaticRod:
         #: Rest joint rotation vectors (n-1, 3), rad, or None (straight).
         self.rest_rotations = None if self.rest is None else self.rest.rotations
         self.clamp_pieces = tuple(pieces)
+        self._clamp_index = np.array(pieces)
         is_clamp = np.zeros(n, dtype=bool)
         is_clamp[pieces] = True
         self.is_clamp = is_clamp
@@ -933,31 +1076,43 @@ class StaticRod:
     def _set_geometry(
         self,
         lengths: FloatArray,
-        clamps: tuple[ClampPose, ...],
+        clamps: tuple[ClampPose, ...] | None = None,
         same_lengths: bool = False,
         clamp_frames: FloatArray | None = None,
     ) -> None:
         """Everything that depends on the piece lengths and the clamp poses (``same_lengths``:
-        the lengths are this rod's already; ``clamp_frames``: the frames of ``clamps``
-        stacked, whose origins are this rod's)."""
+        the lengths are this rod's already; ``clamps``: new poses, else ``clamp_frames``: the
+        clamp frames stacked, with this rod's origins, else this rod's poses)."""
         ell = lengths
         if not same_lengths:
             self.lengths = ell
+            self._lengths_ro = readonly(ell)  # the kernels' argument (one type for all rods)
             self.length_scale = float(ell.mean())
             self.moment_scale = self.material.bend_stiffness / self.length_scale
             self.force_scale = self.material.bend_stiffness / self.length_scale**2
             self.weights = self.material.mass_per_length * ell[:, None] * self.gravity[None]
-        self.clamps = clamps
-        if clamp_frames is None:
+        if clamps is not None:
             self.clamp_frames = np.stack([c.frame for c in clamps])
             self.clamp_origins = np.stack([c.origin for c in clamps])
-        else:
+        elif clamp_frames is not None:
             self.clamp_frames = clamp_frames
-        pieces = np.array([c.piece for c in clamps])
+        self._set_fixed_nodes()
+
+    def _set_fixed_nodes(self) -> None:
+        """The clamp pieces' nodes (:attr:`_fixed_x`, (n+1, 3), zero elsewhere) from their
+        origins, lengths and frames."""
+        pieces = self._clamp_index
         fx = np.zeros((self.n + 1, 3))
-        fx[pieces + 1] = self.clamp_origins + ell[pieces, None] * self.clamp_frames[:, :, 0]
+        tips = self.clamp_origins + self.lengths[pieces, None] * self.clamp_frames[:, :, 0]
+        fx[pieces + 1] = tips
         fx[pieces] = self.clamp_origins
         self._fixed_x = fx
+
+    @property
+    def clamps(self) -> tuple[ClampPose, ...]:
+        """The clamp poses, in the order of :attr:`clamp_pieces`."""
+        poses = zip(self.clamp_pieces, self.clamp_origins, self.clamp_frames, strict=True)
+        return tuple(_trusted_clamp(p, o, f) for p, o, f in poses)
 
     def variant(
         self, lengths: ArrayLike | None = None, clamp_frames: FloatArray | None = None
@@ -972,18 +1127,26 @@ class StaticRod:
         ell = self.lengths if lengths is None else np.asarray(lengths, dtype=np.float64)
         if lengths is not None and (ell.shape != (self.n,) or not (ell > 0).all()):
             raise ValueError(f"lengths must be positive with shape ({self.n},), got {ell.shape}")
-        clamps = self.clamps
         cf = None
         if clamp_frames is not None:
             cf = np.array(clamp_frames, dtype=np.float64)
-            if cf.shape != (len(clamps), 3, 3):
-                raise ValueError(
-                    f"clamp_frames must have shape ({len(clamps)}, 3, 3), got {cf.shape}"
-                )
-            clamps = tuple(
-                _trusted_clamp(c.piece, c.origin, f) for c, f in zip(clamps, cf, strict=True)
-            )
-        out._set_geometry(ell, clamps, same_lengths=lengths is None, clamp_frames=cf)
+            k = len(self.clamp_pieces)
+            if cf.shape != (k, 3, 3):
+                raise ValueError(f"clamp_frames must have shape ({k}, 3, 3), got {cf.shape}")
+        out._set_geometry(ell, same_lengths=lengths is None, clamp_frames=cf)
+        return out
+
+    def rolled(self, clamp_frames: FloatArray) -> StaticRod:
+        """:meth:`variant` with other clamp orientations only, without its checks and copy.
+
+        ``clamp_frames`` (k, 3, 3), in the order of :attr:`clamp_pieces`, are trusted: rotations
+        with column 0 along each clamp piece (this rod's clamp frames turned about their
+        tangents), kept by the new rod (not copied).
+        """
+        out = object.__new__(StaticRod)
+        out.__dict__.update(self.__dict__)
+        out.clamp_frames = clamp_frames
+        out._set_fixed_nodes()
         return out
 
     def with_rest_rotations(self, rotations: ArrayLike | None) -> StaticRod:
@@ -1216,16 +1379,33 @@ class StaticRod:
         jt: _Joints | None = None,
     ) -> FloatArray:
         """Jacobian of :meth:`residual` w.r.t. the scaled unknowns, shape (size, size)."""
+        return self._jacobian(frames, run_forces, loads, jt)[0]
+
+    def _jacobian(
+        self,
+        frames: FloatArray,
+        run_forces: FloatArray,
+        loads: LoadArrays,
+        jt: _Joints | None = None,
+    ) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """:meth:`jacobian` and the joints' ``∂m_j/∂δ_{j-1}``, ``∂m_j/∂δ_j`` (n-1, 3, 3) in it
+        (one kernel call; ``jt``: the joints of ``frames``, else computed)."""
         if jt is None:
-            jt = self._joints(frames, derivatives=True)
-        elif jt.left is None:
-            jt = self._joint_derivatives(frames, jt)
-        return _balance_jacobian(
+            jt = self._joints(frames)
+        mat = self.material
+        return _forward_jacobian(
             frames,
-            self.lengths,
-            self._force_terms(run_forces, loads),
-            jt.left,
-            jt.right,
+            jt.omega,
+            jt.mloc,
+            self._lengths_ro,
+            float(mat.twist_stiffness),
+            float(mat.bend_stiffness),
+            self._fcoef,
+            loads.f,
+            self.weights,
+            loads.rf,
+            self._run_map,
+            run_forces,
             self.free,
             self.free_index,
             self._inner_first,
@@ -1246,17 +1426,16 @@ class StaticRod:
 
     def _trial(
         self, frames: FloatArray, run_forces: FloatArray, step: FloatArray, loads: LoadArrays
-    ) -> tuple[FloatArray, FloatArray, _Joints, FloatArray]:
-        """:meth:`apply_step`, then the joints and the residual there (one kernel call)."""
-        nf = self.n_free
-        rf = run_forces + step[3 * nf :].reshape(self.n_inner, 3) * self.force_scale
+    ) -> tuple[FloatArray, FloatArray, _Joints, FloatArray, float]:
+        """:meth:`apply_step`, then the joints and the residual there (one kernel call); the
+        last item is the residual's max-norm (NaN when it has a NaN)."""
         rest = self.rest_rotations
         mat = self.material
-        out, omega, mloc, m, r = _trial_state(
+        out, rf, omega, mloc, m, r, res = _trial_state(
             frames,
             self.free,
-            np.ascontiguousarray(step[: 3 * nf].reshape(nf, 3)),
-            readonly(self.lengths),
+            step,
+            self._lengths_ro,
             float(mat.twist_stiffness),
             float(mat.bend_stiffness),
             self._zero_rest if rest is None else readonly(rest),
@@ -1265,15 +1444,16 @@ class StaticRod:
             self.weights,
             loads.rf,
             self._run_map,
-            rf,
+            run_forces,
             loads.tau,
             self._inner_first,
             self._inner_last,
             self._fixed_x,
             self.moment_scale,
+            self.force_scale,
             self.length_scale,
         )
-        return out, rf, _Joints(omega, mloc, m, None, None), r
+        return out, rf, _Joints(omega, mloc, m, None, None), r, res
 
     def initial_run_forces(self, frames: FloatArray, loads: LoadArrays) -> FloatArray:
         """Run forces minimising the moment residuals of the given frames (linear LSQ)."""
@@ -1326,13 +1506,15 @@ class StaticRod:
             if res < tol:
                 return frames, run_forces, True, it - 1, res
             if solver is not None:
-                step = -solver.solve(r)
-                if np.all(np.isfinite(step)) and np.abs(step[:nf3]).max(initial=0.0) < 0.5:
-                    f_new, rf_new, jt_new, r_new = self._trial(frames, run_forces, step, loads)
+                step, big = solver.step(r)
+                if big < 0.5:
+                    f_new, rf_new, jt_new, r_new, res_new = self._trial(
+                        frames, run_forces, step, loads
+                    )
                     if offset is not None:
                         r_new = r_new - offset
-                    res_new = float(np.abs(r_new).max())
-                    if np.isfinite(res_new) and res_new < _CHORD_RATE * res:
+                        res_new = float(np.abs(r_new).max())
+                    if math.isfinite(res_new) and res_new < _CHORD_RATE * res:
                         frames, run_forces, jt, r = f_new, rf_new, jt_new, r_new
                         phi, res = float(r @ r), res_new
                         continue
@@ -1341,17 +1523,20 @@ class StaticRod:
                 break
             jac = self.jacobian(frames, run_forces, loads, jt)
             solver = _LinearSolver(jac, nf3)
-            step = -solver.solve(r)
-            if not np.all(np.isfinite(step)):
+            step, big = solver.step(r)
+            if not np.isfinite(big):
                 break
             # Limit rotation steps to keep Log maps well inside (-π, π).
-            big = np.abs(step[:nf3]).max() if self.n_free else 0.0
             alpha = min(1.0, 0.5 / big) if big > 0 else 1.0
             accepted = False
             for _ in range(12):
-                f_new, rf_new, jt_new, r_new = self._trial(frames, run_forces, alpha * step, loads)
+                scaled = alpha * step
+                f_new, rf_new, jt_new, r_new, res_new = self._trial(
+                    frames, run_forces, scaled, loads
+                )
                 if offset is not None:
                     r_new = r_new - offset
+                    res_new = float(np.abs(r_new).max())
                 phi_new = float(r_new @ r_new)
                 if np.isfinite(phi_new) and phi_new <= (1.0 - 1e-4 * alpha) * phi:
                     accepted = True
@@ -1359,12 +1544,11 @@ class StaticRod:
                 alpha *= 0.5
             if not accepted:
                 break
-            frames, run_forces, jt, r, phi = f_new, rf_new, jt_new, r_new, phi_new
-            res = float(np.abs(r).max())
+            frames, run_forces, jt, r, phi, res = f_new, rf_new, jt_new, r_new, phi_new, res_new
             history.append(res)
             if alpha < 1.0:
                 solver = None  # far from the solution: rebuild before the next step
-            if np.abs(alpha * step).max() < 1e-15:
+            if _max_abs(scaled, scaled.shape[0]) < 1e-15:
                 break
         return frames, run_forces, res < tol, it, res
 
@@ -1657,19 +1841,33 @@ class StaticRod:
             frames, self.lengths, pieces, f, self.free_index, self.size, self.moment_scale
         )
 
-    def roll_jacobian(self, frames: FloatArray, run: int) -> FloatArray:
+    def roll_jacobian(
+        self,
+        frames: FloatArray,
+        run: int,
+        moment_jacobians: tuple[FloatArray, FloatArray] | None = None,
+    ) -> FloatArray:
         """``∂ residual / ∂ψ`` for a roll ``R_c <- R_c Exp(ψ e_x)`` of every piece of a clamp run.
+
+        ``moment_jacobians``: the joints' ``∂m_j/∂δ_{j-1}``, ``∂m_j/∂δ_j`` (n-1, 3, 3) of
+        ``frames`` (:meth:`factor`'s), else computed for the two joints of the run.
 
         Returns shape (size,).
         """
         s, e = self.clamp_runs[run]
         out = np.zeros(self.size)
         if s > 0 and not self.is_clamp[s - 1]:
-            right = self._joint_jacobians(frames, s)[1]
+            if moment_jacobians is None:
+                right = self._joint_jacobians(frames, s)[1]
+            else:
+                right = moment_jacobians[1][s - 1]
             rr = self.free_index[s - 1]
             out[3 * rr : 3 * rr + 3] += right @ _EX  # +m_s on piece s-1 (right piece s)
         if e + 1 < self.n and not self.is_clamp[e + 1]:
-            left = self._joint_jacobians(frames, e + 1)[0]
+            if moment_jacobians is None:
+                left = self._joint_jacobians(frames, e + 1)[0]
+            else:
+                left = moment_jacobians[0][e]
             rr = self.free_index[e + 1]
             out[3 * rr : 3 * rr + 3] -= left @ _EX  # -m_{e+1} on piece e+1 (left piece e)
         return out / self.moment_scale
@@ -1744,8 +1942,12 @@ class StaticRod:
     def factor(
         self, frames: FloatArray, run_forces: FloatArray, loads: LoadArrays
     ) -> _LinearSolver:
-        """A solver with the Jacobian at a state (``.solve(rhs)``, for the sensitivities)."""
-        return _LinearSolver(self.jacobian(frames, run_forces, loads), 3 * self.n_free)
+        """A solver with the Jacobian at a state (``.solve(rhs)``, for the sensitivities; its
+        ``moment_jacobians`` are the joints' derivatives there, for :meth:`roll_jacobian`)."""
+        jac, left, right = self._jacobian(frames, run_forces, loads)
+        solver = _LinearSolver(jac, 3 * self.n_free)
+        solver.moment_jacobians = (left, right)
+        return solver
 
 
 def _hermite_run(

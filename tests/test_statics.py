@@ -289,9 +289,9 @@ def test_solve_from_a_loaded_shape_reaches_the_unloaded_equilibrium_newton_misse
 def test_newton_trial_kernel_is_the_step_then_the_residual(
     clamp_pieces: tuple[int, ...], curved: bool
 ) -> None:
-    """Newton's one-call trial (``StaticRod._trial``) gives the state, joints and residual of
-    apply_step, then the joints and the residual, to the bit (straight and curved at rest,
-    with and without runs between clamps)."""
+    """Newton's one-call trial (``StaticRod._trial``) gives the state, joints, residual and
+    its max-norm of apply_step, then the joints and the residual, to the bit (straight and
+    curved at rest, with and without runs between clamps)."""
     spec = SceneSpec(kind="clamped", n_pieces=16)
     x0 = initial_nodes(spec)
     f0 = zero_twist_frames(x0)
@@ -308,7 +308,8 @@ def test_newton_trial_kernel_is_the_step_then_the_residual(
     f_ref, rf_ref = model.apply_step(frames, run_forces, step)
     jt_ref = model._joints(f_ref)
     r_ref = model._residual(f_ref, rf_ref, la, jt_ref)
-    f_new, rf_new, jt_new, r_new = model._trial(frames, run_forces, step, la)
+    f_new, rf_new, jt_new, r_new, res = model._trial(frames, run_forces, step, la)
+    assert res == float(np.abs(r_ref).max())
     assert np.array_equal(f_new, f_ref) and np.array_equal(rf_new, rf_ref)
     assert np.array_equal(jt_new.omega, jt_ref.omega) and np.array_equal(jt_new.m, jt_ref.m)
     assert np.array_equal(jt_new.mloc, jt_ref.mloc)

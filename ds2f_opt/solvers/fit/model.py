@@ -355,6 +355,16 @@ class Fitter:
         self.roll_start = self.roll0
         if warm is not None and self.kept_reference is not None and warm.rolls.size == self.n_roll:
             self.roll_start = np.array(warm.rolls, dtype=np.float64)
+        #: ``(roll index, first, stop)``: the clamp frames ``first:stop`` (in the order of the
+        #: clamp pieces) turned by each roll (clamp run ``r`` has roll ``r - 1``, or ``r`` with
+        #: :attr:`roll_first`).
+        self._roll_blocks: list[tuple[int, int, int]] = []
+        if self.n_roll:
+            k, shift = 0, 0 if self.roll_first else 1
+            for r, (s, e) in enumerate(template.clamp_runs):
+                if r >= shift:
+                    self._roll_blocks.append((r - shift, k, k + e + 1 - s))
+                k += e + 1 - s
         self.scale0 = float(scale0)
         free_nodes = np.flatnonzero(~template.fixed_nodes)
         self.free_nodes = free_nodes
@@ -528,17 +538,15 @@ class Fitter:
         )
         frames = None
         if self.n_roll:
-            frames = self.template.clamp_frames.copy()
-            k = 0
-            shift = 0 if self.roll_first else 1  # roll index of clamp run r: r - shift
-            for r, (s, e) in enumerate(t.clamp_runs):
-                if r >= shift:
-                    turn = exp_so3(np.array([rolls[r - shift], 0.0, 0.0]))[0]
-                    for j in range(k, k + e + 1 - s):
-                        frames[j] = frames[j] @ turn
-                k += e + 1 - s
-        if lengths is None and frames is None:
-            model = t
+            frames = t.clamp_frames.copy()
+            v = np.zeros((self.n_roll, 3))
+            v[:, 0] = rolls
+            turns = exp_so3(v)
+            for roll, first, stop in self._roll_blocks:
+                for j in range(first, stop):
+                    frames[j] = frames[j] @ turns[roll]
+        if lengths is None:
+            model = t if frames is None else t.rolled(frames)
         else:
             model = t.variant(lengths, frames)
         if self.n_rest:
@@ -730,8 +738,12 @@ class Fitter:
             if k:
                 jp[:, i : i + k] = model.fraction_jacobian(state.frames, pieces, forces)
             i += k
+        # The joints' derivatives of the state's factorisation, when it has one.
+        joints = None if state.solver is None else state.solver.moment_jacobians
         for r in range(self.n_roll):
-            jp[:, i + r] = model.roll_jacobian(state.frames, r + (0 if self.roll_first else 1))
+            jp[:, i + r] = model.roll_jacobian(
+                state.frames, r + (0 if self.roll_first else 1), joints
+            )
         i += self.n_roll
         if self.fit_scale:
             dres, dx = model.scale_jacobian(
