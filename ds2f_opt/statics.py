@@ -492,11 +492,59 @@ def _trial_state(
         for d in range(3):
             forces[k, d] = run_forces[k, d] + step[3 * (nf + k) + d] * force_scale
     out = _rotate_pieces(frames, free, _series_rows(rot, False))
-    omega = _joint_rotvecs(out)
-    local, world = _joint_moments(out, omega - rest, lengths, twist, bend)
-    v = _force_terms(fcoef, f, w, rf, run_map, forces)
-    r = _balance_rows(
+    omega, local, world, r, res = _state_rows(
         out,
+        free,
+        lengths,
+        twist,
+        bend,
+        rest,
+        fcoef,
+        f,
+        w,
+        rf,
+        run_map,
+        forces,
+        tau,
+        inner_first,
+        inner_last,
+        fixed_x,
+        moment_scale,
+        length_scale,
+    )
+    return out, forces, omega, local, world, r, res
+
+
+@kernel
+def _state_rows(
+    frames: FloatArray,
+    free: np.ndarray,
+    lengths: FloatArray,
+    twist: float,
+    bend: float,
+    rest: FloatArray,
+    fcoef: FloatArray,
+    f: FloatArray,
+    w: FloatArray,
+    rf: FloatArray,
+    run_map: FloatArray,
+    run_forces: FloatArray,
+    tau: FloatArray,
+    inner_first: np.ndarray,
+    inner_last: np.ndarray,
+    fixed_x: FloatArray,
+    moment_scale: float,
+    length_scale: float,
+) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, float]:
+    """The joints and the residual of a state in one call (the operations of
+    :func:`~ds2f_opt.elastic.cable_joint_moments` with the rest rotations ``rest`` (n-1, 3)
+    and :func:`_balance_rows`): ``ω``, the local and world joint moments, the residual and its
+    max-norm (NaN when it has a NaN)."""
+    omega = _joint_rotvecs(frames)
+    local, world = _joint_moments(frames, omega - rest, lengths, twist, bend)
+    v = _force_terms(fcoef, f, w, rf, run_map, run_forces)
+    r = _balance_rows(
+        frames,
         lengths,
         v,
         tau,
@@ -508,7 +556,7 @@ def _trial_state(
         moment_scale,
         length_scale,
     )
-    return out, forces, omega, local, world, r, _max_abs(r, r.shape[0])
+    return omega, local, world, r, _max_abs(r, r.shape[0])
 
 
 @kernel
@@ -659,10 +707,11 @@ def _schur_solve(
 @kernel
 def _band_factor(
     jac: FloatArray, n: int, bw: int
-) -> tuple[FloatArray, np.ndarray, bool, FloatArray]:
-    """:func:`_band_lu` of the leading (n, n) block of ``jac`` and ``A⁻¹ B`` of its border
-    columns ``B = jac[:n, n:]`` (:func:`_band_solve`; ``B`` itself when there are none or the
-    factors are no good); the flag: ``jac`` is finite and its band has no zero pivot."""
+) -> tuple[FloatArray, np.ndarray, bool, FloatArray, FloatArray]:
+    """:func:`_band_lu` of the leading (n, n) block of ``jac``, whether ``jac`` is finite and
+    that band has no zero pivot, ``A⁻¹ B`` of its border columns ``B = jac[:n, n:]``
+    (:func:`_band_solve`; ``B`` itself when there are none or the factors are no good) and a
+    copy of its border rows ``jac[n:, :n]``."""
     finite = True
     for i in range(jac.shape[0]):
         for j in range(jac.shape[1]):
@@ -675,9 +724,13 @@ def _band_factor(
     for i in range(n):
         for j in range(k):
             b[i, j] = jac[i, n + j]
+    c = np.empty((jac.shape[0] - n, n))
+    for i in range(c.shape[0]):
+        for j in range(n):
+            c[i, j] = jac[n + i, j]
     if ok and k > 0:
-        return lu, piv, ok, _band_solve(lu, piv, bw, b)
-    return lu, piv, ok, b
+        return lu, piv, ok, _band_solve(lu, piv, bw, b), c
+    return lu, piv, ok, b, c
 
 
 @kernel
@@ -732,12 +785,11 @@ class _LinearSolver:
         self.n_rot = n_rot
         self.dense = jac
         jac = np.ascontiguousarray(jac, dtype=np.float64)
-        self.lu, self.piv, ok, self.ainv_b = _band_factor(jac, n_rot, self._BW)
-        self.c = np.ascontiguousarray(jac[n_rot:, :n_rot])
-        self.schur = np.zeros((0, 0))
+        self.lu, self.piv, ok, self.ainv_b, self.c = _band_factor(jac, n_rot, self._BW)
+        self.schur = np.zeros((0, 0))  # none without run forces
         if ok and self.ainv_b.shape[1]:
             self.schur = self.c @ self.ainv_b
-            ok = bool(np.isfinite(self.schur).all())
+            ok = _max_abs(self.schur.ravel(), self.schur.size) < math.inf
         self.ok = bool(ok)
         self.moment_jacobians: tuple[FloatArray, FloatArray] | None = None
 
@@ -1455,6 +1507,35 @@ class StaticRod:
         )
         return out, rf, _Joints(omega, mloc, m, None, None), r, res
 
+    def _state(
+        self, frames: FloatArray, run_forces: FloatArray, loads: LoadArrays
+    ) -> tuple[_Joints, FloatArray, float]:
+        """The joints and :meth:`residual` of a state (one kernel call) and the residual's
+        max-norm (NaN when it has a NaN)."""
+        rest = self.rest_rotations
+        mat = self.material
+        omega, mloc, m, r, res = _state_rows(
+            frames,
+            self.free,
+            self._lengths_ro,
+            float(mat.twist_stiffness),
+            float(mat.bend_stiffness),
+            self._zero_rest if rest is None else readonly(rest),
+            self._fcoef,
+            loads.f,
+            self.weights,
+            loads.rf,
+            self._run_map,
+            run_forces,
+            loads.tau,
+            self._inner_first,
+            self._inner_last,
+            self._fixed_x,
+            self.moment_scale,
+            self.length_scale,
+        )
+        return _Joints(omega, mloc, m, None, None), r, res
+
     def initial_run_forces(self, frames: FloatArray, loads: LoadArrays) -> FloatArray:
         """Run forces minimising the moment residuals of the given frames (linear LSQ)."""
         if not self.inner:
@@ -1489,16 +1570,15 @@ class StaticRod:
         frames, run_forces, converged, iterations, residual (max-norm, scaled)
         """
         frames = np.array(frames, dtype=np.float64)
-        frames[list(self.clamp_pieces)] = self.clamp_frames
+        frames[self._clamp_index] = self.clamp_frames
         if run_forces is None:
             run_forces = self.initial_run_forces(frames, loads)
         run_forces = np.array(run_forces, dtype=np.float64).reshape(self.n_inner, 3)
-        jt = self._joints(frames)
-        r = self._residual(frames, run_forces, loads, jt)
+        jt, r, res = self._state(frames, run_forces, loads)
         if offset is not None:
             r = r - offset
+            res = float(np.abs(r).max())
         phi = float(r @ r)
-        res = float(np.abs(r).max())
         history = [res]  # residuals after steps with a fresh Jacobian
         nf3 = 3 * self.n_free
         it = 0
@@ -1816,9 +1896,9 @@ class StaticRod:
         Forces on clamp pieces give zero columns (the clamp takes them).
         """
         pieces = np.asarray(pieces, dtype=np.int64)
-        fr = np.ascontiguousarray(
-            np.broadcast_to(np.asarray(fractions, dtype=np.float64), (pieces.size,))
-        )
+        fr = np.asarray(fractions, dtype=np.float64)
+        if fr.shape != (pieces.size,) or not fr.flags.c_contiguous:
+            fr = np.ascontiguousarray(np.broadcast_to(fr, (pieces.size,)))
         return _load_rows(
             frames,
             self.lengths,

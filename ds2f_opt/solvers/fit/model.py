@@ -366,6 +366,8 @@ class Fitter:
                     self._roll_blocks.append((r - shift, k, k + e + 1 - s))
                 k += e + 1 - s
         self.scale0 = float(scale0)
+        #: The last :meth:`rod_for` call's key (rolls, scale, rest) and model.
+        self._last_rod: tuple[tuple[bytes, float, bytes | None], StaticRod] | None = None
         free_nodes = np.flatnonzero(~template.fixed_nodes)
         self.free_nodes = free_nodes
         self.rows = (3 * free_nodes[:, None] + np.arange(3)[None]).ravel()
@@ -529,6 +531,13 @@ class Fitter:
     def rod_for(self, rolls: FloatArray, scale: float, rest: FloatArray | None = None) -> StaticRod:
         """The forward model with these clamp rolls (rad), length scale and rest-nuisance
         coefficients (default zero)."""
+        key = (
+            np.asarray(rolls, float).tobytes(),
+            float(scale),
+            None if rest is None or not self.n_rest else np.asarray(rest, float).tobytes(),
+        )
+        if self._last_rod is not None and self._last_rod[0] == key:
+            return self._last_rod[1]  # the same model again (e.g. a homotopy after a prediction)
         t = self.template
         # The template has the base lengths (scale 1).
         lengths = (
@@ -552,6 +561,7 @@ class Fitter:
         if self.n_rest:
             coef = np.zeros(self.n_rest) if rest is None else rest
             model = model.with_rest_rotations(self.rest_rotations(coef))
+        self._last_rod = (key, model)
         return model
 
     # ---------------------------------------------------------------- evaluation
