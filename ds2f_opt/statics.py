@@ -481,17 +481,7 @@ def _trial_state(
     :func:`~ds2f_opt.elastic.cable_joint_moments` with the rest rotations ``rest`` (n-1, 3) and
     :func:`_balance_rows`).  Returns the frames, the run forces, ``ω``, the local and world
     joint moments, the residual and its max-norm (NaN when it has a NaN)."""
-    nf = free.shape[0]
-    nk = run_forces.shape[0]
-    rot = np.empty((nf, 3))
-    for r in range(nf):
-        for d in range(3):
-            rot[r, d] = step[3 * r + d]
-    forces = np.empty((nk, 3))
-    for k in range(nk):
-        for d in range(3):
-            forces[k, d] = run_forces[k, d] + step[3 * (nf + k) + d] * force_scale
-    out = _rotate_pieces(frames, free, _series_rows(rot, False))
+    out, forces = _stepped(frames, free, step, run_forces, force_scale)
     omega, local, world, r, res = _state_rows(
         out,
         free,
@@ -513,6 +503,30 @@ def _trial_state(
         length_scale,
     )
     return out, forces, omega, local, world, r, res
+
+
+@kernel
+def _stepped(
+    frames: FloatArray,
+    free: np.ndarray,
+    step: FloatArray,
+    run_forces: FloatArray,
+    force_scale: float,
+) -> tuple[FloatArray, FloatArray]:
+    """:meth:`StaticRod.apply_step`: the free pieces ``free`` (nf,) turned by ``Exp`` of the
+    rotation part of ``step`` (3 nf + 3 k,) and the run forces ``run_forces + step[3 nf:]
+    force_scale`` (k, 3)."""
+    nf = free.shape[0]
+    nk = run_forces.shape[0]
+    rot = np.empty((nf, 3))
+    for r in range(nf):
+        for d in range(3):
+            rot[r, d] = step[3 * r + d]
+    forces = np.empty((nk, 3))
+    for k in range(nk):
+        for d in range(3):
+            forces[k, d] = run_forces[k, d] + step[3 * (nf + k) + d] * force_scale
+    return _rotate_pieces(frames, free, _series_rows(rot, False)), forces
 
 
 @kernel
@@ -1471,10 +1485,15 @@ class StaticRod:
     def apply_step(
         self, frames: FloatArray, run_forces: FloatArray, step: FloatArray
     ) -> tuple[FloatArray, FloatArray]:
-        nf = self.n_free
-        out = _rotate_pieces(frames, self.free, exp_so3(step[: 3 * nf].reshape(nf, 3)))
-        rf = run_forces + step[3 * nf :].reshape(self.n_inner, 3) * self.force_scale
-        return out, rf
+        """The state after a step of the scaled unknowns (size,): frames ``R_i <- R_i
+        Exp(δ_i)`` of the free pieces and run forces ``+ step · force_scale`` (one kernel call)."""
+        return _stepped(
+            frames,
+            self.free,
+            np.ascontiguousarray(step, dtype=np.float64),
+            np.asarray(run_forces, dtype=np.float64).reshape(self.n_inner, 3),
+            self.force_scale,
+        )
 
     def _trial(
         self, frames: FloatArray, run_forces: FloatArray, step: FloatArray, loads: LoadArrays
