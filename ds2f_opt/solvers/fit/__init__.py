@@ -25,6 +25,11 @@ Criterion (:mod:`.search`)
     Contacts are placed by a score test and forward selection with pruning and local moves,
     from the initial estimate (``init=``, ``initial=``) and from the contact-free model; their
     number minimises ``BIC = χ² + penalty · K · q · ln(m)``.
+Straight or curved at rest (``rest_curvature="auto"``, default; docs/method.md section 10)
+    When the shape fits an exact model within its noise, :func:`rest_gate` tests at the
+    straight-rest fit whether a rest-curvature nuisance may explain the data better; if so,
+    the search with the nuisance runs and the fit of the smallest Laplace ``-2 ln`` evidence
+    (:meth:`.model.Fitter.log_evidence`) of the two searches is kept (:func:`_choose_rest`).
 Model error (noise not given; docs/method.md section 10)
     When even the best model leaves ``χ²/dof`` above :data:`CHI2_INACCURATE` at the
     third-difference σ, σ becomes the contact-free model's residual σ, the search runs again,
@@ -48,7 +53,7 @@ Options (declared and documented in :mod:`.options`; ``ds2f_opt.methods()["fit"]
     ``initial`` (a previous fit, read from its ``Estimate.warm_start``), ``min_separation``,
     ``max_moves``, ``max_nfev``, ``max_fits``, ``smooth`` (the start shape's smoother;
     ``"auto"`` = ``"bending"``), ``clamp_frames``, ``max_force``, ``rest_curvature``,
-    ``rest_length`` and ``clamp_angle``.
+    ``force_prior``, ``rest_length`` and ``clamp_angle``.
 
 The measurements behind the defaults: docs/method.md, "Implementation history: fit method".
 """
@@ -302,7 +307,8 @@ def _choose_rest(
     ``straight`` is the straight-rest model search (fitter, search, best).  When
     :func:`rest_gate` is negative, the search with the nuisance runs, started also from the
     straight search's contacts, and of every full fit of the two searches the one of the
-    smallest :meth:`~.model.Fitter.log_evidence` is returned (``diag["rest_nuisance"]``:
+    smallest :meth:`~.model.Fitter.log_evidence` is returned (continued once if it ran out of
+    evaluations) (``diag["rest_nuisance"]``:
     whether it has the nuisance; ``diag["rest_evidence"]``: the smallest of each model).
     Otherwise (or when the nuisance search has no finite χ²) the straight search's result
     stands.  ``diag["rest_gate"]``: the gate's value."""
@@ -323,11 +329,22 @@ def _choose_rest(
     placements = _placements(search)
 
     def smallest(f: Fitter, s: Search) -> tuple[float, FitResult | None]:
+        """The fit of the smallest evidence; one that ran out of evaluations is continued
+        once from where it stopped (kept if its χ² is no worse)."""
         scored = [(f.log_evidence(r, placements), r) for r in s.results.values()]
         scored = [(e, r) for e, r in scored if math.isfinite(e)]
         if not scored:
             return math.inf, None
-        return min(scored, key=lambda t: t[0])
+        e, r = min(scored, key=lambda t: t[0])
+        if not r.success:
+            f.last = r.state
+            more = f.fit(r.pieces, r.params)
+            more.crit = f.criterion(more)
+            s.n_fits += 1
+            if more.chi2 <= r.chi2:
+                s.results[r.pieces] = more
+                e, r = f.log_evidence(more, placements), more
+        return e, r
 
     e_straight, r_straight = smallest(fitter, search)
     e_curved, r_curved = smallest(fc, sc)
