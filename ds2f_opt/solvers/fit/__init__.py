@@ -307,11 +307,11 @@ def _choose_rest(
     ``straight`` is the straight-rest model search (fitter, search, best).  When
     :func:`rest_gate` is negative, the search with the nuisance runs, started also from the
     straight search's contacts, and of every full fit of the two searches the one of the
-    smallest :meth:`~.model.Fitter.log_evidence` is returned (continued once if it ran out of
-    evaluations) (``diag["rest_nuisance"]``:
-    whether it has the nuisance; ``diag["rest_evidence"]``: the smallest of each model).
-    Otherwise (or when the nuisance search has no finite χ²) the straight search's result
-    stands.  ``diag["rest_gate"]``: the gate's value."""
+    smallest :meth:`~.model.Fitter.log_evidence` is returned, continued once if it ran out of
+    evaluations.  ``diag["rest_nuisance"]``: whether it has the nuisance;
+    ``diag["rest_evidence"]``: the smallest of each model; ``diag["rest_gate"]``: the gate's
+    value.  Otherwise (or when the nuisance search has no finite χ²) the straight search's
+    result stands."""
     fitter, search, best = straight
     nuisance_opts = opts.replace(rest_curvature=REST_CURVATURE_PRIOR)
     rest_map = rest_nuisance(
