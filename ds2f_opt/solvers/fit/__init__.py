@@ -74,7 +74,7 @@ from ...results import Estimate, Status, StatusCode
 from ...rod import FloatArray
 from ...sections import build_estimate
 from .model import FitResult, Fitter, parameter_covariance, rest_nuisance, wald_statistics
-from .options import OPTIONS, REST_CURVATURE_PRIOR, check_problem
+from .options import CLAMP_ANGLE_PRIOR, OPTIONS, REST_CURVATURE_PRIOR, check_problem
 from .result import TANGENTIAL_STD_RATIO, candidate_sites, fit_estimate, significance
 from .search import Search, Start
 from .start import INIT_METHODS, FitState, auto_lengths, initial_guess, warm_start
@@ -113,6 +113,10 @@ SIGNIFICANCE_LEVEL = 0.01
 #: ``rest_curvature="auto"`` runs the search with a rest-curvature nuisance when
 #: :func:`rest_gate` (a predicted ``-2 ln`` evidence difference) is below this.
 REST_GATE = 0.0
+#: ``-2 ln`` of the prior odds of the models with kinks next to the clamps against those
+#: without (:func:`_choose_rest`): 1 to 20, a kink is taken on strong evidence only (the clamp
+#: pieces of a camera frame are often exact: replaced by the known clamp poses).
+KINK_PRIOR = 6.0
 #: A straight-or-curved rest choice whose two ``-2 ln`` evidences differ by less than this (a
 #: Bayes factor below 20) is reported as ambiguous in the status message.
 REST_AMBIGUOUS = 6.0
@@ -154,10 +158,12 @@ def solve(problem: Problem) -> Estimate:
     diag["lengths"] = opts.lengths
     auto_rest = opts.rest_curvature == "auto"
     if auto_rest:
-        # A frame of a stream keeps the previous frame's choice.
+        # A frame of a stream keeps the previous frame's choice (rest curvature and kinks).
         initial = opts.initial
         prior = None if initial is None else initial.diagnostics.get("rest_curvature_prior")
         opts = opts.replace(rest_curvature=float(prior) if prior is not None else 0.0)
+        if prior is not None and opts.clamp_angle == 0:
+            opts = opts.replace(clamp_angle=float(initial.diagnostics["clamp_angle_prior"]))
         auto_rest = prior is None
     fitter, search, best = _fit_model(problem, opts, sigma, smoothed, starts, roll0, scale0, diag)
     if opts.init == "auto" and diag["init"] == "svd":
@@ -241,9 +247,12 @@ def _placements(search: Search) -> int:
     return len(search.candidates(()))
 
 
-def rest_gate(fitter: Fitter, search: Search, r: FitResult, rest_map: FloatArray) -> float:
-    """How much a rest-curvature nuisance (``rest_map``, unit prior) may gain over the
-    straight-rest fit ``r``, linearised at ``r``: the smallest predicted
+def rest_gate(
+    fitter: Fitter, search: Search, r: FitResult, rest_map: FloatArray, rest_prior: FloatArray
+) -> float:
+    """How much an extra rest nuisance (``rest_map`` @ c rest joint rotations, ``c`` of prior
+    standard deviations ``rest_prior``: :func:`~.model.rest_nuisance`) may gain over the fit
+    ``r``, linearised at ``r``: the smallest predicted
     :meth:`~.model.Fitter.log_evidence` of the nuisance with any subset of ``r``'s contacts
     (each dropped contact's force set to zero along the fit's Jacobian, the rest refitted by
     linear least squares with the priors as rows) minus ``r``'s own.  Negative: the
@@ -258,7 +267,7 @@ def rest_gate(fitter: Fitter, search: Search, r: FitResult, rest_map: FloatArray
     extra = np.zeros((r.jac.shape[0], n_z))  # no entry in a given nuisance's prior rows
     extra[: fitter.m] = fitter.nuisance_columns(r, rest_map)
     jac = np.hstack([r.jac, extra])
-    scales = np.concatenate([fitter.prior_scales(k), np.ones(n_z)])
+    scales = np.concatenate([fitter.prior_scales(k), rest_prior])
     params = np.concatenate([r.params, np.zeros(n_z)])
     per = fitter.per_contact()
     placements = _placements(search)
@@ -271,7 +280,7 @@ def rest_gate(fitter: Fitter, search: Search, r: FitResult, rest_map: FloatArray
         cols += list(range(per * k, q + n_z))
         dropped = [3 * i + a for i in range(k) if not keep[i] for a in range(3)]
         res = r.residual - jac[:, dropped] @ params[dropped]
-        # Prior rows: the kept forces' N(0, F0²) and the nuisance's N(0, 1).
+        # Prior rows: the kept forces' N(0, F0²) and the new nuisance's.
         prior_cols = [c for c in cols if c < 3 * k or c >= q]
         prior = np.zeros((len(prior_cols), len(cols)))
         prior[np.arange(len(prior_cols)), [cols.index(c) for c in prior_cols]] = 1.0
@@ -290,6 +299,17 @@ def rest_gate(fitter: Fitter, search: Search, r: FitResult, rest_map: FloatArray
     return best - e_straight
 
 
+def _rest_models(opts: Options, frames_known: bool) -> dict[str, tuple[float, float]]:
+    """The models ``rest_curvature="auto"`` weighs against the straight rest: label ->
+    (rest-curvature prior, 1/m; clamp-kink prior, rad).  A ``clamp_angle`` given by the user
+    is kept in every model; with the clamps' orientations known (``frames_known``: frames or
+    ``clamp_frames`` given) there are no kinks to weigh."""
+    curvature, kink = REST_CURVATURE_PRIOR, CLAMP_ANGLE_PRIOR
+    if opts.clamp_angle > 0 or frames_known:
+        return {"curved": (curvature, float(opts.clamp_angle))}
+    return {"curved": (curvature, 0.0), "kinks": (0.0, kink), "curved+kinks": (curvature, kink)}
+
+
 def _choose_rest(
     problem: Problem,
     opts: Options,
@@ -301,31 +321,44 @@ def _choose_rest(
     diag: dict[str, Any],
     straight: tuple[Fitter, Search, FitResult],
 ) -> tuple[Fitter, Search, FitResult]:
-    """Option ``rest_curvature="auto"``: which model explains the data, a straight rest or one
-    with a rest-curvature nuisance of :data:`~.options.REST_CURVATURE_PRIOR`.
+    """Option ``rest_curvature="auto"``: which model explains the data: a straight rest, a
+    smooth rest curvature of :data:`~.options.REST_CURVATURE_PRIOR`, kinks next to the clamps
+    of :data:`~.options.CLAMP_ANGLE_PRIOR` (clamp pieces seen as noisily as the rest), or
+    both (:func:`_rest_models`).
 
-    ``straight`` is the straight-rest model search (fitter, search, best).  When
-    :func:`rest_gate` is negative, the search with the nuisance runs, started also from the
-    straight search's contacts, and of every full fit of the two searches the one of the
-    smallest :meth:`~.model.Fitter.log_evidence` is returned, continued once if it ran out of
-    evaluations.  ``diag["rest_nuisance"]``: whether it has the nuisance;
-    ``diag["rest_evidence"]``: the smallest of each model; ``diag["rest_gate"]``: the gate's
-    value.  Otherwise (or when the nuisance search has no finite χ²) the straight search's
-    result stands."""
+    ``straight`` is the straight-rest model search (fitter, search, best).  For each other
+    model whose :func:`rest_gate` plus its prior odds is negative, its search runs, started
+    also from the straight search's contacts; of every full fit of the searches run, the one of the
+    smallest :meth:`~.model.Fitter.log_evidence` (plus :data:`KINK_PRIOR` for a model with
+    kinks) is returned, continued once if it ran out of evaluations.  ``diag["rest_model"]``:
+    the chosen model's label (``"straight"`` when no gate opened); ``diag["rest_nuisance"]``:
+    whether it has the rest curvature; ``diag["rest_evidence"]``: ``{label: smallest -2 ln
+    evidence}`` of the models searched (with the prior odds);
+    ``diag["rest_gate"]``: the smallest gate (``diag["rest_gates"]`` by model)."""
     fitter, search, best = straight
-    nuisance_opts = opts.replace(rest_curvature=REST_CURVATURE_PRIOR)
-    rest_map = rest_nuisance(
-        problem, fitter.base_lengths, REST_CURVATURE_PRIOR, nuisance_opts.rest_length, 0.0
-    )[0]
-    gate = rest_gate(fitter, search, best, rest_map)
-    diag["rest_gate"] = gate
+    gates = {}
+    models_of = _rest_models(opts, fitter.frames_known)
+    for label, (curvature, kink) in models_of.items():
+        extra = rest_nuisance(
+            problem,
+            fitter.base_lengths,
+            curvature,
+            opts.rest_length,
+            kink if opts.clamp_angle == 0 else 0.0,
+        )
+        gates[label] = rest_gate(fitter, search, best, *extra)
+    diag["rest_gates"] = gates
+    diag["rest_gate"] = min(gates.values())
+    diag["rest_model"] = "straight"
     diag["rest_nuisance"] = False
-    if not gate < REST_GATE:
+
+    def odds(label: str) -> float:
+        """``-2 ln`` prior odds of a model against the straight rest."""
+        return KINK_PRIOR if "kinks" in label and opts.clamp_angle == 0 else 0.0
+
+    opened = [label for label, g in gates.items() if g + odds(label) < REST_GATE]
+    if not opened:
         return straight
-    seeded = [*starts, _as_start(fitter, best)] if best.pieces else list(starts)
-    fc, sc, _ = _fit_model(problem, nuisance_opts, sigma, smoothed, seeded, roll0, scale0, diag)
-    search.n_fits += sc.n_fits
-    search.n_quick += sc.n_quick
     placements = _placements(search)
 
     def smallest(f: Fitter, s: Search) -> tuple[float, FitResult | None]:
@@ -346,16 +379,30 @@ def _choose_rest(
                 e, r = f.log_evidence(more, placements), more
         return e, r
 
-    e_straight, r_straight = smallest(fitter, search)
-    e_curved, r_curved = smallest(fc, sc)
-    diag["rest_evidence"] = [e_straight, e_curved]
-    if r_curved is not None and e_curved < e_straight:
-        diag["rest_nuisance"] = True
-        sc.n_fits, sc.n_quick = search.n_fits, search.n_quick
-        return fc, sc, r_curved
-    if r_straight is None:
+    seeded = [*starts, _as_start(fitter, best)] if best.pieces else list(starts)
+    models = {"straight": (fitter, search)}
+    for label in opened:
+        curvature, kink = models_of[label]
+        other = opts.replace(rest_curvature=curvature, clamp_angle=kink)
+        f, s, _ = _fit_model(problem, other, sigma, smoothed, seeded, roll0, scale0, diag)
+        models[label] = (f, s)
+    chosen = {label: smallest(f, s) for label, (f, s) in models.items()}
+    chosen = {label: (e + odds(label), r) for label, (e, r) in chosen.items()}
+    diag["rest_evidence"] = {label: e for label, (e, _) in chosen.items()}
+    diag["rest_pieces"] = {
+        label: None if r is None else list(r.pieces) for label, (_, r) in chosen.items()
+    }
+    label = min(chosen, key=lambda name: chosen[name][0])
+    r = chosen[label][1]
+    n_fits = sum(s.n_fits for _, s in models.values())
+    n_quick = sum(s.n_quick for _, s in models.values())
+    if r is None:
         return straight
-    return fitter, search, r_straight
+    f, s = models[label]
+    s.n_fits, s.n_quick = n_fits, n_quick
+    diag["rest_model"] = label
+    diag["rest_nuisance"] = f.opts.rest_curvature != "auto" and float(f.opts.rest_curvature) > 0
+    return f, s, r
 
 
 def _as_start(fitter: Fitter, r: FitResult) -> Start:
@@ -633,6 +680,13 @@ def _twist_restarts(
     return fitter, best
 
 
+def _same_contacts(a: list[int] | None, b: list[int] | None) -> bool:
+    """Whether two fits' contact pieces are the same contacts (as many, each within a piece)."""
+    if a is None or b is None or len(a) != len(b):
+        return False
+    return all(abs(p - q) <= 1 for p, q in zip(sorted(a), sorted(b), strict=True))
+
+
 def _status(problem: Problem, fitter: Fitter, best: FitResult, diag: dict[str, Any]) -> Status:
     """Not converged, inaccurate (χ² outside a given σ > 0: ``χ²/dof`` above
     :data:`CHI2_INACCURATE` or :data:`CHI2_EXCESS_INACCURATE` standard deviations above; an
@@ -681,15 +735,21 @@ def _status(problem: Problem, fitter: Fitter, best: FitResult, diag: dict[str, A
                 f"RMS node residual {rms:.3g} m > {tol:.3g} m with noise=0 (exact nodes "
                 "declared): the best fit does not reproduce the shape",
             )
-    evidence = diag.get("rest_evidence")
-    if evidence is not None and abs(evidence[0] - evidence[1]) < REST_AMBIGUOUS:
-        chosen = "a curved rest" if diag.get("rest_nuisance") else "a straight rest"
+    evidence = sorted((e, label) for label, e in diag.get("rest_evidence", {}).items())
+    pieces = diag.get("rest_pieces", {})
+    if (
+        len(evidence) > 1
+        and evidence[1][0] - evidence[0][0] < REST_AMBIGUOUS
+        and not _same_contacts(pieces.get(evidence[0][1]), pieces.get(evidence[1][1]))
+    ):
+        (e0, first), (e1, second) = evidence[:2]
         return Status(
             StatusCode.OK,
-            f"rest shape ambiguous: {chosen} was chosen, but a straight rest with contacts and "
-            "a curved rest explain the shape nearly equally (-2 ln evidence "
-            f"{evidence[0]:.1f} and {evidence[1]:.1f}); the contacts depend on the rest shape: "
-            "give rest= (ds.identify) or rest_curvature=0 for a wire known to be straight",
+            f"rest shape ambiguous: the {first} model was chosen, but the {second} one explains "
+            f"the shape nearly as well with other contacts (-2 ln evidence {e0:.1f} and "
+            f"{e1:.1f}, contacts on pieces {pieces.get(first)} and {pieces.get(second)}): they "
+            "depend on the rest shape: give rest= (ds.identify) or rest_curvature=0 for a wire "
+            "known to be straight",
         )
     if diag.get("model_error"):
         return Status(

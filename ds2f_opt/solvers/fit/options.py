@@ -54,11 +54,13 @@ rest_curvature : "auto" or float
     Prior standard deviation (1/m) of an unknown smooth rest curvature, fitted as a nuisance
     on top of the given (or straight) rest shape (:mod:`.model`); 0 = the rest shape is
     known (straight when ``rest=`` is not given).  ``"auto"`` (default; 0 with ``rest=`` or
-    ``pieces``): when the shape fits an exact model within its noise, a straight rest or one
-    with a nuisance of :data:`REST_CURVATURE_PRIOR` (3 1/m, coiled wires), whichever model
-    has the larger Laplace evidence (:meth:`.model.Fitter.log_evidence`); the search with
-    the nuisance runs only when the straight-rest fit, linearised, says the nuisance model
-    may win (``diagnostics["rest_gate"]`` < 0; docs/method.md section 10).  With model error
+    ``pieces``): when the shape fits an exact model within its noise, a straight rest, a
+    nuisance of :data:`REST_CURVATURE_PRIOR` (3 1/m, coiled wires), kinks next to the clamps
+    of :data:`CLAMP_ANGLE_PRIOR` (clamp pieces seen as noisily as the rest; not with the
+    clamps' orientations given) or both, whichever model has the largest Laplace evidence
+    (:meth:`.model.Fitter.log_evidence`); the search of a model runs only when the
+    straight-rest fit, linearised, says it may win (``diagnostics["rest_gates"]`` < 0;
+    ``diagnostics["rest_model"]`` the choice; docs/method.md section 10).  With model error
     (noise not given, real photos) the straight-rest model and the model-error rule decide.
 force_prior : "auto" or float
     Prior scale ``F0`` (N) of each contact force component in the Laplace evidence of
