@@ -41,6 +41,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+import scipy.linalg
 from numpy.typing import NDArray
 from scipy.optimize import least_squares
 
@@ -153,9 +154,9 @@ class FitResult:
 def parameter_covariance(jac: FloatArray, scale: float = 1.0) -> FloatArray:
     """``scale · (Jᵀ J)^+`` of the weighted residual Jacobian ``jac`` (m, q): the parameters'
     covariance (``scale = χ²/dof`` when σ was estimated from the data), shape (q, q)."""
-    try:
-        cov = np.linalg.pinv(jac.T @ jac, rcond=1e-12, hermitian=True)
-    except np.linalg.LinAlgError:
+    try:  # scipy's: numpy's eigh-based pinv stalls ~30 ms a call on a busy machine
+        cov = scipy.linalg.pinvh(jac.T @ jac, rtol=1e-12)
+    except (np.linalg.LinAlgError, ValueError):
         return np.full((jac.shape[1], jac.shape[1]), np.nan)
     return cov * max(scale, 1e-300)
 
@@ -169,8 +170,8 @@ def wald_statistics(forces: FloatArray, cov: FloatArray) -> FloatArray:
     for i, f in enumerate(forces):
         block = cov[3 * i : 3 * i + 3, 3 * i : 3 * i + 3]
         try:
-            out[i] = float(f @ np.linalg.pinv(block, rcond=1e-12, hermitian=True) @ f)
-        except np.linalg.LinAlgError:
+            out[i] = float(f @ scipy.linalg.pinvh(block, rtol=1e-12) @ f)
+        except (np.linalg.LinAlgError, ValueError):
             out[i] = math.nan
     return out
 

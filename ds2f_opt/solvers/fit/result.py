@@ -17,6 +17,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+import scipy.linalg
 
 from ...elastic import elastic_torques, rest_from_rotations
 from ...mechanics import balance_residual, folded_rhs, section_moment
@@ -215,11 +216,12 @@ class _FittedShape:
         t = rod.tangents[piece]
         std = np.sqrt(np.clip(np.diag(cov_f), 0.0, None))
         std_t = float(np.sqrt(max(t @ cov_f @ t, 0.0)))
-        w, _ = np.linalg.eigh(
+        w = scipy.linalg.eigh(
             cov_f
             - np.outer(cov_f @ t, t)
             - np.outer(t, t @ cov_f)
-            + (t @ cov_f @ t) * np.outer(t, t)
+            + (t @ cov_f @ t) * np.outer(t, t),
+            eigvals_only=True,
         )
         std_n = float(np.sqrt(max(np.sort(w)[-1], 0.0)))  # largest normal std
         fmag = float(np.linalg.norm(force))
