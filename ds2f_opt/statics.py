@@ -454,9 +454,10 @@ def _rotate_pieces(frames: FloatArray, free: np.ndarray, rot: FloatArray) -> Flo
 
 @kernel
 def _trial_state(
+    step: FloatArray,
+    force_scale: float,
     frames: FloatArray,
     free: np.ndarray,
-    step: FloatArray,
     lengths: FloatArray,
     twist: float,
     bend: float,
@@ -472,15 +473,14 @@ def _trial_state(
     inner_last: np.ndarray,
     fixed_x: FloatArray,
     moment_scale: float,
-    force_scale: float,
     length_scale: float,
 ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray, FloatArray, float]:
     """One Newton trial in one call: the free pieces turned by ``Exp`` of the rotation part of
     ``step`` (3 nf + 3 k,), the run forces ``run_forces + step[3 nf:] force_scale``, then the
-    joints and the residual (the same operations as :meth:`StaticRod.apply_step`,
-    :func:`~ds2f_opt.elastic.cable_joint_moments` with the rest rotations ``rest`` (n-1, 3) and
-    :func:`_balance_rows`).  Returns the frames, the run forces, ``ω``, the local and world
-    joint moments, the residual and its max-norm (NaN when it has a NaN)."""
+    joints and the residual there (:func:`_stepped`, then :func:`_state_rows`, whose
+    arguments follow ``step`` and ``force_scale``).  Returns the frames, the run forces,
+    ``ω``, the local and world joint moments, the residual and its max-norm (NaN when it has
+    a NaN)."""
     out, forces = _stepped(frames, free, step, run_forces, force_scale)
     omega, local, world, r, res = _state_rows(
         out,
@@ -1500,29 +1500,8 @@ class StaticRod:
     ) -> tuple[FloatArray, FloatArray, _Joints, FloatArray, float]:
         """:meth:`apply_step`, then the joints and the residual there (one kernel call); the
         last item is the residual's max-norm (NaN when it has a NaN)."""
-        rest = self.rest_rotations
-        mat = self.material
         out, rf, omega, mloc, m, r, res = _trial_state(
-            frames,
-            self.free,
-            step,
-            self._lengths_ro,
-            float(mat.twist_stiffness),
-            float(mat.bend_stiffness),
-            self._zero_rest if rest is None else readonly(rest),
-            self._fcoef,
-            loads.f,
-            self.weights,
-            loads.rf,
-            self._run_map,
-            run_forces,
-            loads.tau,
-            self._inner_first,
-            self._inner_last,
-            self._fixed_x,
-            self.moment_scale,
-            self.force_scale,
-            self.length_scale,
+            step, self.force_scale, *self._rows_args(frames, run_forces, loads)
         )
         return out, rf, _Joints(omega, mloc, m, None, None), r, res
 
@@ -1531,9 +1510,16 @@ class StaticRod:
     ) -> tuple[_Joints, FloatArray, float]:
         """The joints and :meth:`residual` of a state (one kernel call) and the residual's
         max-norm (NaN when it has a NaN)."""
+        omega, mloc, m, r, res = _state_rows(*self._rows_args(frames, run_forces, loads))
+        return _Joints(omega, mloc, m, None, None), r, res
+
+    def _rows_args(
+        self, frames: FloatArray, run_forces: FloatArray, loads: LoadArrays
+    ) -> tuple[Any, ...]:
+        """The arguments of :func:`_state_rows` for a state of this model."""
         rest = self.rest_rotations
         mat = self.material
-        omega, mloc, m, r, res = _state_rows(
+        return (
             frames,
             self.free,
             self._lengths_ro,
@@ -1553,7 +1539,6 @@ class StaticRod:
             self.moment_scale,
             self.length_scale,
         )
-        return _Joints(omega, mloc, m, None, None), r, res
 
     def initial_run_forces(self, frames: FloatArray, loads: LoadArrays) -> FloatArray:
         """Run forces minimising the moment residuals of the given frames (linear LSQ)."""
