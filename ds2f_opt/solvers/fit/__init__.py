@@ -73,7 +73,14 @@ from ...registry import Capabilities, Method, Options
 from ...results import Estimate, Status, StatusCode
 from ...rod import FloatArray
 from ...sections import build_estimate
-from .model import FitResult, Fitter, parameter_covariance, rest_nuisance, wald_statistics
+from .model import (
+    FitResult,
+    Fitter,
+    parameter_covariance,
+    placement_prior,
+    rest_nuisance,
+    wald_statistics,
+)
 from .options import CLAMP_ANGLE_PRIOR, OPTIONS, REST_CURVATURE_PRIOR, check_problem
 from .result import TANGENTIAL_STD_RATIO, candidate_sites, fit_estimate, significance
 from .search import Search, Start
@@ -248,17 +255,18 @@ def _placements(search: Search) -> int:
 
 
 def rest_gate(
-    fitter: Fitter, search: Search, r: FitResult, rest_map: FloatArray, rest_prior: FloatArray
+    fitter: Fitter, r: FitResult, placements: int, rest_map: FloatArray, rest_prior: FloatArray
 ) -> float:
     """How much an extra rest nuisance (``rest_map`` @ c rest joint rotations, ``c`` of prior
     standard deviations ``rest_prior``: :func:`~.model.rest_nuisance`) may gain over the fit
     ``r``, linearised at ``r``: the smallest predicted
     :meth:`~.model.Fitter.log_evidence` of the nuisance with any subset of ``r``'s contacts
     (each dropped contact's force set to zero along the fit's Jacobian, the rest refitted by
-    linear least squares with the priors as rows) minus ``r``'s own.  Negative: the
-    nuisance model may explain the data better (a rest curvature taken for contacts), and
-    :func:`_choose_rest` runs its search; ``inf`` for a fit without a finite χ²."""
-    e_straight = fitter.log_evidence(r, _placements(search))
+    linear least squares with the priors as rows) minus ``r``'s own (``placements``: the
+    candidate pieces of a contact).  Negative: the nuisance model may explain the data
+    better (a rest curvature taken for contacts), and :func:`_choose_rest` runs its search;
+    ``inf`` for a fit without a finite χ²."""
+    e_straight = fitter.log_evidence(r, placements)
     if not math.isfinite(e_straight):
         return math.inf
     k = len(r.pieces)
@@ -270,7 +278,6 @@ def rest_gate(
     scales = np.concatenate([fitter.prior_scales(k), rest_prior])
     params = np.concatenate([r.params, np.zeros(n_z)])
     per = fitter.per_contact()
-    placements = _placements(search)
     best = math.inf
     for keep in itertools.product((True, False), repeat=k):
         kept = [i for i in range(k) if keep[i]]
@@ -293,9 +300,7 @@ def rest_gate(
         sign, logdet = np.linalg.slogdet(s[:, None] * (a.T @ a) * s[None, :])
         if sign <= 0:
             continue
-        n = len(kept)
-        choose = math.lgamma(placements + 1) - math.lgamma(n + 1) - math.lgamma(placements - n + 1)
-        best = min(best, chi2 + logdet + 2 * choose)
+        best = min(best, chi2 + logdet + placement_prior(placements, len(kept)))
     return best - e_straight
 
 
@@ -338,28 +343,29 @@ def _choose_rest(
     fitter, search, best = straight
     gates = {}
     models_of = _rest_models(opts, fitter.frames_known)
-    for label, (curvature, kink) in models_of.items():
+    placements = _placements(search)
+
+    def added_kink(label: str) -> float:
+        """The kink prior a model adds to the straight fit's (0: the user's, or none)."""
+        kink = models_of[label][1]
+        return 0.0 if kink == opts.clamp_angle else kink
+
+    def odds(label: str) -> float:
+        """``-2 ln`` prior odds of a model against the straight rest."""
+        return KINK_PRIOR if label in models_of and added_kink(label) > 0 else 0.0
+
+    for label, (curvature, _) in models_of.items():
         extra = rest_nuisance(
-            problem,
-            fitter.base_lengths,
-            curvature,
-            opts.rest_length,
-            kink if opts.clamp_angle == 0 else 0.0,
+            problem, fitter.base_lengths, curvature, opts.rest_length, added_kink(label)
         )
-        gates[label] = rest_gate(fitter, search, best, *extra)
+        gates[label] = rest_gate(fitter, best, placements, *extra)
     diag["rest_gates"] = gates
     diag["rest_gate"] = min(gates.values())
     diag["rest_model"] = "straight"
     diag["rest_nuisance"] = False
-
-    def odds(label: str) -> float:
-        """``-2 ln`` prior odds of a model against the straight rest."""
-        return KINK_PRIOR if "kinks" in label and opts.clamp_angle == 0 else 0.0
-
     opened = [label for label, g in gates.items() if g + odds(label) < REST_GATE]
     if not opened:
         return straight
-    placements = _placements(search)
 
     def smallest(f: Fitter, s: Search) -> tuple[float, FitResult | None]:
         """The fit of the smallest evidence; one that ran out of evaluations is continued
@@ -401,7 +407,7 @@ def _choose_rest(
     f, s = models[label]
     s.n_fits, s.n_quick = n_fits, n_quick
     diag["rest_model"] = label
-    diag["rest_nuisance"] = f.opts.rest_curvature != "auto" and float(f.opts.rest_curvature) > 0
+    diag["rest_nuisance"] = label in models_of and models_of[label][0] > 0
     return f, s, r
 
 

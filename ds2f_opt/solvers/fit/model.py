@@ -67,6 +67,7 @@ __all__ = [
     "base_lengths",
     "force_prior",
     "parameter_covariance",
+    "placement_prior",
     "point_loads",
     "reference_frames",
     "rest_nuisance",
@@ -113,6 +114,13 @@ def force_prior(problem: Problem) -> float:
     if not span > 0:
         span = float(lengths.sum())
     return FORCE_PRIOR_FACTOR * problem.material.bend_stiffness / span**2
+
+
+def placement_prior(placements: int, k: int) -> float:
+    """``-2 ln`` of the prior of one set of ``k`` contact pieces among ``placements``
+    candidate pieces, all sets equally likely: ``2 ln C(P, K)`` (``P`` at least ``k``)."""
+    p = max(int(placements), k)
+    return 2.0 * (math.lgamma(p + 1) - math.lgamma(k + 1) - math.lgamma(p - k + 1))
 
 
 @dataclass
@@ -940,9 +948,12 @@ class Fitter:
         if sign <= 0:
             return math.inf
         forces = result.params[: 3 * k]
-        p = max(int(placements), k)
-        choose = math.lgamma(p + 1) - math.lgamma(k + 1) - math.lgamma(p - k + 1)
-        return float(result.chi2 + forces @ forces / self.force_prior**2 + logdet + 2 * choose)
+        return float(
+            result.chi2
+            + forces @ forces / self.force_prior**2
+            + logdet
+            + placement_prior(placements, k)
+        )
 
     def nuisance_columns(self, result: FitResult, rest_map: FloatArray) -> FloatArray:
         """∂(data residual)/∂c of extra rest joint rotations ``rest_map @ c`` at a fit's

@@ -202,7 +202,7 @@ OPTIONS: tuple[Option, ...] = (
         "rest_curvature",
         "auto",
         "prior std (1/m) of an unknown smooth rest curvature (a nuisance); 0: rest known; "
-        "auto: with or without one of REST_CURVATURE_PRIOR, chosen by the evidence",
+        "auto: straight, REST_CURVATURE_PRIOR, clamp kinks or both, chosen by the evidence",
         ("str", "float"),
         choices=("auto",),
         low=0.0,
